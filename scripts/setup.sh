@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# Create .venv with the pinned requirements and the three workspace packages (editable). Idempotent:
+# a stamp keyed on requirements.txt and the setup files skips the work when nothing changed.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+if [ ! -x .venv/bin/python ]; then
+  "$PY" -m venv .venv
+fi
+stamp=.venv/.dmarl-setup
+want=$(cat requirements.txt src/*/setup.py src/*/setup.cfg | sha256sum | cut -d' ' -f1)
+if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
+  exit 0
+fi
+log=.venv/setup.log
+.venv/bin/python -m pip install --quiet --upgrade pip >"$log" 2>&1 || { cat "$log"; exit 1; }
+.venv/bin/python -m pip install --quiet -r requirements.txt >>"$log" 2>&1 || { cat "$log"; exit 1; }
+.venv/bin/python -m pip install --quiet --no-deps --no-build-isolation \
+  -e src/dmarl_msgs_py -e src/dmarl_sim -e src/dmarl_agent >>"$log" 2>&1 || { cat "$log"; exit 1; }
+echo "$want" > "$stamp"

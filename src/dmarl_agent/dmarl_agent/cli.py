@@ -1,0 +1,190 @@
+"""The `dmarl` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from dmarl_sim.baselines import BASELINES, Baseline
+from dmarl_sim.config import ConfigError, EnvConfig
+from dmarl_sim.evaluation import EVAL_HORIZON, evaluate, public, table
+from dmarl_sim.fileio import atomic_write, atomic_write_json
+from dmarl_sim.maps import MapFileError
+from dmarl_sim.testmaps import TESTSET_SIZE, load_map_dir, load_testset, make_testset
+
+COMPARABLE_BASELINES = ("frontier", "minpos", "frontier-nocomm", "random")
+REFERENCE_BASELINES = ("frontier-oracle", "minpos-oracle")
+
+
+class CliError(Exception):
+    """A bad command-line value; the message names it."""
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _case(text: str) -> int:
+    if text not in ("1", "2", "3", "4"):
+        raise argparse.ArgumentTypeError(f"reward case must be 1, 2, 3 or 4, got {text!r}")
+    return int(text)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="dmarl", description="D-MARL: multi-agent exploration with communication")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    ev = sub.add_parser("eval", help="evaluate a policy (baseline name or model folder) on the test maps")
+    ev.add_argument("--policy", required=True, help=f"a baseline ({', '.join(BASELINES)}) or models/NAME")
+    ev.add_argument("--maps", type=_positive_int, default=TESTSET_SIZE, help="use the first N test maps")
+    ev.add_argument("--case", type=_case, default=None, help="reward case 1-4 (default: the policy's, else 4)")
+    ev.add_argument("--maps-dir", type=Path, default=None, help="evaluate on every map_server YAML in DIR")
+    ev.add_argument("--out", type=Path, default=None, help="write the metrics JSON here")
+    ev.add_argument("--png", type=Path, default=None, help="write a picture of the run on the first map")
+    ev.add_argument("--seed", type=int, default=0, help="seed of the policy's randomness")
+
+    bl = sub.add_parser("baselines", help="the main job so far: every baseline on the test maps")
+    bl.add_argument("--out", type=Path, default=Path("out"), help="folder for JSON, table and pictures")
+    bl.add_argument("--maps", type=_positive_int, default=TESTSET_SIZE)
+
+    bench = sub.add_parser("bench", help="benchmarks that print figures")
+    bsub = bench.add_subparsers(dest="what", required=True)
+    be = bsub.add_parser("env", help="batch env vs PettingZoo loop, agent-steps/s on one core")
+    be.add_argument("--out", type=Path, default=None)
+    be.add_argument("--worlds", type=_positive_int, default=256)
+    be.add_argument("--seconds", type=float, default=3.0)
+
+    mp = sub.add_parser("maps", help="map files")
+    msub = mp.add_subparsers(dest="what", required=True)
+    mt = msub.add_parser("make-testset", help="regenerate a test set folder from its seeds")
+    mt.add_argument("--out", type=Path, required=True)
+    mg = msub.add_parser("generate", help="write one generated map as map_server YAML + PGM")
+    mg.add_argument("--seed", type=int, required=True)
+    mg.add_argument("--out", type=Path, required=True)
+    mg.add_argument("--density", type=float, default=0.2)
+    mg.add_argument("--family", default="rect")
+    mg.add_argument("--size", type=_positive_int, default=50)
+    return parser
+
+
+def _eval_cases(args: argparse.Namespace, cfg: EnvConfig):
+    if args.maps_dir is not None:
+        return load_map_dir(args.maps_dir, cfg.num_agents, cfg, seed=args.seed)[: args.maps]
+    return load_testset(limit=args.maps)
+
+
+def _resolve_policy(name: str, seed: int, case: int | None) -> tuple[Any, EnvConfig]:
+    base = EnvConfig(horizon=EVAL_HORIZON)
+    if name in BASELINES:
+        return Baseline(name, seed=seed), base.replace(reward_case=case or 4)
+    path = Path(name)
+    if path.is_dir():
+        from .policy import load_policy  # torch only when a learned policy is asked for
+
+        policy, cfg = load_policy(path, seed=seed)
+        cfg = cfg.replace(horizon=EVAL_HORIZON)
+        if case is not None and case != cfg.reward_case:
+            cfg = cfg.replace(reward_case=case)
+        return policy, cfg
+    raise CliError(f"--policy {name!r} is neither a baseline ({', '.join(BASELINES)}) nor a model folder")
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    policy, cfg = _resolve_policy(args.policy, args.seed, args.case)
+    cases = _eval_cases(args, cfg)
+    result = evaluate(policy, cfg, cases)
+    result["policy"] = args.policy
+    print(table([result]))
+    if args.out:
+        atomic_write_json(args.out, public(result))
+        print(f"wrote {args.out}")
+    if args.png:
+        write_run_picture(args.png, result)
+        print(f"wrote {args.png}")
+    return 0
+
+
+def write_run_picture(path: Path, result: dict[str, Any]) -> None:
+    from dmarl_sim.render import render_world, save_png
+
+    rec = result["_recorded"]
+    traj = rec["trajectories"]
+    image = render_world(rec["truth"], rec["team_map"], traj[:, -1], trajectories=list(traj), scale=8)
+    save_png(path, image)
+
+
+def cmd_baselines(args: argparse.Namespace) -> int:
+    results = []
+    cfg = EnvConfig(horizon=EVAL_HORIZON)
+    cases = load_testset(limit=args.maps)
+    args.out.mkdir(parents=True, exist_ok=True)
+    for name in COMPARABLE_BASELINES + REFERENCE_BASELINES:
+        result = evaluate(Baseline(name, seed=0), cfg, cases)
+        results.append(result)
+        atomic_write_json(args.out / f"baseline_{name}.json", public(result))
+        write_run_picture(args.out / f"baseline_{name}_{cases[0].name}.png", result)
+        print(f"{name}: mean steps {result['n_steps']['mean']:.1f}, robustness {result['robustness']:.2f}", flush=True)
+    text = table(results)
+    print()
+    print(text)
+    print(f"(reference only, free unlimited sharing: {', '.join(REFERENCE_BASELINES)})")
+    atomic_write(args.out / "baselines_table.txt", (text + "\n").encode())
+    print(f"wrote {args.out}/baselines_table.txt, baseline_*.json and baseline_*_{cases[0].name}.png")
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import bench_env
+
+    if args.what == "env":
+        result = bench_env(num_worlds=args.worlds, seconds=args.seconds)
+    else:  # pragma: no cover - argparse restricts choices
+        raise CliError(f"unknown benchmark {args.what!r}")
+    print(json.dumps(result, indent=2))
+    if args.out:
+        atomic_write_json(args.out, result)
+    return 0
+
+
+def cmd_maps(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from dmarl_sim.maps import generate_map, write_map_yaml
+
+    if args.what == "make-testset":
+        out = make_testset(args.out, EnvConfig())
+        print(f"wrote {out}")
+    else:
+        cfg = EnvConfig(grid_size=args.size, obstacle_density=args.density, map_family=args.family)
+        grid = generate_map(np.random.default_rng(args.seed), cfg.grid_size, cfg.obstacle_density, cfg.map_family)
+        print(f"wrote {write_map_yaml(args.out, grid, cfg.cell_size)}")
+    return 0
+
+
+COMMANDS = {"eval": cmd_eval, "baselines": cmd_baselines, "bench": cmd_bench, "maps": cmd_maps}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return COMMANDS[args.command](args)
+    except (CliError, ConfigError, MapFileError, ValueError, FileNotFoundError) as exc:
+        print(f"dmarl {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"dmarl {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,16 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>dmarl_agent</name>
+  <version>0.1.0</version>
+  <description>D-MARL policies, HAPPO trainer, checkpoints, evaluation, agent node, launcher and the dmarl command line</description>
+  <maintainer email="dev@dmarl.invalid">D-MARL developers</maintainer>
+  <license>Apache-2.0</license>
+  <exec_depend>dmarl_msgs_py</exec_depend>
+  <exec_depend>dmarl_sim</exec_depend>
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

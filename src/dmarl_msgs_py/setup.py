@@ -1,0 +1,21 @@
+from setuptools import find_packages, setup
+
+package_name = "dmarl_msgs_py"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/msg", ["msg/AgentAction.msg"]),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="D-MARL developers",
+    maintainer_email="dev@dmarl.invalid",
+    description="ROS 2 wire-compatible messages and node runtime over Cyclone DDS",
+    license="Apache-2.0",
+    entry_points={"console_scripts": []},
+)

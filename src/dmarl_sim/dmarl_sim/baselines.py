@@ -1,0 +1,158 @@
+"""Classic exploration baselines acting through the same env and the same `comm` action.
+
+Every agent decides from its own observation only (its global map, its position, its transmission map)
+plus its own memory; there is no free map sharing. Rules for when each communicates:
+
+- ``random``: uniform over the actions its mask allows; comm is one of them whenever an agent is in range.
+- ``frontier`` (Yamauchi 1998): go to the nearest frontier cell (known free cell next to an unknown one)
+  of its own global map, by shortest path over known free cells. Comm: every `comm_period` steps of the
+  shared clock, if another agent is within r_c (both sides see each other, so both choose comm together).
+- ``frontier-nocomm``: the same, never communicating.
+- ``minpos`` (Bautin et al. 2012): choose the frontier cell with the fewest visible agents closer to it
+  than itself (ties: its own distance), so nearby agents spread out. Comm as ``frontier``.
+- ``frontier-oracle`` / ``minpos-oracle``: the same on the team's union map (and, for MinPos, every
+  agent's position): free, instant, unlimited sharing that breaks the rules. Reference bounds only,
+  never comparable results.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from .actions import ACTION_DELTAS, COMM, NUM_MOVES, STAY
+from .batch_env import BatchEnv, BatchObs
+from .maps import FREE, UNKNOWN
+
+BASELINES = ("random", "frontier", "frontier-nocomm", "minpos", "frontier-oracle", "minpos-oracle")
+_DELTA_TO_ACTION = {(int(dy), int(dx)): a for a, (dy, dx) in enumerate(ACTION_DELTAS[:NUM_MOVES])}
+
+
+class GridGraph:
+    """Shortest paths over the free known cells of a (H, W) map, 8-connected, unit step cost."""
+
+    def __init__(self, height: int, width: int):
+        self.height, self.width = height, width
+        idx = np.arange(height * width).reshape(height, width)
+        us, vs = [], []
+        for dy, dx in ACTION_DELTAS[:NUM_MOVES]:
+            ys = slice(max(0, -dy), height - max(0, dy))
+            xs = slice(max(0, -dx), width - max(0, dx))
+            ys2 = slice(max(0, dy), height - max(0, -dy))
+            xs2 = slice(max(0, dx), width - max(0, -dx))
+            us.append(idx[ys, xs].ravel())
+            vs.append(idx[ys2, xs2].ravel())
+        self.u = np.concatenate(us)
+        self.v = np.concatenate(vs)
+
+    def distances(self, grid: np.ndarray, sources: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """BFS from each source cell index over cells where grid == FREE (sources count as free).
+        Returns (dist (S, HW), predecessors (S, HW))."""
+        free = (grid == FREE).ravel().copy()
+        free[sources] = True
+        keep = free[self.u] & free[self.v]
+        n = self.height * self.width
+        graph = csr_matrix((np.ones(int(keep.sum())), (self.u[keep], self.v[keep])), shape=(n, n))
+        dist, pred = dijkstra(graph, directed=True, indices=sources, unweighted=True, return_predecessors=True)
+        return np.atleast_2d(dist), np.atleast_2d(pred)
+
+
+def frontier_cells(grid: np.ndarray) -> np.ndarray:
+    """Bool (H, W): known free cells with an unknown 8-neighbour."""
+    unknown_near = ndimage.binary_dilation(grid == UNKNOWN, structure=np.ones((3, 3), dtype=bool))
+    return (grid == FREE) & unknown_near
+
+
+@dataclass
+class _Memory:
+    t: np.ndarray  # (B,) shared clock
+    collided: np.ndarray  # (B, N) last move failed
+
+
+class Baseline:
+    """A decentralised scripted policy over a BatchEnv; `act` returns actions (B, N)."""
+
+    def __init__(self, name: str, comm_period: int = 10, seed: int = 0):
+        if name not in BASELINES:
+            raise ValueError(f"unknown baseline {name!r}; known: {BASELINES}")
+        if comm_period < 1:
+            raise ValueError(f"comm_period must be >= 1, got {comm_period}")
+        self.name = name
+        self.comm_period = comm_period
+        self.rng = np.random.default_rng(seed)
+        self._graph: GridGraph | None = None
+        self._mem: _Memory | None = None
+
+    def reset(self, env: BatchEnv) -> None:
+        self.env = env
+        self._graph = GridGraph(env.height, env.width)
+        self._mem = _Memory(t=np.zeros(env.num_worlds, dtype=np.int64),
+                            collided=np.zeros((env.num_worlds, env.num_agents), dtype=bool))
+
+    def observe(self, info: dict) -> None:
+        """Update memory after a step (the agent knows whether its own move failed)."""
+        assert self._mem is not None
+        self._mem.t += 1
+        self._mem.collided = np.asarray(info["collided"]).copy()
+
+    def act(self, obs: BatchObs) -> np.ndarray:
+        assert self._mem is not None and self._graph is not None, "call reset(env) first"
+        B, N = obs.position.shape[:2]
+        actions = np.full((B, N), STAY, dtype=np.int64)
+        if self.name == "random":
+            for b in range(B):
+                for k in range(N):
+                    actions[b, k] = self.rng.choice(np.flatnonzero(obs.action_mask[b, k]))
+            return actions
+        oracle = self.name.endswith("-oracle")
+        state = self.env.state() if oracle else None
+        for b in range(B):
+            for k in range(N):
+                actions[b, k] = self._act_one(obs, b, k, None if state is None else state[b])
+        return actions
+
+    def _act_one(self, obs: BatchObs, b: int, k: int, oracle_state: np.ndarray | None) -> int:
+        mask = obs.action_mask[b, k]
+        communicates = self.name in ("frontier", "minpos")
+        if communicates and mask[COMM] and self._mem.t[b] % self.comm_period == 0:
+            return COMM
+        if self._mem.collided[b, k]:
+            return self._random_move(mask)
+        grid = obs.maps[b, k, 1] if oracle_state is None else oracle_state[0]
+        frontier = frontier_cells(grid).ravel()
+        if not frontier.any():
+            return self._random_move(mask)
+        W = grid.shape[1]
+        y, x = obs.position[b, k]
+        me = y * W + x
+        sources = [me]
+        if self.name.startswith("minpos"):
+            # MinPos ranks against the agents it can see: those in its transmission map (oracle: all)
+            others = (obs.maps[b, k, 2] if oracle_state is None else oracle_state[1]).ravel() > 0
+            others[me] = False
+            sources += np.flatnonzero(others).tolist()
+        dist, pred = self._graph.distances(grid, np.array(sources))
+        d_me = np.where(frontier, dist[0], np.inf)
+        d_me[me] = np.inf
+        if not np.isfinite(d_me).any():
+            return self._random_move(mask)
+        if len(sources) > 1:
+            rank = (dist[1:] < dist[0][None, :]).sum(0).astype(np.float64)
+            score = np.where(np.isfinite(d_me), rank * 1e6 + d_me, np.inf)
+        else:
+            score = d_me
+        best = np.flatnonzero(score == score.min())
+        goal = int(best[self.rng.integers(len(best))])
+        step = goal  # walk the predecessor chain back to the first cell after `me`
+        while pred[0, step] != me:
+            step = int(pred[0, step])
+        action = _DELTA_TO_ACTION[(step // W - y, step % W - x)]
+        return action if mask[action] else self._random_move(mask)
+
+    def _random_move(self, mask: np.ndarray) -> int:
+        moves = np.flatnonzero(mask[:NUM_MOVES])
+        return int(self.rng.choice(moves)) if moves.size else STAY

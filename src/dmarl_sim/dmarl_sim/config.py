@@ -1,0 +1,147 @@
+"""Typed, validated configuration of the exploration world (defaults are the paper's, Sec. III-A)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+MAP_FAMILIES = ("rect", "rooms")
+START_PLACEMENTS = ("uniform", "clustered")
+REWARD_CASES = (1, 2, 3, 4)
+
+
+class ConfigError(ValueError):
+    """A configuration value is out of range or of the wrong kind; the message names it."""
+
+
+@dataclass(frozen=True)
+class RewardConstants:
+    """Reward constants of Sec. III-A."""
+
+    r_rep: float = -1.0
+    """penalty for remaining stationary without communicating (r*_rep)"""
+    r_bou: float = -1.0
+    """penalty for occupying a cell near the arena boundary (r*_bou)"""
+    r_col: float = -10.0
+    """reward of a step whose move collided (r*_col); replaces the other terms"""
+    r_ndi: float = 0.2
+    """amount subtracted when the exploration reward is below r_exp (r*_ndi)"""
+    r_exp: float = 0.3
+    """exploration-reward threshold below which r_ndi applies (r*_exp)"""
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The world. Every field is validated when the config is created."""
+
+    grid_size: int = 50
+    """n: the arena is n x n cells (generated maps); loaded maps bring their own shape"""
+    cell_size: float = 0.5
+    """l: side of one cell in metres"""
+    detection_range: float = 1.0
+    """r_d: sensing padding in metres; the agent senses a (2 r_d/l + 1)^2 square"""
+    comm_range: float = 5.0
+    """r_c: direct-link radius in metres (euclidean, cell centre to cell centre)"""
+    num_agents: int = 4
+    """number of agents"""
+    obstacle_density: float = 0.2
+    """target share of occupied cells for generated maps"""
+    map_family: str = "rect"
+    """generator family: 'rect' (random rectangles, as the paper's figures) or 'rooms'"""
+    start_placement: str = "uniform"
+    """'uniform' (distinct free cells anywhere) or 'clustered' (all within r_c of one cell)"""
+    reward_case: int = 4
+    """study case of Sec. II-F: 1 (Eq. 10), 2 (Eq. 11), 3 (Eq. 13), 4 (Eq. 15)"""
+    horizon: int = 200
+    """truncation after this many steps (T = 200 in training; evaluation uses 1000)"""
+    coverage_target: float = 0.9
+    """termination when this share of free cells is known to the team"""
+    comm_without_gain_is_stay: bool = True
+    """a comm whose cluster adds nothing to the agent's map counts as remaining stationary (r_rep)"""
+    rewards: RewardConstants = field(default_factory=RewardConstants)
+    """reward constants"""
+
+    def __post_init__(self) -> None:
+        _check_int("grid_size", self.grid_size, low=5)
+        _check_positive("cell_size", self.cell_size)
+        _check_positive("detection_range", self.detection_range)
+        _check_positive("comm_range", self.comm_range)
+        _check_int("num_agents", self.num_agents, low=1)
+        _check_int("horizon", self.horizon, low=1)
+        ratio = self.detection_range / self.cell_size
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ConfigError(
+                f"detection_range / cell_size must be a whole number of cells, got "
+                f"{self.detection_range} / {self.cell_size} = {ratio:g}"
+            )
+        if not 0.0 <= self.obstacle_density < 0.9:
+            raise ConfigError(f"obstacle_density must be in [0, 0.9), got {self.obstacle_density!r}")
+        if self.map_family not in MAP_FAMILIES:
+            raise ConfigError(f"map_family must be one of {MAP_FAMILIES}, got {self.map_family!r}")
+        if self.start_placement not in START_PLACEMENTS:
+            raise ConfigError(
+                f"start_placement must be one of {START_PLACEMENTS}, got {self.start_placement!r}"
+            )
+        if self.reward_case not in REWARD_CASES or isinstance(self.reward_case, bool):
+            raise ConfigError(f"reward_case must be one of {REWARD_CASES}, got {self.reward_case!r}")
+        if not 0.0 < self.coverage_target <= 1.0:
+            raise ConfigError(f"coverage_target must be in (0, 1], got {self.coverage_target!r}")
+        if self.num_agents > self.grid_size * self.grid_size:
+            raise ConfigError(
+                f"num_agents={self.num_agents} exceeds the {self.grid_size}x{self.grid_size} cells of the grid"
+            )
+
+    @property
+    def sense_pad(self) -> int:
+        """r_d / l: half-width of the sensing window in cells."""
+        return int(round(self.detection_range / self.cell_size))
+
+    @property
+    def comm_cells(self) -> float:
+        """r_c / l: communication radius in cells."""
+        return self.comm_range / self.cell_size
+
+    @property
+    def e_max(self) -> int:
+        """Eq. 8: the most cells one step can reveal, 4 r_d/l + 1."""
+        return 4 * self.sense_pad + 1
+
+    def replace(self, **changes: Any) -> "EnvConfig":
+        """A copy with some fields changed (validated again)."""
+        if "rewards" in changes and isinstance(changes["rewards"], dict):
+            changes["rewards"] = RewardConstants(**changes["rewards"])
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "EnvConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"unknown config keys: {unknown}")
+        data = dict(data)
+        if isinstance(data.get("rewards"), dict):
+            rkeys = {f.name for f in dataclasses.fields(RewardConstants)}
+            bad = sorted(set(data["rewards"]) - rkeys)
+            if bad:
+                raise ConfigError(f"unknown reward constants: {bad}")
+            data["rewards"] = RewardConstants(**data["rewards"])
+        return cls(**data)
+
+
+def _check_int(name: str, value: Any, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(f"{name} must be an integer, got {value!r}")
+    if value < low:
+        raise ConfigError(f"{name} must be >= {low}, got {value}")
+
+
+def _check_positive(name: str, value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"{name} must be a finite number, got {value!r}")
+    if value <= 0:
+        raise ConfigError(f"{name} must be positive, got {value}")

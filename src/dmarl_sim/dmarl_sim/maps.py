@@ -1,0 +1,278 @@
+"""Ground-truth maps: seeded generation with connected free space, start positions, map_server files.
+
+A map is an int8 array of shape (H, W) indexed [y, x], row 0 at the bottom, 0 free and 1 occupied.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+from scipy import ndimage
+
+from .config import MAP_FAMILIES, START_PLACEMENTS
+from .fileio import atomic_write
+
+FREE, OCCUPIED, UNKNOWN = 0, 1, 2
+EIGHT_CONNECTED = np.ones((3, 3), dtype=bool)
+
+
+class MapFileError(ValueError):
+    """A map file is malformed, inconsistent or has disconnected free space; the message names the file."""
+
+
+# ---------------------------------------------------------------- generation
+
+
+def generate_map(
+    rng: np.random.Generator, size: int, density: float = 0.2, family: str = "rect"
+) -> np.ndarray:
+    """A (size, size) map with about `density` occupied cells and one 8-connected free region."""
+    if family not in MAP_FAMILIES:
+        raise ValueError(f"unknown map family {family!r}; known: {MAP_FAMILIES}")
+    grid = _rect_obstacles(rng, size, density) if family == "rect" else _rooms(rng, size, density)
+    return keep_largest_free_region(grid)
+
+
+def _rect_obstacles(rng: np.random.Generator, size: int, density: float) -> np.ndarray:
+    grid = np.zeros((size, size), dtype=np.int8)
+    max_side = max(3, size // 7)
+    target = density * size * size
+    while grid.sum() < target:
+        h, w = rng.integers(2, max_side + 1, size=2)
+        y, x = rng.integers(0, size - h + 1), rng.integers(0, size - w + 1)
+        grid[y : y + h, x : x + w] = OCCUPIED
+    return grid
+
+
+def _rooms(rng: np.random.Generator, size: int, density: float) -> np.ndarray:
+    """Walls on a jittered lattice with doorways, then rectangles up to the density."""
+    grid = np.zeros((size, size), dtype=np.int8)
+    room = max(6, size // 5)
+    for axis in (0, 1):
+        for c in range(room, size - 2, room):
+            c = int(np.clip(c + rng.integers(-1, 2), 1, size - 2))
+            line = np.ones(size, dtype=bool)
+            for start in range(0, size, room):  # one door of width 3 per room side
+                d = int(rng.integers(start, min(size, start + room) - 2)) if start + room - 2 > start else start
+                line[d : d + 3] = False
+            if axis == 0:
+                grid[c, line] = OCCUPIED
+            else:
+                grid[line, c] = OCCUPIED
+    max_side = max(2, size // 12)
+    target = density * size * size
+    while grid.sum() < target:
+        h, w = rng.integers(1, max_side + 1, size=2)
+        y, x = rng.integers(0, size - h + 1), rng.integers(0, size - w + 1)
+        grid[y : y + h, x : x + w] = OCCUPIED
+    return grid
+
+
+def free_regions(grid: np.ndarray) -> tuple[np.ndarray, int]:
+    """8-connected labels of free cells (moves are 8-directional) and their count."""
+    labels, count = ndimage.label(grid == FREE, structure=EIGHT_CONNECTED)
+    return labels, int(count)
+
+
+def keep_largest_free_region(grid: np.ndarray) -> np.ndarray:
+    """Fill every free region but the largest, so all free cells are reachable."""
+    labels, count = free_regions(grid)
+    if count <= 1:
+        return grid.astype(np.int8, copy=True)
+    sizes = np.bincount(labels.ravel())
+    sizes[0] = 0
+    keep = int(np.argmax(sizes))
+    out = grid.astype(np.int8, copy=True)
+    out[(labels != keep) & (grid == FREE)] = OCCUPIED
+    return out
+
+
+def check_map(grid: np.ndarray, source: str = "map") -> np.ndarray:
+    """Validate a ground-truth map; returns it as int8. Raises MapFileError naming `source`."""
+    grid = np.asarray(grid)
+    if grid.ndim != 2 or min(grid.shape) < 1:
+        raise MapFileError(f"{source}: a map must be a 2-D array, got shape {grid.shape}")
+    if not np.isin(grid, (FREE, OCCUPIED)).all():
+        bad = np.unique(grid[~np.isin(grid, (FREE, OCCUPIED))])[:5]
+        raise MapFileError(f"{source}: ground-truth cells must be 0 (free) or 1 (occupied), found {bad.tolist()}")
+    _, count = free_regions(grid)
+    if count == 0:
+        raise MapFileError(f"{source}: the map has no free cell")
+    if count > 1:
+        labels, _ = free_regions(grid)
+        sizes = sorted(np.bincount(labels.ravel())[1:].tolist(), reverse=True)
+        raise MapFileError(
+            f"{source}: free space is not connected: {count} separate regions of sizes {sizes[:6]}; "
+            "every free cell must be reachable"
+        )
+    return grid.astype(np.int8, copy=False)
+
+
+def sample_starts(
+    rng: np.random.Generator, grid: np.ndarray, num_agents: int, placement: str, comm_cells: float
+) -> np.ndarray:
+    """Distinct free start cells, shape (num_agents, 2) as [y, x]."""
+    if placement not in START_PLACEMENTS:
+        raise ValueError(f"unknown start placement {placement!r}; known: {START_PLACEMENTS}")
+    free = np.argwhere(grid == FREE)
+    if num_agents > len(free):
+        raise ValueError(f"num_agents={num_agents} exceeds the {len(free)} free cells of the map")
+    if placement == "uniform":
+        chosen = free[rng.choice(len(free), size=num_agents, replace=False)]
+    else:
+        centre = free[rng.integers(len(free))]
+        radius = comm_cells / 2.0
+        while True:
+            near = free[np.hypot(*(free - centre).T) <= radius]
+            if len(near) >= num_agents:
+                break
+            radius += 1.0
+        chosen = near[rng.choice(len(near), size=num_agents, replace=False)]
+    return chosen.astype(np.int64)
+
+
+def check_starts(grid: np.ndarray, starts: np.ndarray, num_agents: int) -> np.ndarray:
+    starts = np.asarray(starts, dtype=np.int64)
+    if starts.shape != (num_agents, 2):
+        raise ValueError(f"starts must have shape ({num_agents}, 2) as [y, x], got {starts.shape}")
+    h, w = grid.shape
+    for k, (y, x) in enumerate(starts):
+        if not (0 <= y < h and 0 <= x < w):
+            raise ValueError(f"start of agent {k} at [y={y}, x={x}] is outside the {h}x{w} map")
+        if grid[y, x] != FREE:
+            raise ValueError(f"start of agent {k} at [y={y}, x={x}] is not a free cell")
+    if len({(int(y), int(x)) for y, x in starts}) != num_agents:
+        raise ValueError("start cells must be distinct")
+    return starts
+
+
+# ---------------------------------------------------------------- map_server files
+
+
+@dataclass(frozen=True)
+class MapFile:
+    grid: np.ndarray  # (H, W) int8, 0 free / 1 occupied
+    resolution: float
+    origin: tuple[float, float, float]
+
+
+def write_map_yaml(
+    path: str | os.PathLike,
+    grid: np.ndarray,
+    resolution: float,
+    origin: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    extra: dict | None = None,
+) -> Path:
+    """Write a ROS map_server map (YAML + binary PGM beside it), each file atomically."""
+    path = Path(path)
+    grid = np.asarray(grid)
+    if grid.ndim != 2:
+        raise ValueError(f"grid must be 2-D, got shape {grid.shape}")
+    pgm_path = path.with_suffix(".pgm")
+    # map_server trinary mode: 254 free, 0 occupied, 205 unknown; image row 0 is the top (highest y).
+    pixels = np.full(grid.shape, 205, dtype=np.uint8)
+    pixels[grid == FREE] = 254
+    pixels[grid == OCCUPIED] = 0
+    header = f"P5\n{grid.shape[1]} {grid.shape[0]}\n255\n".encode()
+    atomic_write(pgm_path, header + np.flipud(pixels).tobytes())
+    meta = {
+        "image": pgm_path.name,
+        "mode": "trinary",
+        "resolution": float(resolution),
+        "origin": [float(v) for v in origin],
+        "negate": 0,
+        "occupied_thresh": 0.65,
+        "free_thresh": 0.196,
+    }
+    if extra:
+        meta.update(extra)
+    atomic_write(path, yaml.safe_dump(meta, sort_keys=False).encode())
+    return path
+
+
+def read_map_yaml(path: str | os.PathLike) -> MapFile:
+    """Read a map_server YAML + PGM map. Unknown pixels count as occupied (not explorable).
+
+    Raises MapFileError naming the file and the problem; free space must be connected.
+    """
+    path = Path(path)
+    try:
+        meta = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise MapFileError(f"{path}: no such map file") from None
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise MapFileError(f"{path}: not valid YAML ({exc})") from None
+    if not isinstance(meta, dict):
+        raise MapFileError(f"{path}: expected a YAML mapping with map_server keys")
+    for key in ("image", "resolution", "origin"):
+        if key not in meta:
+            raise MapFileError(f"{path}: missing key {key!r}")
+    try:
+        resolution = float(meta["resolution"])
+    except (TypeError, ValueError):
+        raise MapFileError(f"{path}: resolution must be a number, got {meta['resolution']!r}") from None
+    if not np.isfinite(resolution) or resolution <= 0:
+        raise MapFileError(f"{path}: resolution must be positive, got {resolution}")
+    origin = meta["origin"]
+    if not (isinstance(origin, list) and len(origin) == 3 and all(isinstance(v, (int, float)) for v in origin)):
+        raise MapFileError(f"{path}: origin must be [x, y, yaw], got {origin!r}")
+    negate = int(meta.get("negate", 0))
+    occ_t = float(meta.get("occupied_thresh", 0.65))
+    free_t = float(meta.get("free_thresh", 0.196))
+    image = path.parent / str(meta["image"])
+    pixels = _read_pgm(image)
+    p = pixels.astype(np.float64) / 255.0 if negate else (255.0 - pixels) / 255.0
+    grid = np.full(pixels.shape, OCCUPIED, dtype=np.int8)  # unknown -> occupied
+    grid[p < free_t] = FREE
+    grid = np.flipud(grid).copy()
+    check_map(grid, source=str(path))
+    return MapFile(grid=grid, resolution=resolution, origin=tuple(float(v) for v in origin))
+
+
+def _read_pgm(path: Path) -> np.ndarray:
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise MapFileError(f"{path}: image file not found") from None
+    tokens: list[bytes] = []
+    i = 0
+    magic_ok = data[:2] in (b"P5", b"P2")
+    if not magic_ok:
+        raise MapFileError(f"{path}: not a PGM image (magic {data[:2]!r}, expected P5 or P2)")
+    # header: magic, width, height, maxval, separated by whitespace, '#' comments allowed
+    while len(tokens) < 4 and i < len(data):
+        c = data[i : i + 1]
+        if c == b"#":
+            while i < len(data) and data[i : i + 1] not in (b"\n", b"\r"):
+                i += 1
+        elif c.isspace():
+            i += 1
+        else:
+            j = i
+            while j < len(data) and not data[j : j + 1].isspace():
+                j += 1
+            tokens.append(data[i:j])
+            i = j
+    if len(tokens) < 4:
+        raise MapFileError(f"{path}: truncated PGM header")
+    try:
+        width, height, maxval = int(tokens[1]), int(tokens[2]), int(tokens[3])
+    except ValueError:
+        raise MapFileError(f"{path}: malformed PGM header {tokens!r}") from None
+    if width <= 0 or height <= 0 or not 0 < maxval < 256:
+        raise MapFileError(f"{path}: unsupported PGM size {width}x{height} or maxval {maxval}")
+    if tokens[0] == b"P5":
+        body = data[i + 1 : i + 1 + width * height]
+        if len(body) != width * height:
+            raise MapFileError(f"{path}: PGM data holds {len(body)} bytes, expected {width}x{height}={width * height}")
+        pixels = np.frombuffer(body, dtype=np.uint8).reshape(height, width)
+    else:
+        values = data[i:].split()
+        if len(values) != width * height:
+            raise MapFileError(f"{path}: PGM holds {len(values)} values, expected {width * height}")
+        pixels = np.array([int(v) for v in values], dtype=np.int64).reshape(height, width)
+    return (pixels.astype(np.float64) * (255.0 / maxval)).round().astype(np.uint8)

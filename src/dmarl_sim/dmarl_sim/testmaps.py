@@ -1,0 +1,124 @@
+"""The fixed, versioned set of held-out test maps (never used for training), and map folders.
+
+Test maps are generated from seeds in a namespace of their own (training draws maps from a different
+SeedSequence), then frozen as map_server files with a manifest of seeds, start cells and checksums.
+Loading checks the checksums, so a changed generator cannot silently change the test set.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .config import EnvConfig
+from .fileio import atomic_write_json
+from .maps import MapFileError, check_starts, generate_map, read_map_yaml, sample_starts, write_map_yaml
+
+TESTSET_VERSION = "v1"
+TESTSET_SIZE = 25
+TEST_SEED_NAMESPACE = 0x7E57_0001  # first word of every test map's SeedSequence entropy
+
+
+@dataclass(frozen=True)
+class MapCase:
+    name: str
+    grid: np.ndarray  # (H, W) int8, 0 free / 1 occupied
+    starts: np.ndarray  # (N, 2) [y, x]
+
+
+def testset_dir(version: str = TESTSET_VERSION) -> Path:
+    return Path(str(resources.files("dmarl_sim") / "testmaps" / version))
+
+
+def test_map_rng(index: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([TEST_SEED_NAMESPACE, index]))
+
+
+def make_testset(out_dir: str | Path, cfg: EnvConfig, count: int = TESTSET_SIZE) -> Path:
+    """Generate the test set into out_dir (map_XX.yaml/.pgm + manifest.json)."""
+    out = Path(out_dir)
+    entries = []
+    for i in range(count):
+        rng = test_map_rng(i)
+        grid = generate_map(rng, cfg.grid_size, cfg.obstacle_density, cfg.map_family)
+        starts = sample_starts(rng, grid, cfg.num_agents, cfg.start_placement, cfg.comm_cells)
+        name = f"map_{i:02d}"
+        write_map_yaml(out / f"{name}.yaml", grid, cfg.cell_size)
+        entries.append(
+            {
+                "name": name,
+                "yaml": f"{name}.yaml",
+                "seed_entropy": [TEST_SEED_NAMESPACE, i],
+                "starts_yx": starts.tolist(),
+                "sha256_pgm": hashlib.sha256((out / f"{name}.pgm").read_bytes()).hexdigest(),
+            }
+        )
+    manifest = {
+        "version": out.name,
+        "generator": {
+            "grid_size": cfg.grid_size,
+            "obstacle_density": cfg.obstacle_density,
+            "map_family": cfg.map_family,
+            "start_placement": cfg.start_placement,
+            "num_agents": cfg.num_agents,
+            "cell_size": cfg.cell_size,
+        },
+        "maps": entries,
+    }
+    atomic_write_json(out / "manifest.json", manifest)
+    return out
+
+
+def load_testset(directory: str | Path | None = None, limit: int | None = None) -> list[MapCase]:
+    """The test maps of a manifest folder (default: the shipped set), checksums verified."""
+    directory = Path(directory) if directory is not None else testset_dir()
+    manifest_path = directory / "manifest.json"
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except FileNotFoundError:
+        raise MapFileError(f"{manifest_path}: no manifest") from None
+    except json.JSONDecodeError as exc:
+        raise MapFileError(f"{manifest_path}: not valid JSON ({exc})") from None
+    cases = []
+    for entry in manifest["maps"][:limit]:
+        pgm = (directory / entry["yaml"]).with_suffix(".pgm")
+        digest = hashlib.sha256(pgm.read_bytes()).hexdigest() if pgm.exists() else None
+        if digest != entry["sha256_pgm"]:
+            raise MapFileError(f"{pgm}: checksum differs from {manifest_path}; the test set was changed")
+        grid = read_map_yaml(directory / entry["yaml"]).grid
+        starts = check_starts(grid, np.array(entry["starts_yx"]), len(entry["starts_yx"]))
+        cases.append(MapCase(entry["name"], grid, starts))
+    return cases
+
+
+def load_map_dir(directory: str | Path, num_agents: int, cfg: EnvConfig, seed: int = 0) -> list[MapCase]:
+    """Every map_server YAML in a folder. With a manifest its starts are used; otherwise starts are
+    drawn from `seed` and the map's index (stated in the results)."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise MapFileError(f"{directory}: not a folder")
+    if (directory / "manifest.json").exists():
+        cases = load_testset(directory)
+        if cases and len(cases[0].starts) != num_agents:
+            raise MapFileError(
+                f"{directory}: manifest starts are for {len(cases[0].starts)} agents, config has {num_agents}"
+            )
+        return cases
+    yamls = sorted(directory.glob("*.yaml")) + sorted(directory.glob("*.yml"))
+    if not yamls:
+        raise MapFileError(f"{directory}: no map_server YAML files")
+    cases = []
+    for i, path in enumerate(yamls):
+        grid = read_map_yaml(path).grid
+        rng = np.random.default_rng(np.random.SeedSequence([seed, i]))
+        try:
+            starts = sample_starts(rng, grid, num_agents, cfg.start_placement, cfg.comm_cells)
+        except ValueError as exc:
+            raise MapFileError(f"{path}: {exc}") from None
+        cases.append(MapCase(path.stem, grid, starts))
+    return cases

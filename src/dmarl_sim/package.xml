@@ -1,0 +1,18 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>dmarl_sim</name>
+  <version>0.1.0</version>
+  <description>D-MARL exploration world: maps, dynamics, communication clusters, rewards, metrics, envs, baselines, simulator node</description>
+  <maintainer email="dev@dmarl.invalid">D-MARL developers</maintainer>
+  <license>Apache-2.0</license>
+  <exec_depend>dmarl_msgs_py</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>
