@@ -13,7 +13,6 @@ if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
   exit 0
 fi
 log=.venv/setup.log
-.venv/bin/python -m pip install --quiet --upgrade pip >"$log" 2>&1 || { cat "$log"; exit 1; }
 .venv/bin/python -m pip install --quiet -r requirements.txt >>"$log" 2>&1 || { cat "$log"; exit 1; }
 .venv/bin/python -m pip install --quiet --no-deps --no-build-isolation \
   -e src/dmarl_msgs_py -e src/dmarl_sim -e src/dmarl_agent >>"$log" 2>&1 || { cat "$log"; exit 1; }

@@ -51,6 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", type=Path, default=None, help="write the metrics JSON here")
     ev.add_argument("--png", type=Path, default=None, help="write a picture of the run on the first map")
     ev.add_argument("--seed", type=int, default=0, help="seed of the policy's randomness")
+    ev.add_argument("--tie-break", choices=("random", "first"), default="random",
+                    help="baselines: among equally near frontier cells take a random one or the first")
 
     bl = sub.add_parser("baselines", help="the main job so far: every baseline on the test maps")
     bl.add_argument("--out", type=Path, default=Path("out"), help="folder for JSON, table and pictures")
@@ -82,10 +84,10 @@ def _eval_cases(args: argparse.Namespace, cfg: EnvConfig):
     return load_testset(limit=args.maps)
 
 
-def _resolve_policy(name: str, seed: int, case: int | None) -> tuple[Any, EnvConfig]:
+def _resolve_policy(name: str, seed: int, case: int | None, tie_break: str = "random") -> tuple[Any, EnvConfig]:
     base = EnvConfig(horizon=EVAL_HORIZON)
     if name in BASELINES:
-        return Baseline(name, seed=seed), base.replace(reward_case=case or 4)
+        return Baseline(name, seed=seed, tie_break=tie_break), base.replace(reward_case=case or 4)
     path = Path(name)
     if path.is_dir():
         from .policy import load_policy  # torch only when a learned policy is asked for
@@ -99,7 +101,7 @@ def _resolve_policy(name: str, seed: int, case: int | None) -> tuple[Any, EnvCon
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    policy, cfg = _resolve_policy(args.policy, args.seed, args.case)
+    policy, cfg = _resolve_policy(args.policy, args.seed, args.case, args.tie_break)
     cases = _eval_cases(args, cfg)
     result = evaluate(policy, cfg, cases)
     result["policy"] = args.policy

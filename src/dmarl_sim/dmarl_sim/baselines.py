@@ -76,12 +76,15 @@ class _Memory:
 class Baseline:
     """A decentralised scripted policy over a BatchEnv; `act` returns actions (B, N)."""
 
-    def __init__(self, name: str, comm_period: int = 10, seed: int = 0):
+    def __init__(self, name: str, comm_period: int = 10, seed: int = 0, tie_break: str = "random"):
         if name not in BASELINES:
             raise ValueError(f"unknown baseline {name!r}; known: {BASELINES}")
         if comm_period < 1:
             raise ValueError(f"comm_period must be >= 1, got {comm_period}")
+        if tie_break not in ("random", "first"):
+            raise ValueError(f"tie_break must be 'random' or 'first', got {tie_break!r}")
         self.name = name
+        self.tie_break = tie_break  # among equally good frontier cells: a random one, or the lowest index
         self.comm_period = comm_period
         self.rng = np.random.default_rng(seed)
         self._graph: GridGraph | None = None
@@ -146,7 +149,7 @@ class Baseline:
         else:
             score = d_me
         best = np.flatnonzero(score == score.min())
-        goal = int(best[self.rng.integers(len(best))])
+        goal = int(best[self.rng.integers(len(best))] if self.tie_break == "random" else best[0])
         step = goal  # walk the predecessor chain back to the first cell after `me`
         while pred[0, step] != me:
             step = int(pred[0, step])

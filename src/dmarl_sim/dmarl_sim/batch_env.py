@@ -8,8 +8,8 @@ indices into the observation buffer, which holds the world's maps themselves.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -178,7 +178,7 @@ class BatchEnv:
         inside = (target[..., 0] >= 0) & (target[..., 0] < H) & (target[..., 1] >= 0) & (target[..., 1] < W)
         cell = np.clip(target[..., 0], 0, H - 1) * W + np.clip(target[..., 1], 0, W - 1)
         free = self.truth.reshape(-1)[self._cell_base[:, :, 0] + cell] == 0
-        tgt_cell = np.where(moving, cell, -1)
+        tgt_cell = np.where(moving & inside, cell, -1)  # off-map targets clip onto real cells: drop them
         pos_cell = self.pos[..., 0] * W + self.pos[..., 1]
         held = ((tgt_cell[:, :, None] == pos_cell[:, None, :]) & ~self._eye).any(-1)
         shared = ((tgt_cell[:, :, None] == tgt_cell[:, None, :]) & ~self._eye & moving[:, None, :]).any(-1)
@@ -188,7 +188,7 @@ class BatchEnv:
 
     def _refresh_links_and_masks(self) -> None:
         """Direct links, transmission maps and action masks from the current positions."""
-        B, N, H, W = self.num_worlds, self.num_agents, self.height, self.width
+        B, _N, H, W = self.num_worlds, self.num_agents, self.height, self.width
         diff = self.pos[:, :, None, :] - self.pos[:, None, :, :]
         self.within = (diff**2).sum(-1) <= self.cfg.comm_cells**2  # (B, N, N), diagonal True
         pos_cell = self.pos[..., 0] * W + self.pos[..., 1]  # (B, N)

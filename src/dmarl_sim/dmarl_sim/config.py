@@ -108,7 +108,7 @@ class EnvConfig:
         """Eq. 8: the most cells one step can reveal, 4 r_d/l + 1."""
         return 4 * self.sense_pad + 1
 
-    def replace(self, **changes: Any) -> "EnvConfig":
+    def replace(self, **changes: Any) -> EnvConfig:
         """A copy with some fields changed (validated again)."""
         if "rewards" in changes and isinstance(changes["rewards"], dict):
             changes["rewards"] = RewardConstants(**changes["rewards"])
@@ -118,7 +118,7 @@ class EnvConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "EnvConfig":
+    def from_dict(cls, data: dict[str, Any]) -> EnvConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:

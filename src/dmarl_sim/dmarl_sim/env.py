@@ -37,7 +37,7 @@ from .render import render_world
 from .rewards import StepCounts, near_boundary, step_rewards
 
 
-def parallel_env(render_mode: str | None = None, config: EnvConfig | None = None, **overrides: Any) -> "DMARLEnv":
+def parallel_env(render_mode: str | None = None, config: EnvConfig | None = None, **overrides: Any) -> DMARLEnv:
     """Build the env from an EnvConfig and/or keyword overrides of its fields."""
     cfg = config or EnvConfig()
     if overrides:
@@ -205,7 +205,8 @@ class DMARLEnv(ParallelEnv):
         targets = []
         for k in range(N):
             if act[k] < NUM_MOVES:
-                targets.append((self.pos[k][0] + int(ACTION_DELTAS[act[k], 0]), self.pos[k][1] + int(ACTION_DELTAS[act[k], 1])))
+                dy, dx = ACTION_DELTAS[act[k]]
+                targets.append((self.pos[k][0] + int(dy), self.pos[k][1] + int(dx)))
             else:
                 targets.append(None)
         collided = np.zeros(N, dtype=bool)

@@ -100,7 +100,10 @@ def table(results: list[dict[str, Any]]) -> str:
     def f(v: float | None, digits: int = 2) -> str:
         return "-" if v is None else f"{v:.{digits}f}"
 
-    head = f"{'policy':<22} {'n_steps mean':>12} {'std':>8} {'J mean':>7} {'std':>5} {'IG mean':>8} {'std':>7} {'robust':>6}"
+    head = (
+        f"{'policy':<22} {'n_steps mean':>12} {'std':>8} {'J mean':>7} {'std':>5} "
+        f"{'IG mean':>8} {'std':>7} {'robust':>6}"
+    )
     lines = [head, "-" * len(head)]
     for r in results:
         lines.append(

@@ -30,11 +30,16 @@ class MapFileError(ValueError):
 def generate_map(
     rng: np.random.Generator, size: int, density: float = 0.2, family: str = "rect"
 ) -> np.ndarray:
-    """A (size, size) map with about `density` occupied cells and one 8-connected free region."""
+    """A (size, size) map with about `density` occupied cells and one 8-connected free region.
+    ('rooms' walls alone occupy about 11 %, so that family never goes below it.)"""
     if family not in MAP_FAMILIES:
         raise ValueError(f"unknown map family {family!r}; known: {MAP_FAMILIES}")
-    grid = _rect_obstacles(rng, size, density) if family == "rect" else _rooms(rng, size, density)
-    return keep_largest_free_region(grid)
+    build = _rect_obstacles if family == "rect" else _rooms
+    for _ in range(50):  # redraw when filling cut-off pockets overshoots the density
+        grid = keep_largest_free_region(build(rng, size, density))
+        if grid.mean() <= max(density, 0.11) + 0.05:
+            break
+    return grid
 
 
 def _rect_obstacles(rng: np.random.Generator, size: int, density: float) -> np.ndarray:
@@ -57,8 +62,12 @@ def _rooms(rng: np.random.Generator, size: int, density: float) -> np.ndarray:
             c = int(np.clip(c + rng.integers(-1, 2), 1, size - 2))
             line = np.ones(size, dtype=bool)
             for start in range(0, size, room):  # one door of width 3 per room side
-                d = int(rng.integers(start, min(size, start + room) - 2)) if start + room - 2 > start else start
-                line[d : d + 3] = False
+                end = min(size, start + room)
+                if end - start >= 4:
+                    d = int(rng.integers(start, end - 2))
+                    line[d : d + 3] = False
+                else:
+                    line[start:end] = False
             if axis == 0:
                 grid[c, line] = OCCUPIED
             else:
@@ -221,7 +230,7 @@ def read_map_yaml(path: str | os.PathLike) -> MapFile:
     if not (isinstance(origin, list) and len(origin) == 3 and all(isinstance(v, (int, float)) for v in origin)):
         raise MapFileError(f"{path}: origin must be [x, y, yaw], got {origin!r}")
     negate = int(meta.get("negate", 0))
-    occ_t = float(meta.get("occupied_thresh", 0.65))
+    float(meta.get("occupied_thresh", 0.65))
     free_t = float(meta.get("free_thresh", 0.196))
     image = path.parent / str(meta["image"])
     pixels = _read_pgm(image)

@@ -35,7 +35,7 @@ def testset_dir(version: str = TESTSET_VERSION) -> Path:
     return Path(str(resources.files("dmarl_sim") / "testmaps" / version))
 
 
-def test_map_rng(index: int) -> np.random.Generator:
+def heldout_map_rng(index: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([TEST_SEED_NAMESPACE, index]))
 
 
@@ -44,7 +44,7 @@ def make_testset(out_dir: str | Path, cfg: EnvConfig, count: int = TESTSET_SIZE)
     out = Path(out_dir)
     entries = []
     for i in range(count):
-        rng = test_map_rng(i)
+        rng = heldout_map_rng(i)
         grid = generate_map(rng, cfg.grid_size, cfg.obstacle_density, cfg.map_family)
         starts = sample_starts(rng, grid, cfg.num_agents, cfg.start_placement, cfg.comm_cells)
         name = f"map_{i:02d}"

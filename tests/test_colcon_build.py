@@ -1,0 +1,35 @@
+"""`colcon build` of the workspace works and the installed console script runs from install/."""
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_colcon_build_and_run_installed_script(tmp_path):
+    colcon = shutil.which("colcon") or str(Path(sys.executable).parent / "colcon")
+    env = dict(os.environ, PATH=f"{Path(sys.executable).parent}:{os.environ['PATH']}")
+    env.pop("PYTHONPATH", None)
+    build = subprocess.run(
+        [colcon, "--log-base", str(tmp_path / "log"), "build", "--base-paths", str(ROOT / "src"),
+         "--build-base", str(tmp_path / "build"), "--install-base", str(tmp_path / "install")],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
+    )
+    assert build.returncode == 0, build.stdout + build.stderr
+    assert "3 packages finished" in build.stdout
+    install = tmp_path / "install"
+    for pkg in ("dmarl_msgs_py", "dmarl_sim", "dmarl_agent"):
+        assert (install / pkg / "share" / "ament_index" / "resource_index" / "packages" / pkg).exists()
+        assert (install / pkg / "share" / pkg / "package.xml").exists()
+    script = install / "dmarl_agent" / "lib" / "dmarl_agent" / "dmarl"
+    assert script.exists()
+    run = subprocess.run(
+        ["bash", "-c", f"source {install}/setup.bash && cd {tmp_path} && {script} eval --policy frontier --maps 2 "
+         "&& python -c 'import dmarl_sim; print(dmarl_sim.__file__)'"],
+        env=env, capture_output=True, text=True, timeout=300,
+    )
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "frontier" in run.stdout and str(install) in run.stdout.strip().splitlines()[-1]

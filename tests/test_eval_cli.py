@@ -1,0 +1,59 @@
+"""`dmarl eval` and `dmarl bench env` write the documented JSON."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from dmarl_sim.baselines import Baseline
+from dmarl_sim.config import EnvConfig
+from dmarl_sim.evaluation import evaluate
+from dmarl_sim.maps import generate_map, write_map_yaml
+from dmarl_sim.testmaps import load_testset
+
+DMARL = [sys.executable, "-m", "dmarl_agent.cli"]
+
+
+def test_eval_json_keys_and_picture(tmp_path):
+    out, png = tmp_path / "r.json", tmp_path / "r.png"
+    r = subprocess.run(DMARL + ["eval", "--policy", "frontier", "--maps", "3", "--out", str(out), "--png", str(png)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(out.read_text())
+    for key in ("policy", "maps", "n_steps", "jaccard", "ig", "robustness"):
+        assert key in data
+    assert set(data["n_steps"]) >= {"mean", "std", "per_map"} and len(data["n_steps"]["per_map"]) == 3
+    assert data["maps"] == ["map_00", "map_01", "map_02"]
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "frontier" in r.stdout and "robust" in r.stdout
+
+
+def test_eval_on_a_folder_of_map_server_files(tmp_path):
+    for i in range(2):
+        write_map_yaml(tmp_path / "maps" / f"m{i}.yaml", generate_map(np.random.default_rng(i), 30, 0.2), 0.5)
+    out = tmp_path / "r.json"
+    r = subprocess.run(DMARL + ["eval", "--policy", "minpos", "--maps-dir", str(tmp_path / "maps"), "--out", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(out.read_text())["maps"] == ["m0", "m1"]
+
+
+def test_frontier_explores_and_random_walk_does_not_beat_it():
+    cases = load_testset(limit=4)
+    cfg = EnvConfig(horizon=400)
+    frontier = evaluate(Baseline("frontier"), cfg, cases)
+    rand = evaluate(Baseline("random"), cfg, cases)
+    assert frontier["robustness"] == 1.0 and frontier["n_steps"]["mean"] < 300
+    assert rand["n_steps"]["mean"] > frontier["n_steps"]["mean"]
+    assert frontier["ig"]["mean"] > 0  # the frontier baseline communicates through comm
+
+
+def test_bench_env_keys(tmp_path):
+    out = tmp_path / "b.json"
+    r = subprocess.run(DMARL + ["bench", "env", "--seconds", "0.3", "--worlds", "16", "--out", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(out.read_text())
+    assert {"batch_agent_steps_per_s", "pettingzoo_agent_steps_per_s", "ratio"} <= set(data)
+    assert data["batch_agent_steps_per_s"] > 0 and data["pettingzoo_agent_steps_per_s"] > 0
