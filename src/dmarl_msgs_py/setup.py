@@ -9,7 +9,6 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/msg", ["msg/AgentAction.msg"]),
     ],
     install_requires=["setuptools"],
     zip_safe=False,
