@@ -65,6 +65,10 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--worlds", type=_positive_int, default=256)
     be.add_argument("--seconds", type=float, default=3.0)
 
+    bd = bsub.add_parser("dds", help="OccupancyGrid codec vs the standard one; messages/s between processes")
+    bd.add_argument("--out", type=Path, default=None)
+    bd.add_argument("--seconds", type=float, default=2.0)
+
     mp = sub.add_parser("maps", help="map files")
     msub = mp.add_subparsers(dest="what", required=True)
     mt = msub.add_parser("make-testset", help="regenerate a test set folder from its seeds")
@@ -149,6 +153,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     if args.what == "env":
         result = bench_env(num_worlds=args.worlds, seconds=args.seconds)
+    elif args.what == "dds":
+        from dmarl_msgs_py.bench import bench_dds
+
+        result = bench_dds(seconds=args.seconds)
     else:  # pragma: no cover - argparse restricts choices
         raise CliError(f"unknown benchmark {args.what!r}")
     print(json.dumps(result, indent=2))

@@ -62,7 +62,8 @@ def grid_from_msg(msg: OccupancyGrid, expected_shape: tuple[int, int] | None = N
     if width * height != data.size:
         raise GridError(f"width x height = {width} x {height} = {width * height} but data holds {data.size} cells")
     if expected_shape is not None and (height, width) != tuple(expected_shape):
-        raise GridError(f"map is {height} x {width} (height x width), expected {expected_shape[0]} x {expected_shape[1]}")
+        want_h, want_w = expected_shape
+        raise GridError(f"map is {height} x {width} (height x width), expected {want_h} x {want_w}")
     res = float(msg.info.resolution)
     if not math.isfinite(res) or res <= 0:
         raise GridError(f"resolution must be positive, got {res}")

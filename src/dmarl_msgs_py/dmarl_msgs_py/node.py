@@ -111,7 +111,7 @@ class Subscription:
         self.rejected[kind] += 1
         self.node.rejected[(self.topic, kind)] += 1
         if first:
-            self.node.logger.warning(f"rejected a sample on {self.topic}: {problem} (further ones of this kind counted)")
+            self.node.logger.warning(f"rejected a sample on {self.topic}: {problem} (further ones only counted)")
 
 
 class Timer:
