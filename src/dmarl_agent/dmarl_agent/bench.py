@@ -76,3 +76,31 @@ def bench_env(num_worlds: int = 256, seconds: float = 3.0, cfg: EnvConfig | None
         "cpu": pinned,
         "machine": platform.machine(),
     }
+
+
+def bench_train(iterations: int = 3, num_worlds: int = 16, horizon: int = 200) -> dict[str, Any]:
+    """Agent-samples/s of the rollout (env + features + actors) and of the HAPPO update (actors + critic,
+    all epochs), measured over a few real training iterations in one process."""
+    import tempfile
+
+    from .train import TrainConfig, train
+
+    with tempfile.TemporaryDirectory() as tmp:
+        tc = TrainConfig(total_steps=iterations * num_worlds * horizon, num_worlds=num_worlds, horizon=horizon,
+                         out=tmp, eval_interval=10**6, checkpoint_interval=10**6, log_tensorboard=False)
+        start = time.perf_counter()
+        train(tc, log=lambda *_: None)
+        wall = time.perf_counter() - start
+        import csv
+
+        rows = list(csv.DictReader(open(f"{tmp}/logs/metrics.csv")))
+    roll = [float(r["charts/rollout_samples_per_s"]) for r in rows]
+    upd = [float(r["charts/update_samples_per_s"]) for r in rows]
+    return {
+        "rollout_samples_per_s": round(float(np.median(roll))),
+        "update_samples_per_s": round(float(np.median(upd))),
+        "env_steps_per_s_end_to_end": round(iterations * num_worlds * horizon / wall),
+        "iterations": iterations, "num_worlds": num_worlds, "horizon": horizon,
+        "note": "agent-samples: one agent's observation-action pair; update counts every epoch's pass",
+        "torch_threads": __import__("torch").get_num_threads(),
+    }

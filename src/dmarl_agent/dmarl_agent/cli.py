@@ -58,6 +58,26 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--out", type=Path, default=Path("out"), help="folder for JSON, table and pictures")
     bl.add_argument("--maps", type=_positive_int, default=TESTSET_SIZE)
 
+    tr = sub.add_parser("train", help="train HAPPO policies (one actor per agent, shared critic)")
+    tr.add_argument("--case", type=_case, required=True, help="reward case 1-4")
+    tr.add_argument("--total-steps", type=_positive_int, required=True, help="environment steps")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--out", type=Path, required=True, help="model folder, e.g. models/case4")
+    tr.add_argument("--resume", action="store_true", help="continue from the newest complete checkpoint")
+    tr.add_argument("--layout", choices=("centred", "plain"), default="centred")
+    tr.add_argument("--no-masks", action="store_true", help="do not mask actions that cannot succeed")
+    tr.add_argument("--no-memory", action="store_true", help="no visit counts / last action inputs")
+    tr.add_argument("--paper-comm", action="store_true",
+                    help="a comm that gains nothing is not penalised as staying (the literal reading)")
+    tr.add_argument("--num-worlds", type=_positive_int, default=16)
+    tr.add_argument("--horizon", type=_positive_int, default=200)
+    tr.add_argument("--epochs", type=_positive_int, default=5)
+    tr.add_argument("--eval-interval", type=_positive_int, default=10)
+    tr.add_argument("--checkpoint-interval", type=_positive_int, default=5)
+    tr.add_argument("--eval-maps", type=_positive_int, default=8)
+    tr.add_argument("--threads", type=_positive_int, default=2)
+    tr.add_argument("--no-eval-at-end", action="store_true", help="skip the final evaluation on the test maps")
+
     bench = sub.add_parser("bench", help="benchmarks that print figures")
     bsub = bench.add_subparsers(dest="what", required=True)
     be = bsub.add_parser("env", help="batch env vs PettingZoo loop, agent-steps/s on one core")
@@ -68,6 +88,10 @@ def build_parser() -> argparse.ArgumentParser:
     bd = bsub.add_parser("dds", help="OccupancyGrid codec vs the standard one; messages/s between processes")
     bd.add_argument("--out", type=Path, default=None)
     bd.add_argument("--seconds", type=float, default=2.0)
+
+    bt = bsub.add_parser("train", help="agent-samples/s of rollout and HAPPO update")
+    bt.add_argument("--out", type=Path, default=None)
+    bt.add_argument("--iterations", type=_positive_int, default=3)
 
     mp = sub.add_parser("maps", help="map files")
     msub = mp.add_subparsers(dest="what", required=True)
@@ -157,6 +181,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from dmarl_msgs_py.bench import bench_dds
 
         result = bench_dds(seconds=args.seconds)
+    elif args.what == "train":
+        from .bench import bench_train
+
+        result = bench_train(iterations=args.iterations)
     else:  # pragma: no cover - argparse restricts choices
         raise CliError(f"unknown benchmark {args.what!r}")
     print(json.dumps(result, indent=2))
@@ -180,7 +208,30 @@ def cmd_maps(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"eval": cmd_eval, "baselines": cmd_baselines, "bench": cmd_bench, "maps": cmd_maps}
+def cmd_train(args: argparse.Namespace) -> int:
+    from .train import TrainConfig, train
+
+    tc = TrainConfig(
+        case=args.case, total_steps=args.total_steps, seed=args.seed, out=str(args.out), resume=args.resume,
+        layout=args.layout, masks=not args.no_masks, memory=not args.no_memory,
+        comm_without_gain_is_stay=not args.paper_comm, num_worlds=args.num_worlds, horizon=args.horizon,
+        epochs=args.epochs, eval_interval=args.eval_interval, checkpoint_interval=args.checkpoint_interval,
+        eval_maps=args.eval_maps, threads=args.threads,
+    )
+    tc.extra["command"] = "dmarl " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("dmarl") else ""
+    out = train(tc)
+    print(f"wrote {out}")
+    if not args.no_eval_at_end:
+        policy, cfg = _resolve_policy(str(out), 0, None)
+        result = evaluate(policy, cfg, load_testset())
+        result["policy"] = str(out)
+        print(table([result]))
+        atomic_write_json(out / "eval.json", public(result))
+        print(f"wrote {out / 'eval.json'}")
+    return 0
+
+
+COMMANDS = {"train": cmd_train, "eval": cmd_eval, "baselines": cmd_baselines, "bench": cmd_bench, "maps": cmd_maps}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,184 @@
+"""Checkpoints: safetensors weights (never unpickled) + config.json, verified at load.
+
+models/NAME/
+  config.json               env config, reward case, observation layout, network sizes, steps, seed, version,
+                            and the sha256 of every weights file (written last, so a half-written set is detected)
+  actor_<k>.safetensors     one per agent
+  critic.safetensors
+  eval.json                 metrics on the 25 test maps (written by `dmarl eval --out` / the trainer)
+  checkpoints/it_NNNNNN/    complete training states (weights, optimiser, value normaliser) for --resume
+  checkpoints/LATEST        name of the newest complete one, replaced atomically after it is complete
+"""
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+from dmarl_sim.config import ConfigError, EnvConfig
+from dmarl_sim.fileio import atomic_write, atomic_write_json
+
+from .features import ObsLayout
+from .networks import Actor, Critic
+
+FORMAT = "dmarl-checkpoint-1"
+CODE_VERSION = "0.1.0"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, corrupt, or does not fit the environment; the message names it."""
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _save_tensors(path: Path, tensors: dict[str, torch.Tensor]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp))
+    tmp.replace(path)
+
+
+def write_model(out: Path, actors: list[Actor], critic: Critic, meta: dict[str, Any]) -> None:
+    """Write the exported policy files; config.json (with hashes) goes last."""
+    out.mkdir(parents=True, exist_ok=True)
+    hashes = {}
+    for k, actor in enumerate(actors):
+        path = out / f"actor_{k}.safetensors"
+        _save_tensors(path, actor.state_dict())
+        hashes[path.name] = _sha256(path)
+    _save_tensors(out / "critic.safetensors", critic.state_dict())
+    hashes["critic.safetensors"] = _sha256(out / "critic.safetensors")
+    atomic_write_json(out / "config.json", {**meta, "format": FORMAT, "code_version": CODE_VERSION,
+                                            "files": hashes})
+
+
+def read_config(model_dir: Path) -> dict[str, Any]:
+    path = model_dir / "config.json"
+    if not model_dir.is_dir():
+        raise CheckpointError(f"{model_dir}: no such model folder")
+    try:
+        meta = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: missing") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CheckpointError(f"{path}: not valid JSON ({exc})") from None
+    if meta.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
+    for key in ("env", "layout", "num_agents", "hidden", "files"):
+        if key not in meta:
+            raise CheckpointError(f"{path}: missing key {key!r}")
+    return meta
+
+
+def _load_tensors(path: Path, expected_sha: str | None) -> dict[str, torch.Tensor]:
+    if not path.exists():
+        raise CheckpointError(f"{path}: missing")
+    if expected_sha is not None and _sha256(path) != expected_sha:
+        raise CheckpointError(f"{path}: contents differ from the sha256 in config.json (truncated or replaced)")
+    try:
+        return load_file(str(path))  # safetensors: tensors only, no code is ever executed
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise CheckpointError(f"{path}: not a readable safetensors file ({exc})") from None
+
+
+def _load_into(module: torch.nn.Module, tensors: dict[str, torch.Tensor], path: Path) -> None:
+    own = module.state_dict()
+    missing = sorted(set(own) - set(tensors))
+    extra = sorted(set(tensors) - set(own))
+    if missing or extra:
+        raise CheckpointError(f"{path}: tensors do not fit the network (missing {missing[:3]}, unexpected {extra[:3]})")
+    for name, value in tensors.items():
+        if tuple(value.shape) != tuple(own[name].shape):
+            raise CheckpointError(
+                f"{path}: tensor {name} has shape {tuple(value.shape)}, the network needs {tuple(own[name].shape)}"
+            )
+    module.load_state_dict(tensors)
+
+
+def check_env_fits(meta: dict[str, Any], env_cfg: EnvConfig | None, path: Path) -> EnvConfig:
+    """The checkpoint's env config; if `env_cfg` is given, every field that shapes observations or rewards
+    must match, else CheckpointError names the field."""
+    try:
+        saved = EnvConfig.from_dict(meta["env"])
+    except (ConfigError, TypeError) as exc:
+        raise CheckpointError(f"{path}/config.json: bad env config ({exc})") from None
+    if meta["num_agents"] != saved.num_agents:
+        raise CheckpointError(f"{path}/config.json: num_agents {meta['num_agents']} but env has {saved.num_agents}")
+    if env_cfg is not None:
+        for name in ("num_agents", "reward_case", "cell_size", "detection_range", "comm_range", "grid_size"):
+            a, b = getattr(saved, name), getattr(env_cfg, name)
+            if a != b:
+                raise CheckpointError(f"{path}: checkpoint was trained with {name}={a!r}, the environment has {b!r}")
+    return saved
+
+
+def load_model(model_dir: str | Path, env_cfg: EnvConfig | None = None) -> tuple[list[Actor], Critic, dict]:
+    """Actors, critic and config of a model folder, verified. Raises CheckpointError naming the problem."""
+    model_dir = Path(model_dir)
+    meta = read_config(model_dir)
+    saved = check_env_fits(meta, env_cfg, model_dir)
+    try:
+        layout = ObsLayout(**meta["layout"])
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"{model_dir}/config.json: bad observation layout ({exc})") from None
+    size = saved.grid_size
+    actors = []
+    for k in range(saved.num_agents):
+        path = model_dir / f"actor_{k}.safetensors"
+        actor = Actor(layout, size, size, hidden=meta["hidden"])
+        _load_into(actor, _load_tensors(path, meta["files"].get(path.name)), path)
+        actors.append(actor.eval())
+    extra = sorted(p.name for p in model_dir.glob("actor_*.safetensors")
+                   if p.name not in {f"actor_{k}.safetensors" for k in range(saved.num_agents)})
+    if extra:
+        raise CheckpointError(f"{model_dir}: {len(extra)} actor files beyond num_agents={saved.num_agents}: {extra}")
+    from .features import critic_dim
+
+    critic = Critic(critic_dim(saved.num_agents, layout.coarse), saved.num_agents, hidden=meta["hidden"])
+    path = model_dir / "critic.safetensors"
+    _load_into(critic, _load_tensors(path, meta["files"].get(path.name)), path)
+    return actors, critic.eval(), meta
+
+
+# ----------------------------------------------------------------- training states for --resume
+
+
+def save_training_state(out: Path, iteration: int, tensors: dict[str, torch.Tensor], state: dict[str, Any],
+                        keep: int = 2) -> Path:
+    """A complete folder checkpoints/it_NNNNNN, then LATEST points at it (atomically)."""
+    root = out / "checkpoints"
+    name = f"it_{iteration:06d}"
+    tmp = root / f".{name}.tmp"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp / "state.safetensors"))
+    atomic_write_json(tmp / "state.json", {**state, "iteration": iteration,
+                                           "sha256": _sha256(tmp / "state.safetensors")})
+    final = root / name
+    if final.exists():
+        shutil.rmtree(final)
+    tmp.rename(final)
+    atomic_write(root / "LATEST", name.encode())
+    for old in sorted(p for p in root.glob("it_*") if p.is_dir())[:-keep]:
+        shutil.rmtree(old)
+    return final
+
+
+def load_training_state(out: Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]] | None:
+    latest = out / "checkpoints" / "LATEST"
+    if not latest.exists():
+        return None
+    folder = out / "checkpoints" / latest.read_text().strip()
+    try:
+        state = json.loads((folder / "state.json").read_text())
+    except (FileNotFoundError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"{folder}: unreadable training state ({exc})") from None
+    tensors = _load_tensors(folder / "state.safetensors", state.get("sha256"))
+    return tensors, state

@@ -1,0 +1,484 @@
+"""HAPPO (Zhong et al., JMLR 2024; Eqs. 2-4 of the paper) for D-MARL, readable top to bottom.
+
+One iteration: reset B worlds on fresh training maps, roll every world out for T = horizon steps with the
+current actors (sampled actions), compute per-agent GAE advantages with the shared critic (one value head
+per agent, as the rewards are per agent), then update the actors one after another in a random order,
+carrying the correction factor M from agent to agent (`happo_actor_updates`, Eqs. 2-3), and finally the
+critic (Eq. 4). Checkpoints are written atomically and `--resume` continues the same run.
+"""
+
+import csv
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from dmarl_sim.actions import COMM, NUM_MOVES, STAY
+from dmarl_sim.batch_env import BatchEnv
+from dmarl_sim.config import EnvConfig
+from dmarl_sim.evaluation import evaluate
+from dmarl_sim.maps import generate_map, sample_starts
+from dmarl_sim.testmaps import MapCase
+
+from .checkpoint import load_training_state, save_training_state, write_model
+from .features import ObsLayout, actor_features, critic_dim, critic_features
+from .networks import Actor, Critic
+from .policy import AgentMemory, LearnedPolicy, choose
+
+VALIDATION_NAMESPACE = 0x0A11_DA7E  # validation maps: neither test maps nor training maps
+
+
+@dataclass
+class TrainConfig:
+    case: int = 4
+    """reward case (Sec. II-F)"""
+    total_steps: int = 1_000_000
+    """environment steps (one step of one world) to train for"""
+    seed: int = 0
+    """seed of maps, starts, action sampling and initial weights"""
+    out: str = "models/case4"
+    """output model folder"""
+    num_worlds: int = 16
+    """B: worlds rolled out in parallel per iteration"""
+    horizon: int = 200
+    """T: steps per training episode (one episode per world per iteration)"""
+    grid_size: int = 50
+    """n: arena size of the training (and validation) maps"""
+    layout: str = "centred"
+    """observation layout: 'centred' (crop + pooled view + memory) or 'plain' (the paper's 3 maps)"""
+    masks: bool = True
+    """mask actions that cannot succeed (moves into known obstacles/agents, comm with nobody in range)"""
+    memory: bool = True
+    """visit counts and last action as actor inputs (centred layout)"""
+    comm_without_gain_is_stay: bool = True
+    """a comm that adds nothing counts as remaining stationary (r_rep); see docs/semantics.md"""
+    hidden: int = 128
+    """hidden width of actors and critic"""
+    lr: float = 5e-4
+    """actor learning rate"""
+    critic_lr: float = 5e-4
+    """critic learning rate"""
+    epochs: int = 5
+    """PPO epochs per iteration"""
+    minibatches: int = 2
+    """minibatches per epoch"""
+    gamma: float = 0.99
+    """discount"""
+    gae_lambda: float = 0.95
+    """GAE lambda"""
+    clip: float = 0.2
+    """PPO clip epsilon"""
+    ent_coef: float = 0.01
+    """entropy bonus"""
+    max_grad_norm: float = 10.0
+    """gradient clipping (global norm)"""
+    eval_interval: int = 10
+    """iterations between evaluations on the validation maps"""
+    eval_maps: int = 8
+    """validation maps (held out from training and from the 25 test maps)"""
+    eval_horizon: int = 400
+    """horizon of the validation runs"""
+    checkpoint_interval: int = 5
+    """iterations between checkpoints"""
+    threads: int = 2
+    """torch threads"""
+    resume: bool = False
+    """continue from the newest complete checkpoint in `out`"""
+    log_tensorboard: bool = True
+    """also write TensorBoard event files under out/logs"""
+    extra: dict = field(default_factory=dict)
+    """free-form notes recorded in config.json"""
+
+    def validate(self) -> None:
+        if self.case not in (1, 2, 3, 4):
+            raise ValueError(f"--case must be 1..4, got {self.case}")
+        for name in ("total_steps", "num_worlds", "horizon", "epochs", "minibatches", "hidden", "eval_interval",
+                     "checkpoint_interval", "threads", "eval_maps", "eval_horizon"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+        for name in ("lr", "critic_lr", "clip"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"--{name.replace('_', '-')} must be positive, got {getattr(self, name)}")
+        if not (0 < self.gamma <= 1 and 0 <= self.gae_lambda <= 1):
+            raise ValueError(f"gamma must be in (0, 1] and gae_lambda in [0, 1], got {self.gamma}, {self.gae_lambda}")
+
+
+class ValueNorm:
+    """Running mean/std of the value targets, per agent (PopArt-style normalisation without the rescale)."""
+
+    def __init__(self, n: int, beta: float = 0.999):
+        self.beta = beta
+        self.mean = torch.zeros(n, dtype=torch.float64)
+        self.sq = torch.zeros(n, dtype=torch.float64)
+        self.debias = torch.zeros(1, dtype=torch.float64)
+
+    def update(self, x: torch.Tensor) -> None:  # x: (S, N)
+        x = x.double()
+        self.mean = self.beta * self.mean + (1 - self.beta) * x.mean(0)
+        self.sq = self.beta * self.sq + (1 - self.beta) * (x**2).mean(0)
+        self.debias = self.beta * self.debias + (1 - self.beta)
+
+    def stats(self) -> tuple[torch.Tensor, torch.Tensor]:
+        mean = self.mean / self.debias.clamp(min=1e-5)
+        var = (self.sq / self.debias.clamp(min=1e-5) - mean**2).clamp(min=1e-2)
+        return mean.float(), var.sqrt().float()
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        mean, std = self.stats()
+        return (x - mean) / std
+
+    def denormalize(self, x: torch.Tensor) -> torch.Tensor:
+        mean, std = self.stats()
+        return x * std + mean
+
+
+def training_maps(seed: int, iteration: int, cfg: EnvConfig, count: int) -> list[MapCase]:
+    """Fresh maps and starts for one iteration, from SeedSequence([seed, iteration]) (never test maps)."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, iteration]))
+    cases = []
+    for i in range(count):
+        grid = generate_map(rng, cfg.grid_size, cfg.obstacle_density, cfg.map_family)
+        cases.append(MapCase(f"train_{iteration}_{i}", grid,
+                             sample_starts(rng, grid, cfg.num_agents, cfg.start_placement, cfg.comm_cells)))
+    return cases
+
+
+def validation_maps(cfg: EnvConfig, count: int) -> list[MapCase]:
+    cases = []
+    for i in range(count):
+        rng = np.random.default_rng(np.random.SeedSequence([VALIDATION_NAMESPACE, i]))
+        grid = generate_map(rng, cfg.grid_size, cfg.obstacle_density, cfg.map_family)
+        cases.append(MapCase(f"val_{i}", grid,
+                             sample_starts(rng, grid, cfg.num_agents, cfg.start_placement, cfg.comm_cells)))
+    return cases
+
+
+@dataclass
+class Rollout:
+    feats: torch.Tensor  # (T, B, N, D) actor inputs
+    masks: torch.Tensor  # (T, B, N, 10) bool
+    actions: torch.Tensor  # (T, B, N)
+    logp: torch.Tensor  # (T, B, N) log pi_old(a|o)
+    rewards: torch.Tensor  # (T, B, N)
+    states: torch.Tensor  # (T+1, B, Ds) critic inputs
+    alive: torch.Tensor  # (T, B) the world had not finished before step t
+    terminal: torch.Tensor  # (T, B) the world terminated (coverage reached) at step t
+    stats: dict
+
+
+def collect(env: BatchEnv, actors: list[Actor], layout: ObsLayout, tc: TrainConfig, cases: list[MapCase],
+            gen: torch.Generator) -> Rollout:
+    B, N, T = env.num_worlds, env.num_agents, tc.horizon
+    obs = env.reset(maps=[c.grid for c in cases], starts=[c.starts for c in cases])
+    H, W = env.height, env.width
+    D = layout.actor_dim(H, W)
+    feats = torch.zeros(T, B, N, D)
+    masks = torch.ones(T, B, N, 10, dtype=torch.bool)
+    actions = torch.zeros(T, B, N, dtype=torch.long)
+    logp = torch.zeros(T, B, N)
+    rewards = torch.zeros(T, B, N)
+    states = torch.zeros(T + 1, B, critic_dim(N, layout.coarse))
+    alive = torch.zeros(T, B, dtype=torch.bool)
+    terminal = torch.zeros(T, B, dtype=torch.bool)
+    memory = [AgentMemory(B, H, W) for _ in range(N)]
+    for k in range(N):
+        memory[k].visit(env.pos[:, k])
+    done = np.zeros(B, dtype=bool)
+    counts = np.zeros(3)
+    coverage_at_end = np.zeros(B)
+    ep_reward = np.zeros(B)
+    for t in range(T):
+        states[t] = torch.from_numpy(critic_features(env.state()[:, 0], env.pos, env.unknown_in_global, env.t,
+                                                     tc.horizon, layout.coarse))
+        step_actions = np.zeros((B, N), dtype=np.int64)
+        with torch.no_grad():
+            for k, actor in enumerate(actors):
+                x = torch.from_numpy(actor_features(layout, obs.maps[:, k], obs.position[:, k], memory[k].visits,
+                                                    memory[k].last_action))
+                m = torch.from_numpy(obs.action_mask[:, k].astype(bool)) if tc.masks else torch.ones(B, 10, dtype=torch.bool)
+                logits = actor(x, m if tc.masks else None)
+                lp = torch.log_softmax(logits, -1)
+                u = torch.rand(B, generator=gen, dtype=torch.float64).numpy()
+                a = choose(lp.exp().double().numpy(), u)
+                feats[t, :, k], masks[t, :, k] = x, m
+                actions[t, :, k] = torch.from_numpy(a)
+                logp[t, :, k] = lp.gather(1, torch.from_numpy(a)[:, None]).squeeze(1)
+                step_actions[:, k] = a
+                memory[k].last_action = a
+        live = ~done
+        alive[t] = torch.from_numpy(live)
+        la = step_actions[live]
+        counts += [(la < NUM_MOVES).sum(), (la == STAY).sum(), (la == COMM).sum()]
+        obs, rew, term, trunc, info = env.step(np.where(done[:, None], STAY, step_actions))
+        for k in range(N):
+            memory[k].visit(env.pos[:, k])
+        rewards[t] = torch.from_numpy(rew * live[:, None])
+        ep_reward += rew.mean(1) * live
+        terminal[t] = torch.from_numpy(term & live)
+        if t == T - 1 or (term & live).any():
+            coverage_at_end = np.where(live, env.coverage, coverage_at_end)
+        done |= term | trunc
+    states[T] = torch.from_numpy(critic_features(env.state()[:, 0], env.pos, env.unknown_in_global, env.t,
+                                                 tc.horizon, layout.coarse))
+    total = max(1, counts.sum())
+    stats = {
+        "charts/episode_reward": float(ep_reward.mean()),
+        "charts/coverage_at_200": float(coverage_at_end.mean()),
+        "charts/share_move": counts[0] / total, "charts/share_stay": counts[1] / total,
+        "charts/share_comm": counts[2] / total,
+        "charts/collisions_per_episode": float(env.collisions.mean()),
+        "charts/success_rate": float(terminal.any(0).float().mean()),
+    }
+    return Rollout(feats, masks, actions, logp, rewards, states, alive, terminal, stats)
+
+
+def gae(rollout: Rollout, values: torch.Tensor, gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-agent advantages and returns. values: (T+1, B, N) denormalised. A terminated world's next value is 0;
+    the last step bootstraps from V(s_T) (truncation)."""
+    T = rollout.rewards.shape[0]
+    adv = torch.zeros_like(rollout.rewards)
+    last = torch.zeros_like(rollout.rewards[0])
+    for t in reversed(range(T)):
+        nonterminal = (~rollout.terminal[t]).float()[:, None]
+        next_alive = rollout.alive[t + 1].float()[:, None] if t + 1 < T else torch.ones_like(nonterminal)
+        delta = rollout.rewards[t] + gamma * values[t + 1] * nonterminal - values[t]
+        last = delta + gamma * lam * nonterminal * next_alive * last
+        adv[t] = last
+    return adv, adv + values[:-1]
+
+
+def happo_actor_updates(actors, optims, rollout: Rollout, adv: torch.Tensor, tc: TrainConfig,
+                        order: np.ndarray, use_masks: bool) -> dict:
+    """Sequential HAPPO update. The agent order is a random permutation each iteration; the correction factor
+    M (Eq. 3) starts at 1 and is multiplied by each updated agent's ratio pi_new/pi_old before the next agent
+    optimises its clipped objective (Eq. 2) on M * A."""
+    alive = rollout.alive.reshape(-1)
+    S = int(alive.sum())
+    factor = torch.ones(S)
+    losses, entropies, clipfracs = [], [], []
+    for k in order:
+        x = rollout.feats[:, :, k].reshape(-1, rollout.feats.shape[-1])[alive]
+        m = rollout.masks[:, :, k].reshape(-1, 10)[alive]
+        a = rollout.actions[:, :, k].reshape(-1)[alive]
+        old = rollout.logp[:, :, k].reshape(-1)[alive]
+        A = adv[:, :, k].reshape(-1)[alive]
+        A = (A - A.mean()) / (A.std() + 1e-8)
+        for _ in range(tc.epochs):
+            perm = torch.randperm(S)
+            for mb in perm.chunk(tc.minibatches):
+                logits = actors[k](x[mb], m[mb] if use_masks else None)
+                logp_all = torch.log_softmax(logits, -1)
+                new = logp_all.gather(1, a[mb, None]).squeeze(1)
+                ratio = torch.exp(new - old[mb])
+                surr = torch.min(ratio * A[mb], torch.clamp(ratio, 1 - tc.clip, 1 + tc.clip) * A[mb])
+                entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
+                loss = -(factor[mb] * surr).mean() - tc.ent_coef * entropy
+                optims[k].zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(actors[k].parameters(), tc.max_grad_norm)
+                optims[k].step()
+                losses.append(loss.item())
+                entropies.append(entropy.item())
+                clipfracs.append(((ratio - 1).abs() > tc.clip).float().mean().item())
+        with torch.no_grad():  # Eq. 3: M^{i_1:k+1} = (pi_new / pi_old) M^{i_1:k}
+            new_all = torch.log_softmax(actors[k](x, m if use_masks else None), -1).gather(1, a[:, None]).squeeze(1)
+            factor = factor * torch.exp(new_all - old).clamp(0.0, 10.0)
+    return {"losses/policy": float(np.mean(losses)), "losses/entropy": float(np.mean(entropies)),
+            "losses/clipfrac": float(np.mean(clipfracs)), "losses/factor_std": float(factor.std())}
+
+
+def critic_update(critic, optim, vnorm: ValueNorm, rollout: Rollout, returns: torch.Tensor, tc: TrainConfig) -> dict:
+    """Eq. 4 on normalised returns."""
+    alive = rollout.alive.reshape(-1)
+    s = rollout.states[:-1].reshape(-1, rollout.states.shape[-1])[alive]
+    target = returns.reshape(-1, returns.shape[-1])[alive]
+    vnorm.update(target)
+    target_n = vnorm.normalize(target)
+    vl = []
+    for _ in range(tc.epochs):
+        for mb in torch.randperm(len(s)).chunk(tc.minibatches):
+            loss = ((critic(s[mb]) - target_n[mb]) ** 2).mean()
+            optim.zero_grad()
+            loss.backward()
+            nn.utils.clip_grad_norm_(critic.parameters(), tc.max_grad_norm)
+            optim.step()
+            vl.append(loss.item())
+    return {"losses/value": float(np.mean(vl))}
+
+
+def env_config_for(tc: TrainConfig) -> EnvConfig:
+    return EnvConfig(reward_case=tc.case, horizon=tc.horizon, comm_without_gain_is_stay=tc.comm_without_gain_is_stay,
+                     grid_size=tc.grid_size)
+
+
+def model_meta(tc: TrainConfig, cfg: EnvConfig, layout: ObsLayout, iteration: int, steps: int, wall: float) -> dict:
+    return {
+        "env": cfg.to_dict(), "reward_case": cfg.reward_case, "num_agents": cfg.num_agents,
+        "layout": layout.to_dict(), "masks": tc.masks, "hidden": tc.hidden, "eval_mode": "sample",
+        "train": {**asdict(tc), "iterations": iteration, "env_steps": steps, "wall_clock_s": round(wall, 1)},
+        "seed": tc.seed,
+    }
+
+
+def train(tc: TrainConfig, log=print) -> Path:
+    tc.validate()
+    torch.set_num_threads(tc.threads)
+    torch.manual_seed(tc.seed)
+    out = Path(tc.out)
+    cfg = env_config_for(tc)
+    layout = ObsLayout(kind=tc.layout, memory=tc.memory)
+    N, size = cfg.num_agents, cfg.grid_size
+    actors = [Actor(layout, size, size, tc.hidden) for _ in range(N)]
+    critic = Critic(critic_dim(N, layout.coarse), N, tc.hidden)
+    optims = [torch.optim.Adam(a.parameters(), lr=tc.lr, eps=1e-5) for a in actors]
+    critic_optim = torch.optim.Adam(critic.parameters(), lr=tc.critic_lr, eps=1e-5)
+    vnorm = ValueNorm(N)
+    start_it, wall_before, best = 0, 0.0, None
+    if tc.resume:
+        loaded = load_training_state(out)
+        if loaded is None:
+            raise ValueError(f"--resume: no complete checkpoint in {out}/checkpoints")
+        tensors, state = loaded
+        _restore(tensors, actors, critic, optims, critic_optim, vnorm)
+        start_it, wall_before = state["iteration"] + 1, state["wall_clock_s"]
+        log(f"resuming {out} at iteration {start_it}")
+    iterations = math.ceil(tc.total_steps / (tc.num_worlds * tc.horizon))
+    env = BatchEnv(cfg, tc.num_worlds, autoreset=False)
+    val_cases = validation_maps(cfg, tc.eval_maps)
+    logger = MetricsLog(out / "logs", tc.log_tensorboard, resume_from=start_it)
+    t_start = time.perf_counter()
+    latest_eval = "-"
+    for it in range(start_it, iterations):
+        t0 = time.perf_counter()
+        gen = torch.Generator().manual_seed(int(np.random.SeedSequence([tc.seed, it, 1]).generate_state(1)[0]))
+        torch.manual_seed(int(np.random.SeedSequence([tc.seed, it, 2]).generate_state(1)[0]))
+        rollout = collect(env, actors, layout, tc, training_maps(tc.seed, it, cfg, tc.num_worlds), gen)
+        t1 = time.perf_counter()
+        with torch.no_grad():
+            values = vnorm.denormalize(critic(rollout.states))
+        adv, returns = gae(rollout, values, tc.gamma, tc.gae_lambda)
+        order = np.random.default_rng([tc.seed, it, 3]).permutation(N)
+        metrics = happo_actor_updates(actors, optims, rollout, adv, tc, order, tc.masks)
+        metrics.update(critic_update(critic, critic_optim, vnorm, rollout, returns, tc))
+        t2 = time.perf_counter()
+        steps = (it + 1) * tc.num_worlds * tc.horizon
+        samples = int(rollout.alive.sum()) * N
+        metrics.update(rollout.stats)
+        metrics.update({"charts/env_steps": steps, "charts/rollout_samples_per_s": samples / (t1 - t0),
+                        "charts/update_samples_per_s": samples * tc.epochs / (t2 - t1),
+                        "charts/agent_order": "".join(map(str, order))})
+        if (it + 1) % tc.eval_interval == 0 or it + 1 == iterations:
+            policy = LearnedPolicy(actors, layout, mode="sample", seed=0, use_masks=tc.masks)
+            res = evaluate(policy, cfg.replace(horizon=tc.eval_horizon), val_cases, record=None)
+            cov200 = [c[min(200, len(c) - 1)] for c in res["coverage_curves"]]
+            metrics.update({"eval/robustness": res["robustness"], "eval/mean_steps": res["n_steps"]["mean"],
+                            "eval/coverage_at_200": float(np.mean(cov200)),
+                            "eval/share_comm": res["action_shares"]["comm"]})
+            latest_eval = f"val steps {res['n_steps']['mean']:.0f} robust {res['robustness']:.2f}"
+        wall = wall_before + time.perf_counter() - t_start
+        logger.write(it, metrics)
+        _progress(it + 1, iterations, steps, tc.num_worlds * tc.horizon / (t2 - t0), metrics, latest_eval)
+        if (it + 1) % tc.checkpoint_interval == 0 or it + 1 == iterations:
+            meta = model_meta(tc, cfg, layout, it + 1, steps, wall)
+            save_training_state(out, it, _state_tensors(actors, critic, optims, critic_optim, vnorm),
+                                {"wall_clock_s": wall, "config": asdict(tc)})
+            write_model(out, actors, critic, meta)
+    sys.stderr.write("\n")
+    logger.close()
+    del best
+    return out
+
+
+def _state_tensors(actors, critic, optims, critic_optim, vnorm) -> dict[str, torch.Tensor]:
+    out: dict[str, torch.Tensor] = {}
+    for k, (a, o) in enumerate(zip(actors, optims)):
+        out.update({f"actor{k}.{n}": v for n, v in a.state_dict().items()})
+        out.update(_optim_tensors(f"optim{k}", o))
+    out.update({f"critic.{n}": v for n, v in critic.state_dict().items()})
+    out.update(_optim_tensors("critic_optim", critic_optim))
+    out.update({"vnorm.mean": vnorm.mean, "vnorm.sq": vnorm.sq, "vnorm.debias": vnorm.debias})
+    return out
+
+
+def _optim_tensors(prefix: str, optim: torch.optim.Optimizer) -> dict[str, torch.Tensor]:
+    out = {}
+    for i, st in optim.state_dict()["state"].items():
+        for name, value in st.items():
+            out[f"{prefix}.{i}.{name}"] = value if torch.is_tensor(value) else torch.tensor(value)
+    return out
+
+
+def _restore(tensors, actors, critic, optims, critic_optim, vnorm) -> None:
+    for k, (a, o) in enumerate(zip(actors, optims)):
+        a.load_state_dict({n[len(f"actor{k}."):]: v for n, v in tensors.items() if n.startswith(f"actor{k}.")})
+        _restore_optim(f"optim{k}", o, tensors)
+    critic.load_state_dict({n[len("critic."):]: v for n, v in tensors.items() if n.startswith("critic.")})
+    _restore_optim("critic_optim", critic_optim, tensors)
+    vnorm.mean, vnorm.sq, vnorm.debias = tensors["vnorm.mean"], tensors["vnorm.sq"], tensors["vnorm.debias"]
+
+
+def _restore_optim(prefix: str, optim: torch.optim.Optimizer, tensors) -> None:
+    sd = optim.state_dict()
+    state: dict[int, dict] = {}
+    for name, value in tensors.items():
+        if name.startswith(prefix + "."):
+            i, key = name[len(prefix) + 1:].split(".", 1)
+            state.setdefault(int(i), {})[key] = value
+    sd["state"] = state
+    optim.load_state_dict(sd)
+
+
+def _progress(it: int, total: int, steps: int, sps: float, m: dict, latest_eval: str) -> None:
+    width = 24
+    filled = int(width * it / total)
+    sys.stderr.write(
+        f"\r[{'#' * filled}{'.' * (width - filled)}] it {it}/{total} steps {steps} {sps:.0f} steps/s "
+        f"cov@200 {m['charts/coverage_at_200']:.2f} comm {m['charts/share_comm']:.2f} | {latest_eval}   "
+    )
+    sys.stderr.flush()
+
+
+class MetricsLog:
+    """CSV (always) and TensorBoard (if installed) logs of every iteration's metrics."""
+
+    def __init__(self, folder: Path, tensorboard: bool, resume_from: int = 0):
+        folder.mkdir(parents=True, exist_ok=True)
+        self.path = folder / "metrics.csv"
+        self.rows: list[dict] = []
+        if resume_from and self.path.exists():  # drop rows past the checkpoint we resume from
+            with self.path.open() as fh:
+                self.rows = [r for r in csv.DictReader(fh) if int(r["iteration"]) < resume_from]
+        elif self.path.exists():
+            self.path.unlink()
+        self.tb = None
+        if tensorboard:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+
+                self.tb = SummaryWriter(str(folder))
+            except ImportError:
+                self.tb = None
+
+    def write(self, it: int, metrics: dict) -> None:
+        row = {"iteration": it, **metrics}
+        self.rows.append(row)
+        keys: list[str] = []
+        for r in self.rows:
+            keys += [k for k in r if k not in keys]
+        from dmarl_sim.fileio import atomic_write
+
+        lines = [",".join(keys)] + [",".join(str(r.get(k, "")) for k in keys) for r in self.rows]
+        atomic_write(self.path, ("\n".join(lines) + "\n").encode())
+        if self.tb is not None:
+            for k, v in metrics.items():
+                if isinstance(v, (int, float)):
+                    self.tb.add_scalar(k, v, int(metrics.get("charts/env_steps", it)))
+
+    def close(self) -> None:
+        if self.tb is not None:
+            self.tb.close()

@@ -1,0 +1,101 @@
+"""The HAPPO trainer end to end on a small map: checkpoints that load and act, determinism, resume, bad fits."""
+
+import hashlib
+import pickle
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dmarl_agent.checkpoint import CheckpointError, load_model
+from dmarl_agent.policy import load_policy
+from dmarl_agent.train import TrainConfig, train
+from dmarl_sim.config import EnvConfig
+from dmarl_sim.evaluation import evaluate
+from dmarl_sim.testmaps import MapCase
+
+SMALL = TrainConfig(case=4, total_steps=4 * 4 * 40, num_worlds=4, horizon=40, grid_size=16, eval_interval=2,
+                    eval_maps=2, eval_horizon=40, checkpoint_interval=2, epochs=2, hidden=32, threads=1,
+                    log_tensorboard=False)
+
+
+def weights_digest(folder: Path) -> str:
+    h = hashlib.sha256()
+    for p in sorted(folder.glob("*.safetensors")):
+        h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def test_training_runs_the_whole_loop_and_the_checkpoint_loads_and_acts(tmp_path):
+    out = train(replace(SMALL, out=str(tmp_path / "m")), log=lambda *_: None)
+    for name in ["config.json", "critic.safetensors", "logs/metrics.csv"] + [f"actor_{k}.safetensors" for k in range(4)]:
+        assert (out / name).exists(), name
+    csv = (out / "logs" / "metrics.csv").read_text()
+    for key in ("charts/share_move", "charts/share_stay", "charts/share_comm", "charts/collisions_per_episode",
+                "charts/coverage_at_200", "losses/policy", "losses/value", "eval/robustness"):
+        assert key in csv.splitlines()[0]
+    assert len(csv.splitlines()) == 1 + 4
+    policy, cfg = load_policy(out)
+    assert cfg.grid_size == 16 and cfg.reward_case == 4
+    grid = np.zeros((16, 16), dtype=np.int8)
+    grid[5:8, 5:8] = 1
+    case = MapCase("open", grid, np.array([[1, 1], [1, 14], [14, 1], [14, 14]]))
+    result = evaluate(policy, cfg.replace(horizon=60), [case])
+    assert result["per_map"][0]["n_steps"] >= 1 and 0 < result["per_map"][0]["coverage"] <= 1
+    assert abs(sum(result["action_shares"].values()) - 1) < 1e-9
+
+
+def test_same_seed_same_weights_and_resume_ends_where_an_uninterrupted_run_ends(tmp_path):
+    a = train(replace(SMALL, out=str(tmp_path / "a")), log=lambda *_: None)
+    b = train(replace(SMALL, out=str(tmp_path / "b")), log=lambda *_: None)
+    assert weights_digest(a) == weights_digest(b)
+    c = train(replace(SMALL, out=str(tmp_path / "c"), seed=1), log=lambda *_: None)
+    assert weights_digest(c) != weights_digest(a)
+    # stop after 2 of 4 iterations, then resume
+    half = train(replace(SMALL, out=str(tmp_path / "r"), total_steps=SMALL.total_steps // 2), log=lambda *_: None)
+    assert weights_digest(half) != weights_digest(a)
+    resumed = train(replace(SMALL, out=str(tmp_path / "r"), resume=True), log=lambda *_: None)
+    assert weights_digest(resumed) == weights_digest(a)
+    rows = (resumed / "logs" / "metrics.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in rows[1:]] == ["0", "1", "2", "3"]
+
+
+def test_checkpoint_that_does_not_fit_is_named(tmp_path):
+    out = train(replace(SMALL, out=str(tmp_path / "m")), log=lambda *_: None)
+    with pytest.raises(CheckpointError, match="trained with reward_case=4, the environment has 2"):
+        load_model(out, EnvConfig(grid_size=16, reward_case=2))
+    with pytest.raises(CheckpointError, match="trained with num_agents=4, the environment has 3"):
+        load_model(out, EnvConfig(grid_size=16, num_agents=3))
+    with pytest.raises(CheckpointError, match="grid_size=16, the environment has 50"):
+        load_model(out, EnvConfig())
+    # a truncated weights file
+    path = out / "actor_1.safetensors"
+    path.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(CheckpointError, match="actor_1.safetensors: contents differ from the sha256"):
+        load_model(out)
+    with pytest.raises(CheckpointError, match="no such model folder"):
+        load_model(tmp_path / "absent")
+
+
+def test_loading_never_unpickles(tmp_path):
+    out = train(replace(SMALL, out=str(tmp_path / "m")), log=lambda *_: None)
+    marker = tmp_path / "pwned"
+
+    class Evil:
+        def __reduce__(self):
+            return (Path.touch, (marker,))
+
+    (out / "critic.safetensors").write_bytes(pickle.dumps(Evil()))
+    torch.save({"x": Evil()}, out / "actor_0.safetensors")
+    import json
+
+    meta = json.loads((out / "config.json").read_text())
+    meta["files"] = {}  # skip the hash check so the loader has to parse the files
+    (out / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="not a readable safetensors file"):
+        load_model(out)
+    assert not marker.exists()
+    src = Path(__file__).resolve().parents[1] / "src"
+    assert not [p for p in src.rglob("*.py") if "torch.load(" in p.read_text() or "pickle.load" in p.read_text()]
