@@ -30,7 +30,8 @@ def weights_digest(folder: Path) -> str:
 
 def test_training_runs_the_whole_loop_and_the_checkpoint_loads_and_acts(tmp_path):
     out = train(replace(SMALL, out=str(tmp_path / "m")), log=lambda *_: None)
-    for name in ["config.json", "critic.safetensors", "logs/metrics.csv"] + [f"actor_{k}.safetensors" for k in range(4)]:
+    expected = ["config.json", "critic.safetensors", "logs/metrics.csv"] + [f"actor_{k}.safetensors" for k in range(4)]
+    for name in expected:
         assert (out / name).exists(), name
     csv = (out / "logs" / "metrics.csv").read_text()
     for key in ("charts/share_move", "charts/share_stay", "charts/share_comm", "charts/collisions_per_episode",

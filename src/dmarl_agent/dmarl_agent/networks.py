@@ -32,7 +32,9 @@ class Actor(nn.Module):
             )
             with torch.no_grad():
                 flat = self.body(torch.zeros(1, 3, height, width)).shape[1]
-            self.head = nn.Sequential(_init(nn.Linear(flat, hidden)), nn.ReLU(), _init(nn.Linear(hidden, NUM_ACTIONS), 0.01))
+            self.head = nn.Sequential(
+                _init(nn.Linear(flat, hidden)), nn.ReLU(), _init(nn.Linear(hidden, NUM_ACTIONS), 0.01)
+            )
         else:
             self.body = nn.Sequential(
                 _init(nn.Linear(layout.actor_dim(height, width), hidden)), nn.ReLU(),

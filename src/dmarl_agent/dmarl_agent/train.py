@@ -200,7 +200,7 @@ def collect(env: BatchEnv, actors: list[Actor], layout: ObsLayout, tc: TrainConf
             for k, actor in enumerate(actors):
                 x = torch.from_numpy(actor_features(layout, obs.maps[:, k], obs.position[:, k], memory[k].visits,
                                                     memory[k].last_action))
-                m = torch.from_numpy(obs.action_mask[:, k].astype(bool)) if tc.masks else torch.ones(B, 10, dtype=torch.bool)
+                m = torch.from_numpy(obs.action_mask[:, k].astype(bool))
                 logits = actor(x, m if tc.masks else None)
                 lp = torch.log_softmax(logits, -1)
                 u = torch.rand(B, generator=gen, dtype=torch.float64).numpy()
