@@ -104,3 +104,44 @@ def bench_train(iterations: int = 3, num_worlds: int = 16, horizon: int = 200) -
         "note": "agent-samples: one agent's observation-action pair; update counts every epoch's pass",
         "torch_threads": __import__("torch").get_num_threads(),
     }
+
+
+def bench_launch(policy, steps: int = 300) -> dict[str, Any]:
+    """Steps/s of the deployed system (simulator + one process per agent over loopback DDS) and of the
+    in-process env + the same actors on the same map, and bytes on the wire per step (from a recording)."""
+    import json
+    import tempfile
+    from pathlib import Path
+
+    from dmarl_sim.evaluation import evaluate
+    from dmarl_sim.testmaps import load_testset
+
+    from .launch import launch
+    from .policy import load_policy
+
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = Path(tmp) / "run.mcap"
+        metrics = launch(Path(policy), Path(tmp) / "out", horizon=steps, record=rec, progress=False)
+        from mcap.reader import make_reader
+
+        total, n_msgs = 0, 0
+        with open(rec, "rb") as fh:
+            for _schema, channel, message in make_reader(fh).iter_messages():
+                if channel.topic != "/map":
+                    total += len(message.data)
+                    n_msgs += 1
+        del json
+    n = metrics["per_map"][0]["n_steps"]
+    policy_obj, cfg = load_policy(policy)
+    start = time.perf_counter()
+    evaluate(policy_obj, cfg.replace(horizon=steps), load_testset(limit=1))
+    inproc = n / (time.perf_counter() - start)
+    return {
+        "deployed_steps_per_s": round(metrics["deployed"]["steps_per_s"], 1),
+        "inprocess_steps_per_s": round(inproc, 1),
+        "bytes_per_step": round(total / max(n, 1)),
+        "messages_per_step": round(n_msgs / max(n, 1), 1),
+        "steps": n,
+        "agents": len(metrics["global_maps"]),
+        "note": "payload bytes of every topic but /map (CDR), from an MCAP recording of the same run",
+    }

@@ -78,6 +78,19 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--threads", type=_positive_int, default=2)
     tr.add_argument("--no-eval-at-end", action="store_true", help="skip the final evaluation on the test maps")
 
+    la = sub.add_parser("launch", help="deploy: the simulator node and one process per agent over DDS")
+    la.add_argument("--policy", type=Path, required=True, help="model folder, e.g. models/case4")
+    la.add_argument("--agents", type=_positive_int, default=None, help="must match the checkpoint's agents")
+    where = la.add_mutually_exclusive_group()
+    where.add_argument("--test-map", type=int, default=0, help="index of a shipped test map (default 0)")
+    where.add_argument("--map-seed", type=int, default=None, help="generate the map from this seed")
+    where.add_argument("--map", type=Path, default=None, help="a map_server YAML")
+    la.add_argument("--out", type=Path, default=Path("out/launch"))
+    la.add_argument("--record", type=Path, default=None, help="write every topic to this MCAP file")
+    la.add_argument("--horizon", type=_positive_int, default=EVAL_HORIZON)
+    la.add_argument("--seed", type=int, default=0, help="action-sampling seed (the eval seed)")
+    la.add_argument("--domain", type=int, default=None, help="DDS domain (default ROS_DOMAIN_ID, else 0)")
+
     bench = sub.add_parser("bench", help="benchmarks that print figures")
     bsub = bench.add_subparsers(dest="what", required=True)
     be = bsub.add_parser("env", help="batch env vs PettingZoo loop, agent-steps/s on one core")
@@ -92,6 +105,11 @@ def build_parser() -> argparse.ArgumentParser:
     bt = bsub.add_parser("train", help="agent-samples/s of rollout and HAPPO update")
     bt.add_argument("--out", type=Path, default=None)
     bt.add_argument("--iterations", type=_positive_int, default=3)
+
+    bl2 = bsub.add_parser("launch", help="deployed steps/s vs in-process env on the same run")
+    bl2.add_argument("--out", type=Path, default=None)
+    bl2.add_argument("--policy", type=Path, default=Path("models/case4"))
+    bl2.add_argument("--steps", type=_positive_int, default=300)
 
     mp = sub.add_parser("maps", help="map files")
     msub = mp.add_subparsers(dest="what", required=True)
@@ -181,6 +199,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from dmarl_msgs_py.bench import bench_dds
 
         result = bench_dds(seconds=args.seconds)
+    elif args.what == "launch":
+        from .bench import bench_launch
+
+        result = bench_launch(args.policy, steps=args.steps)
     elif args.what == "train":
         from .bench import bench_train
 
@@ -231,7 +253,31 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"train": cmd_train, "eval": cmd_eval, "baselines": cmd_baselines, "bench": cmd_bench, "maps": cmd_maps}
+def cmd_launch(args: argparse.Namespace) -> int:
+    from .checkpoint import CheckpointError
+    from .launch import LaunchError, launch
+
+    try:
+        metrics = launch(args.policy, args.out, agents=args.agents, test_map=args.test_map, map_file=args.map,
+                         map_seed=args.map_seed, record=args.record, domain=args.domain, horizon=args.horizon,
+                         seed=args.seed)
+    except (LaunchError, CheckpointError) as exc:
+        print(f"dmarl launch: error: {exc}", file=sys.stderr)
+        return 1
+    m = metrics["per_map"][0]
+    print(f"{m['map']}: n_steps {m['n_steps']} success {m['success']} coverage {m['coverage']:.3f} "
+          f"jaccard {m['jaccard']:.2f} IG {m['ig']} collisions {m['collisions']}")
+    d = metrics["deployed"]
+    print(f"deployed: {d['steps_per_s']:.1f} steps/s, missing actions {len(d['missing_actions'])}, "
+          f"died {metrics['launch']['died'] or 'none'}")
+    if args.record:
+        print(f"wrote {args.record} ({metrics['launch']['recorded_messages']} messages)")
+    print(f"wrote {args.out}/metrics.json, final.png, agent_*.json, *.log")
+    return 0
+
+
+COMMANDS = {"launch": cmd_launch, "train": cmd_train, "eval": cmd_eval, "baselines": cmd_baselines,
+            "bench": cmd_bench, "maps": cmd_maps}
 
 
 def main(argv: list[str] | None = None) -> int:

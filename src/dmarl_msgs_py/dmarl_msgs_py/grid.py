@@ -73,3 +73,16 @@ def grid_from_msg(msg: OccupancyGrid, expected_shape: tuple[int, int] | None = N
         raise GridError(f"cell value {int(bad)} outside -1..100")
     out = np.where(values < 0, 2, np.where(values >= 50, 1, 0)).astype(np.int8)
     return out.reshape(height, width)
+
+
+def cell_to_pose(y: int, x: int, resolution: float, stamp: Time | None = None, frame_id: str = FRAME_ID):
+    """PoseStamped at the centre of cell [y, x] (x = (col + 0.5) l, y = (row + 0.5) l)."""
+    from .msg import PoseStamped
+
+    return PoseStamped(Header(stamp or Time(), frame_id),
+                       Pose(Point((x + 0.5) * resolution, (y + 0.5) * resolution, 0.0), Quaternion()))
+
+
+def pose_to_cell(msg, resolution: float) -> tuple[int, int]:
+    """[y, x] cell of a PoseStamped."""
+    return int(math.floor(msg.pose.position.y / resolution)), int(math.floor(msg.pose.position.x / resolution))

@@ -125,6 +125,16 @@ class AgentAction(IdlStruct, typename=_dds_name("dmarl_interfaces/msg/AgentActio
     action: t.uint8 = 0
 
 
+AGENT_ACTION_MSG = """\
+# The action agent <agent_id> chose for simulator step <step> (Eq. 6 order:
+# 0 up, 1 up-right, 2 right, 3 down-right, 4 down, 5 down-left, 6 left, 7 up-left, 8 stay, 9 comm).
+std_msgs/Header header
+uint32 step
+uint8 agent_id
+uint8 action
+"""  # the same text as interfaces/dmarl_interfaces/msg/AgentAction.msg (a test checks)
+
+
 # ros_discovery_info (rmw_dds_common), so that `ros2 node list` shows our nodes
 @dataclass
 class Gid(IdlStruct, typename=_dds_name("rmw_dds_common/msg/Gid")):

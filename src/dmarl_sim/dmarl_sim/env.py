@@ -31,7 +31,8 @@ from pettingzoo import ParallelEnv
 
 from .actions import ACTION_DELTAS, COMM, NUM_ACTIONS, NUM_MOVES, STAY, check_actions
 from .config import EnvConfig
-from .maps import FREE, OCCUPIED, UNKNOWN, check_map, check_starts, generate_map, sample_starts
+from .maps import FREE, UNKNOWN, check_map, check_starts, generate_map, sample_starts
+from .masks import action_mask
 from .metrics import jaccard_of_local_maps
 from .render import render_world
 from .rewards import StepCounts, near_boundary, step_rewards
@@ -141,18 +142,6 @@ class DMARLEnv(ParallelEnv):
                 trans[self.pos[j]] = 1
         return trans
 
-    def _action_mask(self, k: int) -> np.ndarray:
-        mask = np.zeros(NUM_ACTIONS, dtype=np.int8)
-        y, x = self.pos[k]
-        visible = {self.pos[j] for j in range(self.cfg.num_agents) if j != k and self._in_range(k, j)}
-        for a in range(NUM_MOVES):
-            ty, tx = y + ACTION_DELTAS[a, 0], x + ACTION_DELTAS[a, 1]
-            inside = 0 <= ty < self.height and 0 <= tx < self.width
-            mask[a] = inside and self.global_[k][ty, tx] != OCCUPIED and (ty, tx) not in visible
-        mask[STAY] = 1
-        mask[COMM] = len(visible) > 0
-        return mask
-
     def _clusters(self, comm: list[bool]) -> list[list[int]]:
         """Connected components of the direct links among agents that chose comm."""
         N = self.cfg.num_agents
@@ -186,7 +175,7 @@ class DMARLEnv(ParallelEnv):
             obs[agent] = {
                 "maps": maps,
                 "position": np.array(self.pos[k], dtype=np.int64),
-                "action_mask": self._action_mask(k),
+                "action_mask": action_mask(self.global_[k], maps[2], self.pos[k]),
             }
         return obs
 
