@@ -26,6 +26,8 @@ def test_colcon_build_and_run_installed_script(tmp_path):
         assert (install / pkg / "share" / pkg / "package.xml").exists()
     script = install / "dmarl_agent" / "lib" / "dmarl_agent" / "dmarl"
     assert script.exists()
+    assert (install / "dmarl_agent" / "lib" / "dmarl_agent" / "dmarl_agent").exists()  # the agent node
+    assert (install / "dmarl_sim" / "lib" / "dmarl_sim" / "dmarl_sim").exists()  # the simulator node
     run = subprocess.run(
         ["bash", "-c", f"source {install}/setup.bash && cd {tmp_path} && {script} eval --policy frontier --maps 2 "
          "&& python -c 'import dmarl_sim; print(dmarl_sim.__file__)'"],

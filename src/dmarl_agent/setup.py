@@ -16,5 +16,5 @@ setup(
     maintainer_email="dev@dmarl.invalid",
     description="D-MARL policies, trainer, agent node and the dmarl command line",
     license="Apache-2.0",
-    entry_points={"console_scripts": ["dmarl = dmarl_agent.cli:main"]},
+    entry_points={"console_scripts": ["dmarl = dmarl_agent.cli:main", "dmarl_agent = dmarl_agent.agent_node:main"]},
 )

@@ -17,5 +17,5 @@ setup(
     maintainer_email="dev@dmarl.invalid",
     description="D-MARL exploration world and simulator node",
     license="Apache-2.0",
-    entry_points={"console_scripts": []},
+    entry_points={"console_scripts": ["dmarl_sim = dmarl_sim.sim_node:main"]},
 )

@@ -151,7 +151,7 @@ def write_picture(path: Path, metrics: dict, out: Path) -> None:
     team = np.minimum.reduce(list(globals_))
     panels = [render_world(truth, team, traj[:, -1], list(traj), scale=6)]
     for k in range(len(globals_)):
-        panels.append(render_world(truth, globals_[k], traj[k:k + 1, -1], [traj[k]], scale=6))
+        panels.append(render_world(truth, globals_[k], traj[k:k + 1, -1], [traj[k]], scale=6, colours=[k]))
     gap = np.full((panels[0].shape[0], 6, 3), 255, dtype=np.uint8)
     row = np.concatenate(sum(([p, gap] for p in panels), [])[:-1], axis=1)
     save_png(path, row)

@@ -27,8 +27,10 @@ def render_world(
     positions: np.ndarray,
     trajectories: list[np.ndarray] | None = None,
     scale: int = 8,
+    colours: list[int] | None = None,
 ) -> np.ndarray:
-    """Image (H*scale, W*scale, 3), top row = highest y, of the known map with agents and trajectories."""
+    """Image (H*scale, W*scale, 3), top row = highest y, of the known map with agents and trajectories.
+    `colours[i]` is the agent colour of positions[i] and trajectories[i] (default i)."""
     rgb = colour_map(known)
     # faint ground truth under unknown cells so the picture shows what is left
     hidden_obstacle = (known == UNKNOWN) & (truth == OCCUPIED)
@@ -36,12 +38,13 @@ def render_world(
     if trajectories is not None:
         for k, traj in enumerate(trajectories):
             traj = np.asarray(traj)
-            c = AGENT_COLOURS[k % len(AGENT_COLOURS)].astype(np.float32)
+            ck = colours[k] if colours is not None else k
+            c = AGENT_COLOURS[ck % len(AGENT_COLOURS)].astype(np.float32)
             cells = rgb[traj[:, 0], traj[:, 1]].astype(np.float32)
             rgb[traj[:, 0], traj[:, 1]] = (0.45 * cells + 0.55 * c).astype(np.uint8)
     img = np.repeat(np.repeat(rgb, scale, axis=0), scale, axis=1)
     for k, (y, x) in enumerate(np.asarray(positions)):
-        c = AGENT_COLOURS[k % len(AGENT_COLOURS)]
+        c = AGENT_COLOURS[(colours[k] if colours is not None else k) % len(AGENT_COLOURS)]
         m = max(1, scale // 6)
         img[y * scale + m : (y + 1) * scale - m, x * scale + m : (x + 1) * scale - m] = c
     return np.ascontiguousarray(np.flipud(img))
