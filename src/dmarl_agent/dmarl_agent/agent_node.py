@@ -170,12 +170,25 @@ class AgentNode:
         self.node.spin(until=cond, timeout_s=timeout)
         return cond()
 
+    def _join_step(self) -> int | None:
+        """The first step this agent sees complete: 0 at a normal start, later when it restarts mid-run."""
+        complete = [t for t, o in self.obs.items() if {"local", "trans", "pose"} <= set(o)]
+        return min(complete) if complete else None
+
     def run(self, first_timeout: float = 60.0) -> int:
+        if not self._wait(lambda: self._join_step() is not None or self.done, first_timeout):
+            self.log.error(f"no observation from the simulator within {first_timeout:.0f} s: exiting")
+            return 4
+        if not self.done:
+            self.step = self._join_step()
+            if self.step > 0:
+                self.log.info(f"joined a running simulation at step {self.step}; the map is rebuilt from sensing")
+        first = self.step
         while not self.done and not self.node.stopping:
             t = self.step
             have = lambda t=t: {"local", "trans", "pose"} <= set(self.obs.get(t, {})) or self.done  # noqa: E731
             # step 0 waits for the slowest peer to start; later a silent simulator means it is gone
-            limit = first_timeout if t == 0 else self.sim_timeout
+            limit = first_timeout if t == first else self.sim_timeout
             if not self._wait(have, limit):
                 self.log.error(f"no observation from the simulator for {limit:.0f} s at step {t}: exiting")
                 return 4

@@ -91,6 +91,10 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--seed", type=int, default=0, help="action-sampling seed (the eval seed)")
     la.add_argument("--domain", type=int, default=None, help="DDS domain (default ROS_DOMAIN_ID, else 0)")
 
+    rs = sub.add_parser("results", help="regenerate docs/results.md and its figures from models/")
+    rs.add_argument("--models", type=Path, default=Path("models"))
+    rs.add_argument("--docs", type=Path, default=Path("docs"))
+
     bench = sub.add_parser("bench", help="benchmarks that print figures")
     bsub = bench.add_subparsers(dest="what", required=True)
     be = bsub.add_parser("env", help="batch env vs PettingZoo loop, agent-steps/s on one core")
@@ -276,8 +280,15 @@ def cmd_launch(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"launch": cmd_launch, "train": cmd_train, "eval": cmd_eval, "baselines": cmd_baselines,
-            "bench": cmd_bench, "maps": cmd_maps}
+def cmd_results(args: argparse.Namespace) -> int:
+    from .results import make_results
+
+    print(f"wrote {make_results(args.models, args.docs)}")
+    return 0
+
+
+COMMANDS = {"results": cmd_results, "launch": cmd_launch, "train": cmd_train, "eval": cmd_eval,
+            "baselines": cmd_baselines, "bench": cmd_bench, "maps": cmd_maps}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -70,6 +70,7 @@ class SimNode:
         for k in range(self.N):
             n.create_subscription(AgentAction, topics.action(k), self._on_action, validate=agent_action(k))
         self.missing: list[dict] = []  # {"agent", "step"} for actions that did not come in time
+        self.absent: set[int] = set()
         self.trajectory = [self.env.pos[0].copy()]
         self.coverage = [float(self.env.coverage[0])]
         self.step_times: list[float] = []
@@ -113,15 +114,25 @@ class SimNode:
             t = int(self.env.t[0])
             start = time.monotonic()
             self.publish_observations()
-            self.node.spin(until=lambda t=t: len(self.actions.get(t, {})) == self.N, timeout_s=self.action_timeout)
+            # wait for the agents that answered last step; an absent one is not waited for again until it is back
+            present = set(range(self.N)) - self.absent
+            self.node.spin(until=lambda t=t, p=present: p <= set(self.actions.get(t, {})),
+                           timeout_s=self.action_timeout)
+            self.node.spin_once(0.0)
             got = self.actions.pop(t, {})
             acts = np.full((1, self.N), STAY, dtype=np.int64)
             for k in range(self.N):
                 if k in got:
                     acts[0, k] = got[k]
+                    if k in self.absent:
+                        self.absent.discard(k)
+                        self.log.info(f"agent {k} is back at step {t}")
                 else:
                     self.missing.append({"agent": k, "step": t})
-                    self.log.warning(f"no action from agent {k} for step {t} within {self.action_timeout} s: it stays")
+                    if k not in self.absent:
+                        self.absent.add(k)
+                        self.log.warning(f"no action from agent {k} for step {t} within {self.action_timeout} s: "
+                                         "it stays until it answers again")
             _, _, term, trunc, info = self.env.step(acts)
             self.trajectory.append(self.env.pos[0].copy())
             self.coverage.append(float(self.env.coverage[0]))
@@ -149,6 +160,7 @@ class SimNode:
             "per_map": [per_map],
             "deployed": {
                 "missing_actions": self.missing,
+                "absent_steps": absent_ranges(self.missing),
                 "stale_actions": self.stale,
                 "rejected": {f"{t}: {k}": v for (t, k), v in self.node.rejected.items()},
                 "steps_per_s": float(len(steps) / steps.sum()) if steps.size else None,
@@ -158,6 +170,18 @@ class SimNode:
             "global_maps": self.env.maps[0, :, 1].tolist(),
             "truth": self.case.grid.tolist(),
         }
+
+
+def absent_ranges(missing: list[dict]) -> dict[str, list[list[int]]]:
+    """{agent: [[first, last], ...]} runs of consecutive steps without an action."""
+    out: dict[str, list[list[int]]] = {}
+    for m in missing:
+        runs = out.setdefault(str(m["agent"]), [])
+        if runs and runs[-1][1] == m["step"] - 1:
+            runs[-1][1] = m["step"]
+        else:
+            runs.append([m["step"], m["step"]])
+    return out
 
 
 def build_parser() -> argparse.ArgumentParser:

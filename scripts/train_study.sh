@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# The training runs behind models/: the four reward cases (seed 0), case 4 with seeds 1 and 2, and the plain
+# variant, each with the same budget, two at a time with one torch thread each (2 cores). Resumable: a run
+# whose model folder has a checkpoint continues with --resume.
+set -uo pipefail
+cd "$(dirname "$0")/.."
+STEPS=${STEPS:-1280000}
+run() {  # name, extra args...
+  local name=$1; shift
+  local resume=""
+  [ -f "models/$name/checkpoints/LATEST" ] && resume="--resume"
+  /usr/bin/time -f "%e s wall" .venv/bin/dmarl train --total-steps "$STEPS" --threads 1 --out "models/$name" \
+    $resume "$@" > "runs/$name.log" 2>&1
+}
+mkdir -p runs
+run case4 --case 4 --seed 0 & run case1 --case 1 --seed 0 & wait
+run case2 --case 2 --seed 0 & run case3 --case 3 --seed 0 & wait
+run case4_seed1 --case 4 --seed 1 & run case4_seed2 --case 4 --seed 2 & wait
+run case4_plain --case 4 --seed 0 --layout plain --no-masks --no-memory --paper-comm --no-eval-at-end &
+wait

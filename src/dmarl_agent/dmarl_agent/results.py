@@ -1,0 +1,197 @@
+"""`dmarl results`: regenerate docs/results.md and its figures from the shipped checkpoints and logs.
+
+Table I (the paper's rows beside ours) on the 25 test maps, the baselines' rows, the same table on further map
+families (denser obstacles, clustered starts, rooms), Fig. 4a (training reward curves), Fig. 4b (box plots of
+steps to 90 %) and Fig. 5 (final map, each agent's trajectory and the cells it received by communication, per
+case, on one test map). Every number comes from a run made by this command.
+"""
+
+import csv
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dmarl_sim.baselines import Baseline
+from dmarl_sim.config import EnvConfig
+from dmarl_sim.evaluation import EVAL_HORIZON, evaluate, public
+from dmarl_sim.fileio import atomic_write, atomic_write_json
+from dmarl_sim.maps import generate_map, sample_starts
+from dmarl_sim.testmaps import MapCase, load_testset
+
+from .policy import load_policy
+
+PAPER_TABLE_I = {  # Table I of the paper: n_steps mean/std, J mean/std, IG mean/std, robustness
+    1: (588.75, 189.79, 0.26, 0.10, 365.50, 61.87, 0.48),
+    2: (453.25, 204.78, 0.27, 0.05, 573.67, 149.16, 0.64),
+    3: (462.29, 187.19, 0.24, 0.04, 701.50, None, 0.92),
+    4: (416.39, 160.31, 0.25, 0.04, 445.23, 216.11, 0.92),
+}
+FAMILIES = {  # name: (EnvConfig overrides, description)
+    "dense": ({"obstacle_density": 0.35}, "35 % rectangles, uniform starts"),
+    "clustered": ({"start_placement": "clustered"}, "20 % rectangles, all agents start within r_c/2 of one cell"),
+    "rooms": ({"map_family": "rooms"}, "rooms with doors + 20 % obstacles, uniform starts"),
+}
+FAMILY_NAMESPACE = 0xFA11_0001
+CASES = ("case1", "case2", "case3", "case4")
+BASELINE_ROWS = ("frontier", "minpos", "frontier-nocomm", "random")
+
+
+def family_maps(name: str, count: int = 25) -> list[MapCase]:
+    overrides, _ = FAMILIES[name]
+    cfg = EnvConfig(**overrides)
+    idx = list(FAMILIES).index(name)
+    cases = []
+    for i in range(count):
+        rng = np.random.default_rng(np.random.SeedSequence([FAMILY_NAMESPACE, idx, i]))
+        grid = generate_map(rng, cfg.grid_size, cfg.obstacle_density, cfg.map_family)
+        cases.append(MapCase(f"{name}_{i:02d}", grid,
+                             sample_starts(rng, grid, cfg.num_agents, cfg.start_placement, cfg.comm_cells)))
+    return cases
+
+
+def _row(label: str, r: dict) -> str:
+    def f(v, d=1):
+        return "–" if v is None else f"{v:.{d}f}"
+
+    return (f"| {label} | {f(r['n_steps']['mean'])} | {f(r['n_steps']['std'])} | {f(r['jaccard']['mean'], 2)} | "
+            f"{f(r['jaccard']['std'], 2)} | {f(r['ig']['mean'])} | {f(r['ig']['std'])} | {f(r['robustness'], 2)} |")
+
+
+HEADER = ("| policy | n_steps mean | std | J mean | std | IG mean | std | robustness |\n"
+          "| --- | --- | --- | --- | --- | --- | --- | --- |")
+
+
+def _policies(models: Path) -> dict[str, Path]:
+    out = {}
+    for name in CASES + ("case4_seed1", "case4_seed2", "case4_plain"):
+        if (models / name / "config.json").exists():
+            out[name] = models / name
+    return out
+
+
+def evaluate_all(models: Path, cases: list[MapCase], cfg_overrides: dict, record: int | None = 0) -> dict[str, dict]:
+    results = {}
+    for name, path in _policies(models).items():
+        policy, cfg = load_policy(path)
+        results[name] = evaluate(policy, cfg.replace(horizon=EVAL_HORIZON, **cfg_overrides), cases, record=record)
+    for name in BASELINE_ROWS:
+        results[name] = evaluate(Baseline(name), EnvConfig(horizon=EVAL_HORIZON, **cfg_overrides), cases,
+                                 record=record)
+    return results
+
+
+def fig4a(models: Path, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for name in CASES:
+        log = models / name / "logs" / "metrics.csv"
+        if not log.exists():
+            continue
+        rows = list(csv.DictReader(log.open()))
+        x = np.array([float(r["charts/env_steps"]) for r in rows])
+        y = np.array([float(r["charts/episode_reward"]) for r in rows])
+        k = 10
+        smooth = np.convolve(y, np.ones(k) / k, mode="valid") if len(y) >= k else y
+        ax.plot(x[len(x) - len(smooth):], smooth, label=name)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("episode reward (mean over agents, 10-it. mean)")
+    ax.set_title("Fig. 4a: training reward")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def fig4b(results: dict[str, dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [n for n in CASES + ("frontier", "minpos") if n in results]
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    ax.boxplot([results[n]["n_steps"]["per_map"] for n in names], tick_labels=names)
+    ax.set_ylabel("steps to 90 % (failures at 1000)")
+    ax.set_title("Fig. 4b: steps on the 25 test maps")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def fig5(results: dict[str, dict], path: Path) -> None:
+    """Per case: final team map, each agent's trajectory over its own local map, cells received by comm."""
+    from dmarl_sim.render import render_world
+
+    rows = []
+    for name in CASES:
+        if name not in results:
+            continue
+        rec = results[name]["_recorded"]
+        truth, traj = rec["truth"], rec["trajectories"]
+        panels = [render_world(truth, rec["team_map"], traj[:, -1], list(traj), scale=4)]
+        for k in range(len(traj)):
+            panels.append(render_world(truth, rec["local_maps"][k], traj[k:k + 1, -1], [traj[k]], scale=4,
+                                       colours=[k]))
+        received = (rec["global_maps"] != 2) & (rec["local_maps"] == 2)  # known only through communication
+        shared = np.where(received.any(0), 0, 2).astype(np.int8)
+        panels.append(render_world(truth, shared, np.zeros((0, 2), int), scale=4))
+        gap = np.full((panels[0].shape[0], 4, 3), 255, dtype=np.uint8)
+        rows.append(np.concatenate(sum(([p, gap] for p in panels), [])[:-1], axis=1))
+    if rows:
+        vgap = np.full((6, rows[0].shape[1], 3), 255, dtype=np.uint8)
+        from dmarl_sim.render import save_png
+
+        save_png(path, np.concatenate(sum(([r, vgap] for r in rows), [])[:-1], axis=0))
+
+
+def make_results(models: Path = Path("models"), docs: Path = Path("docs")) -> Path:
+    start = time.perf_counter()
+    fig_dir = docs / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    test = evaluate_all(models, load_testset(), {})
+    families = {name: evaluate_all(models, family_maps(name), overrides, record=None)
+                for name, (overrides, _) in FAMILIES.items()}
+    fig4a(models, fig_dir / "fig4a_training_reward.png")
+    fig4b(test, fig_dir / "fig4b_steps_boxplot.png")
+    fig5(test, fig_dir / "fig5_case_runs_map00.png")
+    atomic_write_json(docs / "results.json", {
+        "test": {k: public(v) for k, v in test.items()},
+        "families": {f: {k: public(v) for k, v in r.items()} for f, r in families.items()},
+    })
+    lines = ["# Results: the paper's study reproduced", "",
+             "Regenerated by `.venv/bin/dmarl results` from the checkpoints in `models/` and their logs "
+             f"(this run took {time.perf_counter() - start:.0f} s). Evaluation: sampled actions, seed 0 (the "
+             "deployed agents' mode), horizon 1000, a map not explored to 90 % counts 1000 in the mean.", "",
+             "## Table I on our 25 test maps", "", HEADER]
+    for k in (1, 2, 3, 4):
+        p = PAPER_TABLE_I[k]
+        lines.append(f"| paper, study case {k} | {p[0]} | {p[1]} | {p[2]} | {p[3]} | {p[4]} | "
+                     f"{'–' if p[5] is None else p[5]} | {p[6]} |")
+    for name, r in test.items():
+        lines.append(_row(f"ours, {name}" if name.startswith("case") else f"baseline, {name}", r))
+    for fam, (_, desc) in FAMILIES.items():
+        lines += ["", f"## Map family `{fam}`: {desc} (25 generated maps, none used in training)", "", HEADER]
+        for name, r in families[fam].items():
+            lines.append(_row(name, r))
+    lines += ["", "## Figures", "", "![Fig. 4a](figures/fig4a_training_reward.png)", "",
+              "![Fig. 4b](figures/fig4b_steps_boxplot.png)", "",
+              "Fig. 5: per case (rows 1–4), the team map with every trajectory, then agents 0–3 (own local map and "
+              "trajectory), then the cells agents knew only through communication (white).", "",
+              "![Fig. 5](figures/fig5_case_runs_map00.png)", ""]
+    notes = docs / "results_notes.md"
+    if notes.exists():
+        lines += [notes.read_text()]
+    out = docs / "results.md"
+    atomic_write(out, "\n".join(lines).encode())
+    return out
+
+
+def summary(results_json: Path) -> dict[str, Any]:
+    return json.loads(results_json.read_text())

@@ -1,0 +1,88 @@
+"""Processes that die: an agent killed and restarted mid-run, the simulator killed."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from dmarl_msgs_py import topics
+from dmarl_msgs_py.msg import String
+from dmarl_msgs_py.node import Node
+
+ROOT = Path(__file__).resolve().parents[1]
+MODEL = ROOT / "models" / "case4"
+ENV_JSON = json.dumps(json.loads((MODEL / "config.json").read_text())["env"])
+
+
+def start(args, log):
+    return subprocess.Popen([sys.executable, "-m", *args], stdout=open(log, "wb"), stderr=subprocess.STDOUT)
+
+
+def sim(domain, out, horizon):
+    return ["dmarl_sim.sim_node", "--test-map", "0", "--env-json", ENV_JSON, "--horizon", str(horizon),
+            "--out", str(out), "--domain", str(domain), "--action-timeout", "1.0"]
+
+
+def agent(k, domain, tmp):
+    return ["dmarl_agent.agent_node", "--agent-id", str(k), "--policy", str(MODEL), "--domain", str(domain),
+            "--out", str(tmp / f"agent_{k}.json")]
+
+
+class Status:
+    def __init__(self, domain):
+        self.node = Node("watcher", domain_id=domain)
+        self.last = {}
+        self.node.create_subscription(String, topics.STATUS, lambda m: self.last.update(json.loads(m.data)),
+                                      qos="map")
+
+    def wait_step(self, step, timeout=90):
+        self.node.spin(until=lambda: self.last.get("step", -1) >= step or self.last.get("done"), timeout_s=timeout)
+        assert self.last.get("step", -1) >= step, f"simulation did not reach step {step}: {self.last}"
+
+
+def test_agent_killed_then_restarted(tmp_path):
+    domain = 60 + os.getpid() % 30
+    procs = {"sim": start(sim(domain, tmp_path / "metrics.json", 120), tmp_path / "sim.log")}
+    for k in range(4):
+        procs[k] = start(agent(k, domain, tmp_path), tmp_path / f"agent_{k}.log")
+    status = Status(domain)
+    status.wait_step(10)
+    procs[2].send_signal(signal.SIGKILL)
+    procs[2].wait()
+    status.wait_step(25)
+    procs["again"] = start(agent(2, domain, tmp_path), tmp_path / "agent_2_again.log")
+    assert procs["sim"].wait(timeout=180) == 0, (tmp_path / "sim.log").read_text()[-2000:]
+    for name, p in procs.items():
+        if name != 2:
+            assert p.wait(timeout=30) == 0, name
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    runs = metrics["deployed"]["absent_steps"]
+    assert list(runs) == ["2"], runs
+    first, last = runs["2"][0]
+    assert 10 <= first <= 13 and last >= 25  # absent from the kill until it rejoined
+    assert last < metrics["per_map"][0]["n_steps"] - 1, "the restarted agent never rejoined"
+    assert "joined a running simulation" in (tmp_path / "agent_2_again.log").read_text()
+    assert "agent 2 is back" in (tmp_path / "sim.log").read_text()
+    status.node.close()
+
+
+def test_simulator_killed_every_agent_exits_within_5_s(tmp_path):
+    domain = 90 + os.getpid() % 30
+    procs = {"sim": start(sim(domain, tmp_path / "metrics.json", 500), tmp_path / "sim.log")}
+    for k in range(4):
+        procs[k] = start(agent(k, domain, tmp_path), tmp_path / f"agent_{k}.log")
+    status = Status(domain)
+    status.wait_step(5)
+    procs["sim"].send_signal(signal.SIGKILL)
+    killed = time.monotonic()
+    for k in range(4):
+        code = procs[k].wait(timeout=15)
+        assert code != 0
+        assert "no observation from the simulator" in (tmp_path / f"agent_{k}.log").read_text()
+    assert time.monotonic() - killed < 6.0
+    for k in range(4):  # what each agent knew is written, whole
+        assert json.loads((tmp_path / f"agent_{k}.json").read_text())["steps"] >= 5
+    status.node.close()
