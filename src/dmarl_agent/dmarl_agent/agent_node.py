@@ -75,7 +75,7 @@ class AgentBrain:
 
 class AgentNode:
     def __init__(self, brain: AgentBrain, num_agents: int, exchange_timeout: float, domain_id: int | None,
-                 sim_timeout: float):
+                 sim_timeout: float, drop_rate: float = 0.0, drop_seed: int = 0):
         self.brain, self.N, self.k = brain, num_agents, brain.k
         self.node = Node("agent", namespace=topics.agent_ns(self.k), domain_id=domain_id)
         self.log = self.node.logger
@@ -88,7 +88,11 @@ class AgentNode:
         self.inbox: dict[tuple[int, int], dict[int, np.ndarray]] = {}  # (step, round) -> sender -> map
         self.done = False
         self.step = 0
-        self.exchanges = {"sent": 0, "received": 0, "out_of_range": 0, "timeouts": 0}
+        self.exchanges = {"sent": 0, "received": 0, "out_of_range": 0, "timeouts": 0, "lost": 0}
+        if not 0.0 <= drop_rate < 1.0:
+            raise ValueError(f"--drop-rate must be in [0, 1), got {drop_rate}")
+        self.drop_rate = drop_rate  # a lossy radio: each received map is lost with this probability
+        self.drop_rng = np.random.default_rng([drop_seed, 7, self.k])
         self.action_pub = n.create_publisher(AgentAction, "action")
         self.map_pub = n.create_publisher(OccupancyGrid, "global_map")
         n.create_subscription(OccupancyGrid, "local_map", lambda m: self._on_obs("local", m),
@@ -135,7 +139,8 @@ class AgentNode:
         t, rnd = step_of(msg.header.stamp), int(msg.info.map_load_time.sec)
         if t < self.step:  # a later step's map may arrive while this agent is still finishing step t
             return
-        self.inbox.setdefault((t, rnd), {})[j] = grid_from_msg(msg)
+        lost = self.drop_rate > 0 and self.drop_rng.random() < self.drop_rate
+        self.inbox.setdefault((t, rnd), {})[j] = None if lost else grid_from_msg(msg)
 
     def _on_status(self, msg: String) -> None:
         try:
@@ -238,11 +243,13 @@ class AgentNode:
                 self.exchanges["timeouts"] += 1
             got = self.inbox.get((t, rnd), {})
             for j, grid in got.items():
-                if j in partners:
+                if j not in partners:
+                    self.exchanges["out_of_range"] += 1
+                elif grid is None:
+                    self.exchanges["lost"] += 1  # arrived, but the lossy radio dropped it
+                else:
                     self.brain.merge(grid)
                     self.exchanges["received"] += 1
-                else:
-                    self.exchanges["out_of_range"] += 1
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -256,6 +263,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--startup-timeout", type=float, default=60.0)
     p.add_argument("--out", type=Path, default=None, help="write this agent's final global map and counters (JSON)")
     p.add_argument("--domain", type=int, default=None)
+    p.add_argument("--drop-rate", type=float, default=0.0, help="share of received maps lost (a lossy radio)")
     return p
 
 
@@ -271,7 +279,8 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(1)
         brain = AgentBrain(actors[args.agent_id], ObsLayout(**meta["layout"]), cfg, args.agent_id, args.seed,
                            args.mode or meta.get("eval_mode", "sample"), meta.get("masks", True))
-        agent = AgentNode(brain, cfg.num_agents, args.exchange_timeout, args.domain, args.sim_timeout)
+        agent = AgentNode(brain, cfg.num_agents, args.exchange_timeout, args.domain, args.sim_timeout,
+                          drop_rate=args.drop_rate, drop_seed=args.seed)
     except (CheckpointError, ValueError, OSError) as exc:
         print(f"dmarl_agent: error: {exc}", file=sys.stderr)
         return 2

@@ -90,6 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--horizon", type=_positive_int, default=EVAL_HORIZON)
     la.add_argument("--seed", type=int, default=0, help="action-sampling seed (the eval seed)")
     la.add_argument("--domain", type=int, default=None, help="DDS domain (default ROS_DOMAIN_ID, else 0)")
+    la.add_argument("--drop-rate", type=float, default=0.0, help="lossy radio: share of exchanged maps lost")
 
     rs = sub.add_parser("results", help="regenerate docs/results.md and its figures from models/")
     rs.add_argument("--models", type=Path, default=Path("models"))
@@ -264,7 +265,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
     try:
         metrics = launch(args.policy, args.out, agents=args.agents, test_map=args.test_map, map_file=args.map,
                          map_seed=args.map_seed, record=args.record, domain=args.domain, horizon=args.horizon,
-                         seed=args.seed)
+                         seed=args.seed, drop_rate=args.drop_rate)
     except (LaunchError, CheckpointError) as exc:
         print(f"dmarl launch: error: {exc}", file=sys.stderr)
         return 1
@@ -273,7 +274,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
           f"jaccard {m['jaccard']:.2f} IG {m['ig']} collisions {m['collisions']}")
     d = metrics["deployed"]
     print(f"deployed: {d['steps_per_s']:.1f} steps/s, missing actions {len(d['missing_actions'])}, "
-          f"died {metrics['launch']['died'] or 'none'}")
+          f"died {metrics['launch']['died'] or 'none'}, exchanges {metrics['exchanges']}")
     if args.record:
         print(f"wrote {args.record} ({metrics['launch']['recorded_messages']} messages)")
     print(f"wrote {args.out}/metrics.json, final.png, agent_*.json, *.log")

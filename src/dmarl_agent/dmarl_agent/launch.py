@@ -36,7 +36,7 @@ def _spawn(args: list[str], log_path: Path) -> subprocess.Popen:
 
 def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0, map_file: Path | None = None,
            map_seed: int | None = None, record: Path | None = None, domain: int | None = None, horizon: int = 1000,
-           seed: int = 0, progress: bool = True, action_timeout: float = 5.0) -> dict:
+           seed: int = 0, progress: bool = True, action_timeout: float = 5.0, drop_rate: float = 0.0) -> dict:
     meta = read_config(Path(policy))
     n = meta["num_agents"]
     if agents is not None and agents != n:
@@ -82,7 +82,8 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
     for k in range(n):
         procs[f"agent_{k}"] = _spawn(["dmarl_agent.agent_node", "--agent-id", str(k), "--policy", str(policy),
                                       "--seed", str(seed), "--out", str(out / f"agent_{k}.json"),
-                                      "--domain", str(domain)], out / f"agent_{k}.log")
+                                      "--domain", str(domain), "--drop-rate", str(drop_rate)],
+                                     out / f"agent_{k}.log")
     died: dict[str, int] = {}
     start = time.monotonic()
     shown = -1
@@ -119,7 +120,12 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
     if procs["sim"].returncode != 0:
         raise LaunchError(f"the simulator exited with code {procs['sim'].returncode}; see {out / 'sim.log'}")
     metrics = json.loads((out / "metrics.json").read_text())
-    metrics["launch"] = {"died": died, "wall_s": round(time.monotonic() - start, 2), "domain": domain,
+    agents_out = [json.loads((out / f"agent_{k}.json").read_text()) for k in range(n)
+                  if (out / f"agent_{k}.json").exists()]
+    metrics["exchanges"] = {key: sum(a["exchanges"].get(key, 0) for a in agents_out)
+                            for key in ("sent", "received", "lost", "out_of_range", "timeouts")}
+    metrics["launch"] = {"died": died, "drop_rate": drop_rate, "wall_s": round(time.monotonic() - start, 2),
+                         "domain": domain,
                          "agent_exit_codes": {k: p.returncode for k, p in procs.items() if k != "sim"},
                          "recorded_messages": recorder.count if recorder is not None else 0}
     write_picture(out / "final.png", metrics, out)
