@@ -75,12 +75,11 @@ def test_malformed_samples_are_rejected_counted_and_the_node_keeps_running(domai
     assert len(grids) == 1 and grids[0].info.width == 4
     assert len(poses) == 1 and poses[0].pose.position.x == 1.0
     kinds = dict(node.rejected)
-    assert kinds[("/probe/map", "width x height = 4 x 3 = 12 but data holds 7 cells")] == 2
-    assert kinds[("/probe/map", "width x height = 5 x 3 = 15 but data holds 12 cells")] == 1
-    assert kinds[("/probe/map", "cell value 120 outside -1..100")] == 1
+    assert kinds[("/probe/map", "size mismatch")] == 3  # short data twice, width x height once
+    assert kinds[("/probe/map", "illegal value")] == 1
     assert kinds[("/probe/pose", "non-finite pose")] == 1
     err = capfd.readouterr().err
-    assert err.count("rejected a sample on /probe/map: width x height = 4 x 3 = 12 but data holds 7") == 1
+    assert err.count("rejected a sample on /probe/map: size mismatch: width x height = 4 x 3 = 12 but data") == 1
     # logged once per kind, counted every time
     assert "[guarded]" in err and "rejected a sample on /probe/pose: non-finite pose" in err
     node.close()

@@ -10,7 +10,6 @@ The pure part is `AgentBrain`; `AgentNode` only wires topics around it.
 """
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -22,7 +21,7 @@ from dmarl_msgs_py import topics
 from dmarl_msgs_py.grid import grid_from_msg, grid_to_msg, pose_to_cell, stamp_of, step_of
 from dmarl_msgs_py.msg import AgentAction, Header, OccupancyGrid, PoseStamped, String, Time
 from dmarl_msgs_py.node import Node
-from dmarl_msgs_py.validate import agent_action, finite_pose
+from dmarl_msgs_py.validate import agent_action, finite_pose, parse_status
 from dmarl_sim.actions import COMM
 from dmarl_sim.config import EnvConfig
 from dmarl_sim.fileio import atomic_write_json
@@ -143,10 +142,7 @@ class AgentNode:
         self.inbox.setdefault((t, rnd), {})[j] = None if lost else grid_from_msg(msg)
 
     def _on_status(self, msg: String) -> None:
-        try:
-            status = json.loads(msg.data)
-        except json.JSONDecodeError:
-            return
+        status = parse_status(msg.data)
         if status.get("done"):
             self.done = True
 

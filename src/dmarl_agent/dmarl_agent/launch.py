@@ -19,6 +19,7 @@ import numpy as np
 from dmarl_msgs_py import topics
 from dmarl_msgs_py.msg import AgentAction, OccupancyGrid, PoseStamped, String
 from dmarl_msgs_py.node import Node
+from dmarl_msgs_py.validate import parse_status
 from dmarl_sim.render import render_world, save_png
 
 from .checkpoint import read_config
@@ -67,7 +68,7 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
         return callback
 
     def on_status(msg: String) -> None:
-        status.update(json.loads(msg.data))
+        status.update(parse_status(msg.data))
         rec(topics.STATUS)(msg)
 
     node.create_subscription(String, topics.STATUS, on_status, qos="map")

@@ -60,17 +60,19 @@ def grid_from_msg(msg: OccupancyGrid, expected_shape: tuple[int, int] | None = N
     width, height = int(msg.info.width), int(msg.info.height)
     data = msg.data if isinstance(msg.data, np.ndarray) else np.asarray(msg.data, dtype=np.int16)
     if width * height != data.size:
-        raise GridError(f"width x height = {width} x {height} = {width * height} but data holds {data.size} cells")
+        raise GridError(
+            f"size mismatch: width x height = {width} x {height} = {width * height} but data holds {data.size} cells"
+        )
     if expected_shape is not None and (height, width) != tuple(expected_shape):
         want_h, want_w = expected_shape
-        raise GridError(f"map is {height} x {width} (height x width), expected {want_h} x {want_w}")
+        raise GridError(f"wrong size: map is {height} x {width} (height x width), expected {want_h} x {want_w}")
     res = float(msg.info.resolution)
     if not math.isfinite(res) or res <= 0:
-        raise GridError(f"resolution must be positive, got {res}")
+        raise GridError(f"bad resolution: resolution must be positive, got {res}")
     values = data.astype(np.int16, copy=False)
     if values.size and (values.min() < -1 or values.max() > 100):
         bad = values[(values < -1) | (values > 100)].ravel()[0]
-        raise GridError(f"cell value {int(bad)} outside -1..100")
+        raise GridError(f"illegal value: cell value {int(bad)} outside -1..100")
     out = np.where(values < 0, 2, np.where(values >= 50, 1, 0)).astype(np.int8)
     return out.reshape(height, width)
 

@@ -89,22 +89,30 @@ class Subscription:
             self.node.logger.error(f"{self.topic}: take failed with DDS code {taken}")
             return 0
         for data, info in taken:
-            if not info.valid_data:
-                continue  # disposal notices
-            try:
-                msg = self.msg_type.deserialize(data)
-            except Exception as exc:  # malformed bytes from a foreign writer
-                self._reject(f"undecodable sample ({type(exc).__name__}: {exc})", kind="undecodable")
-                continue
-            if self.validate is not None:
-                try:
-                    self.validate(msg)
-                except ValueError as exc:
-                    self._reject(str(exc), kind=str(exc).split(":")[0][:60])
-                    continue
-            self.received += 1
-            self.callback(msg)
+            if info.valid_data:  # others are disposal notices
+                self.handle(data)
         return len(taken)
+
+    def handle(self, data: bytes) -> bool:
+        """Decode, validate and deliver one serialized sample; False (counted, logged once) if rejected."""
+        try:
+            msg = self.msg_type.deserialize(data)
+        except Exception as exc:  # malformed bytes from a foreign writer
+            self._reject(f"undecodable sample ({type(exc).__name__}: {exc})", kind="undecodable")
+            return False
+        if self.validate is not None:
+            try:
+                self.validate(msg)
+            except ValueError as exc:
+                self._reject(str(exc), kind=str(exc).split(":")[0][:60])
+                return False
+        self.received += 1
+        try:
+            self.callback(msg)
+        except Exception as exc:  # a handler bug must not stop the node; it is counted and logged once
+            self._reject(f"handler error ({type(exc).__name__}: {exc})", kind=f"handler error {type(exc).__name__}")
+            return False
+        return True
 
     def _reject(self, problem: str, kind: str) -> None:
         first = kind not in self.rejected

@@ -1,5 +1,6 @@
 """Validators for subscriptions: raise ValueError('<kind>: <detail>') so the runtime counts by kind."""
 
+import json
 import math
 
 from .msg import AgentAction, PoseStamped
@@ -21,3 +22,18 @@ def agent_action(expected_agent: int):
             raise ValueError(f"action out of range: {msg.action}")
 
     return check
+
+
+def parse_status(text: str) -> dict:
+    """/exploration_status JSON as a dict ({} for anything else)."""
+    try:
+        status = json.loads(text)
+    except (json.JSONDecodeError, RecursionError):
+        return {}
+    return status if isinstance(status, dict) else {}
+
+
+def status_message(msg) -> None:
+    """Validator for /exploration_status: a JSON object."""
+    if not parse_status(msg.data) and msg.data.strip() != "{}":
+        raise ValueError("bad status: not a JSON object")
