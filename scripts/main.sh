@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# The main job, set-up included: every baseline on the 25 test maps; table printed, JSON and pictures in out/.
+# The main job, set-up included: the shipped case-4 policy deployed as one simulator process and one process
+# per agent over loopback DDS on test map 0, recorded to MCAP. Results in out/launch/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-.venv/bin/dmarl baselines --out out "$@"
+.venv/bin/dmarl launch --policy models/case4 --out out/launch --record out/launch/run.mcap "$@"
