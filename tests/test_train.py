@@ -100,3 +100,42 @@ def test_loading_never_unpickles(tmp_path):
     assert not marker.exists()
     src = Path(__file__).resolve().parents[1] / "src"
     assert not [p for p in src.rglob("*.py") if "torch.load(" in p.read_text() or "pickle.load" in p.read_text()]
+
+
+def test_wrong_shapes_layout_and_missing_files_are_named(tmp_path):
+    import json
+
+    from safetensors.torch import load_file, save_file
+
+    out = train(replace(SMALL, out=str(tmp_path / "m")), log=lambda *_: None)
+    meta = json.loads((out / "config.json").read_text())
+
+    def rewrite(mutate):
+        m = json.loads(json.dumps(meta))
+        mutate(m)
+        (out / "config.json").write_text(json.dumps(m))
+
+    rewrite(lambda m: m["layout"].update(kind="plain"))
+    with pytest.raises(CheckpointError, match="actor_0.safetensors: tensors do not fit the network"):
+        load_model(out)
+    rewrite(lambda m: m.update(hidden=64))
+    with pytest.raises(CheckpointError, match=r"tensor body.0.\w+ has shape \(32.*\), the network needs \(64"):
+        load_model(out)
+    rewrite(lambda m: m["layout"].update(kind="spiral"))
+    with pytest.raises(CheckpointError, match="bad observation layout"):
+        load_model(out)
+    rewrite(lambda m: None)
+    backup = (out / "actor_3.safetensors").read_bytes()
+    (out / "actor_3.safetensors").unlink()
+    with pytest.raises(CheckpointError, match="actor_3.safetensors: missing"):
+        load_model(out)
+    (out / "actor_3.safetensors").write_bytes(backup)
+    tensors = load_file(str(out / "actor_2.safetensors"))
+    tensors["head.weight"] = tensors["head.weight"][:5]
+    save_file(tensors, str(out / "actor_2.safetensors"))
+    rewrite(lambda m: m["files"].pop("actor_2.safetensors"))
+    with pytest.raises(CheckpointError, match=r"actor_2.safetensors: tensor head.weight has shape \(5, 32\)"):
+        load_model(out)
+    (out / "config.json").write_text("{not json")
+    with pytest.raises(CheckpointError, match="config.json: not valid JSON"):
+        load_model(out)
