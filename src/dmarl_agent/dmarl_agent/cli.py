@@ -96,6 +96,11 @@ def build_parser() -> argparse.ArgumentParser:
     rs.add_argument("--models", type=Path, default=Path("models"))
     rs.add_argument("--docs", type=Path, default=Path("docs"))
 
+    rl = sub.add_parser("reliability", help="lossy-radio degradation curve of the deployed system; docs/reliability.md")
+    rl.add_argument("--policy", type=Path, default=Path("models/case4"))
+    rl.add_argument("--maps", type=_positive_int, default=5)
+    rl.add_argument("--rates", default="0,0.1,0.3,0.5", help="comma-separated drop rates in [0, 1)")
+
     bench = sub.add_parser("bench", help="benchmarks that print figures")
     bsub = bench.add_subparsers(dest="what", required=True)
     be = bsub.add_parser("env", help="batch env vs PettingZoo loop, agent-steps/s on one core")
@@ -288,8 +293,24 @@ def cmd_results(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"results": cmd_results, "launch": cmd_launch, "train": cmd_train, "eval": cmd_eval,
-            "baselines": cmd_baselines, "bench": cmd_bench, "maps": cmd_maps}
+def cmd_reliability(args: argparse.Namespace) -> int:
+    from .reliability import make_reliability
+
+    try:
+        rates = [float(r) for r in args.rates.split(",")]
+    except ValueError:
+        raise CliError(f"--rates must be comma-separated numbers, got {args.rates!r}") from None
+    bad = [r for r in rates if not 0 <= r < 1]
+    if bad:
+        raise CliError(f"--rates must be in [0, 1), got {bad}")
+    print(f"wrote {make_reliability(args.policy, rates, args.maps)}")
+    return 0
+
+
+COMMANDS = {
+    "reliability": cmd_reliability, "results": cmd_results, "launch": cmd_launch, "train": cmd_train,
+    "eval": cmd_eval, "baselines": cmd_baselines, "bench": cmd_bench, "maps": cmd_maps,
+}
 
 
 def main(argv: list[str] | None = None) -> int:
