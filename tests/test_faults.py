@@ -31,6 +31,13 @@ def agent(k, domain, tmp):
             "--out", str(tmp / f"agent_{k}.json")]
 
 
+def start_system(domain, tmp_path, horizon):
+    procs = {"sim": start(sim(domain, tmp_path / "metrics.json", horizon), tmp_path / "sim.log")}
+    for k in range(4):
+        procs[k] = start(agent(k, domain, tmp_path), tmp_path / f"agent_{k}.log")
+    return procs, Status(domain)
+
+
 class Status:
     def __init__(self, domain):
         self.node = Node("watcher", domain_id=domain)
@@ -45,10 +52,7 @@ class Status:
 
 def test_agent_killed_then_restarted(tmp_path):
     domain = 60 + os.getpid() % 30
-    procs = {"sim": start(sim(domain, tmp_path / "metrics.json", 120), tmp_path / "sim.log")}
-    for k in range(4):
-        procs[k] = start(agent(k, domain, tmp_path), tmp_path / f"agent_{k}.log")
-    status = Status(domain)
+    procs, status = start_system(domain, tmp_path, 120)
     status.wait_step(10)
     procs[2].send_signal(signal.SIGKILL)
     procs[2].wait()
@@ -71,10 +75,7 @@ def test_agent_killed_then_restarted(tmp_path):
 
 def test_simulator_killed_every_agent_exits_within_5_s(tmp_path):
     domain = 90 + os.getpid() % 30
-    procs = {"sim": start(sim(domain, tmp_path / "metrics.json", 500), tmp_path / "sim.log")}
-    for k in range(4):
-        procs[k] = start(agent(k, domain, tmp_path), tmp_path / f"agent_{k}.log")
-    status = Status(domain)
+    procs, status = start_system(domain, tmp_path, 500)
     status.wait_step(5)
     procs["sim"].send_signal(signal.SIGKILL)
     killed = time.monotonic()

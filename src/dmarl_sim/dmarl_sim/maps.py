@@ -42,14 +42,18 @@ def generate_map(
     return grid
 
 
-def _rect_obstacles(rng: np.random.Generator, size: int, density: float) -> np.ndarray:
-    grid = np.zeros((size, size), dtype=np.int8)
-    max_side = max(3, size // 7)
-    target = density * size * size
-    while grid.sum() < target:
-        h, w = rng.integers(2, max_side + 1, size=2)
+def _add_rectangles(rng: np.random.Generator, grid: np.ndarray, density: float, sides: tuple[int, int]) -> None:
+    """Random axis-aligned rectangles (sides in [lo, hi]) until `density` of the cells are occupied."""
+    size = grid.shape[0]
+    while grid.sum() < density * size * size:
+        h, w = rng.integers(sides[0], sides[1] + 1, size=2)
         y, x = rng.integers(0, size - h + 1), rng.integers(0, size - w + 1)
         grid[y : y + h, x : x + w] = OCCUPIED
+
+
+def _rect_obstacles(rng: np.random.Generator, size: int, density: float) -> np.ndarray:
+    grid = np.zeros((size, size), dtype=np.int8)
+    _add_rectangles(rng, grid, density, (2, max(3, size // 7)))
     return grid
 
 
@@ -72,12 +76,7 @@ def _rooms(rng: np.random.Generator, size: int, density: float) -> np.ndarray:
                 grid[c, line] = OCCUPIED
             else:
                 grid[line, c] = OCCUPIED
-    max_side = max(2, size // 12)
-    target = density * size * size
-    while grid.sum() < target:
-        h, w = rng.integers(1, max_side + 1, size=2)
-        y, x = rng.integers(0, size - h + 1), rng.integers(0, size - w + 1)
-        grid[y : y + h, x : x + w] = OCCUPIED
+    _add_rectangles(rng, grid, density, (1, max(2, size // 12)))
     return grid
 
 
