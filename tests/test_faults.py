@@ -23,7 +23,7 @@ def start(args, log):
 
 def sim(domain, out, horizon):
     return ["dmarl_sim.sim_node", "--test-map", "0", "--env-json", ENV_JSON, "--horizon", str(horizon),
-            "--out", str(out), "--domain", str(domain), "--action-timeout", "1.0"]
+            "--out", str(out), "--domain", str(domain), "--action-timeout", "2.0"]
 
 
 def agent(k, domain, tmp):
@@ -82,7 +82,7 @@ def test_simulator_killed_every_agent_exits_within_5_s(tmp_path):
     for k in range(4):
         code = procs[k].wait(timeout=15)
         assert code != 0
-        assert "no observation from the simulator" in (tmp_path / f"agent_{k}.log").read_text()
+        assert "no message from the simulator for 3 s" in (tmp_path / f"agent_{k}.log").read_text()
     assert time.monotonic() - killed < 6.0
     for k in range(4):  # what each agent knew is written, whole
         assert json.loads((tmp_path / f"agent_{k}.json").read_text())["steps"] >= 5

@@ -142,6 +142,7 @@ class AgentNode:
         self.inbox.setdefault((t, rnd), {})[j] = None if lost else grid_from_msg(msg)
 
     def _on_status(self, msg: String) -> None:
+        self.last_heard = time.monotonic()  # the simulator's heartbeat
         status = parse_status(msg.data)
         if status.get("done"):
             self.done = True
@@ -171,31 +172,38 @@ class AgentNode:
         self.node.spin(until=cond, timeout_s=timeout)
         return cond()
 
-    def _join_step(self) -> int | None:
-        """The first step this agent sees complete: 0 at a normal start, later when it restarts mid-run."""
-        complete = [t for t, o in self.obs.items() if {"local", "trans", "pose"} <= set(o)]
-        return min(complete) if complete else None
+    def _complete_steps(self) -> list[int]:
+        return sorted(t for t, o in self.obs.items() if {"local", "trans", "pose"} <= set(o))
+
+    def _wait_for_sim(self, cond, silence: float) -> bool:
+        """Spin until cond() or done; False once the simulator has been silent (no observation, pose or status
+        heartbeat) for `silence` seconds."""
+        while not (cond() or self.done or self.node.stopping):
+            if time.monotonic() - self.last_heard > silence:
+                return False
+            self.node.spin_once(0.1)
+        return True
 
     def run(self, first_timeout: float = 60.0) -> int:
-        if not self._wait(lambda: self._join_step() is not None or self.done, first_timeout):
+        self.last_heard = time.monotonic()
+        if not self._wait_for_sim(lambda: bool(self._complete_steps()), first_timeout):
             self.log.error(f"no observation from the simulator within {first_timeout:.0f} s: exiting")
             return 4
         if not self.done:
-            self.step = self._join_step()
+            self.step = self._complete_steps()[0]
             if self.step > 0:
                 self.log.info(f"joined a running simulation at step {self.step}; the map is rebuilt from sensing")
-        first = self.step
         while not self.done and not self.node.stopping:
-            t = self.step
-            have = lambda t=t: {"local", "trans", "pose"} <= set(self.obs.get(t, {})) or self.done  # noqa: E731
-            # step 0 waits for the slowest peer to start; later a silent simulator means it is gone
-            limit = first_timeout if t == first else self.sim_timeout
-            if not self._wait(have, limit):
-                self.log.error(f"no observation from the simulator for {limit:.0f} s at step {t}: exiting")
+            if not self._wait_for_sim(lambda: any(s >= self.step for s in self._complete_steps()), self.sim_timeout):
+                self.log.error(f"no message from the simulator for {self.sim_timeout:.0f} s at step {self.step}: "
+                               "it is gone; exiting")
                 return 4
             if self.done:
-                self._final_observation(t)
+                self._final_observation(self.step)
                 break
+            t = self._complete_steps()[-1]  # normally self.step; later only if this agent fell behind
+            if t > self.step:
+                self.log.warning(f"fell behind: skipping from step {self.step} to {t}")
             o = self.obs.pop(t)
             self.brain.observe(o["local"], o["trans"], o["pose"])
             self.brain.note_position()
@@ -204,7 +212,7 @@ class AgentNode:
             if action == COMM:
                 self.exchange(t)
             self.step = t + 1
-            for table in (self.poses, self.peer_actions):
+            for table in (self.poses, self.peer_actions, self.obs):
                 for old in [s for s in table if s <= t]:
                     del table[old]
             for key in [key for key in self.inbox if key[0] <= t]:
@@ -254,8 +262,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", type=Path, required=True, help="model folder (models/caseK)")
     p.add_argument("--seed", type=int, default=0, help="seed of the action sampling (the eval seed)")
     p.add_argument("--mode", choices=("sample", "greedy"), default=None, help="default: the model's eval mode")
-    p.add_argument("--exchange-timeout", type=float, default=2.0)
-    p.add_argument("--sim-timeout", type=float, default=4.0, help="exit when the simulator is silent this long")
+    p.add_argument("--exchange-timeout", type=float, default=0.5, help="seconds to wait for a partner's map")
+    p.add_argument("--sim-timeout", type=float, default=3.0, help="exit when the simulator is silent this long")
     p.add_argument("--startup-timeout", type=float, default=60.0)
     p.add_argument("--out", type=Path, default=None, help="write this agent's final global map and counters (JSON)")
     p.add_argument("--domain", type=int, default=None)

@@ -78,7 +78,7 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
             for name, typ in ((topics.local_map(k), OccupancyGrid), (topics.transmission_map(k), OccupancyGrid),
                               (topics.pose(k), PoseStamped), (topics.action(k), AgentAction),
                               (topics.global_map(k), OccupancyGrid)):
-                node.create_subscription(typ, name, rec(name))
+                node.create_subscription(typ, name, rec(name), qos="record")
     procs = {"sim": _spawn(sim_args, out / "sim.log")}
     for k in range(n):
         procs[f"agent_{k}"] = _spawn(["dmarl_agent.agent_node", "--agent-id", str(k), "--policy", str(policy),

@@ -3,18 +3,21 @@
 from cyclonedds.qos import Policy, Qos
 from cyclonedds.util import duration
 
-PROFILES = ("default", "map", "sensor")
+PROFILES = ("default", "map", "sensor", "record")
 
 
 def profile(name: str, user_data: bytes | None = None) -> Qos:
     """default: reliable, volatile, keep-last 10; map: reliable, transient-local, keep-last 1;
-    sensor: best-effort, keep-last 5."""
+    sensor: best-effort, keep-last 5; record: reliable, volatile, keep-last 1000."""
     if name == "default":
         policies = [Policy.Reliability.Reliable(duration(milliseconds=100)), Policy.Durability.Volatile,
                     Policy.History.KeepLast(10)]
     elif name == "map":
         policies = [Policy.Reliability.Reliable(duration(milliseconds=100)), Policy.Durability.TransientLocal,
                     Policy.History.KeepLast(1)]
+    elif name == "record":  # a recorder: reliable with a deep history, so a busy recorder loses nothing
+        policies = [Policy.Reliability.Reliable(duration(milliseconds=100)), Policy.Durability.Volatile,
+                    Policy.History.KeepLast(1000)]
     elif name == "sensor":
         policies = [Policy.Reliability.BestEffort, Policy.Durability.Volatile, Policy.History.KeepLast(5)]
     else:

@@ -71,6 +71,7 @@ class SimNode:
             n.create_subscription(AgentAction, topics.action(k), self._on_action, validate=agent_action(k))
         self.missing: list[dict] = []  # {"agent", "step"} for actions that did not come in time
         self.absent: set[int] = set()
+        n.create_timer(0.5, lambda: self.publish_status(False))  # heartbeat while waiting for actions
         self.trajectory = [self.env.pos[0].copy()]
         self.coverage = [float(self.env.coverage[0])]
         self.step_times: list[float] = []
@@ -118,7 +119,8 @@ class SimNode:
             present = set(range(self.N)) - self.absent
             self.node.spin(until=lambda t=t, p=present: p <= set(self.actions.get(t, {})),
                            timeout_s=self.action_timeout)
-            self.node.spin_once(0.0)
+            if self.absent:  # a short grace, so an agent that is back is heard
+                self.node.spin(until=lambda t=t: len(self.actions.get(t, {})) == self.N, timeout_s=0.1)
             got = self.actions.pop(t, {})
             acts = np.full((1, self.N), STAY, dtype=np.int64)
             for k in range(self.N):
