@@ -49,15 +49,19 @@ def test_deployed_run_reproduces_the_in_process_env_step_for_step(deployed):
 
 
 def test_recording_decodes_with_mcap_ros2(deployed):
-    from mcap_ros2.reader import read_ros2_messages
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
 
     out, metrics = deployed
     seen: dict[str, int] = {}
-    for m in read_ros2_messages(str(out / "run.mcap")):
-        seen[m.channel.topic] = seen.get(m.channel.topic, 0) + 1
-        msg = m.ros_msg
-        if m.schema.name == "nav_msgs/msg/OccupancyGrid":
-            assert len(msg.data) == msg.info.width * msg.info.height
+    with open(out / "run.mcap", "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        assert reader.get_header().profile == "ros2"
+        for schema, channel, _message, msg in reader.iter_decoded_messages():
+            seen[channel.topic] = seen.get(channel.topic, 0) + 1
+            assert schema.encoding == "ros2msg" and channel.message_encoding == "cdr"
+            if schema.name == "nav_msgs/msg/OccupancyGrid":
+                assert len(msg.data) == msg.info.width * msg.info.height
     expected = {"/map", "/exploration_status"} | {f"/agent_{k}/{t}" for k in range(4)
                                                   for t in ("local_map", "transmission_map", "pose", "action")}
     assert expected <= set(seen)
