@@ -25,7 +25,7 @@ HORIZON = 80
 def deployed(tmp_path_factory):
     out = tmp_path_factory.mktemp("launch")
     metrics = launch(MODEL, out / "run", test_map=0, record=out / "run.mcap", domain=150 + os.getpid() % 40,
-                     horizon=HORIZON, progress=False)
+                     horizon=HORIZON, progress=False, exchange_timeout=3.0)  # no faults here: never time out
     return out, metrics
 
 
@@ -36,6 +36,7 @@ def test_deployed_run_reproduces_the_in_process_env_step_for_step(deployed):
     np.testing.assert_array_equal(np.array(metrics["trajectories_yx"]), ref["_recorded"]["trajectories"])
     assert metrics["per_map"][0] == ref["per_map"][0]  # n_steps, coverage, Jaccard, IG, collisions
     assert metrics["deployed"]["missing_actions"] == [] and metrics["launch"]["died"] == {}
+    assert metrics["exchanges"]["timeouts"] == 0
     sim_globals = np.array(metrics["global_maps"])
     np.testing.assert_array_equal(sim_globals, ref["_recorded"]["global_maps"])
     exchanged = 0

@@ -37,7 +37,8 @@ def _spawn(args: list[str], log_path: Path) -> subprocess.Popen:
 
 def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0, map_file: Path | None = None,
            map_seed: int | None = None, record: Path | None = None, domain: int | None = None, horizon: int = 1000,
-           seed: int = 0, progress: bool = True, action_timeout: float = 5.0, drop_rate: float = 0.0) -> dict:
+           seed: int = 0, progress: bool = True, action_timeout: float = 5.0, drop_rate: float = 0.0,
+           exchange_timeout: float = 0.5) -> dict:
     meta = read_config(Path(policy))
     n = meta["num_agents"]
     if agents is not None and agents != n:
@@ -83,7 +84,8 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
     for k in range(n):
         procs[f"agent_{k}"] = _spawn(["dmarl_agent.agent_node", "--agent-id", str(k), "--policy", str(policy),
                                       "--seed", str(seed), "--out", str(out / f"agent_{k}.json"),
-                                      "--domain", str(domain), "--drop-rate", str(drop_rate)],
+                                      "--domain", str(domain), "--drop-rate", str(drop_rate),
+                                      "--exchange-timeout", str(exchange_timeout)],
                                      out / f"agent_{k}.log")
     died: dict[str, int] = {}
     start = time.monotonic()

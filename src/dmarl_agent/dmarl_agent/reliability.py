@@ -23,8 +23,8 @@ FAULTS = [
     ("agent restarted mid-run", "it handshakes, joins at the current step, rebuilds its global map from its local map "
      "(everything it sensed) and later exchanges; the simulator logs that it is back",
      "tests/test_faults.py::test_agent_killed_then_restarted"),
-    ("simulator killed", "every agent exits within 5 s with 'no message from the simulator … it is gone' and exit code 4, "
-     "after writing its final map; the launcher reports the simulator's exit code and keeps the files written",
+    ("simulator killed", "every agent exits within 5 s with 'no message from the simulator … it is gone' and exit "
+     "code 4, after writing its final map; the launcher reports the simulator's exit code and keeps the files written",
      "tests/test_faults.py::test_simulator_killed_every_agent_exits_within_5_s"),
     ("lossy radio (drop rate on map exchange)", "runs finish; lost maps are counted (`exchanges.lost`); the "
      "curve below", "`dmarl reliability` (this page)"),
