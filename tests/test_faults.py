@@ -87,3 +87,20 @@ def test_simulator_killed_every_agent_exits_within_5_s(tmp_path):
     for k in range(4):  # what each agent knew is written, whole
         assert json.loads((tmp_path / f"agent_{k}.json").read_text())["steps"] >= 5
     status.node.close()
+
+
+def test_ctrl_c_on_the_launcher_stops_every_process(tmp_path):
+    domain = 30 + os.getpid() % 30
+    launcher = subprocess.Popen([sys.executable, "-m", "dmarl_agent.cli", "launch", "--policy", str(MODEL),
+                                 "--out", str(tmp_path / "out"), "--domain", str(domain), "--horizon", "1000"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    status = Status(domain)
+    status.wait_step(5)
+    launcher.send_signal(signal.SIGINT)
+    out, err = launcher.communicate(timeout=30)
+    assert launcher.returncode == 1 and "interrupted; every process was stopped" in err
+    time.sleep(0.5)
+    left = subprocess.run(["pgrep", "-f", f"--domain {domain}"], capture_output=True, text=True).stdout.split()
+    assert left == [], f"processes left running: {left}"
+    assert (tmp_path / "out" / "sim.log").exists()
+    status.node.close()
