@@ -219,9 +219,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
         result = bench_train(iterations=args.iterations)
     else:  # pragma: no cover - argparse restricts choices
         raise CliError(f"unknown benchmark {args.what!r}")
-    print(json.dumps(result, indent=2))
     if args.out:
         atomic_write_json(args.out, result)
+    print(json.dumps(result, indent=2))
     return 0
 
 
