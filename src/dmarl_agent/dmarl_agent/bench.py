@@ -132,6 +132,9 @@ def bench_launch(policy, steps: int = 300) -> dict[str, Any]:
                     n_msgs += 1
         del json
     n = metrics["per_map"][0]["n_steps"]
+    import torch
+
+    torch.set_num_threads(1)  # as each agent node does; small batches gain nothing from more threads
     policy_obj, cfg = load_policy(policy)
     start = time.perf_counter()
     evaluate(policy_obj, cfg.replace(horizon=steps), load_testset(limit=1))
