@@ -100,7 +100,42 @@ def test_ctrl_c_on_the_launcher_stops_every_process(tmp_path):
     out, err = launcher.communicate(timeout=30)
     assert launcher.returncode == 1 and "interrupted; every process was stopped" in err
     time.sleep(0.5)
-    left = subprocess.run(["pgrep", "-f", f"--domain {domain}"], capture_output=True, text=True).stdout.split()
+    left = subprocess.run(["pgrep", "-f", "--", f"--domain {domain}"], capture_output=True, text=True).stdout.split()
     assert left == [], f"processes left running: {left}"
     assert (tmp_path / "out" / "sim.log").exists()
+    status.node.close()
+
+
+def test_a_launch_killed_mid_run_leaves_readable_files(tmp_path):
+    """SIGKILL the launcher (and, as a crash would, its children): whatever was written is whole."""
+    domain = 0 + os.getpid() % 30
+    out = tmp_path / "out"
+    launcher = subprocess.Popen([sys.executable, "-m", "dmarl_agent.cli", "launch", "--policy", str(MODEL),
+                                 "--out", str(out), "--domain", str(domain), "--record", str(tmp_path / "r.mcap")],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    status = Status(domain)
+    status.wait_step(80)
+    pids = subprocess.run(["pgrep", "-f", "--", f"--domain {domain}"], capture_output=True, text=True).stdout.split()
+    launcher.kill()
+    for pid in pids:
+        try:
+            os.kill(int(pid), signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    launcher.wait()
+    time.sleep(0.5)
+    for path in out.glob("*.json"):
+        json.loads(path.read_text())  # complete JSON or not there at all
+    from mcap.reader import NonSeekingReader
+
+    part = tmp_path / "r.mcap.part"
+    assert part.exists() and not (tmp_path / "r.mcap").exists()
+    with open(part, "rb") as fh:  # a cut recording still yields the messages of its finished chunks
+        n = 0
+        try:
+            for _ in NonSeekingReader(fh).iter_messages(log_time_order=False):
+                n += 1
+        except Exception:
+            pass
+    assert n > 0
     status.node.close()

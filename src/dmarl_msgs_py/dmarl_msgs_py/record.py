@@ -23,7 +23,8 @@ class McapRecorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.partial = self.path.with_name(self.path.name + ".part")
         self._fh = open(self.partial, "wb")
-        self._writer = Writer(self._fh, compression=CompressionType.ZSTD)
+        # small chunks, flushed as they close: a recording cut by a crash keeps all but its last chunk
+        self._writer = Writer(self._fh, compression=CompressionType.ZSTD, chunk_size=256 * 1024)
         self._writer.start(profile="ros2", library="dmarl")
         self._store = _typestore()
         self._schemas: dict[str, int] = {}
@@ -44,6 +45,8 @@ class McapRecorder:
         self._writer.add_message(channel, log_time=log_time_ns, data=data, publish_time=log_time_ns,
                                  sequence=self.count)
         self.count += 1
+        if self.count % 64 == 0:
+            self._fh.flush()
 
     def close(self) -> Path:
         self._writer.finish()
