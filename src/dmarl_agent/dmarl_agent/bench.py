@@ -109,7 +109,6 @@ def bench_train(iterations: int = 3, num_worlds: int = 16, horizon: int = 200) -
 def bench_launch(policy, steps: int = 300) -> dict[str, Any]:
     """Steps/s of the deployed system (simulator + one process per agent over loopback DDS) and of the
     in-process env + the same actors on the same map, and bytes on the wire per step (from a recording)."""
-    import json
     import tempfile
     from pathlib import Path
 
@@ -130,7 +129,6 @@ def bench_launch(policy, steps: int = 300) -> dict[str, Any]:
                 if channel.topic != "/map":
                     total += len(message.data)
                     n_msgs += 1
-        del json
     n = metrics["per_map"][0]["n_steps"]
     import torch
 

@@ -23,7 +23,7 @@ from safetensors.torch import load_file, save_file
 from dmarl_sim.config import ConfigError, EnvConfig
 from dmarl_sim.fileio import atomic_write, atomic_write_json
 
-from .features import ObsLayout
+from .features import ObsLayout, critic_dim
 from .networks import Actor, Critic
 
 FORMAT = "dmarl-checkpoint-1"
@@ -138,8 +138,6 @@ def load_model(model_dir: str | Path, env_cfg: EnvConfig | None = None) -> tuple
                    if p.name not in {f"actor_{k}.safetensors" for k in range(saved.num_agents)})
     if extra:
         raise CheckpointError(f"{model_dir}: {len(extra)} actor files beyond num_agents={saved.num_agents}: {extra}")
-    from .features import critic_dim
-
     critic = Critic(critic_dim(saved.num_agents, layout.coarse), saved.num_agents, hidden=meta["hidden"])
     path = model_dir / "critic.safetensors"
     _load_into(critic, _load_tensors(path, meta["files"].get(path.name)), path)

@@ -338,7 +338,7 @@ def train(tc: TrainConfig, log=print) -> Path:
     optims = [torch.optim.Adam(a.parameters(), lr=tc.lr, eps=1e-5) for a in actors]
     critic_optim = torch.optim.Adam(critic.parameters(), lr=tc.critic_lr, eps=1e-5)
     vnorm = ValueNorm(N)
-    start_it, wall_before, best = 0, 0.0, None
+    start_it, wall_before = 0, 0.0
     if tc.resume:
         loaded = load_training_state(out)
         if loaded is None:
@@ -390,7 +390,6 @@ def train(tc: TrainConfig, log=print) -> Path:
             write_model(out, actors, critic, meta)
     sys.stderr.write("\n")
     logger.close()
-    del best
     return out
 
 
