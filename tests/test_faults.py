@@ -139,3 +139,24 @@ def test_a_launch_killed_mid_run_leaves_readable_files(tmp_path):
             pass
     assert n > 0
     status.node.close()
+
+
+def test_the_launcher_reports_a_dead_simulator_and_keeps_the_files(tmp_path):
+    domain = 40 + os.getpid() % 20
+    out = tmp_path / "out"
+    launcher = subprocess.Popen([sys.executable, "-m", "dmarl_agent.cli", "launch", "--policy", str(MODEL),
+                                 "--out", str(out), "--domain", str(domain)],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    status = Status(domain)
+    status.wait_step(10)
+    sim_pid = subprocess.run(["pgrep", "-f", "--", f"dmarl_sim.sim_node .*--domain {domain}"], capture_output=True,
+                             text=True).stdout.split()
+    assert len(sim_pid) == 1
+    os.kill(int(sim_pid[0]), signal.SIGKILL)
+    _, err = launcher.communicate(timeout=60)
+    assert launcher.returncode == 1
+    assert "the simulator exited with code -9" in err
+    assert (out / "sim.log").exists() and all((out / f"agent_{k}.log").exists() for k in range(4))
+    for k in range(4):  # each agent exited on its own after the simulator went silent, writing what it knew
+        assert json.loads((out / f"agent_{k}.json").read_text())["steps"] >= 10
+    status.node.close()
