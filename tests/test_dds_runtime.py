@@ -2,13 +2,13 @@
 
 import ast
 import math
-import os
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+from dds_domains import fresh_domain
 
 from dmarl_msgs_py import dds
 from dmarl_msgs_py.grid import grid_from_msg
@@ -17,14 +17,12 @@ from dmarl_msgs_py.node import Node
 
 ROOT = Path(__file__).resolve().parents[1]
 PEER = str(Path(__file__).with_name("dds_peer.py"))
-_next = [100 + os.getpid() % 60]
 
 
 @pytest.fixture
 def domain():
     """A domain id of its own per test, so parallel tests do not cross-talk."""
-    _next[0] += 1
-    return _next[0]
+    return fresh_domain()
 
 
 def peer(*args):

@@ -1,11 +1,11 @@
 """The deployed system: simulator process + one process per agent over loopback DDS."""
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+from dds_domains import fresh_domain
 
 from dmarl_agent.agent_node import AgentBrain, AgentNode
 from dmarl_agent.checkpoint import load_model
@@ -24,7 +24,7 @@ HORIZON = 80
 @pytest.fixture(scope="module")
 def deployed(tmp_path_factory):
     out = tmp_path_factory.mktemp("launch")
-    metrics = launch(MODEL, out / "run", test_map=0, record=out / "run.mcap", domain=150 + os.getpid() % 40,
+    metrics = launch(MODEL, out / "run", test_map=0, record=out / "run.mcap", domain=fresh_domain(),
                      horizon=HORIZON, progress=False, exchange_timeout=3.0)  # no faults here: never time out
     return out, metrics
 
@@ -75,7 +75,7 @@ def test_a_map_from_an_agent_out_of_range_never_enters(tmp_path):
     actors, _, meta = load_model(MODEL)
     cfg = EnvConfig.from_dict(meta["env"])
     brain = AgentBrain(actors[0], ObsLayout(**meta["layout"]), cfg, agent_id=0)
-    node = AgentNode(brain, num_agents=4, exchange_timeout=0.2, domain_id=190 + os.getpid() % 30, sim_timeout=1)
+    node = AgentNode(brain, num_agents=4, exchange_timeout=0.2, domain_id=fresh_domain(), sim_timeout=1)
     unknown = np.full((50, 50), 2, dtype=np.int8)
     local = unknown.copy()
     local[10:15, 10:15] = 0

@@ -8,6 +8,8 @@ import sys
 import time
 from pathlib import Path
 
+from dds_domains import fresh_domain
+
 from dmarl_msgs_py import topics
 from dmarl_msgs_py.msg import String
 from dmarl_msgs_py.node import Node
@@ -51,7 +53,7 @@ class Status:
 
 
 def test_agent_killed_then_restarted(tmp_path):
-    domain = 60 + os.getpid() % 30
+    domain = fresh_domain()
     procs, status = start_system(domain, tmp_path, 120)
     status.wait_step(10)
     procs[2].send_signal(signal.SIGKILL)
@@ -74,7 +76,7 @@ def test_agent_killed_then_restarted(tmp_path):
 
 
 def test_simulator_killed_every_agent_exits_within_5_s(tmp_path):
-    domain = 90 + os.getpid() % 30
+    domain = fresh_domain()
     procs, status = start_system(domain, tmp_path, 500)
     status.wait_step(5)
     procs["sim"].send_signal(signal.SIGKILL)
@@ -90,7 +92,7 @@ def test_simulator_killed_every_agent_exits_within_5_s(tmp_path):
 
 
 def test_ctrl_c_on_the_launcher_stops_every_process(tmp_path):
-    domain = 30 + os.getpid() % 30
+    domain = fresh_domain()
     launcher = subprocess.Popen([sys.executable, "-m", "dmarl_agent.cli", "launch", "--policy", str(MODEL),
                                  "--out", str(tmp_path / "out"), "--domain", str(domain), "--horizon", "1000"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -108,7 +110,7 @@ def test_ctrl_c_on_the_launcher_stops_every_process(tmp_path):
 
 def test_a_launch_killed_mid_run_leaves_readable_files(tmp_path):
     """SIGKILL the launcher (and, as a crash would, its children): whatever was written is whole."""
-    domain = 0 + os.getpid() % 30
+    domain = fresh_domain()
     out = tmp_path / "out"
     launcher = subprocess.Popen([sys.executable, "-m", "dmarl_agent.cli", "launch", "--policy", str(MODEL),
                                  "--out", str(out), "--domain", str(domain), "--record", str(tmp_path / "r.mcap")],
@@ -142,7 +144,7 @@ def test_a_launch_killed_mid_run_leaves_readable_files(tmp_path):
 
 
 def test_the_launcher_reports_a_dead_simulator_and_keeps_the_files(tmp_path):
-    domain = 40 + os.getpid() % 20
+    domain = fresh_domain()
     out = tmp_path / "out"
     launcher = subprocess.Popen([sys.executable, "-m", "dmarl_agent.cli", "launch", "--policy", str(MODEL),
                                  "--out", str(out), "--domain", str(domain)],

@@ -1,10 +1,10 @@
 """Property-based fuzzing of the decoders and of every handler an agent subscribes with."""
 
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+from dds_domains import fresh_domain
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -48,7 +48,7 @@ def agent():
     actors, _, meta = load_model(MODEL)
     cfg = EnvConfig.from_dict(meta["env"])
     brain = AgentBrain(actors[0], ObsLayout(**meta["layout"]), cfg, agent_id=0)
-    node = AgentNode(brain, num_agents=4, exchange_timeout=0.1, domain_id=200 + os.getpid() % 30, sim_timeout=1)
+    node = AgentNode(brain, num_agents=4, exchange_timeout=0.1, domain_id=fresh_domain(), sim_timeout=1)
     yield node
     node.node.close()
 
