@@ -18,8 +18,7 @@ from dmarl_sim.baselines import Baseline
 from dmarl_sim.config import EnvConfig
 from dmarl_sim.evaluation import EVAL_HORIZON, evaluate, public
 from dmarl_sim.fileio import atomic_write, atomic_write_json
-from dmarl_sim.maps import generate_map, sample_starts
-from dmarl_sim.testmaps import MapCase, load_testset
+from dmarl_sim.testmaps import MapCase, generated_case, load_testset
 
 from .policy import load_policy
 
@@ -43,13 +42,8 @@ def family_maps(name: str, count: int = 25) -> list[MapCase]:
     overrides, _ = FAMILIES[name]
     cfg = EnvConfig(**overrides)
     idx = list(FAMILIES).index(name)
-    cases = []
-    for i in range(count):
-        rng = np.random.default_rng(np.random.SeedSequence([FAMILY_NAMESPACE, idx, i]))
-        grid = generate_map(rng, cfg.grid_size, cfg.obstacle_density, cfg.map_family)
-        cases.append(MapCase(f"{name}_{i:02d}", grid,
-                             sample_starts(rng, grid, cfg.num_agents, cfg.start_placement, cfg.comm_cells)))
-    return cases
+    return [generated_case(np.random.default_rng(np.random.SeedSequence([FAMILY_NAMESPACE, idx, i])), cfg,
+                           f"{name}_{i:02d}") for i in range(count)]
 
 
 def _row(label: str, r: dict) -> str:

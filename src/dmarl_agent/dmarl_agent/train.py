@@ -22,8 +22,7 @@ from dmarl_sim.actions import COMM, NUM_MOVES, STAY
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.config import EnvConfig
 from dmarl_sim.evaluation import evaluate
-from dmarl_sim.maps import generate_map, sample_starts
-from dmarl_sim.testmaps import MapCase
+from dmarl_sim.testmaps import MapCase, generated_case
 
 from .checkpoint import load_training_state, save_training_state, write_model
 from .features import ObsLayout, actor_features, critic_dim, critic_features
@@ -140,22 +139,12 @@ class ValueNorm:
 def training_maps(seed: int, iteration: int, cfg: EnvConfig, count: int) -> list[MapCase]:
     """Fresh maps and starts for one iteration, from SeedSequence([seed, iteration]) (never test maps)."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, iteration]))
-    cases = []
-    for i in range(count):
-        grid = generate_map(rng, cfg.grid_size, cfg.obstacle_density, cfg.map_family)
-        cases.append(MapCase(f"train_{iteration}_{i}", grid,
-                             sample_starts(rng, grid, cfg.num_agents, cfg.start_placement, cfg.comm_cells)))
-    return cases
+    return [generated_case(rng, cfg, f"train_{iteration}_{i}") for i in range(count)]
 
 
 def validation_maps(cfg: EnvConfig, count: int) -> list[MapCase]:
-    cases = []
-    for i in range(count):
-        rng = np.random.default_rng(np.random.SeedSequence([VALIDATION_NAMESPACE, i]))
-        grid = generate_map(rng, cfg.grid_size, cfg.obstacle_density, cfg.map_family)
-        cases.append(MapCase(f"val_{i}", grid,
-                             sample_starts(rng, grid, cfg.num_agents, cfg.start_placement, cfg.comm_cells)))
-    return cases
+    return [generated_case(np.random.default_rng(np.random.SeedSequence([VALIDATION_NAMESPACE, i])), cfg, f"val_{i}")
+            for i in range(count)]
 
 
 @dataclass

@@ -25,9 +25,9 @@ from .actions import STAY
 from .batch_env import BatchEnv
 from .config import EnvConfig
 from .fileio import atomic_write_json
-from .maps import generate_map, read_map_yaml, sample_starts
+from .maps import read_map_yaml, sample_starts
 from .metrics import summarize
-from .testmaps import MapCase, load_testset
+from .testmaps import MapCase, generated_case, load_testset
 
 
 def world_from_args(args: argparse.Namespace, cfg: EnvConfig) -> MapCase:
@@ -39,10 +39,7 @@ def world_from_args(args: argparse.Namespace, cfg: EnvConfig) -> MapCase:
         return MapCase(args.map.stem, grid, sample_starts(rng, grid, cfg.num_agents, cfg.start_placement,
                                                           cfg.comm_cells))
     if args.map_seed is not None:
-        rng = np.random.default_rng(args.map_seed)
-        grid = generate_map(rng, cfg.grid_size, cfg.obstacle_density, cfg.map_family)
-        return MapCase(f"seed_{args.map_seed}", grid,
-                       sample_starts(rng, grid, cfg.num_agents, cfg.start_placement, cfg.comm_cells))
+        return generated_case(np.random.default_rng(args.map_seed), cfg, f"seed_{args.map_seed}")
     cases = load_testset()
     if not 0 <= args.test_map < len(cases):
         raise ValueError(f"--test-map must be in 0..{len(cases) - 1}, got {args.test_map}")

@@ -31,6 +31,12 @@ class MapCase:
     starts: np.ndarray  # (N, 2) [y, x]
 
 
+def generated_case(rng: np.random.Generator, cfg: EnvConfig, name: str) -> MapCase:
+    """A generated map and its start cells, both drawn from `rng` in that order."""
+    grid = generate_map(rng, cfg.grid_size, cfg.obstacle_density, cfg.map_family)
+    return MapCase(name, grid, sample_starts(rng, grid, cfg.num_agents, cfg.start_placement, cfg.comm_cells))
+
+
 def testset_dir(version: str = TESTSET_VERSION) -> Path:
     return Path(str(resources.files("dmarl_sim") / "testmaps" / version))
 
@@ -44,11 +50,9 @@ def make_testset(out_dir: str | Path, cfg: EnvConfig, count: int = TESTSET_SIZE)
     out = Path(out_dir)
     entries = []
     for i in range(count):
-        rng = heldout_map_rng(i)
-        grid = generate_map(rng, cfg.grid_size, cfg.obstacle_density, cfg.map_family)
-        starts = sample_starts(rng, grid, cfg.num_agents, cfg.start_placement, cfg.comm_cells)
-        name = f"map_{i:02d}"
-        write_map_yaml(out / f"{name}.yaml", grid, cfg.cell_size)
+        case = generated_case(heldout_map_rng(i), cfg, f"map_{i:02d}")
+        name, starts = case.name, case.starts
+        write_map_yaml(out / f"{name}.yaml", case.grid, cfg.cell_size)
         entries.append(
             {
                 "name": name,
