@@ -15,5 +15,5 @@ fi
 log=.venv/setup.log
 .venv/bin/python -m pip install --quiet -r requirements.txt >>"$log" 2>&1 || { cat "$log"; exit 1; }
 .venv/bin/python -m pip install --quiet --no-deps --no-build-isolation \
-  -e src/dmarl_msgs_py -e src/dmarl_sim -e src/dmarl_agent >>"$log" 2>&1 || { cat "$log"; exit 1; }
+  -e src/dmarl_msgs_py -e src/dmarl_sim -e src/dmarl_agent -e src/dmarl_tools >>"$log" 2>&1 || { cat "$log"; exit 1; }
 echo "$want" > "$stamp"

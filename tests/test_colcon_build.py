@@ -19,12 +19,12 @@ def test_colcon_build_and_run_installed_script(tmp_path):
         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
     )
     assert build.returncode == 0, build.stdout + build.stderr
-    assert "3 packages finished" in build.stdout
+    assert "4 packages finished" in build.stdout
     install = tmp_path / "install"
-    for pkg in ("dmarl_msgs_py", "dmarl_sim", "dmarl_agent"):
+    for pkg in ("dmarl_msgs_py", "dmarl_sim", "dmarl_agent", "dmarl_tools"):
         assert (install / pkg / "share" / "ament_index" / "resource_index" / "packages" / pkg).exists()
         assert (install / pkg / "share" / pkg / "package.xml").exists()
-    script = install / "dmarl_agent" / "lib" / "dmarl_agent" / "dmarl"
+    script = install / "dmarl_tools" / "lib" / "dmarl_tools" / "dmarl"
     assert script.exists()
     assert (install / "dmarl_agent" / "lib" / "dmarl_agent" / "dmarl_agent").exists()  # the agent node
     assert (install / "dmarl_sim" / "lib" / "dmarl_sim" / "dmarl_sim").exists()  # the simulator node

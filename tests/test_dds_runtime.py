@@ -145,7 +145,7 @@ def test_sigterm_stops_a_spinning_node_cleanly(domain, tmp_path):
 
 def test_bench_dds_keys(tmp_path):
     out = tmp_path / "dds.json"
-    r = subprocess.run([sys.executable, "-m", "dmarl_agent.cli", "bench", "dds", "--seconds", "0.3", "--out", str(out)],
+    r = subprocess.run([sys.executable, "-m", "dmarl_tools.cli", "bench", "dds", "--seconds", "0.3", "--out", str(out)],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     import json

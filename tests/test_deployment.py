@@ -8,11 +8,8 @@ import pytest
 from dds_domains import fresh_domain
 
 from dmarl_agent.agent_node import AgentBrain, AgentNode
-from dmarl_agent.checkpoint import load_model
-from dmarl_agent.features import ObsLayout
 from dmarl_agent.launch import launch
 from dmarl_agent.policy import load_policy
-from dmarl_sim.config import EnvConfig
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import load_testset
 
@@ -31,7 +28,8 @@ def deployed(tmp_path_factory):
 
 def test_deployed_run_reproduces_the_in_process_env_step_for_step(deployed):
     out, metrics = deployed
-    policy, cfg = load_policy(MODEL)
+    policy = load_policy(MODEL)
+    cfg = policy.cfg
     ref = evaluate(policy, cfg.replace(horizon=HORIZON), load_testset(limit=1))
     np.testing.assert_array_equal(np.array(metrics["trajectories_yx"]), ref["_recorded"]["trajectories"])
     assert metrics["per_map"][0] == ref["per_map"][0]  # n_steps, coverage, Jaccard, IG, collisions
@@ -72,9 +70,7 @@ def test_recording_decodes_with_mcap_ros2(deployed):
 
 
 def test_a_map_from_an_agent_out_of_range_never_enters(tmp_path):
-    actors, _, meta = load_model(MODEL)
-    cfg = EnvConfig.from_dict(meta["env"])
-    brain = AgentBrain(actors[0], ObsLayout(**meta["layout"]), cfg, agent_id=0)
+    brain = AgentBrain(load_policy(MODEL), agent_id=0)
     node = AgentNode(brain, num_agents=4, exchange_timeout=0.2, domain_id=fresh_domain(), sim_timeout=1)
     unknown = np.full((50, 50), 2, dtype=np.int8)
     local = unknown.copy()

@@ -12,7 +12,7 @@ from dmarl_sim.evaluation import evaluate
 from dmarl_sim.maps import generate_map, write_map_yaml
 from dmarl_sim.testmaps import load_testset
 
-DMARL = [sys.executable, "-m", "dmarl_agent.cli"]
+DMARL = [sys.executable, "-m", "dmarl_tools.cli"]
 
 
 def test_eval_json_keys_and_picture(tmp_path):

@@ -93,7 +93,7 @@ def test_simulator_killed_every_agent_exits_within_5_s(tmp_path):
 
 def test_ctrl_c_on_the_launcher_stops_every_process(tmp_path):
     domain = fresh_domain()
-    launcher = subprocess.Popen([sys.executable, "-m", "dmarl_agent.cli", "launch", "--policy", str(MODEL),
+    launcher = subprocess.Popen([sys.executable, "-m", "dmarl_tools.cli", "launch", "--policy", str(MODEL),
                                  "--out", str(tmp_path / "out"), "--domain", str(domain), "--horizon", "1000"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     status = Status(domain)
@@ -112,7 +112,7 @@ def test_a_launch_killed_mid_run_leaves_readable_files(tmp_path):
     """SIGKILL the launcher (and, as a crash would, its children): whatever was written is whole."""
     domain = fresh_domain()
     out = tmp_path / "out"
-    launcher = subprocess.Popen([sys.executable, "-m", "dmarl_agent.cli", "launch", "--policy", str(MODEL),
+    launcher = subprocess.Popen([sys.executable, "-m", "dmarl_tools.cli", "launch", "--policy", str(MODEL),
                                  "--out", str(out), "--domain", str(domain), "--record", str(tmp_path / "r.mcap")],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     status = Status(domain)
@@ -146,7 +146,7 @@ def test_a_launch_killed_mid_run_leaves_readable_files(tmp_path):
 def test_the_launcher_reports_a_dead_simulator_and_keeps_the_files(tmp_path):
     domain = fresh_domain()
     out = tmp_path / "out"
-    launcher = subprocess.Popen([sys.executable, "-m", "dmarl_agent.cli", "launch", "--policy", str(MODEL),
+    launcher = subprocess.Popen([sys.executable, "-m", "dmarl_tools.cli", "launch", "--policy", str(MODEL),
                                  "--out", str(out), "--domain", str(domain)],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     status = Status(domain)

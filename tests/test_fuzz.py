@@ -9,12 +9,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dmarl_agent.agent_node import AgentBrain, AgentNode
-from dmarl_agent.checkpoint import load_model
-from dmarl_agent.features import ObsLayout
+from dmarl_agent.policy import load_policy
 from dmarl_msgs_py.codec import DecodeError
 from dmarl_msgs_py.grid import GridError, cell_to_pose, grid_from_msg, grid_to_msg, stamp_of
 from dmarl_msgs_py.msg import AgentAction, Header, OccupancyGrid, String, Time
-from dmarl_sim.config import EnvConfig
 
 MODEL = Path(__file__).resolve().parents[1] / "models" / "case4"
 
@@ -45,9 +43,7 @@ def test_grid_from_msg_returns_a_valid_grid_or_names_the_problem(width, height, 
 
 @pytest.fixture(scope="module")
 def agent():
-    actors, _, meta = load_model(MODEL)
-    cfg = EnvConfig.from_dict(meta["env"])
-    brain = AgentBrain(actors[0], ObsLayout(**meta["layout"]), cfg, agent_id=0)
+    brain = AgentBrain(load_policy(MODEL), agent_id=0)
     node = AgentNode(brain, num_agents=4, exchange_timeout=0.1, domain_id=fresh_domain(), sim_timeout=1)
     yield node
     node.node.close()

@@ -134,9 +134,9 @@ def test_changed_test_map_is_detected(tmp_path):
 
 
 def test_cli_reports_bad_values_and_exits_nonzero():
-    run = [sys.executable, "-m", "dmarl_agent.cli"]
-    r = subprocess.run(run + ["eval", "--policy", "frontier", "--case", "7"], capture_output=True, text=True)
-    assert r.returncode == 2 and "reward case must be 1, 2, 3 or 4, got '7'" in r.stderr
+    run = [sys.executable, "-m", "dmarl_tools.cli"]
+    r = subprocess.run(run + ["train", "--case", "7", "--total-steps", "1"], capture_output=True, text=True)
+    assert r.returncode == 2 and "reward_case must be one of (1, 2, 3, 4), got 7" in r.stderr
     r = subprocess.run(run + ["eval", "--policy", "nonesuch"], capture_output=True, text=True)
     assert r.returncode == 2 and "'nonesuch' is neither a baseline" in r.stderr
     r = subprocess.run(run + ["eval", "--policy", "frontier", "--maps", "0"], capture_output=True, text=True)

@@ -11,14 +11,15 @@ import torch
 
 from dmarl_agent.checkpoint import CheckpointError, load_model
 from dmarl_agent.policy import load_policy
-from dmarl_agent.train import TrainConfig, train
+from dmarl_agent.train import train
+from dmarl_agent.train_config import TrainConfig
 from dmarl_sim.config import EnvConfig
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import MapCase
 
-SMALL = TrainConfig(case=4, total_steps=4 * 4 * 40, num_worlds=4, horizon=40, grid_size=16, eval_interval=2,
-                    eval_maps=2, eval_horizon=40, checkpoint_interval=2, epochs=2, hidden=32, threads=1,
-                    log_tensorboard=False)
+SMALL = TrainConfig(env=EnvConfig(reward_case=4, horizon=40, grid_size=16), total_steps=4 * 4 * 40, num_worlds=4,
+                    eval_interval=2, eval_maps=2, eval_horizon=40, checkpoint_interval=2, epochs=2, hidden=32,
+                    threads=1, log_tensorboard=False)
 
 
 def weights_digest(folder: Path) -> str:
@@ -35,10 +36,11 @@ def test_training_runs_the_whole_loop_and_the_checkpoint_loads_and_acts(tmp_path
         assert (out / name).exists(), name
     csv = (out / "logs" / "metrics.csv").read_text()
     for key in ("charts/share_move", "charts/share_stay", "charts/share_comm", "charts/collisions_per_episode",
-                "charts/coverage_at_200", "losses/policy", "losses/value", "eval/robustness"):
+                "charts/coverage_at_horizon", "losses/policy", "losses/value", "eval/robustness"):
         assert key in csv.splitlines()[0]
     assert len(csv.splitlines()) == 1 + 4
-    policy, cfg = load_policy(out)
+    policy = load_policy(out)
+    cfg = policy.cfg
     assert cfg.grid_size == 16 and cfg.reward_case == 4
     grid = np.zeros((16, 16), dtype=np.int8)
     grid[5:8, 5:8] = 1

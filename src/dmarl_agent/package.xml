@@ -3,7 +3,7 @@
 <package format="3">
   <name>dmarl_agent</name>
   <version>0.1.0</version>
-  <description>D-MARL policies, HAPPO trainer, checkpoints, evaluation, agent node, launcher and the dmarl command line</description>
+  <description>D-MARL policies, HAPPO trainer, checkpoints, the agent node and the launcher</description>
   <maintainer email="dev@dmarl.invalid">D-MARL developers</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>dmarl_msgs_py</exec_depend>

@@ -14,7 +14,7 @@ setup(
     zip_safe=False,
     maintainer="D-MARL developers",
     maintainer_email="dev@dmarl.invalid",
-    description="D-MARL policies, trainer, agent node and the dmarl command line",
+    description="D-MARL policies, HAPPO trainer, checkpoints, the agent node and the launcher",
     license="Apache-2.0",
-    entry_points={"console_scripts": ["dmarl = dmarl_agent.cli:main", "dmarl_agent = dmarl_agent.agent_node:main"]},
+    entry_points={"console_scripts": ["dmarl_agent = dmarl_agent.agent_node:main"]},
 )

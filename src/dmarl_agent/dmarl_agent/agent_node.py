@@ -10,6 +10,7 @@ The pure part is `AgentBrain`; `AgentNode` only wires topics around it.
 """
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -18,30 +19,28 @@ import numpy as np
 import torch
 
 from dmarl_msgs_py import topics
+from dmarl_msgs_py.fileio import atomic_write_json
 from dmarl_msgs_py.grid import grid_from_msg, grid_to_msg, pose_to_cell, stamp_of, step_of
 from dmarl_msgs_py.msg import AgentAction, Header, OccupancyGrid, PoseStamped, String, Time
 from dmarl_msgs_py.node import Node
 from dmarl_msgs_py.validate import agent_action, finite_pose, parse_status
 from dmarl_sim.actions import COMM
+from dmarl_sim.cells import AGENT_IN_RANGE
 from dmarl_sim.config import EnvConfig
-from dmarl_sim.fileio import atomic_write_json
 from dmarl_sim.masks import action_mask
 
-from .checkpoint import load_model
-from .features import ObsLayout, actor_features
-from .policy import AgentMemory, choose
-
-UNKNOWN = 2
+from .policy import AgentMemory, LearnedPolicy, act, load_policy
 
 
 class AgentBrain:
-    """Agent k's decision making without DDS: global map, memory, actor, random stream [seed, 0, k]."""
+    """Agent k's decision making without DDS: global map, memory, actor k of the policy, random stream
+    [seed, 0, k] (world 0 of evaluation)."""
 
-    def __init__(self, actor, layout: ObsLayout, cfg: EnvConfig, agent_id: int, seed: int = 0,
-                 mode: str = "sample", use_masks: bool = True):
-        self.actor, self.layout, self.cfg, self.k = actor, layout, cfg, agent_id
-        self.mode, self.use_masks = mode, use_masks
-        self.rng = np.random.default_rng([seed, 0, agent_id])
+    def __init__(self, policy: LearnedPolicy, agent_id: int):
+        if not 0 <= agent_id < len(policy.actors):
+            raise ValueError(f"agent id must be in 0..{len(policy.actors) - 1}, got {agent_id}")
+        self.policy, self.cfg, self.k = policy, policy.cfg, agent_id
+        self.rng = policy.agent_rng(0, agent_id)
         self.global_map: np.ndarray | None = None
         self.memory: AgentMemory | None = None
 
@@ -56,17 +55,13 @@ class AgentBrain:
     def note_position(self) -> None:
         self.memory.visit(self.position[None])
 
-    @torch.no_grad()
     def decide(self) -> int:
         maps = np.stack([self.local, self.global_map, self.trans])[None]
-        x = actor_features(self.layout, maps, self.position[None], self.memory.visits, self.memory.last_action)
-        mask = action_mask(self.global_map, self.trans, self.position).astype(bool)
-        m = torch.from_numpy(mask[None]) if self.use_masks else None
-        probs = torch.softmax(self.actor(torch.from_numpy(x), m), -1).double().numpy()
-        u = None if self.mode == "greedy" else np.array([self.rng.random()])
-        action = int(choose(probs, u)[0])
-        self.memory.last_action = np.array([action])
-        return action
+        mask = action_mask(self.global_map, self.trans, self.position)[None]
+        u = None if self.policy.mode == "greedy" else np.array([self.rng.random()])
+        p = self.policy
+        return int(act(p.actors[self.k], p.layout, maps, self.position[None], self.memory, mask, u, p.use_masks,
+                       self.cfg.num_agents).actions[0])
 
     def merge(self, other: np.ndarray) -> None:
         np.minimum(self.global_map, other, out=self.global_map)  # Eq. 1: union of known cells
@@ -166,7 +161,7 @@ class AgentNode:
     def in_range(self, t: int) -> list[int]:
         """Agents whose pose at t is marked in this agent's transmission map at t."""
         trans = self.brain.trans
-        return [j for j, (y, x) in self.poses.get(t, {}).items() if j != self.k and trans[y, x] == 1]
+        return [j for j, (y, x) in self.poses.get(t, {}).items() if j != self.k and trans[y, x] == AGENT_IN_RANGE]
 
     def _wait(self, cond, timeout: float) -> bool:
         self.node.spin(until=cond, timeout_s=timeout)
@@ -260,6 +255,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dmarl_agent", description="one D-MARL agent")
     p.add_argument("--agent-id", type=int, required=True)
     p.add_argument("--policy", type=Path, required=True, help="model folder (models/caseK)")
+    p.add_argument("--env-json", default=None,
+                   help="the deployed EnvConfig as JSON, checked against the checkpoint's (default: the checkpoint's)")
     p.add_argument("--seed", type=int, default=0, help="seed of the action sampling (the eval seed)")
     p.add_argument("--mode", choices=("sample", "greedy"), default=None, help="default: the model's eval mode")
     p.add_argument("--exchange-timeout", type=float, default=0.5, help="seconds to wait for a partner's map")
@@ -276,14 +273,11 @@ def main(argv: list[str] | None = None) -> int:
     from .checkpoint import CheckpointError
 
     try:
-        actors, _critic, meta = load_model(args.policy)
-        cfg = EnvConfig.from_dict(meta["env"])
-        if not 0 <= args.agent_id < cfg.num_agents:
-            raise ValueError(f"--agent-id must be in 0..{cfg.num_agents - 1}, got {args.agent_id}")
+        env_cfg = EnvConfig.from_dict(json.loads(args.env_json)) if args.env_json else None
+        policy = load_policy(args.policy, env_cfg, seed=args.seed, mode=args.mode)
         torch.set_num_threads(1)
-        brain = AgentBrain(actors[args.agent_id], ObsLayout(**meta["layout"]), cfg, args.agent_id, args.seed,
-                           args.mode or meta.get("eval_mode", "sample"), meta.get("masks", True))
-        agent = AgentNode(brain, cfg.num_agents, args.exchange_timeout, args.domain, args.sim_timeout,
+        brain = AgentBrain(policy, args.agent_id)
+        agent = AgentNode(brain, policy.cfg.num_agents, args.exchange_timeout, args.domain, args.sim_timeout,
                           drop_rate=args.drop_rate, drop_seed=args.seed)
     except (CheckpointError, ValueError, OSError) as exc:
         print(f"dmarl_agent: error: {exc}", file=sys.stderr)

@@ -18,10 +18,10 @@ from typing import Any
 
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file, save
 
+from dmarl_msgs_py.fileio import atomic_write, atomic_write_json
 from dmarl_sim.config import ConfigError, EnvConfig
-from dmarl_sim.fileio import atomic_write, atomic_write_json
 
 from .features import ObsLayout, critic_dim
 from .networks import Actor, Critic
@@ -39,9 +39,7 @@ def _sha256(path: Path) -> str:
 
 
 def _save_tensors(path: Path, tensors: dict[str, torch.Tensor]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp))
-    tmp.replace(path)
+    atomic_write(path, save({k: v.detach().contiguous().cpu() for k, v in tensors.items()}))
 
 
 def write_model(out: Path, actors: list[Actor], critic: Critic, meta: dict[str, Any]) -> None:
@@ -156,7 +154,7 @@ def save_training_state(out: Path, iteration: int, tensors: dict[str, torch.Tens
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
-    save_file({k: v.detach().contiguous().cpu() for k, v in tensors.items()}, str(tmp / "state.safetensors"))
+    _save_tensors(tmp / "state.safetensors", tensors)
     atomic_write_json(tmp / "state.json", {**state, "iteration": iteration,
                                            "sha256": _sha256(tmp / "state.safetensors")})
     final = root / name
@@ -180,3 +178,44 @@ def load_training_state(out: Path) -> tuple[dict[str, torch.Tensor], dict[str, A
         raise CheckpointError(f"{folder}: unreadable training state ({exc})") from None
     tensors = _load_tensors(folder / "state.safetensors", state.get("sha256"))
     return tensors, state
+
+
+def training_tensors(actors, critic, optims, critic_optim, vnorm) -> dict[str, torch.Tensor]:
+    """Everything --resume needs as flat named tensors: weights, Adam states, value normaliser."""
+    out: dict[str, torch.Tensor] = {}
+    for k, (a, o) in enumerate(zip(actors, optims)):
+        out.update({f"actor{k}.{n}": v for n, v in a.state_dict().items()})
+        out.update(_optim_tensors(f"optim{k}", o))
+    out.update({f"critic.{n}": v for n, v in critic.state_dict().items()})
+    out.update(_optim_tensors("critic_optim", critic_optim))
+    out.update({"vnorm.mean": vnorm.mean, "vnorm.sq": vnorm.sq, "vnorm.debias": vnorm.debias})
+    return out
+
+
+def _optim_tensors(prefix: str, optim: torch.optim.Optimizer) -> dict[str, torch.Tensor]:
+    out = {}
+    for i, st in optim.state_dict()["state"].items():
+        for name, value in st.items():
+            out[f"{prefix}.{i}.{name}"] = value if torch.is_tensor(value) else torch.tensor(value)
+    return out
+
+
+def restore_training_tensors(tensors, actors, critic, optims, critic_optim, vnorm) -> None:
+    """The inverse of `training_tensors`, in place."""
+    for k, (a, o) in enumerate(zip(actors, optims)):
+        a.load_state_dict({n[len(f"actor{k}."):]: v for n, v in tensors.items() if n.startswith(f"actor{k}.")})
+        _restore_optim(f"optim{k}", o, tensors)
+    critic.load_state_dict({n[len("critic."):]: v for n, v in tensors.items() if n.startswith("critic.")})
+    _restore_optim("critic_optim", critic_optim, tensors)
+    vnorm.mean, vnorm.sq, vnorm.debias = tensors["vnorm.mean"], tensors["vnorm.sq"], tensors["vnorm.debias"]
+
+
+def _restore_optim(prefix: str, optim: torch.optim.Optimizer, tensors) -> None:
+    sd = optim.state_dict()
+    state: dict[int, dict] = {}
+    for name, value in tensors.items():
+        if name.startswith(prefix + "."):
+            i, key = name[len(prefix) + 1:].split(".", 1)
+            state.setdefault(int(i), {})[key] = value
+    sd["state"] = state
+    optim.load_state_dict(sd)

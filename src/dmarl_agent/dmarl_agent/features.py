@@ -16,9 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from dmarl_sim.actions import NUM_ACTIONS
+from dmarl_sim.cells import AGENT_IN_RANGE, FREE, OCCUPIED, UNKNOWN
 
 LAYOUTS = ("plain", "centred")
-UNKNOWN = 2
 
 
 @dataclass(frozen=True)
@@ -61,11 +61,12 @@ def actor_features(
     position: np.ndarray,  # (M, 2) [y, x]
     visits: np.ndarray,  # (M, H, W) visit counts of each agent's own cells
     last_action: np.ndarray,  # (M,) int, -1 before the first step
+    team_size: int,  # N: agents in the team (scales the count of agents in range)
 ) -> np.ndarray:
     """(M, actor_dim) float32 inputs, one row per agent."""
     m, _, h, w = maps.shape
     if layout.kind == "plain":
-        return (maps.reshape(m, -1).astype(np.float32) / 2.0).astype(np.float32)
+        return (maps.reshape(m, -1).astype(np.float32) / UNKNOWN).astype(np.float32)
     r = layout.crop_radius
     offs = np.arange(-r, r + 1)
     ys = position[:, 0:1] + offs  # (M, S)
@@ -76,12 +77,13 @@ def actor_features(
     yy, xx = yc[:, :, None], xc[:, None, :]
     g = maps[:, 1][mi, yy, xx]
     local_known = (maps[:, 0][mi, yy, xx] != UNKNOWN) & valid
-    others = (maps[:, 2][mi, yy, xx] == 1) & valid
+    others = (maps[:, 2][mi, yy, xx] == AGENT_IN_RANGE) & valid
     others[:, r, r] = False
     seen = np.minimum(visits[mi, yy, xx], 10).astype(np.float32) / 10.0 * valid
     if not layout.memory:
         seen = np.zeros_like(seen)
-    crop = np.stack([(g == 0) & valid, (g == 1) | ~valid, (g == UNKNOWN) & valid, local_known, others], axis=1)
+    crop = np.stack([(g == FREE) & valid, (g == OCCUPIED) | ~valid, (g == UNKNOWN) & valid, local_known, others],
+                    axis=1)
     crop = np.concatenate([crop.astype(np.float32), seen[:, None]], axis=1)
     gmap = maps[:, 1]
     own = np.zeros((m, h, w), dtype=bool)
@@ -89,7 +91,7 @@ def actor_features(
     coarse = np.stack(
         [
             _pool(gmap == UNKNOWN, layout.coarse),
-            _pool(gmap == 1, layout.coarse),
+            _pool(gmap == OCCUPIED, layout.coarse),
             _pool(own, layout.coarse) > 0,
             _pool(visits > 0, layout.coarse) if layout.memory else np.zeros((m, layout.coarse, layout.coarse)),
         ],
@@ -99,9 +101,9 @@ def actor_features(
     if layout.memory:
         has = last_action >= 0
         last[np.flatnonzero(has), last_action[has]] = 1.0
-    in_range = (maps[:, 2].reshape(m, -1) == 1).sum(1) - 1
+    in_range = (maps[:, 2].reshape(m, -1) == AGENT_IN_RANGE).sum(1) - 1
     vec = np.stack(
-        [position[:, 0] / max(h - 1, 1), position[:, 1] / max(w - 1, 1), in_range / 4.0,
+        [position[:, 0] / max(h - 1, 1), position[:, 1] / max(w - 1, 1), in_range / team_size,
          (gmap.reshape(m, -1) != UNKNOWN).mean(1)],
         axis=1,
     ).astype(np.float32)
@@ -127,7 +129,7 @@ def critic_features(
     pos[np.arange(b * n), positions[..., 0].ravel(), positions[..., 1].ravel()] = True
     parts = [
         _pool(team_map == UNKNOWN, coarse).reshape(b, -1),
-        _pool(team_map == 1, coarse).reshape(b, -1),
+        _pool(team_map == OCCUPIED, coarse).reshape(b, -1),
         (_pool(pos, coarse) > 0).reshape(b, -1).astype(np.float32),
         unknown_in_global.astype(np.float32) / (h * w),
         (t / horizon)[:, None].astype(np.float32),

@@ -20,7 +20,7 @@ from dmarl_msgs_py import topics
 from dmarl_msgs_py.msg import AgentAction, OccupancyGrid, PoseStamped, String
 from dmarl_msgs_py.node import Node
 from dmarl_msgs_py.validate import parse_status
-from dmarl_sim.render import render_world, save_png
+from dmarl_sim.render import run_panels, save_png
 
 from .checkpoint import read_config
 
@@ -47,7 +47,8 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
     out.mkdir(parents=True, exist_ok=True)
     where = (["--map", str(map_file)] if map_file is not None else
              ["--map-seed", str(map_seed)] if map_seed is not None else ["--test-map", str(test_map)])
-    sim_args = ["dmarl_sim.sim_node", *where, "--env-json", json.dumps(meta["env"]), "--horizon", str(horizon),
+    env_json = json.dumps(meta["env"])  # the deployed world: the checkpoint's, checked again by every agent
+    sim_args = ["dmarl_sim.sim_node", *where, "--env-json", env_json, "--horizon", str(horizon),
                 "--seed", str(seed), "--out", str(out / "metrics.json"), "--domain", str(domain),
                 "--policy-name", str(policy), "--action-timeout", str(action_timeout)]
     (out / "metrics.json").unlink(missing_ok=True)
@@ -83,6 +84,7 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
     procs = {"sim": _spawn(sim_args, out / "sim.log")}
     for k in range(n):
         procs[f"agent_{k}"] = _spawn(["dmarl_agent.agent_node", "--agent-id", str(k), "--policy", str(policy),
+                                      "--env-json", env_json,
                                       "--seed", str(seed), "--out", str(out / f"agent_{k}.json"),
                                       "--domain", str(domain), "--drop-rate", str(drop_rate),
                                       "--exchange-timeout", str(exchange_timeout)],
@@ -131,7 +133,7 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
                          "domain": domain,
                          "agent_exit_codes": {k: p.returncode for k, p in procs.items() if k != "sim"},
                          "recorded_messages": recorder.count if recorder is not None else 0}
-    write_picture(out / "final.png", metrics, out)
+    write_picture(out / "final.png", metrics)
     return metrics
 
 
@@ -152,15 +154,8 @@ def _stop_all(procs: dict[str, subprocess.Popen], grace: float) -> None:
             p.wait()
 
 
-def write_picture(path: Path, metrics: dict, out: Path) -> None:
+def write_picture(path: Path, metrics: dict) -> None:
     """Team map with every trajectory, then each agent's own global map with its trajectory."""
-    truth = np.array(metrics["truth"], dtype=np.int8)
-    traj = np.array(metrics["trajectories_yx"])  # (N, T+1, 2)
     globals_ = np.array(metrics["global_maps"], dtype=np.int8)
-    team = np.minimum.reduce(list(globals_))
-    panels = [render_world(truth, team, traj[:, -1], list(traj), scale=6)]
-    for k in range(len(globals_)):
-        panels.append(render_world(truth, globals_[k], traj[k:k + 1, -1], [traj[k]], scale=6, colours=[k]))
-    gap = np.full((panels[0].shape[0], 6, 3), 255, dtype=np.uint8)
-    row = np.concatenate(sum(([p, gap] for p in panels), [])[:-1], axis=1)
-    save_png(path, row)
+    save_png(path, run_panels(np.array(metrics["truth"], dtype=np.int8), np.minimum.reduce(list(globals_)),
+                              np.array(metrics["trajectories_yx"]), agent_maps=globals_))

@@ -1,7 +1,12 @@
-"""Trained actors as a policy: the same code acts in evaluation (vectorized over worlds) and in the agent
-node (one world, one agent). Each agent keeps its own memory (visit counts, last action) and its own
-random stream, seeded from (seed, world, agent), so a sampled run is reproducible in and out of process."""
+"""Actor inference, in one place: the trainer's rollout, evaluation (vectorized over worlds) and the agent
+node (one world, one agent) all call `act`, and every model folder is opened by `load_policy`.
 
+Each agent keeps its own memory (visit counts, last action) and its own random stream, seeded from
+(seed, world, agent), so a sampled run is reproducible in and out of process."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -36,15 +41,43 @@ class AgentMemory:
         self.visits[np.arange(len(position)), position[:, 0], position[:, 1]] += 1
 
 
+@dataclass
+class Decision:
+    actions: np.ndarray  # (M,) int64 chosen actions
+    features: torch.Tensor  # (M, D) actor inputs
+    mask: torch.Tensor  # (M, 10) bool action mask as observed
+    log_prob: torch.Tensor  # (M,) log pi(a | o) of the chosen actions
+
+
+@torch.no_grad()
+def act(actor: Actor, layout: ObsLayout, maps: np.ndarray, position: np.ndarray, memory: AgentMemory,
+        action_mask: np.ndarray, uniforms: np.ndarray | None, use_masks: bool, team_size: int) -> Decision:
+    """One agent's choice in M worlds: features from its observation and memory, the masked actor, then an
+    inverse-CDF sample with `uniforms` (M,) (argmax when None). Records the action in `memory`.
+    maps: (M, 3, H, W) local/global/transmission; position: (M, 2); action_mask: (M, 10)."""
+    x = torch.from_numpy(actor_features(layout, maps, position, memory.visits, memory.last_action, team_size))
+    mask = torch.from_numpy(np.asarray(action_mask).astype(bool))
+    logits = actor(x, mask if use_masks else None)
+    probs = torch.softmax(logits, -1).double().numpy()
+    actions = choose(probs, uniforms).astype(np.int64)
+    log_prob = torch.log_softmax(logits, -1).gather(1, torch.from_numpy(actions)[:, None]).squeeze(1)
+    memory.last_action = actions.copy()
+    return Decision(actions, x, mask, log_prob)
+
+
 class LearnedPolicy:
     """`reset(env)`, `act(obs)`, `observe(info)` over a BatchEnv, one actor per agent."""
 
-    def __init__(self, actors: list[Actor], layout: ObsLayout, name: str = "learned", mode: str = "sample",
-                 seed: int = 0, use_masks: bool = True):
+    def __init__(self, actors: list[Actor], layout: ObsLayout, cfg: EnvConfig, name: str = "learned",
+                 mode: str = "sample", seed: int = 0, use_masks: bool = True):
         if mode not in EVAL_MODES:
             raise ValueError(f"evaluation mode must be one of {EVAL_MODES}, got {mode!r}")
-        self.actors, self.layout, self.name = actors, layout, name
+        self.actors, self.layout, self.cfg, self.name = actors, layout, cfg, name
         self.mode, self.seed, self.use_masks = mode, seed, use_masks
+
+    def agent_rng(self, world: int, agent: int) -> np.random.Generator:
+        """The sampling stream of one agent in one world (the deployed agent k uses world 0)."""
+        return np.random.default_rng([self.seed, world, agent])
 
     def reset(self, env: BatchEnv) -> None:
         self.env = env
@@ -52,20 +85,15 @@ class LearnedPolicy:
         self.memory = [AgentMemory(B, env.height, env.width) for _ in range(N)]
         for k in range(N):
             self.memory[k].visit(env.pos[:, k])
-        self.rngs = [[np.random.default_rng([self.seed, b, k]) for k in range(N)] for b in range(B)]
+        self.rngs = [[self.agent_rng(b, k) for k in range(N)] for b in range(B)]
 
-    @torch.no_grad()
     def act(self, obs: BatchObs) -> np.ndarray:
         B, N = obs.position.shape[:2]
         actions = np.zeros((B, N), dtype=np.int64)
         for k, actor in enumerate(self.actors):
-            mem = self.memory[k]
-            x = actor_features(self.layout, obs.maps[:, k], obs.position[:, k], mem.visits, mem.last_action)
-            mask = torch.from_numpy(obs.action_mask[:, k].astype(bool)) if self.use_masks else None
-            probs = torch.softmax(actor(torch.from_numpy(x), mask), -1).double().numpy()
             u = None if self.mode == "greedy" else np.array([self.rngs[b][k].random() for b in range(B)])
-            actions[:, k] = choose(probs, u)
-            mem.last_action = actions[:, k].copy()
+            actions[:, k] = act(actor, self.layout, obs.maps[:, k], obs.position[:, k], self.memory[k],
+                                obs.action_mask[:, k], u, self.use_masks, N).actions
         return actions
 
     def observe(self, info: dict) -> None:
@@ -73,12 +101,24 @@ class LearnedPolicy:
             mem.visit(self.env.pos[:, k])
 
 
-def load_policy(model_dir: str | Path, seed: int = 0, mode: str | None = None,
-                env_cfg: EnvConfig | None = None) -> tuple[LearnedPolicy, EnvConfig]:
-    """A model folder as a policy plus its env config; the mode defaults to the one it was evaluated with."""
+def load_policy(model_dir: str | Path, env_cfg: EnvConfig | None = None, seed: int = 0,
+                mode: str | None = None) -> LearnedPolicy:
+    """A model folder as a policy. With `env_cfg` (the environment it is deployed or evaluated in) every field
+    that shapes observations or rewards must match the checkpoint's, else CheckpointError names it. The policy's
+    `cfg` is the checkpoint's env config; the mode defaults to the one the model was evaluated with."""
     actors, _critic, meta = load_model(model_dir, env_cfg)
     cfg = EnvConfig.from_dict(meta["env"])
-    layout = ObsLayout(**meta["layout"])
-    policy = LearnedPolicy(actors, layout, name=str(model_dir), mode=mode or meta.get("eval_mode", "sample"),
-                           seed=seed, use_masks=meta.get("masks", True))
-    return policy, cfg
+    return LearnedPolicy(actors, ObsLayout(**meta["layout"]), cfg, name=str(model_dir),
+                         mode=mode or meta.get("eval_mode", "sample"), seed=seed, use_masks=meta.get("masks", True))
+
+
+def make_policy(name: str, seed: int = 0, tie_break: str = "random", env_cfg: EnvConfig | None = None):
+    """A baseline by name or a model folder, and the env config to run it in (the model's, or the paper's)."""
+    from dmarl_sim.baselines import BASELINES, Baseline
+
+    if name in BASELINES:
+        return Baseline(name, seed=seed, tie_break=tie_break), env_cfg or EnvConfig()
+    if Path(name).is_dir():
+        policy = load_policy(name, env_cfg, seed=seed)
+        return policy, env_cfg or policy.cfg
+    raise ValueError(f"--policy {name!r} is neither a baseline ({', '.join(BASELINES)}) nor a model folder")

@@ -11,100 +11,33 @@ import csv
 import math
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
-from dmarl_sim.actions import COMM, NUM_MOVES, STAY
+from dmarl_msgs_py.fileio import atomic_write
+from dmarl_sim.actions import COMM, NUM_ACTIONS, NUM_MOVES, STAY
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.config import EnvConfig
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import MapCase, generated_case
 
-from .checkpoint import load_training_state, save_training_state, write_model
-from .features import ObsLayout, actor_features, critic_dim, critic_features
+from .checkpoint import (
+    load_training_state,
+    restore_training_tensors,
+    save_training_state,
+    training_tensors,
+    write_model,
+)
+from .features import ObsLayout, critic_dim, critic_features
 from .networks import Actor, Critic
-from .policy import AgentMemory, LearnedPolicy, choose
+from .policy import AgentMemory, LearnedPolicy, act
+from .train_config import TrainConfig
 
 VALIDATION_NAMESPACE = 0x0A11_DA7E  # validation maps: neither test maps nor training maps
-
-
-@dataclass
-class TrainConfig:
-    case: int = 4
-    """reward case (Sec. II-F)"""
-    total_steps: int = 1_000_000
-    """environment steps (one step of one world) to train for"""
-    seed: int = 0
-    """seed of maps, starts, action sampling and initial weights"""
-    out: str = "models/case4"
-    """output model folder"""
-    num_worlds: int = 16
-    """B: worlds rolled out in parallel per iteration"""
-    horizon: int = 200
-    """T: steps per training episode (one episode per world per iteration)"""
-    grid_size: int = 50
-    """n: arena size of the training (and validation) maps"""
-    layout: str = "centred"
-    """observation layout: 'centred' (crop + pooled view + memory) or 'plain' (the paper's 3 maps)"""
-    masks: bool = True
-    """mask actions that cannot succeed (moves into known obstacles/agents, comm with nobody in range)"""
-    memory: bool = True
-    """visit counts and last action as actor inputs (centred layout)"""
-    comm_without_gain_is_stay: bool = True
-    """a comm that adds nothing counts as remaining stationary (r_rep); see docs/semantics.md"""
-    hidden: int = 128
-    """hidden width of actors and critic"""
-    lr: float = 5e-4
-    """actor learning rate"""
-    critic_lr: float = 5e-4
-    """critic learning rate"""
-    epochs: int = 5
-    """PPO epochs per iteration"""
-    minibatches: int = 2
-    """minibatches per epoch"""
-    gamma: float = 0.99
-    """discount"""
-    gae_lambda: float = 0.95
-    """GAE lambda"""
-    clip: float = 0.2
-    """PPO clip epsilon"""
-    ent_coef: float = 0.01
-    """entropy bonus"""
-    max_grad_norm: float = 10.0
-    """gradient clipping (global norm)"""
-    eval_interval: int = 10
-    """iterations between evaluations on the validation maps"""
-    eval_maps: int = 8
-    """validation maps (held out from training and from the 25 test maps)"""
-    eval_horizon: int = 400
-    """horizon of the validation runs"""
-    checkpoint_interval: int = 5
-    """iterations between checkpoints"""
-    threads: int = 2
-    """torch threads"""
-    resume: bool = False
-    """continue from the newest complete checkpoint in `out`"""
-    log_tensorboard: bool = True
-    """also write TensorBoard event files under out/logs"""
-    extra: dict = field(default_factory=dict)
-    """free-form notes recorded in config.json"""
-
-    def validate(self) -> None:
-        if self.case not in (1, 2, 3, 4):
-            raise ValueError(f"--case must be 1..4, got {self.case}")
-        for name in ("total_steps", "num_worlds", "horizon", "epochs", "minibatches", "hidden", "eval_interval",
-                     "checkpoint_interval", "threads", "eval_maps", "eval_horizon"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
-        for name in ("lr", "critic_lr", "clip"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"--{name.replace('_', '-')} must be positive, got {getattr(self, name)}")
-        if not (0 < self.gamma <= 1 and 0 <= self.gae_lambda <= 1):
-            raise ValueError(f"gamma must be in (0, 1] and gae_lambda in [0, 1], got {self.gamma}, {self.gae_lambda}")
 
 
 class ValueNorm:
@@ -150,7 +83,7 @@ def validation_maps(cfg: EnvConfig, count: int) -> list[MapCase]:
 @dataclass
 class Rollout:
     feats: torch.Tensor  # (T, B, N, D) actor inputs
-    masks: torch.Tensor  # (T, B, N, 10) bool
+    masks: torch.Tensor  # (T, B, N, NUM_ACTIONS) bool
     actions: torch.Tensor  # (T, B, N)
     logp: torch.Tensor  # (T, B, N) log pi_old(a|o)
     rewards: torch.Tensor  # (T, B, N)
@@ -162,12 +95,12 @@ class Rollout:
 
 def collect(env: BatchEnv, actors: list[Actor], layout: ObsLayout, tc: TrainConfig, cases: list[MapCase],
             gen: torch.Generator) -> Rollout:
-    B, N, T = env.num_worlds, env.num_agents, tc.horizon
+    B, N, T = env.num_worlds, env.num_agents, tc.env.horizon
     obs = env.reset(maps=[c.grid for c in cases], starts=[c.starts for c in cases])
     H, W = env.height, env.width
     D = layout.actor_dim(H, W)
     feats = torch.zeros(T, B, N, D)
-    masks = torch.ones(T, B, N, 10, dtype=torch.bool)
+    masks = torch.ones(T, B, N, NUM_ACTIONS, dtype=torch.bool)
     actions = torch.zeros(T, B, N, dtype=torch.long)
     logp = torch.zeros(T, B, N)
     rewards = torch.zeros(T, B, N)
@@ -183,22 +116,16 @@ def collect(env: BatchEnv, actors: list[Actor], layout: ObsLayout, tc: TrainConf
     ep_reward = np.zeros(B)
     for t in range(T):
         states[t] = torch.from_numpy(critic_features(env.state()[:, 0], env.pos, env.unknown_in_global, env.t,
-                                                     tc.horizon, layout.coarse))
+                                                     T, layout.coarse))
         step_actions = np.zeros((B, N), dtype=np.int64)
-        with torch.no_grad():
-            for k, actor in enumerate(actors):
-                x = torch.from_numpy(actor_features(layout, obs.maps[:, k], obs.position[:, k], memory[k].visits,
-                                                    memory[k].last_action))
-                m = torch.from_numpy(obs.action_mask[:, k].astype(bool))
-                logits = actor(x, m if tc.masks else None)
-                lp = torch.log_softmax(logits, -1)
-                u = torch.rand(B, generator=gen, dtype=torch.float64).numpy()
-                a = choose(lp.exp().double().numpy(), u)
-                feats[t, :, k], masks[t, :, k] = x, m
-                actions[t, :, k] = torch.from_numpy(a)
-                logp[t, :, k] = lp.gather(1, torch.from_numpy(a)[:, None]).squeeze(1)
-                step_actions[:, k] = a
-                memory[k].last_action = a
+        for k, actor in enumerate(actors):
+            u = torch.rand(B, generator=gen, dtype=torch.float64).numpy()
+            d = act(actor, layout, obs.maps[:, k], obs.position[:, k], memory[k], obs.action_mask[:, k], u,
+                    tc.masks, N)
+            feats[t, :, k], masks[t, :, k] = d.features, d.mask
+            actions[t, :, k] = torch.from_numpy(d.actions)
+            logp[t, :, k] = d.log_prob
+            step_actions[:, k] = d.actions
         live = ~done
         alive[t] = torch.from_numpy(live)
         la = step_actions[live]
@@ -213,11 +140,11 @@ def collect(env: BatchEnv, actors: list[Actor], layout: ObsLayout, tc: TrainConf
             coverage_at_end = np.where(live, env.coverage, coverage_at_end)
         done |= term | trunc
     states[T] = torch.from_numpy(critic_features(env.state()[:, 0], env.pos, env.unknown_in_global, env.t,
-                                                 tc.horizon, layout.coarse))
+                                                 T, layout.coarse))
     total = max(1, counts.sum())
     stats = {
         "charts/episode_reward": float(ep_reward.mean()),
-        "charts/coverage_at_200": float(coverage_at_end.mean()),
+        "charts/coverage_at_horizon": float(coverage_at_end.mean()),
         "charts/share_move": counts[0] / total, "charts/share_stay": counts[1] / total,
         "charts/share_comm": counts[2] / total,
         "charts/collisions_per_episode": float(env.collisions.mean()),
@@ -252,7 +179,7 @@ def happo_actor_updates(actors, optims, rollout: Rollout, adv: torch.Tensor, tc:
     losses, entropies, clipfracs = [], [], []
     for k in order:
         x = rollout.feats[:, :, k].reshape(-1, rollout.feats.shape[-1])[alive]
-        m = rollout.masks[:, :, k].reshape(-1, 10)[alive]
+        m = rollout.masks[:, :, k].reshape(-1, NUM_ACTIONS)[alive]
         a = rollout.actions[:, :, k].reshape(-1)[alive]
         old = rollout.logp[:, :, k].reshape(-1)[alive]
         A = adv[:, :, k].reshape(-1)[alive]
@@ -300,11 +227,6 @@ def critic_update(critic, optim, vnorm: ValueNorm, rollout: Rollout, returns: to
     return {"losses/value": float(np.mean(vl))}
 
 
-def env_config_for(tc: TrainConfig) -> EnvConfig:
-    return EnvConfig(reward_case=tc.case, horizon=tc.horizon, comm_without_gain_is_stay=tc.comm_without_gain_is_stay,
-                     grid_size=tc.grid_size)
-
-
 def model_meta(tc: TrainConfig, cfg: EnvConfig, layout: ObsLayout, iteration: int, steps: int, wall: float) -> dict:
     return {
         "env": cfg.to_dict(), "reward_case": cfg.reward_case, "num_agents": cfg.num_agents,
@@ -319,7 +241,7 @@ def train(tc: TrainConfig, log=print) -> Path:
     torch.set_num_threads(tc.threads)
     torch.manual_seed(tc.seed)
     out = Path(tc.out)
-    cfg = env_config_for(tc)
+    cfg = tc.env
     layout = ObsLayout(kind=tc.layout, memory=tc.memory)
     N, size = cfg.num_agents, cfg.grid_size
     actors = [Actor(layout, size, size, tc.hidden) for _ in range(N)]
@@ -333,10 +255,10 @@ def train(tc: TrainConfig, log=print) -> Path:
         if loaded is None:
             raise ValueError(f"--resume: no complete checkpoint in {out}/checkpoints")
         tensors, state = loaded
-        _restore(tensors, actors, critic, optims, critic_optim, vnorm)
+        restore_training_tensors(tensors, actors, critic, optims, critic_optim, vnorm)
         start_it, wall_before = state["iteration"] + 1, state["wall_clock_s"]
         log(f"resuming {out} at iteration {start_it}")
-    iterations = math.ceil(tc.total_steps / (tc.num_worlds * tc.horizon))
+    iterations = math.ceil(tc.total_steps / (tc.num_worlds * cfg.horizon))
     env = BatchEnv(cfg, tc.num_worlds, autoreset=False)
     val_cases = validation_maps(cfg, tc.eval_maps)
     logger = MetricsLog(out / "logs", tc.log_tensorboard, resume_from=start_it)
@@ -355,26 +277,26 @@ def train(tc: TrainConfig, log=print) -> Path:
         metrics = happo_actor_updates(actors, optims, rollout, adv, tc, order, tc.masks)
         metrics.update(critic_update(critic, critic_optim, vnorm, rollout, returns, tc))
         t2 = time.perf_counter()
-        steps = (it + 1) * tc.num_worlds * tc.horizon
+        steps = (it + 1) * tc.num_worlds * cfg.horizon
         samples = int(rollout.alive.sum()) * N
         metrics.update(rollout.stats)
         metrics.update({"charts/env_steps": steps, "charts/rollout_samples_per_s": samples / (t1 - t0),
                         "charts/update_samples_per_s": samples * tc.epochs / (t2 - t1),
                         "charts/agent_order": "".join(map(str, order))})
         if (it + 1) % tc.eval_interval == 0 or it + 1 == iterations:
-            policy = LearnedPolicy(actors, layout, mode="sample", seed=0, use_masks=tc.masks)
+            policy = LearnedPolicy(actors, layout, cfg, mode="sample", seed=0, use_masks=tc.masks)
             res = evaluate(policy, cfg.replace(horizon=tc.eval_horizon), val_cases, record=None)
-            cov200 = [c[min(200, len(c) - 1)] for c in res["coverage_curves"]]
+            at_t = [c[min(cfg.horizon, len(c) - 1)] for c in res["coverage_curves"]]
             metrics.update({"eval/robustness": res["robustness"], "eval/mean_steps": res["n_steps"]["mean"],
-                            "eval/coverage_at_200": float(np.mean(cov200)),
+                            "eval/coverage_at_train_horizon": float(np.mean(at_t)),
                             "eval/share_comm": res["action_shares"]["comm"]})
             latest_eval = f"val steps {res['n_steps']['mean']:.0f} robust {res['robustness']:.2f}"
         wall = wall_before + time.perf_counter() - t_start
         logger.write(it, metrics)
-        _progress(it + 1, iterations, steps, tc.num_worlds * tc.horizon / (t2 - t0), metrics, latest_eval)
+        _progress(it + 1, iterations, steps, tc.num_worlds * cfg.horizon / (t2 - t0), metrics, latest_eval)
         if (it + 1) % tc.checkpoint_interval == 0 or it + 1 == iterations:
             meta = model_meta(tc, cfg, layout, it + 1, steps, wall)
-            save_training_state(out, it, _state_tensors(actors, critic, optims, critic_optim, vnorm),
+            save_training_state(out, it, training_tensors(actors, critic, optims, critic_optim, vnorm),
                                 {"wall_clock_s": wall, "config": asdict(tc)})
             write_model(out, actors, critic, meta)
     sys.stderr.write("\n")
@@ -382,51 +304,12 @@ def train(tc: TrainConfig, log=print) -> Path:
     return out
 
 
-def _state_tensors(actors, critic, optims, critic_optim, vnorm) -> dict[str, torch.Tensor]:
-    out: dict[str, torch.Tensor] = {}
-    for k, (a, o) in enumerate(zip(actors, optims)):
-        out.update({f"actor{k}.{n}": v for n, v in a.state_dict().items()})
-        out.update(_optim_tensors(f"optim{k}", o))
-    out.update({f"critic.{n}": v for n, v in critic.state_dict().items()})
-    out.update(_optim_tensors("critic_optim", critic_optim))
-    out.update({"vnorm.mean": vnorm.mean, "vnorm.sq": vnorm.sq, "vnorm.debias": vnorm.debias})
-    return out
-
-
-def _optim_tensors(prefix: str, optim: torch.optim.Optimizer) -> dict[str, torch.Tensor]:
-    out = {}
-    for i, st in optim.state_dict()["state"].items():
-        for name, value in st.items():
-            out[f"{prefix}.{i}.{name}"] = value if torch.is_tensor(value) else torch.tensor(value)
-    return out
-
-
-def _restore(tensors, actors, critic, optims, critic_optim, vnorm) -> None:
-    for k, (a, o) in enumerate(zip(actors, optims)):
-        a.load_state_dict({n[len(f"actor{k}."):]: v for n, v in tensors.items() if n.startswith(f"actor{k}.")})
-        _restore_optim(f"optim{k}", o, tensors)
-    critic.load_state_dict({n[len("critic."):]: v for n, v in tensors.items() if n.startswith("critic.")})
-    _restore_optim("critic_optim", critic_optim, tensors)
-    vnorm.mean, vnorm.sq, vnorm.debias = tensors["vnorm.mean"], tensors["vnorm.sq"], tensors["vnorm.debias"]
-
-
-def _restore_optim(prefix: str, optim: torch.optim.Optimizer, tensors) -> None:
-    sd = optim.state_dict()
-    state: dict[int, dict] = {}
-    for name, value in tensors.items():
-        if name.startswith(prefix + "."):
-            i, key = name[len(prefix) + 1:].split(".", 1)
-            state.setdefault(int(i), {})[key] = value
-    sd["state"] = state
-    optim.load_state_dict(sd)
-
-
 def _progress(it: int, total: int, steps: int, sps: float, m: dict, latest_eval: str) -> None:
     width = 24
     filled = int(width * it / total)
     sys.stderr.write(
         f"\r[{'#' * filled}{'.' * (width - filled)}] it {it}/{total} steps {steps} {sps:.0f} steps/s "
-        f"cov@200 {m['charts/coverage_at_200']:.2f} comm {m['charts/share_comm']:.2f} | {latest_eval}   "
+        f"cov@T {m['charts/coverage_at_horizon']:.2f} comm {m['charts/share_comm']:.2f} | {latest_eval}   "
     )
     sys.stderr.flush()
 
@@ -458,8 +341,6 @@ class MetricsLog:
         keys: list[str] = []
         for r in self.rows:
             keys += [k for k in r if k not in keys]
-        from dmarl_sim.fileio import atomic_write
-
         lines = [",".join(keys)] + [",".join(str(r.get(k, "")) for k in keys) for r in self.rows]
         atomic_write(self.path, ("\n".join(lines) + "\n").encode())
         if self.tb is not None:

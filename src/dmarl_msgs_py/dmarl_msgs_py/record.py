@@ -1,12 +1,14 @@
 """Record topics to an MCAP file with ROS 2 schemas (ros2msg) and CDR messages, as `ros2 bag` and Foxglove
-expect. The file is written under a temporary name and renamed when closed, so a reader never sees half of it;
-a recording cut by a crash stays readable up to its last chunk under the temporary name."""
+expect. The file is written under `<name>.part` and renamed when closed (dmarl_msgs_py.fileio.AtomicFile), so a
+reader never sees half of it; a recording cut by a crash stays readable up to its last chunk under `.part`."""
 
 import os
 from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+from dmarl_msgs_py.fileio import AtomicFile
 
 from .msg import AGENT_ACTION_MSG
 
@@ -20,9 +22,9 @@ def _typestore():
 class McapRecorder:
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.partial = self.path.with_name(self.path.name + ".part")
-        self._fh = open(self.partial, "wb")
+        self._file = AtomicFile(self.path, temp_name=self.path.name + ".part")
+        self.partial = self._file.temp
+        self._fh = self._file.fh
         # small chunks, flushed as they close: a recording cut by a crash keeps all but its last chunk
         self._writer = Writer(self._fh, compression=CompressionType.ZSTD, chunk_size=256 * 1024)
         self._writer.start(profile="ros2", library="dmarl")
@@ -50,6 +52,4 @@ class McapRecorder:
 
     def close(self) -> Path:
         self._writer.finish()
-        self._fh.close()
-        os.replace(self.partial, self.path)
-        return self.path
+        return self._file.commit()

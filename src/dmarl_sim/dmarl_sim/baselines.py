@@ -26,9 +26,11 @@ from scipy.sparse.csgraph import dijkstra
 
 from .actions import ACTION_DELTAS, COMM, NUM_MOVES, STAY
 from .batch_env import BatchEnv, BatchObs
-from .maps import FREE, UNKNOWN
+from .cells import FREE, UNKNOWN
 
-BASELINES = ("random", "frontier", "frontier-nocomm", "minpos", "frontier-oracle", "minpos-oracle")
+COMPARABLE_BASELINES = ("frontier", "minpos", "frontier-nocomm", "random")  # each agent knows only its own maps
+REFERENCE_BASELINES = ("frontier-oracle", "minpos-oracle")  # free unlimited sharing: bounds, not results
+BASELINES = COMPARABLE_BASELINES + REFERENCE_BASELINES
 _DELTA_TO_ACTION = {(int(dy), int(dx)): a for a, (dy, dx) in enumerate(ACTION_DELTAS[:NUM_MOVES])}
 
 

@@ -14,8 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .actions import ACTION_DELTAS, COMM, NUM_ACTIONS, NUM_MOVES, STAY, check_actions, window_offsets
+from .cells import AGENT_IN_RANGE, FREE, NO_AGENT, OCCUPIED, UNKNOWN
 from .config import EnvConfig
-from .maps import UNKNOWN, check_map, check_starts, generate_map, sample_starts
+from .maps import check_map, check_starts, generate_map, sample_starts
 from .metrics import jaccard_of_local_maps
 from .rewards import StepCounts, near_boundary, step_rewards
 
@@ -129,7 +130,7 @@ class BatchEnv:
         else:
             starts = check_starts(grid, starts, self.num_agents)
         self.truth[b] = grid
-        self.free_mask[b] = grid == 0
+        self.free_mask[b] = grid == FREE
         self.free_count[b] = int(self.free_mask[b].sum())
         self.maps[b] = UNKNOWN
         self.maps[b, :, TRANS] = 0
@@ -177,7 +178,7 @@ class BatchEnv:
         target = self.pos + ACTION_DELTAS[actions]  # (B, N, 2)
         inside = (target[..., 0] >= 0) & (target[..., 0] < H) & (target[..., 1] >= 0) & (target[..., 1] < W)
         cell = np.clip(target[..., 0], 0, H - 1) * W + np.clip(target[..., 1], 0, W - 1)
-        free = self.truth.reshape(-1)[self._cell_base[:, :, 0] + cell] == 0
+        free = self.truth.reshape(-1)[self._cell_base[:, :, 0] + cell] == FREE
         tgt_cell = np.where(moving & inside, cell, -1)  # off-map targets clip onto real cells: drop them
         pos_cell = self.pos[..., 0] * W + self.pos[..., 1]
         held = ((tgt_cell[:, :, None] == pos_cell[:, None, :]) & ~self._eye).any(-1)
@@ -193,14 +194,14 @@ class BatchEnv:
         self.within = (diff**2).sum(-1) <= self.cfg.comm_cells**2  # (B, N, N), diagonal True
         pos_cell = self.pos[..., 0] * W + self.pos[..., 1]  # (B, N)
         ti = self._trans_base + pos_cell[:, None, :]  # (B, N, N): agent k's map, cell of agent j
-        self._flat[self._last_ti] = 0  # clear only the marks of the previous step
+        self._flat[self._last_ti] = NO_AGENT  # clear only the marks of the previous step
         self._flat[ti] = self.within
         self._last_ti = ti
         target = self.pos[:, :, None, :] + ACTION_DELTAS[None, None, :NUM_MOVES]  # (B, N, 8, 2)
         inside = (target[..., 0] >= 0) & (target[..., 0] < H) & (target[..., 1] >= 0) & (target[..., 1] < W)
         cell = np.clip(target[..., 0], 0, H - 1) * W + np.clip(target[..., 1], 0, W - 1)
-        known_obstacle = self._flat[self._global_base + cell] == 1
-        agent_there = self._flat[self._trans_base + cell] == 1
+        known_obstacle = self._flat[self._global_base + cell] == OCCUPIED
+        agent_there = self._flat[self._trans_base + cell] == AGENT_IN_RANGE
         self.action_mask[:, :, :NUM_MOVES] = inside & ~known_obstacle & ~agent_there
         self.action_mask[:, :, STAY] = True
         self.action_mask[:, :, COMM] = self.within.sum(-1) > 1

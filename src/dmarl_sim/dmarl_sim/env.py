@@ -30,8 +30,9 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from .actions import ACTION_DELTAS, COMM, NUM_ACTIONS, NUM_MOVES, STAY, check_actions
+from .cells import AGENT_IN_RANGE, FREE, UNKNOWN
 from .config import EnvConfig
-from .maps import FREE, UNKNOWN, check_map, check_starts, generate_map, sample_starts
+from .maps import check_map, check_starts, generate_map, sample_starts
 from .masks import action_mask
 from .metrics import jaccard_of_local_maps
 from .render import render_world
@@ -139,7 +140,7 @@ class DMARLEnv(ParallelEnv):
         trans = np.zeros(self.truth.shape, dtype=np.int8)
         for j in range(self.cfg.num_agents):
             if self._in_range(k, j):
-                trans[self.pos[j]] = 1
+                trans[self.pos[j]] = AGENT_IN_RANGE
         return trans
 
     def _clusters(self, comm: list[bool]) -> list[list[int]]:

@@ -16,6 +16,8 @@ from .metrics import summarize
 from .testmaps import MapCase
 
 EVAL_HORIZON = 1000
+PER_MAP_KEYS = ("n_steps", "success", "jaccard", "ig", "collisions", "comm_events", "coverage")
+_PER_MAP_TYPES = (int, bool, float, int, int, int, float)
 
 
 class Policy(Protocol):
@@ -57,16 +59,7 @@ def evaluate(policy: Policy, cfg: EnvConfig, cases: list[MapCase], record: int |
             for i, b in enumerate(final["world"]):
                 if done[b]:
                     continue
-                per_map[b] = {
-                    "map": cases[b].name,
-                    "n_steps": int(final["n_steps"][i]),
-                    "success": bool(final["success"][i]),
-                    "jaccard": float(final["jaccard"][i]),
-                    "ig": int(final["ig"][i]),
-                    "collisions": int(final["collisions"][i]),
-                    "comm_events": int(final["comm_events"][i]),
-                    "coverage": float(final["coverage"][i]),
-                }
+                per_map[b] = map_record(cases[b].name, final, i)
                 if b == record:
                     record_state = {
                         "global_maps": env.maps[b, :, 1].copy(),
@@ -74,16 +67,8 @@ def evaluate(policy: Policy, cfg: EnvConfig, cases: list[MapCase], record: int |
                         "team_map": env.state()[b, 0].copy(),
                     }
             done |= terminated | truncated
-    result: dict[str, Any] = {
-        "policy": policy.name,
-        "maps": [c.name for c in cases],
-        "horizon": cfg.horizon,
-        "reward_case": cfg.reward_case,
-        **summarize(per_map, cfg.horizon),  # type: ignore[arg-type]
-        "per_map": per_map,
-        "action_shares": dict(zip(("move", "stay", "comm"), (action_counts / max(1, action_counts.sum())).tolist())),
-        "coverage_curves": coverage,
-    }
+    shares = dict(zip(("move", "stay", "comm"), (action_counts / max(1, action_counts.sum())).tolist()))
+    result = result_record(policy.name, cfg, per_map, coverage, shares)  # type: ignore[arg-type]
     if trajectory is not None:
         result["_recorded"] = {
             "map": cases[record].name,
@@ -94,23 +79,53 @@ def evaluate(policy: Policy, cfg: EnvConfig, cases: list[MapCase], record: int |
     return result
 
 
-def table(results: list[dict[str, Any]]) -> str:
-    """A Table-I-like text table."""
+def map_record(name: str, final: dict[str, np.ndarray], i: int) -> dict[str, Any]:
+    """One map's metrics from the `final` arrays of BatchEnv (entry i): the per_map schema of every result."""
+    return {"map": name, **{key: kind(final[key][i]) for key, kind in zip(PER_MAP_KEYS, _PER_MAP_TYPES)}}
 
-    def f(v: float | None, digits: int = 2) -> str:
-        return "-" if v is None else f"{v:.{digits}f}"
 
-    head = (
-        f"{'policy':<22} {'n_steps mean':>12} {'std':>8} {'J mean':>7} {'std':>5} "
-        f"{'IG mean':>8} {'std':>7} {'robust':>6}"
-    )
+def result_record(policy_name: str, cfg: EnvConfig, per_map: list[dict[str, Any]], coverage_curves: list[list[float]],
+                  action_shares: dict[str, float] | None = None) -> dict[str, Any]:
+    """The evaluation record (`dmarl eval --out`, eval.json, the deployment's metrics.json): summary over
+    maps (Table-I metrics), the per-map records, action shares and coverage curves."""
+    return {
+        "policy": policy_name,
+        "maps": [m["map"] for m in per_map],
+        "horizon": cfg.horizon,
+        "reward_case": cfg.reward_case,
+        **summarize(per_map, cfg.horizon),
+        "per_map": per_map,
+        "action_shares": action_shares,
+        "coverage_curves": coverage_curves,
+    }
+
+
+TABLE_COLUMNS = ("policy", "n_steps mean", "std", "J mean", "std", "IG mean", "std", "robust")
+
+
+def table_cells(r: dict[str, Any], missing: str = "-") -> list[str]:
+    """One result as the Table-I cells: n_steps mean/std, Jaccard mean/std, IG mean/std, robustness."""
+
+    def f(v: float | None, digits: int) -> str:
+        return missing if v is None else f"{v:.{digits}f}"
+
+    return [f(r["n_steps"]["mean"], 1), f(r["n_steps"]["std"], 1), f(r["jaccard"]["mean"], 2),
+            f(r["jaccard"]["std"], 2), f(r["ig"]["mean"], 1), f(r["ig"]["std"], 1), f(r["robustness"], 2)]
+
+
+def table(results: list[dict[str, Any]], labels: list[str] | None = None, markdown: bool = False) -> str:
+    """The Table-I table of several results: aligned text, or a Markdown table (docs/results.md)."""
+    labels = labels or [r["policy"] for r in results]
+    if markdown:
+        lines = ["| " + " | ".join([*TABLE_COLUMNS[:-1], "robustness"]) + " |", "|" + " --- |" * len(TABLE_COLUMNS)]
+        lines += ["| " + " | ".join([label, *table_cells(r, "–")]) + " |" for label, r in zip(labels, results)]
+        return "\n".join(lines)
+    widths = (22, 12, 8, 7, 5, 8, 7, 6)
+    head = " ".join(f"{c:<{w}}" if i == 0 else f"{c:>{w}}" for i, (c, w) in enumerate(zip(TABLE_COLUMNS, widths)))
     lines = [head, "-" * len(head)]
-    for r in results:
-        lines.append(
-            f"{r['policy']:<22} {f(r['n_steps']['mean'], 1):>12} {f(r['n_steps']['std'], 1):>8} "
-            f"{f(r['jaccard']['mean']):>7} {f(r['jaccard']['std']):>5} {f(r['ig']['mean'], 1):>8} "
-            f"{f(r['ig']['std'], 1):>7} {f(r['robustness']):>6}"
-        )
+    for label, r in zip(labels, results):
+        cells = [label, *table_cells(r)]
+        lines.append(" ".join(f"{c:<{w}}" if i == 0 else f"{c:>{w}}" for i, (c, w) in enumerate(zip(cells, widths))))
     return "\n".join(lines)
 
 

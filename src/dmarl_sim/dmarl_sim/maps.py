@@ -13,10 +13,11 @@ import numpy as np
 import yaml
 from scipy import ndimage
 
-from .config import MAP_FAMILIES, START_PLACEMENTS
-from .fileio import atomic_write
+from dmarl_msgs_py.fileio import atomic_write
 
-FREE, OCCUPIED, UNKNOWN = 0, 1, 2
+from .cells import FREE, OCCUPIED
+from .config import MAP_FAMILIES, START_PLACEMENTS
+
 EIGHT_CONNECTED = np.ones((3, 3), dtype=bool)
 
 

@@ -3,8 +3,7 @@
 import numpy as np
 
 from .actions import ACTION_DELTAS, COMM, NUM_ACTIONS, NUM_MOVES, STAY
-
-OCCUPIED = 1
+from .cells import AGENT_IN_RANGE, OCCUPIED
 
 
 def action_mask(global_map: np.ndarray, trans_map: np.ndarray, position) -> np.ndarray:
@@ -16,8 +15,8 @@ def action_mask(global_map: np.ndarray, trans_map: np.ndarray, position) -> np.n
     for a in range(NUM_MOVES):
         ty, tx = y + int(ACTION_DELTAS[a, 0]), x + int(ACTION_DELTAS[a, 1])
         if 0 <= ty < h and 0 <= tx < w:
-            mask[a] = global_map[ty, tx] != OCCUPIED and trans_map[ty, tx] != 1
+            mask[a] = global_map[ty, tx] != OCCUPIED and trans_map[ty, tx] != AGENT_IN_RANGE
     mask[STAY] = 1
-    others = int((trans_map == 1).sum()) - int(trans_map[y, x] == 1)
+    others = int((trans_map == AGENT_IN_RANGE).sum()) - int(trans_map[y, x] == AGENT_IN_RANGE)
     mask[COMM] = others > 0
     return mask

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-UNKNOWN = 2
+from .cells import UNKNOWN
 
 
 def jaccard_of_local_maps(local_maps: np.ndarray) -> np.ndarray:

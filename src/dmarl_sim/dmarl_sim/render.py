@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .maps import FREE, OCCUPIED, UNKNOWN
+from .cells import FREE, OCCUPIED, UNKNOWN
 
 AGENT_COLOURS = np.array(
     [[220, 30, 30], [30, 160, 50], [40, 80, 220], [20, 20, 20], [150, 50, 180], [230, 150, 20], [20, 170, 170]],
@@ -50,13 +50,38 @@ def render_world(
     return np.ascontiguousarray(np.flipud(img))
 
 
+def join(images: list[np.ndarray], gap: int, axis: int = 1) -> np.ndarray:
+    """Images side by side (axis 1) or stacked (axis 0) with white gaps of `gap` pixels."""
+    parts: list[np.ndarray] = []
+    for img in images:
+        if parts:
+            shape = list(img.shape)
+            shape[axis] = gap
+            parts.append(np.full(shape, 255, dtype=np.uint8))
+        parts.append(img)
+    return np.concatenate(parts, axis=axis)
+
+
+def run_panels(truth: np.ndarray, team_map: np.ndarray, trajectories: np.ndarray,
+               agent_maps: np.ndarray | None = None, extra_maps: tuple[np.ndarray, ...] = (), scale: int = 6,
+               gap: int = 6) -> np.ndarray:
+    """One row of panels of a run: the team map with every trajectory (N, T+1, 2), then each agent's own map
+    (agent_maps (N, H, W)) with its trajectory, then any `extra_maps` without agents."""
+    traj = np.asarray(trajectories)
+    panels = [render_world(truth, team_map, traj[:, -1], list(traj), scale=scale)]
+    for k in range(0 if agent_maps is None else len(agent_maps)):
+        panels.append(render_world(truth, agent_maps[k], traj[k:k + 1, -1], [traj[k]], scale=scale, colours=[k]))
+    panels += [render_world(truth, m, np.zeros((0, 2), int), scale=scale) for m in extra_maps]
+    return join(panels, gap)
+
+
 def save_png(path, image: np.ndarray) -> None:
     """Write an RGB image atomically as PNG."""
     import io
 
     from PIL import Image
 
-    from .fileio import atomic_write
+    from dmarl_msgs_py.fileio import atomic_write
 
     buf = io.BytesIO()
     Image.fromarray(image).save(buf, format="PNG")

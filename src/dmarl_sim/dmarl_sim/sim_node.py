@@ -16,17 +16,17 @@ from pathlib import Path
 import numpy as np
 
 from dmarl_msgs_py import topics
+from dmarl_msgs_py.fileio import atomic_write_json
 from dmarl_msgs_py.grid import cell_to_pose, grid_to_msg, stamp_of
 from dmarl_msgs_py.msg import AgentAction, OccupancyGrid, PoseStamped, String
 from dmarl_msgs_py.node import Node
 from dmarl_msgs_py.validate import agent_action
 
-from .actions import STAY
+from .actions import COMM, NUM_MOVES, STAY
 from .batch_env import BatchEnv
 from .config import EnvConfig
-from .fileio import atomic_write_json
+from .evaluation import map_record, result_record
 from .maps import read_map_yaml, sample_starts
-from .metrics import summarize
 from .testmaps import MapCase, generated_case, load_testset
 
 
@@ -72,6 +72,7 @@ class SimNode:
         self.trajectory = [self.env.pos[0].copy()]
         self.coverage = [float(self.env.coverage[0])]
         self.step_times: list[float] = []
+        self.action_counts = np.zeros(3, dtype=np.int64)  # moves, stay, comm (a missing action counts as stay)
 
     def _on_action(self, msg: AgentAction) -> None:
         if msg.step == topics.READY_STEP:
@@ -132,14 +133,14 @@ class SimNode:
                         self.absent.add(k)
                         self.log.warning(f"no action from agent {k} for step {t} within {self.action_timeout} s: "
                                          "it stays until it answers again")
+            self.action_counts += [(acts < NUM_MOVES).sum(), (acts == STAY).sum(), (acts == COMM).sum()]
             _, _, term, trunc, info = self.env.step(acts)
             self.trajectory.append(self.env.pos[0].copy())
             self.coverage.append(float(self.env.coverage[0]))
             self.step_times.append(time.monotonic() - start)
             if term[0] or trunc[0] or int(self.env.t[0]) >= horizon:
                 final = info.get("final") or self.env.episode_metrics(np.array([0]), term)
-                result = {k: (v[0].item() if hasattr(v[0], "item") else v[0]) for k, v in final.items()}
-                result["success"] = bool(term[0])
+                result = {**map_record(self.case.name, final, 0), "success": bool(term[0])}
             else:
                 self.publish_status(False)
         self.publish_observations()  # the final observations, so agents hold the final maps too
@@ -147,16 +148,11 @@ class SimNode:
         return result
 
     def metrics(self, per_map: dict, policy: str) -> dict:
-        per_map = {"map": self.case.name, **{k: per_map[k] for k in
-                   ("n_steps", "success", "jaccard", "ig", "collisions", "comm_events", "coverage")}}
+        """The evaluation record of `dmarl eval` for this one map, plus what only a deployment has."""
         steps = np.array(self.step_times)
         return {
-            "policy": policy,
-            "maps": [self.case.name],
-            "horizon": self.cfg.horizon,
-            "reward_case": self.cfg.reward_case,
-            **summarize([per_map], self.cfg.horizon),
-            "per_map": [per_map],
+            **result_record(policy, self.cfg, [per_map], [self.coverage], dict(zip(
+                ("move", "stay", "comm"), (self.action_counts / max(1, self.action_counts.sum())).tolist()))),
             "deployed": {
                 "missing_actions": self.missing,
                 "absent_steps": absent_ranges(self.missing),
@@ -164,7 +160,6 @@ class SimNode:
                 "rejected": {f"{t}: {k}": v for (t, k), v in self.node.rejected.items()},
                 "steps_per_s": float(len(steps) / steps.sum()) if steps.size else None,
             },
-            "coverage_curves": [self.coverage],
             "trajectories_yx": np.stack(self.trajectory, axis=1).tolist(),  # (N, T+1, 2)
             "global_maps": self.env.maps[0, :, 1].tolist(),
             "truth": self.case.grid.tolist(),

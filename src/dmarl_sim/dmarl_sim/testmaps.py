@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dmarl_msgs_py.fileio import atomic_write_json
+
 from .config import EnvConfig
-from .fileio import atomic_write_json
 from .maps import MapFileError, check_starts, generate_map, read_map_yaml, sample_starts, write_map_yaml
 
 TESTSET_VERSION = "v1"

@@ -83,11 +83,13 @@ def bench_train(iterations: int = 3, num_worlds: int = 16, horizon: int = 200) -
     all epochs), measured over a few real training iterations in one process."""
     import tempfile
 
-    from .train import TrainConfig, train
+    from dmarl_agent.train import train
+    from dmarl_agent.train_config import TrainConfig
 
     with tempfile.TemporaryDirectory() as tmp:
-        tc = TrainConfig(total_steps=iterations * num_worlds * horizon, num_worlds=num_worlds, horizon=horizon,
-                         out=tmp, eval_interval=10**6, checkpoint_interval=10**6, log_tensorboard=False)
+        tc = TrainConfig(env=EnvConfig(horizon=horizon), total_steps=iterations * num_worlds * horizon,
+                         num_worlds=num_worlds, out=tmp, eval_interval=10**6, checkpoint_interval=10**6,
+                         log_tensorboard=False)
         start = time.perf_counter()
         train(tc, log=lambda *_: None)
         wall = time.perf_counter() - start
@@ -112,11 +114,10 @@ def bench_launch(policy, steps: int = 300) -> dict[str, Any]:
     import tempfile
     from pathlib import Path
 
+    from dmarl_agent.launch import launch
+    from dmarl_agent.policy import load_policy
     from dmarl_sim.evaluation import evaluate
     from dmarl_sim.testmaps import load_testset
-
-    from .launch import launch
-    from .policy import load_policy
 
     with tempfile.TemporaryDirectory() as tmp:
         rec = Path(tmp) / "run.mcap"
@@ -133,9 +134,9 @@ def bench_launch(policy, steps: int = 300) -> dict[str, Any]:
     import torch
 
     torch.set_num_threads(1)  # as each agent node does; small batches gain nothing from more threads
-    policy_obj, cfg = load_policy(policy)
+    policy_obj = load_policy(policy)
     start = time.perf_counter()
-    evaluate(policy_obj, cfg.replace(horizon=steps), load_testset(limit=1))
+    evaluate(policy_obj, policy_obj.cfg.replace(horizon=steps), load_testset(limit=1))
     inproc = n / (time.perf_counter() - start)
     return {
         "deployed_steps_per_s": round(metrics["deployed"]["steps_per_s"], 1),

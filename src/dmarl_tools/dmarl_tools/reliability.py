@@ -12,9 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dmarl_sim.fileio import atomic_write, atomic_write_json
-
-from .launch import launch
+from dmarl_agent.launch import launch
+from dmarl_msgs_py.fileio import atomic_write, atomic_write_json
 
 FAULTS = [
     ("agent process killed (SIGKILL) mid-run", "the simulator waits `--action-timeout`, then that agent stays each "

@@ -1,7 +1,7 @@
 """`dmarl bench dds`: codec speed (ours vs cyclonedds-python's element-wise codec, same run) and
 OccupancyGrid messages/s from a publisher process to a subscriber process on loopback.
 
-Run as `python -m dmarl_msgs_py.bench DOMAIN SIZE` it is the subscriber: it counts samples until the
+Run as `python -m dmarl_tools.bench_dds DOMAIN SIZE` it is the subscriber: it counts samples until the
 publisher's last one (header frame_id 'end') and prints the count and the receiving rate.
 """
 
@@ -13,9 +13,9 @@ import time
 
 import numpy as np
 
-from .grid import grid_to_msg
-from .msg import OccupancyGrid, standard_deserialize, standard_serialize
-from .node import Node
+from dmarl_msgs_py.grid import grid_to_msg
+from dmarl_msgs_py.msg import OccupancyGrid, standard_deserialize, standard_serialize
+from dmarl_msgs_py.node import Node
 
 
 def _time_us(fn, min_seconds: float = 0.5) -> float:
@@ -40,7 +40,7 @@ def codec_figures(size: int) -> tuple[float, float]:
 
 def throughput(size: int, seconds: float, domain: int) -> dict:
     """Publish as fast as the writer takes them for `seconds`; the subscriber process reports its rate."""
-    sub = subprocess.Popen([sys.executable, "-m", "dmarl_msgs_py.bench", str(domain), str(size)],
+    sub = subprocess.Popen([sys.executable, "-m", "dmarl_tools.bench_dds", str(domain), str(size)],
                            stdout=subprocess.PIPE, text=True)
     node = Node("bench_pub", domain_id=domain)
     pub = node.create_publisher(OccupancyGrid, "/bench/map")

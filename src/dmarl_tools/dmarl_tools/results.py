@@ -7,20 +7,18 @@ case, on one test map). Every number comes from a run made by this command.
 """
 
 import csv
-import json
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from dmarl_sim.baselines import Baseline
+from dmarl_agent.policy import load_policy
+from dmarl_msgs_py.fileio import atomic_write, atomic_write_json
+from dmarl_sim.baselines import COMPARABLE_BASELINES, Baseline
+from dmarl_sim.cells import FREE, UNKNOWN
 from dmarl_sim.config import EnvConfig
-from dmarl_sim.evaluation import EVAL_HORIZON, evaluate, public
-from dmarl_sim.fileio import atomic_write, atomic_write_json
+from dmarl_sim.evaluation import EVAL_HORIZON, evaluate, public, table
 from dmarl_sim.testmaps import MapCase, generated_case, load_testset
-
-from .policy import load_policy
 
 PAPER_TABLE_I = {  # Table I of the paper: n_steps mean/std, J mean/std, IG mean/std, robustness
     1: (588.75, 189.79, 0.26, 0.10, 365.50, 61.87, 0.48),
@@ -35,7 +33,6 @@ FAMILIES = {  # name: (EnvConfig overrides, description)
 }
 FAMILY_NAMESPACE = 0xFA11_0001
 CASES = ("case1", "case2", "case3", "case4")
-BASELINE_ROWS = ("frontier", "minpos", "frontier-nocomm", "random")
 
 
 def family_maps(name: str, count: int = 25) -> list[MapCase]:
@@ -44,18 +41,6 @@ def family_maps(name: str, count: int = 25) -> list[MapCase]:
     idx = list(FAMILIES).index(name)
     return [generated_case(np.random.default_rng(np.random.SeedSequence([FAMILY_NAMESPACE, idx, i])), cfg,
                            f"{name}_{i:02d}") for i in range(count)]
-
-
-def _row(label: str, r: dict) -> str:
-    def f(v, d=1):
-        return "–" if v is None else f"{v:.{d}f}"
-
-    return (f"| {label} | {f(r['n_steps']['mean'])} | {f(r['n_steps']['std'])} | {f(r['jaccard']['mean'], 2)} | "
-            f"{f(r['jaccard']['std'], 2)} | {f(r['ig']['mean'])} | {f(r['ig']['std'])} | {f(r['robustness'], 2)} |")
-
-
-HEADER = ("| policy | n_steps mean | std | J mean | std | IG mean | std | robustness |\n"
-          "| --- | --- | --- | --- | --- | --- | --- | --- |")
 
 
 def _policies(models: Path) -> dict[str, Path]:
@@ -69,9 +54,10 @@ def _policies(models: Path) -> dict[str, Path]:
 def evaluate_all(models: Path, cases: list[MapCase], cfg_overrides: dict, record: int | None = 0) -> dict[str, dict]:
     results = {}
     for name, path in _policies(models).items():
-        policy, cfg = load_policy(path)
-        results[name] = evaluate(policy, cfg.replace(horizon=EVAL_HORIZON, **cfg_overrides), cases, record=record)
-    for name in BASELINE_ROWS:
+        policy = load_policy(path)
+        results[name] = evaluate(policy, policy.cfg.replace(horizon=EVAL_HORIZON, **cfg_overrides), cases,
+                                 record=record)
+    for name in COMPARABLE_BASELINES:
         results[name] = evaluate(Baseline(name), EnvConfig(horizon=EVAL_HORIZON, **cfg_overrides), cases,
                                  record=record)
     return results
@@ -121,28 +107,19 @@ def fig4b(results: dict[str, dict], path: Path) -> None:
 
 def fig5(results: dict[str, dict], path: Path) -> None:
     """Per case: final team map, each agent's trajectory over its own local map, cells received by comm."""
-    from dmarl_sim.render import render_world
+    from dmarl_sim.render import join, run_panels, save_png
 
     rows = []
     for name in CASES:
         if name not in results:
             continue
         rec = results[name]["_recorded"]
-        truth, traj = rec["truth"], rec["trajectories"]
-        panels = [render_world(truth, rec["team_map"], traj[:, -1], list(traj), scale=4)]
-        for k in range(len(traj)):
-            panels.append(render_world(truth, rec["local_maps"][k], traj[k:k + 1, -1], [traj[k]], scale=4,
-                                       colours=[k]))
-        received = (rec["global_maps"] != 2) & (rec["local_maps"] == 2)  # known only through communication
-        shared = np.where(received.any(0), 0, 2).astype(np.int8)
-        panels.append(render_world(truth, shared, np.zeros((0, 2), int), scale=4))
-        gap = np.full((panels[0].shape[0], 4, 3), 255, dtype=np.uint8)
-        rows.append(np.concatenate(sum(([p, gap] for p in panels), [])[:-1], axis=1))
+        received = (rec["global_maps"] != UNKNOWN) & (rec["local_maps"] == UNKNOWN)  # known only through comm
+        shared = np.where(received.any(0), FREE, UNKNOWN).astype(np.int8)
+        rows.append(run_panels(rec["truth"], rec["team_map"], rec["trajectories"], agent_maps=rec["local_maps"],
+                               extra_maps=(shared,), scale=4, gap=4))
     if rows:
-        vgap = np.full((6, rows[0].shape[1], 3), 255, dtype=np.uint8)
-        from dmarl_sim.render import save_png
-
-        save_png(path, np.concatenate(sum(([r, vgap] for r in rows), [])[:-1], axis=0))
+        save_png(path, join(rows, 6, axis=0))
 
 
 def make_results(models: Path = Path("models"), docs: Path = Path("docs")) -> Path:
@@ -166,17 +143,15 @@ def make_results(models: Path = Path("models"), docs: Path = Path("docs")) -> Pa
              "Regenerated by `.venv/bin/dmarl results` from the checkpoints in `models/` and their logs "
              f"(this run took {time.perf_counter() - start:.0f} s). Evaluation: sampled actions, seed 0 (the "
              "deployed agents' mode), horizon 1000, a map not explored to 90 % counts 1000 in the mean.", "",
-             "## Table I on our 25 test maps", "", HEADER]
-    for k in (1, 2, 3, 4):
-        p = PAPER_TABLE_I[k]
-        lines.append(f"| paper, study case {k} | {p[0]} | {p[1]} | {p[2]} | {p[3]} | {p[4]} | "
-                     f"{'–' if p[5] is None else p[5]} | {p[6]} |")
-    for name, r in test.items():
-        lines.append(_row(f"ours, {name}" if name.startswith("case") else f"baseline, {name}", r))
+             "## Table I on our 25 test maps", ""]
+    ours = table(list(test.values()), [f"ours, {n}" if n.startswith("case") else f"baseline, {n}" for n in test],
+                 markdown=True).split("\n")
+    paper = [f"| paper, study case {k} | {p[0]} | {p[1]} | {p[2]} | {p[3]} | {p[4]} | "
+             f"{'–' if p[5] is None else p[5]} | {p[6]} |" for k, p in PAPER_TABLE_I.items()]
+    lines += ours[:2] + paper + ours[2:]
     for fam, (_, desc) in FAMILIES.items():
-        lines += ["", f"## Map family `{fam}`: {desc} (25 generated maps, none used in training)", "", HEADER]
-        for name, r in families[fam].items():
-            lines.append(_row(name, r))
+        lines += ["", f"## Map family `{fam}`: {desc} (25 generated maps, none used in training)", "",
+                  table(list(families[fam].values()), list(families[fam]), markdown=True)]
     lines += ["", "## Figures", "", "![Fig. 4a](figures/fig4a_training_reward.png)", "",
               "![Fig. 4b](figures/fig4b_steps_boxplot.png)", "",
               "Fig. 5: per case (rows 1–4), the team map with every trajectory, then agents 0–3 (own local map and "
@@ -186,7 +161,3 @@ def make_results(models: Path = Path("models"), docs: Path = Path("docs")) -> Pa
     out = docs / "results.md"
     atomic_write(out, "\n".join(lines).encode())
     return out
-
-
-def summary(results_json: Path) -> dict[str, Any]:
-    return json.loads(results_json.read_text())

@@ -8,15 +8,15 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from dmarl_sim.baselines import BASELINES, Baseline
+from dmarl_agent.train_config import TrainConfig
+from dmarl_msgs_py.fileio import atomic_write, atomic_write_json
+from dmarl_sim.baselines import BASELINES, COMPARABLE_BASELINES, REFERENCE_BASELINES, Baseline
 from dmarl_sim.config import ConfigError, EnvConfig
 from dmarl_sim.evaluation import EVAL_HORIZON, evaluate, public, table
-from dmarl_sim.fileio import atomic_write, atomic_write_json
 from dmarl_sim.maps import MapFileError
 from dmarl_sim.testmaps import TESTSET_SIZE, load_map_dir, load_testset, make_testset
 
-COMPARABLE_BASELINES = ("frontier", "minpos", "frontier-nocomm", "random")
-REFERENCE_BASELINES = ("frontier-oracle", "minpos-oracle")
+from .config_args import add_config_arguments, config_from_args
 
 
 class CliError(Exception):
@@ -33,12 +33,6 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _case(text: str) -> int:
-    if text not in ("1", "2", "3", "4"):
-        raise argparse.ArgumentTypeError(f"reward case must be 1, 2, 3 or 4, got {text!r}")
-    return int(text)
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dmarl", description="D-MARL: multi-agent exploration with communication")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -46,7 +40,6 @@ def build_parser() -> argparse.ArgumentParser:
     ev = sub.add_parser("eval", help="evaluate a policy (baseline name or model folder) on the test maps")
     ev.add_argument("--policy", required=True, help=f"a baseline ({', '.join(BASELINES)}) or models/NAME")
     ev.add_argument("--maps", type=_positive_int, default=TESTSET_SIZE, help="use the first N test maps")
-    ev.add_argument("--case", type=_case, default=None, help="reward case 1-4 (default: the policy's, else 4)")
     ev.add_argument("--maps-dir", type=Path, default=None, help="evaluate on every map_server YAML in DIR")
     ev.add_argument("--out", type=Path, default=None, help="write the metrics JSON here")
     ev.add_argument("--png", type=Path, default=None, help="write a picture of the run on the first map")
@@ -58,25 +51,10 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--out", type=Path, default=Path("out"), help="folder for JSON, table and pictures")
     bl.add_argument("--maps", type=_positive_int, default=TESTSET_SIZE)
 
-    tr = sub.add_parser("train", help="train HAPPO policies (one actor per agent, shared critic)")
-    tr.add_argument("--case", type=_case, required=True, help="reward case 1-4")
-    tr.add_argument("--total-steps", type=_positive_int, required=True, help="environment steps")
-    tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--out", type=Path, required=True, help="model folder, e.g. models/case4")
-    tr.add_argument("--resume", action="store_true", help="continue from the newest complete checkpoint")
-    tr.add_argument("--layout", choices=("centred", "plain"), default="centred")
-    tr.add_argument("--no-masks", action="store_true", help="do not mask actions that cannot succeed")
-    tr.add_argument("--no-memory", action="store_true", help="no visit counts / last action inputs")
-    tr.add_argument("--paper-comm", action="store_true",
-                    help="a comm that gains nothing is not penalised as staying (the literal reading)")
-    tr.add_argument("--num-worlds", type=_positive_int, default=16)
-    tr.add_argument("--horizon", type=_positive_int, default=200)
-    tr.add_argument("--epochs", type=_positive_int, default=5)
-    tr.add_argument("--eval-interval", type=_positive_int, default=10)
-    tr.add_argument("--checkpoint-interval", type=_positive_int, default=5)
-    tr.add_argument("--eval-maps", type=_positive_int, default=8)
-    tr.add_argument("--threads", type=_positive_int, default=2)
-    tr.add_argument("--no-eval-at-end", action="store_true", help="skip the final evaluation on the test maps")
+    tr = sub.add_parser("train", help="train HAPPO policies (one actor per agent, shared critic)",
+                        description="Every TrainConfig field and every field of its EnvConfig (the training world) "
+                        "is one flag below; docs/training.md says what they do.")
+    add_config_arguments(tr, TrainConfig, aliases={"reward_case": ["--case"]})
 
     la = sub.add_parser("launch", help="deploy: the simulator node and one process per agent over DDS")
     la.add_argument("--policy", type=Path, required=True, help="model folder, e.g. models/case4")
@@ -140,24 +118,11 @@ def _eval_cases(args: argparse.Namespace, cfg: EnvConfig):
     return load_testset(limit=args.maps)
 
 
-def _resolve_policy(name: str, seed: int, case: int | None, tie_break: str = "random") -> tuple[Any, EnvConfig]:
-    base = EnvConfig(horizon=EVAL_HORIZON)
-    if name in BASELINES:
-        return Baseline(name, seed=seed, tie_break=tie_break), base.replace(reward_case=case or 4)
-    path = Path(name)
-    if path.is_dir():
-        from .policy import load_policy  # torch only when a learned policy is asked for
-
-        policy, cfg = load_policy(path, seed=seed)
-        cfg = cfg.replace(horizon=EVAL_HORIZON)
-        if case is not None and case != cfg.reward_case:
-            cfg = cfg.replace(reward_case=case)
-        return policy, cfg
-    raise CliError(f"--policy {name!r} is neither a baseline ({', '.join(BASELINES)}) nor a model folder")
-
-
 def cmd_eval(args: argparse.Namespace) -> int:
-    policy, cfg = _resolve_policy(args.policy, args.seed, args.case, args.tie_break)
+    from dmarl_agent.policy import make_policy
+
+    policy, cfg = make_policy(args.policy, args.seed, args.tie_break)
+    cfg = cfg.replace(horizon=EVAL_HORIZON)
     cases = _eval_cases(args, cfg)
     result = evaluate(policy, cfg, cases)
     result["policy"] = args.policy
@@ -172,12 +137,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def write_run_picture(path: Path, result: dict[str, Any]) -> None:
-    from dmarl_sim.render import render_world, save_png
+    from dmarl_sim.render import run_panels, save_png
 
     rec = result["_recorded"]
-    traj = rec["trajectories"]
-    image = render_world(rec["truth"], rec["team_map"], traj[:, -1], trajectories=list(traj), scale=8)
-    save_png(path, image)
+    save_png(path, run_panels(rec["truth"], rec["team_map"], rec["trajectories"], scale=8))
 
 
 def cmd_baselines(args: argparse.Namespace) -> int:
@@ -206,7 +169,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "env":
         result = bench_env(num_worlds=args.worlds, seconds=args.seconds)
     elif args.what == "dds":
-        from dmarl_msgs_py.bench import bench_dds
+        from .bench_dds import bench_dds
 
         result = bench_dds(seconds=args.seconds)
     elif args.what == "launch":
@@ -241,22 +204,17 @@ def cmd_maps(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from .train import TrainConfig, train
+    from dmarl_agent.policy import load_policy
+    from dmarl_agent.train import train
 
-    tc = TrainConfig(
-        case=args.case, total_steps=args.total_steps, seed=args.seed, out=str(args.out), resume=args.resume,
-        layout=args.layout, masks=not args.no_masks, memory=not args.no_memory,
-        comm_without_gain_is_stay=not args.paper_comm, num_worlds=args.num_worlds, horizon=args.horizon,
-        epochs=args.epochs, eval_interval=args.eval_interval, checkpoint_interval=args.checkpoint_interval,
-        eval_maps=args.eval_maps, threads=args.threads,
-    )
-    tc.extra["command"] = "dmarl " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("dmarl") else ""
+    tc = config_from_args(TrainConfig, args)
+    if not tc.command:
+        tc.command = "dmarl " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("dmarl") else ""
     out = train(tc)
     print(f"wrote {out}")
-    if not args.no_eval_at_end:
-        policy, cfg = _resolve_policy(str(out), 0, None)
-        result = evaluate(policy, cfg, load_testset())
-        result["policy"] = str(out)
+    if tc.eval_at_end:
+        policy = load_policy(out)
+        result = evaluate(policy, policy.cfg.replace(horizon=EVAL_HORIZON), load_testset())
         print(table([result]))
         atomic_write_json(out / "eval.json", public(result))
         print(f"wrote {out / 'eval.json'}")
@@ -264,8 +222,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_launch(args: argparse.Namespace) -> int:
-    from .checkpoint import CheckpointError
-    from .launch import LaunchError, launch
+    from dmarl_agent.checkpoint import CheckpointError
+    from dmarl_agent.launch import LaunchError, launch
 
     try:
         metrics = launch(args.policy, args.out, agents=args.agents, test_map=args.test_map, map_file=args.map,

@@ -1,0 +1,84 @@
+"""The trainer's configuration: one typed dataclass, the training world nested whole (`env`), a line of help
+under every field. `dmarl train` generates one flag per field from it (dmarl_tools.config_args)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from dmarl_sim.config import EnvConfig
+
+from .features import ObsLayout
+
+
+@dataclass
+class TrainConfig:
+    env: EnvConfig = field(default_factory=EnvConfig)
+    """the training world (reward case, horizon T, grid size, team, ranges, map family); every field is a flag"""
+    total_steps: int = 1_000_000
+    """environment steps (one step of one world) to train for"""
+    seed: int = 0
+    """seed of maps, starts, action sampling and initial weights"""
+    out: str = "models/case4"
+    """output model folder"""
+    num_worlds: int = 16
+    """B: worlds rolled out in parallel per iteration"""
+    layout: str = "centred"
+    """observation layout: 'centred' (crop + pooled view + memory) or 'plain' (the paper's 3 maps)"""
+    masks: bool = True
+    """mask actions that cannot succeed (moves into known obstacles/agents, comm with nobody in range)"""
+    memory: bool = True
+    """visit counts and last action as actor inputs (centred layout)"""
+    hidden: int = 128
+    """hidden width of actors and critic"""
+    lr: float = 5e-4
+    """actor learning rate"""
+    critic_lr: float = 5e-4
+    """critic learning rate"""
+    epochs: int = 5
+    """PPO epochs per iteration"""
+    minibatches: int = 2
+    """minibatches per epoch"""
+    gamma: float = 0.99
+    """discount"""
+    gae_lambda: float = 0.95
+    """GAE lambda"""
+    clip: float = 0.2
+    """PPO clip epsilon"""
+    ent_coef: float = 0.01
+    """entropy bonus"""
+    max_grad_norm: float = 10.0
+    """gradient clipping (global norm)"""
+    eval_interval: int = 10
+    """iterations between evaluations on the validation maps"""
+    eval_maps: int = 8
+    """validation maps (held out from training and from the 25 test maps)"""
+    eval_horizon: int = 400
+    """horizon of the validation runs"""
+    eval_at_end: bool = True
+    """evaluate the final model on the 25 test maps and write eval.json (dmarl train)"""
+    checkpoint_interval: int = 5
+    """iterations between checkpoints"""
+    threads: int = 2
+    """torch threads"""
+    resume: bool = False
+    """continue from the newest complete checkpoint in `out`"""
+    log_tensorboard: bool = True
+    """also write TensorBoard event files under out/logs"""
+    command: str = ""
+    """the command line that started the run (recorded in config.json; set by dmarl train)"""
+
+    def validate(self) -> None:
+        """Raises ValueError naming the first field out of range (the env config validates itself)."""
+        for name in ("total_steps", "num_worlds", "epochs", "minibatches", "hidden", "eval_interval",
+                     "checkpoint_interval", "threads", "eval_maps", "eval_horizon"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+        for name in ("lr", "critic_lr", "clip"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"--{name.replace('_', '-')} must be positive, got {getattr(self, name)}")
+        if not (0 < self.gamma <= 1 and 0 <= self.gae_lambda <= 1):
+            raise ValueError(f"gamma must be in (0, 1] and gae_lambda in [0, 1], got {self.gamma}, {self.gae_lambda}")
+        if self.ent_coef < 0 or self.max_grad_norm <= 0:
+            raise ValueError(f"--ent-coef must be >= 0 and --max-grad-norm > 0, got {self.ent_coef}, "
+                             f"{self.max_grad_norm}")
+        ObsLayout(kind=self.layout, memory=self.memory)  # raises naming a bad layout

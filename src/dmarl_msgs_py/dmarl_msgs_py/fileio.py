@@ -1,0 +1,77 @@
+"""Atomic file writes: a reader (or a run killed half-way) never sees half a file. The one writer of the
+project: `AtomicFile` streams into a temporary name in the same folder, then fsyncs and renames over the
+target; `atomic_write` / `atomic_write_json` are the one-shot forms."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, BinaryIO
+
+
+def _readable_mode() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask  # mkstemp makes 0600; results should read like any file the user writes
+
+
+class AtomicFile:
+    """`with AtomicFile(path) as fh: fh.write(...)`: the data appears at `path` only when the block ends
+    without an error; on an error the temporary file is removed and an old `path` is kept. `temp_name` names
+    the temporary file (a recorder uses `run.mcap.part`, so a crash leaves a readable prefix under that name);
+    by default it is a hidden unique name."""
+
+    def __init__(self, path: str | os.PathLike, temp_name: str | None = None):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if temp_name is None:
+            fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp")
+            self.temp = Path(tmp)
+            self.fh: BinaryIO = os.fdopen(fd, "wb")
+        else:
+            self.temp = self.path.with_name(temp_name)
+            self.fh = open(self.temp, "wb")
+        os.chmod(self.temp, _readable_mode())
+
+    def __enter__(self) -> BinaryIO:
+        return self.fh
+
+    def commit(self) -> Path:
+        self.fh.flush()
+        os.fsync(self.fh.fileno())
+        self.fh.close()
+        os.replace(self.temp, self.path)
+        fsync_dir(self.path.parent)
+        return self.path
+
+    def abort(self) -> None:
+        self.fh.close()
+        self.temp.unlink(missing_ok=True)
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.commit()
+        else:
+            self.abort()
+
+
+def fsync_dir(folder: str | os.PathLike) -> None:
+    """Make a rename in `folder` durable."""
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def atomic_write(path: str | os.PathLike, data: bytes) -> Path:
+    """Write `data` to `path` atomically (temporary file, fsync, rename)."""
+    with AtomicFile(path) as fh:
+        fh.write(data)
+    return Path(path)
+
+
+def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:
+    return atomic_write(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())

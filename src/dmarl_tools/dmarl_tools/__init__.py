@@ -1,0 +1,1 @@
+"""D-MARL tools: the `dmarl` command line, results, reliability study and benchmarks (not robot runtime)."""
