@@ -1,7 +1,6 @@
 """Real DDS traffic between OS processes on loopback."""
 
 import ast
-import math
 import subprocess
 import sys
 import time
@@ -14,6 +13,7 @@ from dmarl_msgs_py import dds
 from dmarl_msgs_py.grid import grid_from_msg
 from dmarl_msgs_py.msg import OccupancyGrid, PoseStamped
 from dmarl_msgs_py.node import Node
+from dmarl_msgs_py.validate import finite_pose
 
 ROOT = Path(__file__).resolve().parents[1]
 PEER = str(Path(__file__).with_name("dds_peer.py"))
@@ -53,12 +53,6 @@ def test_late_joining_subscriber_gets_the_last_transient_local_map(domain):
     proc.kill()
     assert len(got) == 1 and (got[0] == 2).all()  # keep-last 1: only the last of the three
     node.close()
-
-
-def finite_pose(msg: PoseStamped) -> None:
-    p, q = msg.pose.position, msg.pose.orientation
-    if not all(math.isfinite(v) for v in (p.x, p.y, p.z, q.x, q.y, q.z, q.w)):
-        raise ValueError("non-finite pose")
 
 
 def test_malformed_samples_are_rejected_counted_and_the_node_keeps_running(domain, capfd):
@@ -152,4 +146,10 @@ def test_bench_dds_keys(tmp_path):
 
     data = json.loads(out.read_text())
     assert {"codec_us", "standard_codec_us", "codec_speedup", "msgs_per_s_50", "msgs_per_s_200"} <= set(data)
-    assert data["msgs_per_s_50"] > 0 and data["detail"]["50x50"]["received"] > 0
+    for size in ("50x50", "200x200"):
+        detail = data["detail"][size]
+        # the subscriber process cannot count more maps than the publisher sent, and it counted some
+        assert 0 < detail["received"] <= detail["sent"]
+        speedup = data["standard_codec_us"][size] / data["codec_us"][size]
+        assert data["codec_speedup"][size] == pytest.approx(speedup, rel=0.05, abs=0.1) and speedup > 1
+    assert data["msgs_per_s_50"] == round(data["detail"]["50x50"]["received_per_s"])

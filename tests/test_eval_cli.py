@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from dmarl_sim.baselines import Baseline
 from dmarl_sim.config import EnvConfig
@@ -57,3 +58,6 @@ def test_bench_env_keys(tmp_path):
     data = json.loads(out.read_text())
     assert {"batch_agent_steps_per_s", "pettingzoo_agent_steps_per_s", "ratio"} <= set(data)
     assert data["batch_agent_steps_per_s"] > 0 and data["pettingzoo_agent_steps_per_s"] > 0
+    ratio = data["batch_agent_steps_per_s"] / data["pettingzoo_agent_steps_per_s"]
+    assert data["ratio"] == pytest.approx(ratio, rel=0.01)
+    assert ratio > 1, "the vectorized env must beat the per-agent PettingZoo loop even with 16 worlds"

@@ -126,20 +126,27 @@ def test_a_launch_killed_mid_run_leaves_readable_files(tmp_path):
             pass
     launcher.wait()
     time.sleep(0.5)
-    for path in out.glob("*.json"):
-        json.loads(path.read_text())  # complete JSON or not there at all
+    assert (out / "sim.log").exists() and all((out / f"agent_{k}.log").exists() for k in range(4))
+    for path in out.iterdir():  # nothing half-written under a final name: complete JSON / PNG or not there
+        if path.suffix == ".json":
+            json.loads(path.read_text())
+        elif path.suffix == ".png":
+            assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    import struct
+
+    from mcap.exceptions import McapError
     from mcap.reader import NonSeekingReader
 
     part = tmp_path / "r.mcap.part"
     assert part.exists() and not (tmp_path / "r.mcap").exists()
-    with open(part, "rb") as fh:  # a cut recording still yields the messages of its finished chunks
-        n = 0
+    n = 0
+    with open(part, "rb") as fh:  # a cut recording yields the messages of its finished chunks, then ends short
         try:
             for _ in NonSeekingReader(fh).iter_messages(log_time_order=False):
                 n += 1
-        except Exception:
-            pass
-    assert n > 0
+        except (McapError, struct.error, EOFError):
+            pass  # the cut: the last chunk or the summary is missing
+    assert n >= 80 * 4  # at least one pose per agent per step reached before the kill
     status.node.close()
 
 

@@ -39,6 +39,8 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
            map_seed: int | None = None, record: Path | None = None, domain: int | None = None, horizon: int = 1000,
            seed: int = 0, progress: bool = True, action_timeout: float = 5.0, drop_rate: float = 0.0,
            exchange_timeout: float = 0.5) -> dict:
+    if not 0.0 <= drop_rate < 1.0:
+        raise LaunchError(f"--drop-rate must be in [0, 1), got {drop_rate}")
     meta = read_config(Path(policy))
     n = meta["num_agents"]
     if agents is not None and agents != n:

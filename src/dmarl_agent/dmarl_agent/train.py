@@ -168,6 +168,14 @@ def gae(rollout: Rollout, values: torch.Tensor, gamma: float, lam: float) -> tup
     return adv, adv + values[:-1]
 
 
+FACTOR_CLAMP = 10.0  # bounds M so one agent's large ratio cannot swamp the next agents' objectives
+
+
+def correction_factor(factor: torch.Tensor, new_logp: torch.Tensor, old_logp: torch.Tensor) -> torch.Tensor:
+    """Eq. 3: M^{i_1:k+1} = (pi_new^{i_k} / pi_old^{i_k}) M^{i_1:k}, per sample, clamped to [0, FACTOR_CLAMP]."""
+    return factor * torch.exp(new_logp - old_logp).clamp(0.0, FACTOR_CLAMP)
+
+
 def happo_actor_updates(actors, optims, rollout: Rollout, adv: torch.Tensor, tc: TrainConfig,
                         order: np.ndarray, use_masks: bool) -> dict:
     """Sequential HAPPO update. The agent order is a random permutation each iteration; the correction factor
@@ -201,9 +209,9 @@ def happo_actor_updates(actors, optims, rollout: Rollout, adv: torch.Tensor, tc:
                 losses.append(loss.item())
                 entropies.append(entropy.item())
                 clipfracs.append(((ratio - 1).abs() > tc.clip).float().mean().item())
-        with torch.no_grad():  # Eq. 3: M^{i_1:k+1} = (pi_new / pi_old) M^{i_1:k}
+        with torch.no_grad():
             new_all = torch.log_softmax(actors[k](x, m if use_masks else None), -1).gather(1, a[:, None]).squeeze(1)
-            factor = factor * torch.exp(new_all - old).clamp(0.0, 10.0)
+            factor = correction_factor(factor, new_all, old)
     return {"losses/policy": float(np.mean(losses)), "losses/entropy": float(np.mean(entropies)),
             "losses/clipfrac": float(np.mean(clipfracs)), "losses/factor_std": float(factor.std())}
 

@@ -52,11 +52,9 @@ class Publisher:
         self.topic = topic
         self.msg_type = msg_type
         self.writer = DataWriter(node.participant, node._topic(msg_type, topic), qos=profile(qos, user_data(msg_type)))
-        self.sent = 0
 
     def publish(self, msg: Any) -> None:
         self.writer.write(msg)
-        self.sent += 1
 
     def matched(self) -> int:
         return len(self.writer.get_matched_subscriptions())
@@ -79,7 +77,6 @@ class Subscription:
         self.validate = validate
         self.reader = DataReader(node.participant, node._topic(msg_type, topic), qos=profile(qos, user_data(msg_type)))
         self.condition = ReadCondition(self.reader, _ANY)
-        self.received = 0
         self.rejected: Counter[str] = Counter()
 
     def dispatch(self, limit: int = 256) -> int:
@@ -106,7 +103,6 @@ class Subscription:
             except ValueError as exc:
                 self._reject(str(exc), kind=str(exc).split(":")[0][:60])
                 return False
-        self.received += 1
         try:
             self.callback(msg)
         except Exception as exc:  # a handler bug must not stop the node; it is counted and logged once

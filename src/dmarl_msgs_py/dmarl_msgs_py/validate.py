@@ -31,9 +31,3 @@ def parse_status(text: str) -> dict:
     except (json.JSONDecodeError, RecursionError):
         return {}
     return status if isinstance(status, dict) else {}
-
-
-def status_message(msg) -> None:
-    """Validator for /exploration_status: a JSON object."""
-    if not parse_status(msg.data) and msg.data.strip() != "{}":
-        raise ValueError("bad status: not a JSON object")

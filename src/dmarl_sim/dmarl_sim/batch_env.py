@@ -240,7 +240,7 @@ class BatchEnv:
             raise ValueError(f"actions must have shape {(self.num_worlds, self.num_agents)}, got {actions.shape}")
         cfg, N = self.cfg, self.num_agents
         all_rows = self._world_ix
-        moved, collided = self._move(actions)
+        _moved, collided = self._move(actions)
         explore_gain, local_gain = self._sense(all_rows)
         self.unknown_in_global -= explore_gain
         self._refresh_links_and_masks()
@@ -281,7 +281,6 @@ class BatchEnv:
             "explore_gain": explore_gain,
             "comm_gain": comm_gain,
             "collided": collided,
-            "moved": moved,
             "coverage": self.coverage.copy(),
         }
         done = terminated | truncated

@@ -230,8 +230,10 @@ def read_map_yaml(path: str | os.PathLike) -> MapFile:
     if not (isinstance(origin, list) and len(origin) == 3 and all(isinstance(v, (int, float)) for v in origin)):
         raise MapFileError(f"{path}: origin must be [x, y, yaw], got {origin!r}")
     negate = int(meta.get("negate", 0))
-    float(meta.get("occupied_thresh", 0.65))
-    free_t = float(meta.get("free_thresh", 0.196))
+    free_t, occupied_t = _threshold(meta, "free_thresh", 0.196, path), _threshold(meta, "occupied_thresh", 0.65, path)
+    if free_t > occupied_t:
+        raise MapFileError(f"{path}: free_thresh {free_t} is above occupied_thresh {occupied_t}")
+    # cells between the thresholds are unknown to map_server; the simulator reads them as occupied
     image = path.parent / str(meta["image"])
     pixels = _read_pgm(image)
     p = pixels.astype(np.float64) / 255.0 if negate else (255.0 - pixels) / 255.0
@@ -240,6 +242,13 @@ def read_map_yaml(path: str | os.PathLike) -> MapFile:
     grid = np.flipud(grid).copy()
     check_map(grid, source=str(path))
     return MapFile(grid=grid, resolution=resolution, origin=tuple(float(v) for v in origin))
+
+
+def _threshold(meta: dict, key: str, default: float, path: Path) -> float:
+    value = meta.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= 1.0:
+        raise MapFileError(f"{path}: {key} must be a number in [0, 1], got {value!r}")
+    return float(value)
 
 
 def _read_pgm(path: Path) -> np.ndarray:

@@ -1,0 +1,233 @@
+"""Unit tests of the pieces every run relies on: features, GAE, the HAPPO correction factor, value normalisation,
+the trainer's config and its generated command line, evaluation modes, baseline tie-breaks and oracles,
+the lossy radio, and what the robot runtime imports."""
+
+import subprocess
+import sys
+from dataclasses import fields, replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dmarl_agent.features import ObsLayout, actor_features
+from dmarl_agent.policy import load_policy
+from dmarl_agent.train import Rollout, ValueNorm, collect, correction_factor, gae, happo_actor_updates
+from dmarl_agent.train_config import TrainConfig
+from dmarl_sim.actions import NUM_ACTIONS
+from dmarl_sim.baselines import Baseline
+from dmarl_sim.batch_env import BatchEnv
+from dmarl_sim.cells import AGENT_IN_RANGE, FREE, OCCUPIED, UNKNOWN
+from dmarl_sim.config import EnvConfig, RewardConstants
+from dmarl_sim.evaluation import evaluate
+from dmarl_sim.testmaps import MapCase, load_testset
+
+ROOT = Path(__file__).resolve().parents[1]
+MODEL = ROOT / "models" / "case4"
+
+
+def test_centred_features_read_the_maps_around_the_agent():
+    layout = ObsLayout(crop_radius=1, coarse=2, memory=True)
+    h = w = 6
+    local = np.full((h, w), UNKNOWN, np.int8)
+    glob = np.full((h, w), UNKNOWN, np.int8)
+    glob[0, 0], glob[0, 1], glob[1, 0] = FREE, OCCUPIED, FREE
+    trans = np.zeros((h, w), np.int8)
+    trans[0, 0] = trans[1, 1] = AGENT_IN_RANGE  # itself at (0, 0) and one other agent
+    maps = np.stack([local, glob, trans])[None]
+    visits = np.zeros((1, h, w), np.int32)
+    visits[0, 0, 0] = 5
+    x = actor_features(layout, maps, np.array([[0, 0]]), visits, np.array([3]), team_size=4)
+    assert x.shape == (1, layout.actor_dim(h, w))
+    crop = x[0, :6 * 9].reshape(6, 3, 3)  # channels x (dy, dx) with the agent at the centre [1, 1]
+    free, occupied, unknown, _local_known, others, seen = crop
+    assert free[1, 1] == 1 and occupied[1, 2] == 1 and free[2, 1] == 1 and unknown[2, 2] == 1
+    assert occupied[0].all() and occupied[:, 0].all(), "cells off the map read as occupied"
+    assert others[2, 2] == 1 and others.sum() == 1, "the agent itself is not among the others"
+    assert seen[1, 1] == pytest.approx(0.5)  # 5 visits of 10
+    vec = x[0, -(NUM_ACTIONS + 4):]
+    assert vec[3] == 1 and vec[:NUM_ACTIONS].sum() == 1  # last action one-hot
+    assert vec[NUM_ACTIONS + 2] == pytest.approx(1 / 4)  # agents in range / team size
+    assert vec[NUM_ACTIONS + 3] == pytest.approx(3 / 36)  # known share of the global map
+
+
+def _rollout(rewards, values_terminal, alive=None):
+    T, B, N = rewards.shape
+    return Rollout(feats=torch.zeros(T, B, N, 1), masks=torch.ones(T, B, N, NUM_ACTIONS, dtype=torch.bool),
+                   actions=torch.zeros(T, B, N, dtype=torch.long), logp=torch.zeros(T, B, N), rewards=rewards,
+                   states=torch.zeros(T + 1, B, 1),
+                   alive=alive if alive is not None else torch.ones(T, B, dtype=torch.bool), terminal=values_terminal,
+                   stats={})
+
+
+def test_gae_matches_the_recursion_by_hand():
+    gamma, lam = 0.9, 0.8
+    r = torch.tensor([[[1.0]], [[2.0]], [[3.0]]])  # T = 3, B = 1, N = 1
+    v = torch.tensor([[[0.5]], [[1.0]], [[1.5]], [[2.0]]])
+    adv, ret = gae(_rollout(r, torch.zeros(3, 1, dtype=torch.bool)), v, gamma, lam)
+    d = [r[t, 0, 0] + gamma * v[t + 1, 0, 0] - v[t, 0, 0] for t in range(3)]  # truncated: bootstraps from V(s_3)
+    a2 = d[2]
+    a1 = d[1] + gamma * lam * a2
+    a0 = d[0] + gamma * lam * a1
+    np.testing.assert_allclose(adv[:, 0, 0], [a0, a1, a2], rtol=1e-6)
+    np.testing.assert_allclose(ret, adv + v[:-1], rtol=1e-6)
+    # a world that terminates at step 1 takes no value from beyond it
+    term = torch.tensor([[False], [True], [False]])
+    adv_t, _ = gae(_rollout(r, term), v, gamma, lam)
+    assert adv_t[1, 0, 0] == pytest.approx(float(r[1, 0, 0] - v[1, 0, 0]))
+    assert adv_t[0, 0, 0] == pytest.approx(float(d[0] + gamma * lam * adv_t[1, 0, 0]))
+
+
+def test_correction_factor_is_the_clamped_product_of_the_updated_agents_ratios():
+    old = torch.log(torch.tensor([0.5, 0.2, 0.1]))
+    after_first = correction_factor(torch.ones(3), torch.log(torch.tensor([0.25, 0.4, 0.1])), old)
+    np.testing.assert_allclose(after_first, [0.5, 2.0, 1.0], rtol=1e-6)
+    after_second = correction_factor(after_first, torch.log(torch.tensor([1.0, 0.1, 0.1])), old)
+    np.testing.assert_allclose(after_second, [1.0, 1.0, 1.0], rtol=1e-6)
+    huge = correction_factor(torch.ones(1), torch.log(torch.tensor([1.0])), torch.log(torch.tensor([1e-6])))
+    assert float(huge) == 10.0
+
+
+def test_happo_update_carries_the_factor_only_when_policies_change():
+    cfg = EnvConfig(grid_size=12, horizon=8, num_agents=2)
+    layout = ObsLayout(crop_radius=2, coarse=3)
+    from dmarl_agent.networks import Actor
+
+    torch.manual_seed(0)
+    actors = [Actor(layout, 12, 12, hidden=16) for _ in range(2)]
+    tc = TrainConfig(env=cfg, num_worlds=2, epochs=2, minibatches=1, hidden=16)
+    env = BatchEnv(cfg, 2, autoreset=False)
+    grid = np.zeros((12, 12), np.int8)
+    cases = [MapCase(f"m{i}", grid, np.array([[1, 1], [10, 10]])) for i in range(2)]
+    rollout = collect(env, actors, layout, tc, cases, torch.Generator().manual_seed(0))
+    adv = torch.randn_like(rollout.rewards)
+    frozen = [torch.optim.SGD(a.parameters(), lr=0.0) for a in actors]
+    stats = happo_actor_updates(actors, frozen, rollout, adv, tc, np.array([1, 0]), True)
+    assert stats["losses/factor_std"] == pytest.approx(0.0, abs=1e-6)  # unchanged policies: M stays 1
+    moving = [torch.optim.Adam(a.parameters(), lr=1e-2) for a in actors]
+    stats = happo_actor_updates(actors, moving, rollout, adv, tc, np.array([1, 0]), True)
+    assert stats["losses/factor_std"] > 1e-3
+
+
+def test_value_norm_learns_the_targets_scale_and_inverts():
+    vn = ValueNorm(2, beta=0.9)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(200):
+        vn.update(torch.randn(64, 2, generator=gen) * torch.tensor([5.0, 0.5]) + torch.tensor([10.0, -3.0]))
+    mean, std = vn.stats()
+    np.testing.assert_allclose(mean, [10.0, -3.0], atol=0.6)
+    np.testing.assert_allclose(std, [5.0, 0.5], rtol=0.2)
+    x = torch.tensor([[12.0, -2.0]])
+    np.testing.assert_allclose(vn.denormalize(vn.normalize(x)), x, rtol=1e-5)
+
+
+@pytest.mark.parametrize("change,message", [
+    (dict(lr=0.0), "--lr must be positive"), (dict(num_worlds=0), "--num-worlds must be >= 1"),
+    (dict(gamma=1.5), "gamma must be in"), (dict(layout="spiral"), "observation layout must be one of"),
+    (dict(ent_coef=-1.0), "--ent-coef must be >= 0"),
+])
+def test_train_config_validate_names_the_bad_field(change, message):
+    with pytest.raises(ValueError, match=message):
+        replace(TrainConfig(), **change).validate()
+
+
+def test_train_help_lists_every_field_once_with_its_default():
+    r = subprocess.run([sys.executable, "-m", "dmarl_tools.cli", "train", "--help"], capture_output=True, text=True,
+                       env={"COLUMNS": "400", "PATH": ""})
+    assert r.returncode == 0, r.stderr
+    entries: list[str] = []  # one per option: its flags line and the help lines under it
+    for line in r.stdout.split("options:")[1].splitlines():
+        if line.strip().startswith("-"):
+            entries.append(line.strip())
+        elif entries:
+            entries[-1] += " " + line.strip()
+    names = [f.name for f in fields(TrainConfig) if f.name != "env"]
+    names += [f.name for f in fields(EnvConfig) if f.name != "rewards"] + [f.name for f in fields(RewardConstants)]
+    for name in names:
+        flag = "--" + name.replace("_", "-")
+        rows = [entry for entry in entries if entry.split()[0].rstrip(",") == flag]
+        assert len(rows) == 1, (flag, rows)
+        assert "(default: " in rows[0], rows[0]
+
+
+def test_train_flags_reach_the_nested_env_config():
+    from dmarl_tools.cli import build_parser
+    from dmarl_tools.config_args import config_from_args
+
+    args = build_parser().parse_args(["train", "--case", "2", "--comm-range", "3.5", "--num-agents", "3",
+                                      "--obstacle-density", "0.3", "--r-col", "-5", "--lr", "0.001", "--no-masks"])
+    tc = config_from_args(TrainConfig, args)
+    assert (tc.env.reward_case, tc.env.comm_range, tc.env.num_agents, tc.env.obstacle_density) == (2, 3.5, 3, 0.3)
+    assert tc.env.rewards.r_col == -5 and tc.lr == 0.001 and tc.masks is False
+
+
+def test_import_of_the_agent_node_pulls_in_neither_matplotlib_nor_the_trainer():
+    code = ("import sys, dmarl_agent.agent_node; bad = [m for m in ('matplotlib', 'dmarl_agent.train', "
+            "'dmarl_tools') if m in sys.modules]; assert not bad, bad")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+
+
+def _trajectories(policy, cfg, cases, horizon=60):
+    return evaluate(policy, cfg.replace(horizon=horizon), cases)["_recorded"]["trajectories"]
+
+
+def test_greedy_mode_ignores_the_seed_and_sampling_uses_it():
+    cases = load_testset(limit=1)
+    g0, g1 = (load_policy(MODEL, seed=s, mode="greedy") for s in (0, 1))
+    np.testing.assert_array_equal(_trajectories(g0, g0.cfg, cases), _trajectories(g1, g1.cfg, cases))
+    s0, s1 = (load_policy(MODEL, seed=s, mode="sample") for s in (0, 1))
+    assert not np.array_equal(_trajectories(s0, s0.cfg, cases), _trajectories(s1, s1.cfg, cases))
+    with pytest.raises(ValueError, match="evaluation mode must be one of"):
+        load_policy(MODEL, mode="best")
+
+
+def test_tie_break_first_is_deterministic_and_random_depends_on_the_seed():
+    cfg = EnvConfig()
+    cases = load_testset(limit=1)
+
+    def first_difference(a, b):  # the first step at which two runs' trajectories differ
+        return int(np.flatnonzero((a != b).any(axis=(0, 2)))[0])
+
+    first = [_trajectories(Baseline("frontier-nocomm", seed=s, tie_break="first"), cfg, cases) for s in (0, 1)]
+    rand = [_trajectories(Baseline("frontier-nocomm", seed=s), cfg, cases) for s in (0, 1)]
+    # a random tie-break splits seeds at the first tie; "first" only where a collision forces a random move
+    # (measured on map_00: step 1 against step 33)
+    assert first_difference(*rand) <= 3 and first_difference(*first) >= 20
+    with pytest.raises(ValueError, match="tie_break must be"):
+        Baseline("frontier", tie_break="last")
+
+
+def test_oracle_baselines_plan_on_the_union_map_without_communicating():
+    cfg = EnvConfig(horizon=1000)
+    cases = load_testset(limit=5)
+    oracle = evaluate(Baseline("frontier-oracle"), cfg, cases, record=None)
+    alone = evaluate(Baseline("frontier-nocomm"), cfg, cases, record=None)
+    assert oracle["action_shares"]["comm"] == 0 and oracle["comm_events"]["mean"] == 0
+    # free sharing of the union map: far fewer steps than agents that share nothing (156 vs 284 on 25 maps)
+    assert oracle["n_steps"]["mean"] < 0.8 * alone["n_steps"]["mean"]
+    mp = evaluate(Baseline("minpos-oracle"), cfg, cases, record=None)
+    assert mp["robustness"] == 1.0 and mp["action_shares"]["comm"] == 0
+
+
+def test_lossy_radio_drops_the_stated_share_of_received_maps():
+    from dds_domains import fresh_domain
+
+    from dmarl_agent.agent_node import AgentBrain, AgentNode
+    from dmarl_msgs_py.grid import grid_to_msg, stamp_of
+
+    brain = AgentBrain(load_policy(MODEL), agent_id=0)
+    with pytest.raises(ValueError, match="--drop-rate must be in"):
+        AgentNode(brain, 4, 0.1, fresh_domain(), 1, drop_rate=1.5)
+    node = AgentNode(brain, 4, 0.1, fresh_domain(), 1, drop_rate=0.3, drop_seed=0)
+    msg = grid_to_msg(np.zeros((50, 50), np.int8), 0.5, stamp_of(5))
+    for rnd in range(1000):
+        msg.info.map_load_time.sec = rnd
+        node._on_map(1, msg)
+    lost = sum(node.inbox[(5, rnd)][1] is None for rnd in range(1000))
+    assert 250 <= lost <= 350
+    node.node.close()
+    r = subprocess.run([sys.executable, "-m", "dmarl_tools.cli", "launch", "--policy", str(MODEL), "--drop-rate", "2"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1 and "--drop-rate must be in [0, 1), got 2.0" in r.stderr
