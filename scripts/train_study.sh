@@ -16,5 +16,5 @@ mkdir -p runs
 run case4 --case 4 --seed 0 & run case1 --case 1 --seed 0 & wait
 run case2 --case 2 --seed 0 & run case3 --case 3 --seed 0 & wait
 run case4_seed1 --case 4 --seed 1 & run case4_seed2 --case 4 --seed 2 & wait
-run case4_plain --case 4 --seed 0 --layout plain --no-masks --no-memory --paper-comm --no-eval-at-end &
+run case4_plain --case 4 --seed 0 --layout plain --no-masks --no-memory --no-comm-without-gain-is-stay --no-eval-at-end &
 wait
