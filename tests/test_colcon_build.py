@@ -35,3 +35,18 @@ def test_colcon_build_and_run_installed_script(tmp_path):
     )
     assert run.returncode == 0, run.stdout + run.stderr
     assert "frontier" in run.stdout and str(install) in run.stdout.strip().splitlines()[-1]
+    # the installed node executables take ROS arguments as `ros2 run` passes them: -p and a params file
+    params = tmp_path / "p.yaml"
+    params.write_text("/dmarl_sim:\n  ros__parameters:\n    test_map: 99\n")
+    node_env = dict(env, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID="231")
+    for exe, args, expected in (
+        (install / "dmarl_sim" / "lib" / "dmarl_sim" / "dmarl_sim", ["--params-file", str(params)],
+         "test_map must be in 0..24, got 99"),
+        (install / "dmarl_sim" / "lib" / "dmarl_sim" / "dmarl_sim", ["-p", "action_timeout:=-1.0"],
+         "action_timeout and startup_timeout must be positive"),
+        (install / "dmarl_agent" / "lib" / "dmarl_agent" / "dmarl_agent",
+         ["-p", "agent_id:=0", "-p", f"policy:={tmp_path / 'nowhere'}"], "no such model folder"),
+    ):
+        node = subprocess.run(["bash", "-c", f"source {install}/setup.bash && {exe} --ros-args " + " ".join(args)],
+                              env=node_env, capture_output=True, text=True, timeout=120)
+        assert node.returncode == 2 and expected in node.stderr, (exe.name, node.stdout, node.stderr)

@@ -1,15 +1,18 @@
 """The deployed system: simulator process + one process per agent over loopback DDS."""
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from dds_domains import fresh_domain
+from ros_agents import agent_node, close
+from ros_domains import fresh_domain
 
-from dmarl_agent.agent_node import AgentBrain, AgentNode
 from dmarl_agent.launch import launch
 from dmarl_agent.policy import load_policy
+from dmarl_msgs_py import ros
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import load_testset
 
@@ -18,16 +21,36 @@ MODEL = ROOT / "models" / "case4"
 HORIZON = 80
 
 
+NODES = ["/dmarl_sim"] + [f"/agent_{k}/agent" for k in range(4)]
+WATCHED = ["/agent_0/local_map", "/agent_0/pose", "/clock", "/map", "/rosout"]
+
+
 @pytest.fixture(scope="module")
 def deployed(tmp_path_factory):
     out = tmp_path_factory.mktemp("launch")
-    metrics = launch(MODEL, out / "run", test_map=0, record=out / "run.mcap", domain=fresh_domain(),
+    domain = fresh_domain()
+    observer = subprocess.Popen(  # an independent rclpy process, started before the launch
+        [sys.executable, str(Path(__file__).with_name("ros_peer.py")), "observe", ",".join(NODES), ",".join(WATCHED),
+         "60"], env=ros.loopback_environment(domain=domain), stdout=subprocess.PIPE, text=True)
+    metrics = launch(MODEL, out / "run", test_map=0, record=out / "run.mcap", domain=domain,
                      horizon=HORIZON, progress=False, exchange_timeout=3.0)  # no faults here: never time out
-    return out, metrics
+    seen = json.loads(observer.communicate(timeout=90)[0].strip().splitlines()[-1])
+    return out, metrics, seen
+
+
+def test_an_outside_rclpy_process_sees_the_nodes_their_parameters_and_topics(deployed):
+    _, _, seen = deployed
+    assert set(NODES) <= set(seen["nodes"]), seen["nodes"]
+    sim = seen["parameters"]["/dmarl_sim"]
+    assert {"reward_case", "comm_range", "rewards.r_col", "test_map", "action_timeout", "use_sim_time"} <= set(sim)
+    for k in range(4):
+        assert {"agent_id", "policy", "drop_rate", "exchange_timeout", "num_agents"} <= set(
+            seen["parameters"][f"/agent_{k}/agent"])
+    assert all(seen["received"][t] > 0 for t in WATCHED), seen["received"]
 
 
 def test_deployed_run_reproduces_the_in_process_env_step_for_step(deployed):
-    out, metrics = deployed
+    out, metrics, _ = deployed
     policy = load_policy(MODEL)
     cfg = policy.cfg
     ref = evaluate(policy, cfg.replace(horizon=HORIZON), load_testset(limit=1))
@@ -51,27 +74,36 @@ def test_recording_decodes_with_mcap_ros2(deployed):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    out, metrics = deployed
+    out, metrics, _ = deployed
     seen: dict[str, int] = {}
+    metadata: dict[str, dict] = {}
     with open(out / "run.mcap", "rb") as fh:
         reader = make_reader(fh, decoder_factories=[DecoderFactory()])
         assert reader.get_header().profile == "ros2"
         for schema, channel, _message, msg in reader.iter_decoded_messages():
             seen[channel.topic] = seen.get(channel.topic, 0) + 1
+            metadata[channel.topic] = dict(channel.metadata)
             assert schema.encoding == "ros2msg" and channel.message_encoding == "cdr"
             if schema.name == "nav_msgs/msg/OccupancyGrid":
                 assert len(msg.data) == msg.info.width * msg.info.height
-    expected = {"/map", "/exploration_status"} | {f"/agent_{k}/{t}" for k in range(4)
+    expected = {"/map", "/exploration_status", "/clock"} | {f"/agent_{k}/{t}" for k in range(4)
                                                   for t in ("local_map", "transmission_map", "pose", "action")}
     assert expected <= set(seen)
     assert any(t.endswith("/global_map") for t in seen)
     assert seen["/agent_0/pose"] >= HORIZON
     assert sum(seen.values()) == metrics["launch"]["recorded_messages"]
+    # rosbag2's metadata: the offered QoS (a replayed /map is latched again) and the Jazzy type hash
+    assert "durability: 1" in metadata["/map"]["offered_qos_profiles"]  # transient local
+    assert "durability: 2" in metadata["/agent_0/pose"]["offered_qos_profiles"]  # volatile
+    assert metadata["/map"]["topic_type_hash"] == (
+        "RIHS01_8d348150c12913a31ee0ec170fbf25089e4745d17035792a1ba94d6f0bc0cfc7")  # ../shared/ros2-wire.md
+    assert metadata["/agent_0/pose"]["topic_type_hash"] == (
+        "RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8")
 
 
 def test_a_map_from_an_agent_out_of_range_never_enters(tmp_path):
-    brain = AgentBrain(load_policy(MODEL), agent_id=0)
-    node = AgentNode(brain, num_agents=4, exchange_timeout=0.2, domain_id=fresh_domain(), sim_timeout=1)
+    node = agent_node(0, exchange_timeout=0.2, sim_timeout=1.0)
+    brain = node.brain
     unknown = np.full((50, 50), 2, dtype=np.int8)
     local = unknown.copy()
     local[10:15, 10:15] = 0
@@ -91,4 +123,4 @@ def test_a_map_from_an_agent_out_of_range_never_enters(tmp_path):
     assert (g[10:15, 16:21] == 0).all()  # agent 1's map entered
     assert (g[40:45, 40:45] == 2).all() and (g == 2).sum() == 2500 - 25 - 25  # agent 2's never did
     assert node.exchanges["out_of_range"] == 3 and node.exchanges["received"] == 3
-    node.node.close()
+    close(node)

@@ -8,58 +8,76 @@ import sys
 import time
 from pathlib import Path
 
-from dds_domains import fresh_domain
+import rclpy
+from rclpy.node import Node
+from ros_domains import fresh_domain
+from std_msgs.msg import String
 
-from dmarl_msgs_py import topics
-from dmarl_msgs_py.msg import String
-from dmarl_msgs_py.node import Node
+from dmarl_agent.launch import node_parameters, params_yaml
+from dmarl_msgs_py import qos, ros, topics
 
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "models" / "case4"
-ENV_JSON = json.dumps(json.loads((MODEL / "config.json").read_text())["env"])
+META = json.loads((MODEL / "config.json").read_text())
 
 
-def start(args, log):
-    return subprocess.Popen([sys.executable, "-m", *args], stdout=open(log, "wb"), stderr=subprocess.STDOUT)
+def start(module, args, log, domain):
+    return subprocess.Popen([sys.executable, "-m", module, "--ros-args", *args], stdout=open(log, "wb"),
+                            stderr=subprocess.STDOUT, env=ros.loopback_environment(domain=domain))
 
 
-def sim(domain, out, horizon):
-    return ["dmarl_sim.sim_node", "--test-map", "0", "--env-json", ENV_JSON, "--horizon", str(horizon),
-            "--out", str(out), "--domain", str(domain), "--action-timeout", "2.0"]
+def write_params(tmp, horizon, **world):
+    nodes = node_parameters(META, horizon, {"test_map": 0}, tmp, action_timeout=2.0, policy=str(MODEL))
+    for params in nodes.values():
+        params.update(world)
+    (tmp / "params.yaml").write_text(params_yaml(nodes))
+    return str(tmp / "params.yaml")
 
 
-def agent(k, domain, tmp):
-    return ["dmarl_agent.agent_node", "--agent-id", str(k), "--policy", str(MODEL), "--domain", str(domain),
-            "--out", str(tmp / f"agent_{k}.json")]
+def sim(domain, tmp, horizon, **world):
+    return start("dmarl_sim.sim_node", ["--params-file", write_params(tmp, horizon, **world)], tmp / "sim.log", domain)
 
 
-def start_system(domain, tmp_path, horizon):
-    procs = {"sim": start(sim(domain, tmp_path / "metrics.json", horizon), tmp_path / "sim.log")}
+def agent(k, domain, tmp, log=None):
+    return start("dmarl_agent.agent_node", ["--params-file", str(tmp / "params.yaml"), "-r",
+                 f"__ns:=/agent_{k}"], log or tmp / f"agent_{k}.log", domain)
+
+
+def start_system(domain, tmp_path, horizon, **world):
+    procs = {"sim": sim(domain, tmp_path, horizon, **world)}
     for k in range(4):
-        procs[k] = start(agent(k, domain, tmp_path), tmp_path / f"agent_{k}.log")
+        procs[k] = agent(k, domain, tmp_path)
     return procs, Status(domain)
 
 
 class Status:
+    """An outside observer of /exploration_status."""
+
     def __init__(self, domain):
-        self.node = Node("watcher", domain_id=domain)
+        self.context = ros.init(None, domain)
+        self.node = Node("watcher", context=self.context)
         self.last = {}
-        self.node.create_subscription(String, topics.STATUS, lambda m: self.last.update(json.loads(m.data)),
-                                      qos="map")
+        self.node.create_subscription(String, topics.STATUS, lambda m: self.last.update(json.loads(m.data)), qos.MAP)
+        self.executor = ros.executor_for(self.node)
 
     def wait_step(self, step, timeout=90):
-        self.node.spin(until=lambda: self.last.get("step", -1) >= step or self.last.get("done"), timeout_s=timeout)
+        ros.spin_until(self.executor, lambda: self.last.get("step", -1) >= step or self.last.get("done"), timeout)
         assert self.last.get("step", -1) >= step, f"simulation did not reach step {step}: {self.last}"
+
+    def close(self):
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
 
 
 def test_agent_killed_then_restarted(tmp_path):
     domain = fresh_domain()
-    procs, status = start_system(domain, tmp_path, 120)
+    # the team never finishes (coverage target 1.0), so the run lasts the whole horizon while agent 2 restarts
+    procs, status = start_system(domain, tmp_path, 1000, coverage_target=1.0)
     status.wait_step(10)
     procs[2].send_signal(signal.SIGKILL)
     procs[2].wait()
     status.wait_step(25)
-    procs["again"] = start(agent(2, domain, tmp_path), tmp_path / "agent_2_again.log")
+    procs["again"] = agent(2, domain, tmp_path, tmp_path / "agent_2_again.log")
     assert procs["sim"].wait(timeout=180) == 0, (tmp_path / "sim.log").read_text()[-2000:]
     for name, p in procs.items():
         if name != 2:
@@ -72,7 +90,9 @@ def test_agent_killed_then_restarted(tmp_path):
     assert last < metrics["per_map"][0]["n_steps"] - 1, "the restarted agent never rejoined"
     assert "joined a running simulation" in (tmp_path / "agent_2_again.log").read_text()
     assert "agent 2 is back" in (tmp_path / "sim.log").read_text()
-    status.node.close()
+    deployed = metrics["deployed"]  # while agent 2 was absent the team ran at full speed (no wait per step)
+    assert deployed["steps_per_s_with_absent"] >= 0.5 * deployed["steps_per_s_all_present"], deployed
+    status.close()
 
 
 def test_simulator_killed_every_agent_exits_within_5_s(tmp_path):
@@ -88,13 +108,14 @@ def test_simulator_killed_every_agent_exits_within_5_s(tmp_path):
     assert time.monotonic() - killed < 6.0
     for k in range(4):  # what each agent knew is written, whole
         assert json.loads((tmp_path / f"agent_{k}.json").read_text())["steps"] >= 5
-    status.node.close()
+    status.close()
 
 
 def test_ctrl_c_on_the_launcher_stops_every_process(tmp_path):
     domain = fresh_domain()
     launcher = subprocess.Popen([sys.executable, "-m", "dmarl_tools.cli", "launch", "--policy", str(MODEL),
                                  "--out", str(tmp_path / "out"), "--domain", str(domain), "--horizon", "1000"],
+                                env=ros.loopback_environment(),
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     status = Status(domain)
     status.wait_step(5)
@@ -102,10 +123,10 @@ def test_ctrl_c_on_the_launcher_stops_every_process(tmp_path):
     out, err = launcher.communicate(timeout=30)
     assert launcher.returncode == 1 and "interrupted; every process was stopped" in err
     time.sleep(0.5)
-    left = subprocess.run(["pgrep", "-f", "--", f"--domain {domain}"], capture_output=True, text=True).stdout.split()
+    left = subprocess.run(["pgrep", "-f", "--", str(tmp_path / "out")], capture_output=True, text=True).stdout.split()
     assert left == [], f"processes left running: {left}"
     assert (tmp_path / "out" / "sim.log").exists()
-    status.node.close()
+    status.close()
 
 
 def test_a_launch_killed_mid_run_leaves_readable_files(tmp_path):
@@ -114,10 +135,11 @@ def test_a_launch_killed_mid_run_leaves_readable_files(tmp_path):
     out = tmp_path / "out"
     launcher = subprocess.Popen([sys.executable, "-m", "dmarl_tools.cli", "launch", "--policy", str(MODEL),
                                  "--out", str(out), "--domain", str(domain), "--record", str(tmp_path / "r.mcap")],
+                                env=ros.loopback_environment(),
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     status = Status(domain)
     status.wait_step(80)
-    pids = subprocess.run(["pgrep", "-f", "--", f"--domain {domain}"], capture_output=True, text=True).stdout.split()
+    pids = subprocess.run(["pgrep", "-f", "--", str(out)], capture_output=True, text=True).stdout.split()
     launcher.kill()
     for pid in pids:
         try:
@@ -147,18 +169,18 @@ def test_a_launch_killed_mid_run_leaves_readable_files(tmp_path):
         except (McapError, struct.error, EOFError):
             pass  # the cut: the last chunk or the summary is missing
     assert n >= 80 * 4  # at least one pose per agent per step reached before the kill
-    status.node.close()
+    status.close()
 
 
 def test_the_launcher_reports_a_dead_simulator_and_keeps_the_files(tmp_path):
     domain = fresh_domain()
     out = tmp_path / "out"
     launcher = subprocess.Popen([sys.executable, "-m", "dmarl_tools.cli", "launch", "--policy", str(MODEL),
-                                 "--out", str(out), "--domain", str(domain)],
+                                 "--out", str(out), "--domain", str(domain)], env=ros.loopback_environment(),
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     status = Status(domain)
     status.wait_step(10)
-    sim_pid = subprocess.run(["pgrep", "-f", "--", f"dmarl_sim.sim_node .*--domain {domain}"], capture_output=True,
+    sim_pid = subprocess.run(["pgrep", "-f", "--", f"dmarl_sim.sim_node .*{out}"], capture_output=True,
                              text=True).stdout.split()
     assert len(sim_pid) == 1
     os.kill(int(sim_pid[0]), signal.SIGKILL)
@@ -168,4 +190,4 @@ def test_the_launcher_reports_a_dead_simulator_and_keeps_the_files(tmp_path):
     assert (out / "sim.log").exists() and all((out / f"agent_{k}.log").exists() for k in range(4))
     for k in range(4):  # each agent exited on its own after the simulator went silent, writing what it knew
         assert json.loads((out / f"agent_{k}.json").read_text())["steps"] >= 10
-    status.node.close()
+    status.close()

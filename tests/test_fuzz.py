@@ -1,30 +1,18 @@
-"""Property-based fuzzing of the decoders and of every handler an agent subscribes with."""
+"""Property-based fuzzing of the grid decoder and of every subscription callback of a real agent node."""
 
-from pathlib import Path
+from array import array
 
 import numpy as np
 import pytest
-from dds_domains import fresh_domain
+from geometry_msgs.msg import PoseStamped
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from nav_msgs.msg import OccupancyGrid
+from ros_agents import agent_node, close
+from std_msgs.msg import Int32MultiArray, String
 
-from dmarl_agent.agent_node import AgentBrain, AgentNode
-from dmarl_agent.policy import load_policy
-from dmarl_msgs_py.codec import DecodeError
+from dmarl_msgs_py import topics
 from dmarl_msgs_py.grid import GridError, cell_to_pose, grid_from_msg, grid_to_msg, stamp_of
-from dmarl_msgs_py.msg import AgentAction, Header, OccupancyGrid, String, Time
-
-MODEL = Path(__file__).resolve().parents[1] / "models" / "case4"
-
-
-@settings(max_examples=300, deadline=None)
-@given(st.binary(max_size=300))
-def test_occupancy_grid_decoder_raises_only_decode_errors(raw):
-    try:
-        msg = OccupancyGrid.deserialize(b"\x00\x01\x00\x00" + raw)
-    except DecodeError:
-        return
-    assert isinstance(msg.data, np.ndarray) and msg.data.dtype == np.int8
 
 
 @settings(max_examples=300, deadline=None)
@@ -33,7 +21,7 @@ def test_occupancy_grid_decoder_raises_only_decode_errors(raw):
 def test_grid_from_msg_returns_a_valid_grid_or_names_the_problem(width, height, cells, res):
     msg = grid_to_msg(np.zeros((1, 1), dtype=np.int8))
     msg.info.width, msg.info.height, msg.info.resolution = width, height, res
-    msg.data = np.frombuffer(cells, dtype=np.int8).copy()
+    msg.data = array("b", cells)
     try:
         grid = grid_from_msg(msg)
     except GridError:
@@ -43,47 +31,59 @@ def test_grid_from_msg_returns_a_valid_grid_or_names_the_problem(width, height, 
 
 @pytest.fixture(scope="module")
 def agent():
-    brain = AgentBrain(load_policy(MODEL), agent_id=0)
-    node = AgentNode(brain, num_agents=4, exchange_timeout=0.1, domain_id=fresh_domain(), sim_timeout=1)
+    node = agent_node(0, exchange_timeout=0.1, sim_timeout=1.0)
     yield node
-    node.node.close()
-
-
-def grids():
-    return st.builds(
-        lambda w, h, fill, step, rnd: _grid(w, h, fill, step, rnd),
-        st.integers(0, 55), st.integers(0, 55), st.integers(-128, 127), st.integers(0, 5000), st.integers(0, 5),
-    )
+    close(node)
 
 
 def _grid(w, h, fill, step, rnd):
-    msg = grid_to_msg(np.zeros((1, 1), dtype=np.int8), stamp=stamp_of(step))
+    msg = grid_to_msg(np.zeros((1, 1), dtype=np.int8), stamp=stamp_of(step, rnd))
     msg.info.width, msg.info.height = w, h
-    msg.info.map_load_time = Time(rnd, 0)
-    msg.data = np.full(50 * 50, fill, dtype=np.int8)
+    msg.data = array("b", np.full(50 * 50, fill, dtype=np.int8).tobytes())
     return msg
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(msgs=st.lists(st.one_of(
-    grids(),
+def _action(values, labels):
+    msg = topics.action_msg(0, 0, 0)
+    msg.data = values
+    for dim, label in zip(msg.layout.dim, labels):
+        dim.label = label
+    return msg
+
+
+MESSAGES = st.lists(st.one_of(
+    st.builds(_grid, st.integers(0, 55), st.integers(0, 55), st.integers(-128, 127), st.integers(0, 5000),
+              st.integers(0, 5)),
     st.builds(lambda y, x, s: cell_to_pose(y, x, 0.5, stamp_of(s)), st.integers(-5, 60), st.integers(-5, 60),
               st.integers(0, 100)),
-    st.builds(lambda s, a, k: AgentAction(Header(stamp_of(s), "map"), s, k, a), st.integers(0, 2**32 - 1),
-              st.integers(0, 255), st.integers(0, 255)),
-    st.builds(String, st.text(max_size=40)),
-), max_size=8), raw=st.binary(max_size=64))
-def test_no_message_on_any_topic_crashes_an_agent_or_corrupts_its_map(agent, msgs, raw):
-    for sub in agent.node.subscriptions:
-        sub.handle(b"\x00\x01\x00\x00" + raw)
+    st.builds(lambda s, k, a: topics.action_msg(s, k, a), st.integers(-2, 2**31 - 1), st.integers(-3, 9),
+              st.integers(-3, 300)),
+    st.builds(_action, st.lists(st.integers(-2**31, 2**31 - 1), max_size=5),
+              st.lists(st.sampled_from(["step", "agent", "action", "x"]), max_size=4)),
+    st.builds(lambda text: String(data=text), st.text(max_size=40)),
+    st.builds(lambda step, done: String(data=f'{{"step": {step}, "done": {done}}}'),
+              st.sampled_from(["0", "50.0", "-1", "1e9", "null", '"x"']), st.sampled_from(["true", "false", "1"])),
+), max_size=8)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(msgs=MESSAGES)
+def test_no_message_on_any_topic_crashes_an_agent_or_corrupts_its_map(agent, msgs):
+    types = {OccupancyGrid: OccupancyGrid, PoseStamped: PoseStamped, Int32MultiArray: Int32MultiArray,
+             String: String}
+    for sub in agent.subscriptions:
         for msg in msgs:
-            if isinstance(msg, sub.msg_type):
-                sub.handle(msg.serialize())
-    handler_errors = [kind for (_, kind) in agent.node.rejected if kind.startswith("handler error")]
+            if isinstance(msg, types[sub.msg_type]):
+                sub.callback(msg)
+    handler_errors = [kind for (_, kind) in agent.rejections.counts if kind.startswith("handler error")]
     assert handler_errors == [], "a handler raised: bad input must be rejected by validation, not by accident"
+    assert agent.world == (50, 50)
     g = agent.brain.global_map
     assert g is None or (set(np.unique(g)) <= {0, 1, 2} and g.shape == (50, 50))
     for obs in agent.obs.values():
         for kind in ("local", "trans"):
             if kind in obs:
                 assert obs[kind].shape == (50, 50)
+        if "pose" in obs:
+            assert 0 <= obs["pose"][0] < 50 and 0 <= obs["pose"][1] < 50
+    assert all(t <= max(agent.step, agent.sim_step) + 2 for t in agent.obs)  # nothing far in the future

@@ -1,10 +1,13 @@
 """numpy <-> OccupancyGrid at the message boundary (DESIGN.md, the grid contract)."""
 
+from array import array
+
 import numpy as np
 import pytest
+from nav_msgs.msg import OccupancyGrid
+from rclpy.serialization import deserialize_message, serialize_message
 
-from dmarl_msgs_py.grid import GridError, grid_from_msg, grid_to_msg, stamp_of, step_of
-from dmarl_msgs_py.msg import OccupancyGrid
+from dmarl_msgs_py.grid import GridError, grid_from_msg, grid_to_msg, stamp_of, step_and_round, step_of
 
 
 def test_values_layout_and_metadata():
@@ -17,13 +20,29 @@ def test_values_layout_and_metadata():
     assert msg.header.frame_id == "map" and step_of(msg.header.stamp) == 12
     assert (msg.info.origin.position.x, msg.info.origin.position.y, msg.info.origin.orientation.w) == (0, 0, 1)
     assert msg.data.tolist() == [0, 100, -1, -1, -1, -1, -1, -1, -1, -1, -1, 0]  # grid.ravel() order
-    back = grid_from_msg(OccupancyGrid.deserialize(msg.serialize()))
+    assert isinstance(msg.data, array) and msg.data.typecode == "b"  # the fast path, not element-wise
+    back = grid_from_msg(deserialize_message(serialize_message(msg), OccupancyGrid))
     np.testing.assert_array_equal(back, grid)
+
+
+def test_the_fast_path_gives_the_bytes_of_plain_assignment():
+    grid = np.random.default_rng(0).integers(0, 3, (40, 30)).astype(np.int8)
+    fast = grid_to_msg(grid, stamp=stamp_of(3))
+    slow = grid_to_msg(grid, stamp=stamp_of(3))
+    slow.data = [int(v) for v in np.frombuffer(fast.data, np.int8)]  # rclpy's element-wise path
+    assert serialize_message(fast) == serialize_message(slow)
+
+
+def test_steps_and_relay_rounds_travel_in_the_stamp():
+    for step in (0, 1, 7, 12345):
+        for rnd in (0, 1, 2, 5):
+            assert step_and_round(stamp_of(step, rnd)) == (step, rnd)
+    assert stamp_of(10).sec == 1 and stamp_of(10).nanosec == 0  # 0.1 s of simulation time per step
 
 
 def test_probabilities_threshold_at_50():
     msg = grid_to_msg(np.zeros((1, 4), dtype=np.int8))
-    msg.data = np.array([1, 49, 50, 99], dtype=np.int8)
+    msg.data = array("b", [1, 49, 50, 99])
     assert grid_from_msg(msg).tolist() == [[0, 0, 1, 1]]
 
 
@@ -32,8 +51,10 @@ def test_probabilities_threshold_at_50():
     [
         (lambda m: setattr(m, "data", m.data[:-1]), r"width x height = 4 x 3 = 12 but data holds 11 cells"),
         (lambda m: setattr(m.info, "width", 5), "= 15 but data holds 12"),
-        (lambda m: m.data.__setitem__(2, 101), "cell value 101 outside -1..100"),
+        (lambda m: setattr(m, "data", [0, 0, 101] + [0] * 9), "cell value 101 outside -1..100"),
         (lambda m: m.data.__setitem__(2, -7), "cell value -7 outside -1..100"),
+        (lambda m: (setattr(m.info, "width", 0), setattr(m.info, "height", 0), setattr(m, "data", [])), "empty map"),
+        (lambda m: setattr(m.info, "resolution", 0.05), "wrong resolution: 0.05"),
         (lambda m: setattr(m.info, "resolution", 0.0), "resolution must be positive"),
         (lambda m: setattr(m.info, "resolution", float("nan")), "resolution must be positive"),
     ],
@@ -42,7 +63,7 @@ def test_bad_messages_are_named(mutate, match):
     msg = grid_to_msg(np.zeros((3, 4), dtype=np.int8))
     mutate(msg)
     with pytest.raises(GridError, match=match):
-        grid_from_msg(msg)
+        grid_from_msg(msg, expected_resolution=0.5)
 
 
 def test_bad_grids_are_named():

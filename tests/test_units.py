@@ -212,22 +212,22 @@ def test_oracle_baselines_plan_on_the_union_map_without_communicating():
 
 
 def test_lossy_radio_drops_the_stated_share_of_received_maps():
-    from dds_domains import fresh_domain
+    from ros_agents import agent_node, close
 
-    from dmarl_agent.agent_node import AgentBrain, AgentNode
     from dmarl_msgs_py.grid import grid_to_msg, stamp_of
 
-    brain = AgentBrain(load_policy(MODEL), agent_id=0)
     with pytest.raises(ValueError, match="--drop-rate must be in"):
-        AgentNode(brain, 4, 0.1, fresh_domain(), 1, drop_rate=1.5)
-    node = AgentNode(brain, 4, 0.1, fresh_domain(), 1, drop_rate=0.3, drop_seed=0)
-    msg = grid_to_msg(np.zeros((50, 50), np.int8), 0.5, stamp_of(5))
-    for rnd in range(1000):
-        msg.info.map_load_time.sec = rnd
-        node._on_map(1, msg)
-    lost = sum(node.inbox[(5, rnd)][1] is None for rnd in range(1000))
-    assert 250 <= lost <= 350
-    node.node.close()
+        agent_node(0, drop_rate=1.5)
+    node = agent_node(0, drop_rate=0.3)
+    node.sim_step = 5  # the simulator is at step 5 (its status said so)
+    lost = 0
+    for rnd in range(3):  # the relay rounds of one step; each map arrives from 400 "senders"
+        msg = grid_to_msg(np.zeros((50, 50), np.int8), 0.5, stamp_of(5, rnd))
+        for sender in range(400):
+            node._on_map(sender, msg)
+        lost += sum(grid is None for grid in node.inbox[(5, rnd)].values())
+    assert 300 <= lost <= 420  # 30 % of 1200
+    close(node)
     r = subprocess.run([sys.executable, "-m", "dmarl_tools.cli", "launch", "--policy", str(MODEL), "--drop-rate", "2"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 1 and "--drop-rate must be in [0, 1), got 2.0" in r.stderr

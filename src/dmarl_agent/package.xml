@@ -8,6 +8,14 @@
   <license>Apache-2.0</license>
   <exec_depend>dmarl_msgs_py</exec_depend>
   <exec_depend>dmarl_sim</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <!-- pip-only (no rosdep key; requirements.txt pins them, README "Dependencies"): torch==2.13.0 (CPU build); safetensors==0.8.0; tensorboard==2.22.0 (training logs, optional) -->
   <test_depend>python3-pytest</test_depend>
 
   <export>

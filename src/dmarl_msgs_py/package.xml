@@ -3,10 +3,17 @@
 <package format="3">
   <name>dmarl_msgs_py</name>
   <version>0.1.0</version>
-  <description>ROS 2 wire-compatible messages, grid conversion, QoS, topics and a small node runtime over Cyclone DDS</description>
+  <description>What the D-MARL nodes share on top of rclpy: loopback start-up, topic names, QoS profiles, the grid contract (numpy to OccupancyGrid), message validation, MCAP recording</description>
   <maintainer email="dev@dmarl.invalid">D-MARL developers</maintainer>
   <license>Apache-2.0</license>
-
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <!-- pip-only (no rosdep key; requirements.txt pins them, README "Dependencies"): mcap==1.6.0 (recording); rosbags==0.11.9 (message definitions for recordings) -->
   <test_depend>python3-pytest</test_depend>
 
   <export>

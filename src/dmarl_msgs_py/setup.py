@@ -14,7 +14,7 @@ setup(
     zip_safe=False,
     maintainer="D-MARL developers",
     maintainer_email="dev@dmarl.invalid",
-    description="ROS 2 wire-compatible messages and node runtime over Cyclone DDS",
+    description="What the D-MARL rclpy nodes share: topics, QoS, grid contract, validation, recording",
     license="Apache-2.0",
     entry_points={"console_scripts": []},
 )

@@ -9,8 +9,11 @@
   <exec_depend>dmarl_msgs_py</exec_depend>
   <exec_depend>dmarl_sim</exec_depend>
   <exec_depend>dmarl_agent</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <!-- pip-only (no rosdep key; requirements.txt pins them, README "Dependencies"): mcap==1.6.0; mcap-ros2-support==0.6.0 (reading recordings) -->
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -1,35 +1,47 @@
-"""One agent per process: its actor, its own global map, and range-limited map exchange over DDS.
+"""One agent per process (an rclpy node in /agent_<k>): its actor, its own global map, and range-limited map
+exchange over ROS 2 topics.
 
 Each step t the agent takes the simulator's local_map, transmission_map and pose for t, folds its local map
 into its global map, chooses an action with its actor (same features, memory and random stream as in
 evaluation) and publishes it. When it chooses `comm` it exchanges global maps on /agent_<k>/global_map with
 the agents that are within r_c at t (their pose is marked in its transmission map) and chose comm too, in
-N-1 relay rounds, so a multi-hop cluster ends with the union of Eq. 1. A map from an agent out of range, for
-another step, or malformed, never enters its global map (rejected, counted, logged once per kind).
-The pure part is `AgentBrain`; `AgentNode` only wires topics around it.
+N-1 relay rounds (round r stamped r ms into step t), so a multi-hop cluster ends with the union of Eq. 1.
+Every incoming message is checked against the world (/map gives its shape, resolution and origin) and the
+current step before any state changes; a rejected one is counted and logged once per kind.
+
+Parameters: `agent_id`, `policy` (model folder), every EnvConfig field (the deployed world, checked against the
+checkpoint's), `seed`, `mode`, `exchange_timeout`, `sim_timeout`, `startup_timeout`, `out`, `drop_rate`.
+The pure part is `AgentBrain`; `AgentNode` only wires topics, parameters and the step loop around it.
 """
 
-import argparse
-import json
+from __future__ import annotations
+
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
+import rclpy
 import torch
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import OccupancyGrid
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from std_msgs.msg import Int32MultiArray, String
 
-from dmarl_msgs_py import topics
+from dmarl_msgs_py import qos, ros, topics
 from dmarl_msgs_py.fileio import atomic_write_json
-from dmarl_msgs_py.grid import grid_from_msg, grid_to_msg, pose_to_cell, stamp_of, step_of
-from dmarl_msgs_py.msg import AgentAction, Header, OccupancyGrid, PoseStamped, String, Time
-from dmarl_msgs_py.node import Node
-from dmarl_msgs_py.validate import agent_action, finite_pose, parse_status
-from dmarl_sim.actions import COMM
+from dmarl_msgs_py.grid import grid_from_msg, grid_to_msg, pose_to_cell, stamp_of, step_and_round, step_of
+from dmarl_msgs_py.validate import Rejections, finite_pose, parse_status
+from dmarl_sim.actions import COMM, NUM_ACTIONS
 from dmarl_sim.cells import AGENT_IN_RANGE
 from dmarl_sim.config import EnvConfig
+from dmarl_sim.evaluation import EVAL_HORIZON
 from dmarl_sim.masks import action_mask
+from dmarl_sim.params import declare, declare_config
 
-from .policy import AgentMemory, LearnedPolicy, act, load_policy
+from .policy import EVAL_MODES, AgentMemory, LearnedPolicy, act, load_policy
+
+STEP_WINDOW = 2  # observations may run this many steps ahead of the agent (it is still exchanging for t)
 
 
 class AgentBrain:
@@ -67,143 +79,227 @@ class AgentBrain:
         np.minimum(self.global_map, other, out=self.global_map)  # Eq. 1: union of known cells
 
 
-class AgentNode:
-    def __init__(self, brain: AgentBrain, num_agents: int, exchange_timeout: float, domain_id: int | None,
-                 sim_timeout: float, drop_rate: float = 0.0, drop_seed: int = 0):
-        self.brain, self.N, self.k = brain, num_agents, brain.k
-        self.node = Node("agent", namespace=topics.agent_ns(self.k), domain_id=domain_id)
-        self.log = self.node.logger
-        self.exchange_timeout, self.sim_timeout = exchange_timeout, sim_timeout
-        self.res = brain.cfg.cell_size
-        n, k = self.node, self.k
+class AgentNode(Node):
+    def __init__(self, context, stopper: ros.Stopper | None = None, parameter_overrides=None):
+        super().__init__("agent", context=context, parameter_overrides=parameter_overrides or [])
+        self.stopper = stopper or ros.Stopper()
+        k = self.k = declare(self, "agent_id", -1, "index of this agent (0..num_agents-1)")
+        policy_dir = declare(self, "policy", "", "model folder, e.g. models/case4")
+        env_cfg = declare_config(self, EnvConfig, EnvConfig(horizon=EVAL_HORIZON))
+        seed = declare(self, "seed", 0, "seed of the action sampling (the eval seed)")
+        mode = declare(self, "mode", "", f"action choice {EVAL_MODES}; empty: the model's eval mode")
+        self.exchange_timeout = declare(self, "exchange_timeout", 0.5, "seconds to wait for a partner's map")
+        self.sim_timeout = declare(self, "sim_timeout", 3.0, "exit when the simulator is silent this long")
+        self.startup_timeout = declare(self, "startup_timeout", 60.0, "seconds to wait for simulator and peers")
+        self.out = declare(self, "out", "", "write this agent's final global map and counters (JSON) here")
+        self.drop_rate = declare(self, "drop_rate", 0.0, "share of received maps lost (a lossy radio)")
+        self.listeners = declare(self, "listeners", 0, "subscribers beyond the team (a recorder) that this agent's "
+                                 "topics must reach before it reports ready")
+        if not policy_dir:
+            raise ValueError("parameter policy is required (a model folder)")
+        if mode and mode not in EVAL_MODES:
+            raise ValueError(f"mode must be one of {EVAL_MODES}, got {mode!r}")
+        if not 0.0 <= self.drop_rate < 1.0:
+            raise ValueError(f"--drop-rate must be in [0, 1), got {self.drop_rate}")
+        policy = load_policy(policy_dir, env_cfg, seed=seed, mode=mode or None)
+        self.brain = AgentBrain(policy, k)
+        self.N = policy.cfg.num_agents
+        if self.get_namespace() != topics.agent_ns(k):
+            self.get_logger().warning(f"running in namespace {self.get_namespace()!r}; robots are expected in "
+                                      f"{topics.agent_ns(k)} (--ros-args -r __ns:={topics.agent_ns(k)})")
+        self.res = policy.cfg.cell_size
+        self.world: tuple[int, int] | None = None  # (H, W) from /map
+        self.origin = (0.0, 0.0)
         self.obs: dict[int, dict] = {}  # step -> {"local", "trans", "pose"}
         self.poses: dict[int, dict[int, tuple[int, int]]] = {}  # step -> agent -> cell
         self.peer_actions: dict[int, dict[int, int]] = {}  # step -> agent -> action
-        self.inbox: dict[tuple[int, int], dict[int, np.ndarray]] = {}  # (step, round) -> sender -> map
+        self.inbox: dict[tuple[int, int], dict[int, np.ndarray | None]] = {}  # (step, round) -> sender -> map
+        self.absent_peers: set[int] = set()  # agents the simulator reports as absent (not waited for)
         self.done = False
         self.step = 0
+        self.sim_step = -1  # newest step the simulator announced (status)
         self.exchanges = {"sent": 0, "received": 0, "out_of_range": 0, "timeouts": 0, "lost": 0}
-        if not 0.0 <= drop_rate < 1.0:
-            raise ValueError(f"--drop-rate must be in [0, 1), got {drop_rate}")
-        self.drop_rate = drop_rate  # a lossy radio: each received map is lost with this probability
-        self.drop_rng = np.random.default_rng([drop_seed, 7, self.k])
-        self.action_pub = n.create_publisher(AgentAction, "action")
-        self.map_pub = n.create_publisher(OccupancyGrid, "global_map")
-        n.create_subscription(OccupancyGrid, "local_map", lambda m: self._on_obs("local", m),
-                              validate=self._grid_ok)
-        n.create_subscription(OccupancyGrid, "transmission_map", lambda m: self._on_obs("trans", m),
-                              validate=self._grid_ok)
-        for j in range(num_agents):
-            n.create_subscription(PoseStamped, topics.pose(j), lambda m, j=j: self._on_pose(j, m),
-                                  validate=finite_pose)
+        self.drop_rng = np.random.default_rng([seed, 7, k])  # a lossy radio: each received map lost with drop_rate
+        self.rejections = Rejections(self.get_logger())
+        self.action_pub = self.create_publisher(Int32MultiArray, topics.action(k), qos.DEFAULT)
+        self.map_pub = self.create_publisher(OccupancyGrid, topics.global_map(k), qos.DEFAULT)
+        self._subscribe(OccupancyGrid, topics.MAP, self._on_world, qos.MAP)
+        self._subscribe(OccupancyGrid, topics.local_map(k), lambda m: self._on_obs("local", m))
+        self._subscribe(OccupancyGrid, topics.transmission_map(k), lambda m: self._on_obs("trans", m))
+        for j in range(self.N):
+            self._subscribe(PoseStamped, topics.pose(j), lambda m, j=j: self._on_pose(j, m))
             if j != k:
-                n.create_subscription(AgentAction, topics.action(j), lambda m, j=j: self._on_peer_action(j, m),
-                                      validate=agent_action(j))
-                n.create_subscription(OccupancyGrid, topics.global_map(j), lambda m, j=j: self._on_map(j, m),
-                                      validate=self._grid_ok)
-        n.create_subscription(String, topics.STATUS, self._on_status, qos="map")
+                self._subscribe(Int32MultiArray, topics.action(j), lambda m, j=j: self._on_peer_action(j, m))
+                self._subscribe(OccupancyGrid, topics.global_map(j), lambda m, j=j: self._on_map(j, m))
+        self._subscribe(String, topics.STATUS, self._on_status, qos.MAP)
+        self.executor_ = SingleThreadedExecutor(context=context)
+        self.executor_.add_node(self)
         self.last_heard = time.monotonic()
+
+    def _subscribe(self, msg_type, topic: str, handler, profile=qos.DEFAULT) -> None:
+        self.create_subscription(msg_type, topic, self.rejections.guard(topic, handler), profile)
+
+    # ------------------------------------------------------------------ checks against the world
+
+    def _grid(self, msg: OccupancyGrid) -> np.ndarray:
+        if self.world is None:
+            raise ValueError("no world yet: a map before /map arrived")
+        return grid_from_msg(msg, expected_shape=self.world, expected_resolution=self.res)
+
+    def _step_ok(self, t: int) -> bool:
+        """A message for step t may change state only if t is the current step or within STEP_WINDOW ahead of
+        the newest step known (older ones are stale: dropped silently); further ahead is rejected."""
+        if t < self.step:
+            return False
+        newest = max(self.step, self.sim_step)
+        if t > newest + STEP_WINDOW:
+            raise ValueError(f"step out of window: step {t}, current {self.step}, simulator at {self.sim_step}")
+        return True
+
+    def _cell(self, msg: PoseStamped) -> tuple[int, int]:
+        finite_pose(msg)
+        y, x = pose_to_cell(msg, self.res, self.origin)
+        if self.world is None or not (0 <= y < self.world[0] and 0 <= x < self.world[1]):
+            raise ValueError(f"pose off the map: cell ({y}, {x}) outside {self.world}")
+        return y, x
 
     # ------------------------------------------------------------------ callbacks
 
-    def _grid_ok(self, msg: OccupancyGrid) -> None:
-        grid_from_msg(msg)  # raises GridError (a ValueError) naming the problem
+    def _on_world(self, msg: OccupancyGrid) -> None:
+        grid = grid_from_msg(msg, expected_resolution=self.res)
+        if self.world is not None and grid.shape != self.world:
+            raise ValueError(f"world changed: /map is {grid.shape}, it was {self.world}")
+        self.world = grid.shape
+        self.origin = (float(msg.info.origin.position.x), float(msg.info.origin.position.y))
 
     def _on_obs(self, kind: str, msg: OccupancyGrid) -> None:
-        self.last_heard = time.monotonic()
         t = step_of(msg.header.stamp)
-        if t < self.step:
-            return  # stale
-        self.obs.setdefault(t, {})[kind] = grid_from_msg(msg)
+        grid = self._grid(msg)
+        if self._step_ok(t):
+            self.last_heard = time.monotonic()
+            self.obs.setdefault(t, {})[kind] = grid
 
     def _on_pose(self, j: int, msg: PoseStamped) -> None:
         t = step_of(msg.header.stamp)
-        if t < self.step:
+        cell = self._cell(msg)
+        if not self._step_ok(t):
             return
-        cell = pose_to_cell(msg, self.res)
         self.poses.setdefault(t, {})[j] = cell
         if j == self.k:
+            self.last_heard = time.monotonic()
             self.obs.setdefault(t, {})["pose"] = cell
 
-    def _on_peer_action(self, j: int, msg: AgentAction) -> None:
-        if msg.step != topics.READY_STEP and msg.step >= self.step:
-            self.peer_actions.setdefault(int(msg.step), {})[j] = int(msg.action)
+    def _on_peer_action(self, j: int, msg: Int32MultiArray) -> None:
+        step, agent, action = topics.parse_action(msg)
+        if agent != j:
+            raise ValueError(f"wrong agent id: {agent} on agent {j}'s topic")
+        if not (step == topics.READY_STEP or 0 <= action < NUM_ACTIONS):
+            raise ValueError(f"action out of range: {action}")
+        if step != topics.READY_STEP and self._step_ok(step):
+            self.peer_actions.setdefault(step, {})[j] = action
 
     def _on_map(self, j: int, msg: OccupancyGrid) -> None:
-        t, rnd = step_of(msg.header.stamp), int(msg.info.map_load_time.sec)
-        if t < self.step:  # a later step's map may arrive while this agent is still finishing step t
+        t, rnd = step_and_round(msg.header.stamp)
+        grid = self._grid(msg)
+        if not 0 <= rnd < max(1, self.N - 1):
+            raise ValueError(f"relay round out of range: {rnd}")
+        if not self._step_ok(t):  # a later step's map may arrive while this agent is still finishing step t
             return
         lost = self.drop_rate > 0 and self.drop_rng.random() < self.drop_rate
-        self.inbox.setdefault((t, rnd), {})[j] = None if lost else grid_from_msg(msg)
+        self.inbox.setdefault((t, rnd), {})[j] = None if lost else grid
 
     def _on_status(self, msg: String) -> None:
-        self.last_heard = time.monotonic()  # the simulator's heartbeat
         status = parse_status(msg.data)
-        if status.get("done"):
+        step = status.get("step")
+        if not (isinstance(step, int) and not isinstance(step, bool) and step >= 0):
+            raise ValueError(f"bad status: no whole step in {msg.data[:80]!r}")
+        if step + 1 < self.step:
+            return  # stale
+        self.last_heard = time.monotonic()  # the simulator's heartbeat
+        self.sim_step = max(self.sim_step, step)
+        absent = status.get("absent", [])
+        if isinstance(absent, list):
+            self.absent_peers = {a for a in absent if isinstance(a, int) and 0 <= a < self.N}
+        if status.get("done") is True and step >= self.step - 1:  # the last step may already be behind it
             self.done = True
 
     # ------------------------------------------------------------------ protocol
 
+    @property
+    def stopping(self) -> bool:
+        return self.stopper.stopping
+
+    def spin_until(self, cond, timeout_s: float | None) -> bool:
+        return ros.spin_until(self.executor_, cond, timeout_s, stop=lambda: self.stopping)
+
     def handshake(self, timeout: float) -> None:
-        """Wait until every topic this agent talks on is matched, then say ready (step READY_STEP)."""
-        end = time.monotonic() + timeout
-        subs = self.node.subscriptions
-        while time.monotonic() < end:
-            pubs_ok = self.action_pub.matched() >= self.N and self.map_pub.matched() >= self.N - 1
-            subs_ok = all(len(s.reader.get_matched_publications()) > 0 for s in subs if s.topic != topics.STATUS)
-            if pubs_ok and subs_ok:
-                break
-            self.node.spin_once(0.02)
-        else:
-            raise TimeoutError(f"agent {self.k}: peers or simulator not matched within {timeout:.0f} s")
-        self.action_pub.publish(AgentAction(Header(Time(), "map"), topics.READY_STEP, self.k, 0))
+        """Wait until the simulator and every peer are matched on the topics this agent talks on, then say ready
+        (step READY_STEP)."""
+        k = self.k
+
+        def matched() -> bool:
+            if self.world is None or self.action_pub.get_subscription_count() < self.N + self.listeners:
+                return False  # the simulator, the N-1 peers (and a recorder) read this agent's actions
+            if self.map_pub.get_subscription_count() < self.N - 1 + self.listeners:
+                return False
+            return (self.count_publishers(topics.local_map(k)) > 0
+                    and all(self.count_publishers(topics.global_map(j)) > 0 for j in range(self.N) if j != k))
+
+        if not self.spin_until(matched, timeout):
+            if self.stopping:
+                raise KeyboardInterrupt
+            raise TimeoutError(f"agent {k}: simulator or peers not matched within {timeout:.0f} s")
+        self.action_pub.publish(topics.action_msg(topics.READY_STEP, k, 0))
 
     def in_range(self, t: int) -> list[int]:
         """Agents whose pose at t is marked in this agent's transmission map at t."""
         trans = self.brain.trans
         return [j for j, (y, x) in self.poses.get(t, {}).items() if j != self.k and trans[y, x] == AGENT_IN_RANGE]
 
-    def _wait(self, cond, timeout: float) -> bool:
-        self.node.spin(until=cond, timeout_s=timeout)
-        return cond()
-
     def _complete_steps(self) -> list[int]:
         return sorted(t for t, o in self.obs.items() if {"local", "trans", "pose"} <= set(o))
 
     def _wait_for_sim(self, cond, silence: float) -> bool:
-        """Spin until cond() or done; False once the simulator has been silent (no observation, pose or status
-        heartbeat) for `silence` seconds."""
-        while not (cond() or self.done or self.node.stopping):
+        """Spin until cond() or done; False once the simulator has been silent (no observation, pose or status)
+        for `silence` seconds, judged only after draining what is queued (a stopped process catches up first)."""
+        while not (cond() or self.done or self.stopping):
             if time.monotonic() - self.last_heard > silence:
-                return False
-            self.node.spin_once(0.1)
+                self.spin_until(None, 0.3)  # drain the queue first
+                if cond() or self.done or time.monotonic() - self.last_heard > silence:
+                    return cond() or self.done
+            self.executor_.spin_once(timeout_sec=0.1)
         return True
 
     def run(self, first_timeout: float = 60.0) -> int:
         self.last_heard = time.monotonic()
         if not self._wait_for_sim(lambda: bool(self._complete_steps()), first_timeout):
-            self.log.error(f"no observation from the simulator within {first_timeout:.0f} s: exiting")
+            self.get_logger().error(f"no observation from the simulator within {first_timeout:.0f} s: exiting")
             return 4
+        if self.stopping:
+            return 130
         if not self.done:
             self.step = self._complete_steps()[0]
             if self.step > 0:
-                self.log.info(f"joined a running simulation at step {self.step}; the map is rebuilt from sensing")
-        while not self.done and not self.node.stopping:
+                self.get_logger().info(f"joined a running simulation at step {self.step}; the map is rebuilt "
+                                       "from sensing")
+        while not self.done and not self.stopping:
             if not self._wait_for_sim(lambda: any(s >= self.step for s in self._complete_steps()), self.sim_timeout):
-                self.log.error(f"no message from the simulator for {self.sim_timeout:.0f} s at step {self.step}: "
-                               "it is gone; exiting")
+                self.get_logger().error(f"no message from the simulator for {self.sim_timeout:.0f} s at step "
+                                        f"{self.step}: it is gone; exiting")
                 return 4
+            if self.stopping:
+                return 130
             if self.done:
                 self._final_observation(self.step)
                 break
             t = self._complete_steps()[-1]  # normally self.step; later only if this agent fell behind
             if t > self.step:
-                self.log.warning(f"fell behind: skipping from step {self.step} to {t}")
+                self.get_logger().warning(f"fell behind: skipping from step {self.step} to {t}")
             o = self.obs.pop(t)
             self.brain.observe(o["local"], o["trans"], o["pose"])
             self.brain.note_position()
             action = self.brain.decide()
-            self.action_pub.publish(AgentAction(Header(stamp_of(t), "map"), t, self.k, action))
+            self.action_pub.publish(topics.action_msg(t, self.k, action))
             if action == COMM:
                 self.exchange(t)
             self.step = t + 1
@@ -212,36 +308,34 @@ class AgentNode:
                     del table[old]
             for key in [key for key in self.inbox if key[0] <= t]:
                 del self.inbox[key]
-        return 0
+        return 130 if self.stopping else 0
 
     def _final_observation(self, t: int) -> None:
         """After the last step the simulator publishes the final observations: fold them in."""
-        self._wait(lambda: {"local", "trans", "pose"} <= set(self.obs.get(t, {})), 1.0)
+        self.spin_until(lambda: {"local", "trans", "pose"} <= set(self.obs.get(t, {})), 1.0)
         o = self.obs.get(t, {})
-        if {"local", "trans", "pose"} <= set(o):
+        if {"local", "trans", "pose"} <= set(o) and self.brain.global_map is not None:
             self.brain.observe(o["local"], o["trans"], o["pose"])
 
     def exchange(self, t: int) -> None:
         """Relay rounds 0..N-2 with the in-range agents that chose comm at t."""
         # poses of every agent for t come with the observations; wait briefly for stragglers
-        self._wait(lambda: len(self.poses.get(t, {})) >= self.N, self.exchange_timeout)
-        near = self.in_range(t)
-        self._wait(lambda: all(j in self.peer_actions.get(t, {}) for j in near), self.exchange_timeout)
+        self.spin_until(lambda: len(self.poses.get(t, {})) >= self.N, self.exchange_timeout)
+        near = [j for j in self.in_range(t) if j not in self.absent_peers]  # an absent agent chose nothing
+        self.spin_until(lambda: all(j in self.peer_actions.get(t, {}) for j in near), self.exchange_timeout)
         partners = [j for j in near if self.peer_actions.get(t, {}).get(j) == COMM]
         if not partners:
             self.exchanges["out_of_range"] += len(self.inbox.get((t, 0), {}))  # never merged
             return
         for rnd in range(self.N - 1):
-            msg = grid_to_msg(self.brain.global_map, self.res, stamp_of(t))
-            msg.info.map_load_time = Time(rnd, 0)  # the relay round travels in map_load_time.sec
-            self.map_pub.publish(msg)
+            self.map_pub.publish(grid_to_msg(self.brain.global_map, self.res, stamp_of(t, rnd),
+                                             origin_xy=self.origin))
             self.exchanges["sent"] += 1
-            ok = self._wait(lambda rnd=rnd: all(j in self.inbox.get((t, rnd), {}) for j in partners),
-                            self.exchange_timeout)
+            ok = self.spin_until(lambda rnd=rnd: all(j in self.inbox.get((t, rnd), {}) for j in partners),
+                                 self.exchange_timeout)
             if not ok:
                 self.exchanges["timeouts"] += 1
-            got = self.inbox.get((t, rnd), {})
-            for j, grid in got.items():
+            for j, grid in self.inbox.get((t, rnd), {}).items():
                 if j not in partners:
                     self.exchanges["out_of_range"] += 1
                 elif grid is None:
@@ -250,50 +344,40 @@ class AgentNode:
                     self.brain.merge(grid)
                     self.exchanges["received"] += 1
 
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="dmarl_agent", description="one D-MARL agent")
-    p.add_argument("--agent-id", type=int, required=True)
-    p.add_argument("--policy", type=Path, required=True, help="model folder (models/caseK)")
-    p.add_argument("--env-json", default=None,
-                   help="the deployed EnvConfig as JSON, checked against the checkpoint's (default: the checkpoint's)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the action sampling (the eval seed)")
-    p.add_argument("--mode", choices=("sample", "greedy"), default=None, help="default: the model's eval mode")
-    p.add_argument("--exchange-timeout", type=float, default=0.5, help="seconds to wait for a partner's map")
-    p.add_argument("--sim-timeout", type=float, default=3.0, help="exit when the simulator is silent this long")
-    p.add_argument("--startup-timeout", type=float, default=60.0)
-    p.add_argument("--out", type=Path, default=None, help="write this agent's final global map and counters (JSON)")
-    p.add_argument("--domain", type=int, default=None)
-    p.add_argument("--drop-rate", type=float, default=0.0, help="share of received maps lost (a lossy radio)")
-    return p
+    def write_result(self) -> None:
+        if self.out and self.brain.global_map is not None:
+            atomic_write_json(self.out, {"agent": self.k, "steps": self.step,
+                                         "global_map": self.brain.global_map.tolist(), "exchanges": self.exchanges,
+                                         "rejected": self.rejections.as_dict()})
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def main(args: list[str] | None = None) -> int:
     from .checkpoint import CheckpointError
 
+    stopper = ros.Stopper().install()
     try:
-        env_cfg = EnvConfig.from_dict(json.loads(args.env_json)) if args.env_json else None
-        policy = load_policy(args.policy, env_cfg, seed=args.seed, mode=args.mode)
-        torch.set_num_threads(1)
-        brain = AgentBrain(policy, args.agent_id)
-        agent = AgentNode(brain, policy.cfg.num_agents, args.exchange_timeout, args.domain, args.sim_timeout,
-                          drop_rate=args.drop_rate, drop_seed=args.seed)
-    except (CheckpointError, ValueError, OSError) as exc:
+        context = ros.init(sys.argv if args is None else args)
+    except ValueError as exc:
         print(f"dmarl_agent: error: {exc}", file=sys.stderr)
         return 2
-    agent.node.install_signal_handlers()
     try:
-        agent.handshake(args.startup_timeout)
-        code = agent.run(first_timeout=args.startup_timeout)
+        torch.set_num_threads(1)
+        agent = AgentNode(context, stopper)
+    except (CheckpointError, ValueError, OSError) as exc:
+        print(f"dmarl_agent: error: {exc}", file=sys.stderr)
+        rclpy.shutdown(context=context)
+        return 2
+    try:
+        agent.handshake(agent.startup_timeout)
+        code = agent.run(first_timeout=agent.startup_timeout)
     except TimeoutError as exc:
-        agent.log.error(str(exc))
+        agent.get_logger().error(str(exc))
         code = 3
-    if args.out and brain.global_map is not None:
-        atomic_write_json(args.out, {"agent": args.agent_id, "steps": agent.step,
-                                     "global_map": brain.global_map.tolist(), "exchanges": agent.exchanges,
-                                     "rejected": {f"{t}: {k}": v for (t, k), v in agent.node.rejected.items()}})
-    agent.node.close()
+    except KeyboardInterrupt:
+        code = 130
+    agent.write_result()
+    agent.destroy_node()
+    rclpy.shutdown(context=context)
     return code
 
 

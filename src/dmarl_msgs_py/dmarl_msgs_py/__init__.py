@@ -1,1 +1,2 @@
-"""ROS 2 wire-compatible messages and a small node runtime over Cyclone DDS."""
+"""What the D-MARL nodes share on top of rclpy: loopback-only start-up, topic names, QoS profiles, the grid contract
+(numpy <-> OccupancyGrid), validation of incoming messages, recording, atomic file writes."""

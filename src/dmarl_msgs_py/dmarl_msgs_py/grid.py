@@ -1,38 +1,55 @@
-"""The grid contract at the message boundary: internal int8 (H, W) [y, x], 0 free / 1 occupied / 2 unexplored
-<-> OccupancyGrid 0 / 100 / -1, row-major from cell (0, 0) at the bottom-left, origin its corner."""
+"""The grid contract at the message boundary (nav_msgs/OccupancyGrid from the ROS 2 wheels): internal int8
+(H, W) [y, x], 0 free / 1 occupied / 2 unexplored <-> wire 0 / 100 / -1, row-major from cell (0, 0) at the
+bottom-left, origin its corner. Simulation time: step t is stamped t * STEP_PERIOD seconds (also on /clock).
+
+The cells travel as `array('b', bytes)`: assigning a numpy array to `OccupancyGrid.data` goes element by element
+(414 µs for 50 x 50) where the byte copy takes about 2 µs; the reverse is a zero-copy `np.frombuffer`.
+"""
+
+from __future__ import annotations
 
 import math
+from array import array
 
 import numpy as np
-
-from .msg import Header, MapMetaData, OccupancyGrid, Point, Pose, Quaternion, Time
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import OccupancyGrid
 
 FRAME_ID = "map"
+STEP_PERIOD = 0.1  # seconds of simulation time per step
+ROUND_PERIOD_NS = 1_000_000  # relay round r of a step's map exchange is stamped r ms after the step's start
 WIRE_FREE, WIRE_OCCUPIED, WIRE_UNKNOWN = 0, 100, -1
 _TO_WIRE = np.array([WIRE_FREE, WIRE_OCCUPIED, WIRE_UNKNOWN], dtype=np.int8)
+_STEP_NS = int(round(STEP_PERIOD * 1e9))
+_ILLEGAL = 3
+_FROM_WIRE = np.full(256, _ILLEGAL, dtype=np.int8)  # indexed by the wire byte read as uint8
+_FROM_WIRE[0:50], _FROM_WIRE[50:101], _FROM_WIRE[255] = 0, 1, 2  # free below 50, occupied from 50, -1 unknown
 
 
 class GridError(ValueError):
     """An OccupancyGrid or grid that breaks the contract; the message names the problem."""
 
 
-def stamp_of(step: int, step_period: float = 0.1) -> Time:
-    """Header stamp that carries a simulator step: step * step_period seconds."""
-    total_ns = int(round(step * step_period * 1e9))
+def stamp_of(step: int, round_: int = 0) -> Time:
+    """The stamp of step `step` (and relay round `round_` within it): simulation time."""
+    total_ns = int(step) * _STEP_NS + int(round_) * ROUND_PERIOD_NS
     return Time(sec=total_ns // 1_000_000_000, nanosec=total_ns % 1_000_000_000)
 
 
-def step_of(stamp: Time, step_period: float = 0.1) -> int:
-    return int(round((stamp.sec * 1e9 + stamp.nanosec) / (step_period * 1e9)))
+def step_and_round(stamp: Time) -> tuple[int, int]:
+    """(step, relay round) of a stamp made by `stamp_of`."""
+    total_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+    step, rest = divmod(total_ns, _STEP_NS)
+    return int(step), int(round(rest / ROUND_PERIOD_NS))
 
 
-def grid_to_msg(
-    grid: np.ndarray,
-    resolution: float = 0.5,
-    stamp: Time | None = None,
-    frame_id: str = FRAME_ID,
-    origin_xy: tuple[float, float] = (0.0, 0.0),
-) -> OccupancyGrid:
+def step_of(stamp: Time) -> int:
+    return step_and_round(stamp)[0]
+
+
+def grid_to_msg(grid: np.ndarray, resolution: float = 0.5, stamp: Time | None = None, frame_id: str = FRAME_ID,
+                origin_xy: tuple[float, float] = (0.0, 0.0)) -> OccupancyGrid:
     """Internal 0/1/2 grid -> OccupancyGrid (0/100/-1)."""
     grid = np.asarray(grid)
     if grid.ndim != 2:
@@ -43,48 +60,63 @@ def grid_to_msg(
         bad = grid[(grid < 0) | (grid > 2)].ravel()[0]
         raise GridError(f"internal grid values must be 0, 1 or 2, found {int(bad)}")
     stamp = stamp or Time()
-    height, width = grid.shape
-    info = MapMetaData(
-        map_load_time=Time(stamp.sec, stamp.nanosec),
-        resolution=float(resolution),
-        width=width,
-        height=height,
-        origin=Pose(Point(float(origin_xy[0]), float(origin_xy[1]), 0.0), Quaternion(0.0, 0.0, 0.0, 1.0)),
-    )
-    return OccupancyGrid(Header(stamp, frame_id), info, _TO_WIRE[grid.astype(np.intp).ravel()])
+    msg = OccupancyGrid()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.info.map_load_time = stamp
+    msg.info.resolution = float(resolution)
+    msg.info.height, msg.info.width = grid.shape
+    msg.info.origin.position.x, msg.info.origin.position.y = float(origin_xy[0]), float(origin_xy[1])
+    msg.info.origin.orientation.w = 1.0
+    msg.data = array("b", _TO_WIRE[grid.astype(np.intp).ravel()].tobytes())
+    return msg
 
 
-def grid_from_msg(msg: OccupancyGrid, expected_shape: tuple[int, int] | None = None) -> np.ndarray:
+def grid_from_msg(msg: OccupancyGrid, expected_shape: tuple[int, int] | None = None,
+                  expected_resolution: float | None = None) -> np.ndarray:
     """OccupancyGrid -> internal (height, width) int8 0/1/2. Wire values 1..99 (probabilities) are read as
     occupied from 50 up, free below (the map_server convention). Raises GridError naming the problem."""
     width, height = int(msg.info.width), int(msg.info.height)
-    data = msg.data if isinstance(msg.data, np.ndarray) else np.asarray(msg.data, dtype=np.int16)
+    data = np.frombuffer(msg.data, dtype=np.int8) if isinstance(msg.data, array) else np.asarray(msg.data, np.int16)
     if width * height != data.size:
         raise GridError(
             f"size mismatch: width x height = {width} x {height} = {width * height} but data holds {data.size} cells"
         )
+    if width == 0 or height == 0:
+        raise GridError(f"empty map: {height} x {width} cells")
     if expected_shape is not None and (height, width) != tuple(expected_shape):
         want_h, want_w = expected_shape
         raise GridError(f"wrong size: map is {height} x {width} (height x width), expected {want_h} x {want_w}")
     res = float(msg.info.resolution)
     if not math.isfinite(res) or res <= 0:
         raise GridError(f"bad resolution: resolution must be positive, got {res}")
-    values = data.astype(np.int16, copy=False)
-    if values.size and (values.min() < -1 or values.max() > 100):
-        bad = values[(values < -1) | (values > 100)].ravel()[0]
+    if expected_resolution is not None and abs(res - expected_resolution) > 1e-6 * expected_resolution:
+        raise GridError(f"wrong resolution: {res} m per cell, expected {expected_resolution}")
+    if data.dtype != np.int8:  # a plain list: check the range before the byte view
+        if data.min() < -128 or data.max() > 127:
+            bad = data[(data < -1) | (data > 100)].ravel()[0]
+            raise GridError(f"illegal value: cell value {int(bad)} outside -1..100")
+        data = data.astype(np.int8)
+    out = _FROM_WIRE[data.view(np.uint8)]
+    if (out == _ILLEGAL).any():
+        bad = data[out == _ILLEGAL].ravel()[0]
         raise GridError(f"illegal value: cell value {int(bad)} outside -1..100")
-    out = np.where(values < 0, 2, np.where(values >= 50, 1, 0)).astype(np.int8)
     return out.reshape(height, width)
 
 
-def cell_to_pose(y: int, x: int, resolution: float, stamp: Time | None = None, frame_id: str = FRAME_ID):
-    """PoseStamped at the centre of cell [y, x] (x = (col + 0.5) l, y = (row + 0.5) l)."""
-    from .msg import PoseStamped
+def cell_to_pose(y: int, x: int, resolution: float, stamp: Time | None = None, frame_id: str = FRAME_ID,
+                 origin_xy: tuple[float, float] = (0.0, 0.0)) -> PoseStamped:
+    """PoseStamped at the centre of cell [y, x] (x = origin + (col + 0.5) l, y = origin + (row + 0.5) l)."""
+    msg = PoseStamped()
+    msg.header.stamp = stamp or Time()
+    msg.header.frame_id = frame_id
+    msg.pose.position.x = origin_xy[0] + (x + 0.5) * resolution
+    msg.pose.position.y = origin_xy[1] + (y + 0.5) * resolution
+    msg.pose.orientation.w = 1.0
+    return msg
 
-    return PoseStamped(Header(stamp or Time(), frame_id),
-                       Pose(Point((x + 0.5) * resolution, (y + 0.5) * resolution, 0.0), Quaternion()))
 
-
-def pose_to_cell(msg, resolution: float) -> tuple[int, int]:
+def pose_to_cell(msg: PoseStamped, resolution: float, origin_xy: tuple[float, float] = (0.0, 0.0)) -> tuple[int, int]:
     """[y, x] cell of a PoseStamped."""
-    return int(math.floor(msg.pose.position.y / resolution)), int(math.floor(msg.pose.position.x / resolution))
+    return (int(math.floor((msg.pose.position.y - origin_xy[1]) / resolution)),
+            int(math.floor((msg.pose.position.x - origin_xy[0]) / resolution)))

@@ -1,44 +1,31 @@
-"""Named QoS profiles (ROS 2 Jazzy defaults) and topic naming."""
+"""QoS profiles of the deployment as rclpy `QoSProfile`s (ROS 2 Jazzy defaults), and their rosbag2 YAML form
+for recordings (`offered_qos_profiles` in an MCAP channel's metadata)."""
 
-from cyclonedds.qos import Policy, Qos
-from cyclonedds.util import duration
+from __future__ import annotations
 
-PROFILES = ("default", "map", "sensor", "record")
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+DEFAULT = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+                     history=HistoryPolicy.KEEP_LAST)
+"""observations, poses, actions, exchanged maps: reliable, volatile, keep-last 10"""
+MAP = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                 history=HistoryPolicy.KEEP_LAST)
+"""/map and /exploration_status: latched like nav2's /map (reliable, transient-local, keep-last 1)"""
+RECORD = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+                    history=HistoryPolicy.KEEP_LAST)
+"""a recorder: reliable with a deep queue, so a busy recorder loses nothing"""
+CLOCK = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+                   history=HistoryPolicy.KEEP_LAST)
+"""/clock: keep-last 1 (rclpy's time source subscribes best-effort, which a reliable writer serves)"""
 
-def profile(name: str, user_data: bytes | None = None) -> Qos:
-    """default: reliable, volatile, keep-last 10; map: reliable, transient-local, keep-last 1;
-    sensor: best-effort, keep-last 5; record: reliable, volatile, keep-last 1000."""
-    if name == "default":
-        policies = [Policy.Reliability.Reliable(duration(milliseconds=100)), Policy.Durability.Volatile,
-                    Policy.History.KeepLast(10)]
-    elif name == "map":
-        policies = [Policy.Reliability.Reliable(duration(milliseconds=100)), Policy.Durability.TransientLocal,
-                    Policy.History.KeepLast(1)]
-    elif name == "record":  # a recorder: reliable with a deep history, so a busy recorder loses nothing
-        policies = [Policy.Reliability.Reliable(duration(milliseconds=100)), Policy.Durability.Volatile,
-                    Policy.History.KeepLast(1000)]
-    elif name == "sensor":
-        policies = [Policy.Reliability.BestEffort, Policy.Durability.Volatile, Policy.History.KeepLast(5)]
-    else:
-        raise ValueError(f"unknown QoS profile {name!r}; known: {PROFILES}")
-    if user_data:
-        policies.append(Policy.Userdata(user_data))
-    return Qos(*policies)
+_INFINITE = {"sec": 2147483647, "nsec": 4294967295}
 
 
-def resolve_topic(name: str, namespace: str = "/") -> str:
-    """ROS name resolution: absolute names stay, relative ones go under the node's namespace."""
-    if not name or any(c.isspace() for c in name) or "//" in name:
-        raise ValueError(f"invalid topic name {name!r}")
-    if name.startswith("/"):
-        return name
-    ns = namespace.rstrip("/")
-    return f"{ns}/{name}" if ns else f"/{name}"
-
-
-def dds_topic(full_name: str) -> str:
-    """ROS topic /a/b -> DDS topic rt/a/b."""
-    if not full_name.startswith("/"):
-        raise ValueError(f"expected an absolute topic name, got {full_name!r}")
-    return "rt" + full_name
+def rosbag2_yaml(profile: QoSProfile) -> str:
+    """The `offered_qos_profiles` text rosbag2 writes for one publisher with this profile."""
+    return (f"- history: {int(profile.history)}\n  depth: {profile.depth}\n"
+            f"  reliability: {int(profile.reliability)}\n  durability: {int(profile.durability)}\n"
+            f"  deadline:\n    sec: {_INFINITE['sec']}\n    nsec: {_INFINITE['nsec']}\n"
+            f"  lifespan:\n    sec: {_INFINITE['sec']}\n    nsec: {_INFINITE['nsec']}\n"
+            f"  liveliness: 1\n  liveliness_lease_duration:\n    sec: {_INFINITE['sec']}\n"
+            f"    nsec: {_INFINITE['nsec']}\n  avoid_ros_namespace_conventions: false\n")

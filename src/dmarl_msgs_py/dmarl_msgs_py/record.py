@@ -1,51 +1,60 @@
-"""Record topics to an MCAP file with ROS 2 schemas (ros2msg) and CDR messages, as `ros2 bag` and Foxglove
-expect. The file is written under `<name>.part` and renamed when closed (dmarl_msgs_py.fileio.AtomicFile), so a
-reader never sees half of it; a recording cut by a crash stays readable up to its last chunk under `.part`."""
+"""Record topics to an MCAP file as rosbag2's MCAP storage does: `ros2msg` schemas, `cdr` channels whose metadata
+carries `offered_qos_profiles` (so a replayed /map is latched again) and `topic_type_hash`, messages as the CDR
+bytes rclpy received (raw subscriptions) or `rclpy.serialization` produced.
+
+The file is written under `<name>.part` and renamed when closed (dmarl_msgs_py.fileio.AtomicFile), so a reader
+never sees half of it; a recording cut by a crash stays readable up to its last chunk under `.part`."""
+
+from __future__ import annotations
 
 import os
 from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rclpy.qos import QoSProfile
 
 from dmarl_msgs_py.fileio import AtomicFile
 
-from .msg import AGENT_ACTION_MSG
+from .qos import rosbag2_yaml
 
 
-def _typestore():
-    store = get_typestore(Stores.ROS2_JAZZY)
-    store.register(get_types_from_msg(AGENT_ACTION_MSG, "dmarl_interfaces/msg/AgentAction"))
-    return store
+def message_definition(ros_type: str) -> str:
+    """The `ros2msg` schema text (the type and every type it uses) of a standard message type."""
+    from rosbags.typesys import Stores, get_typestore
+
+    text, _ = get_typestore(Stores.ROS2_JAZZY).generate_msgdef(ros_type, ros_version=2)
+    return text
 
 
 class McapRecorder:
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
+        if self.path.is_dir():
+            raise ValueError(f"--record {self.path} is a folder; name the .mcap file to write")
         self._file = AtomicFile(self.path, temp_name=self.path.name + ".part")
         self.partial = self._file.temp
         self._fh = self._file.fh
         # small chunks, flushed as they close: a recording cut by a crash keeps all but its last chunk
         self._writer = Writer(self._fh, compression=CompressionType.ZSTD, chunk_size=256 * 1024)
         self._writer.start(profile="ros2", library="dmarl")
-        self._store = _typestore()
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self.count = 0
 
-    def channel(self, topic: str, ros_type: str) -> int:
+    def add_channel(self, topic: str, ros_type: str, qos: QoSProfile, type_hash: str) -> int:
+        """Register a topic once (schema shared by type)."""
         if topic not in self._channels:
             if ros_type not in self._schemas:
-                text, _ = self._store.generate_msgdef(ros_type, ros_version=2)
-                self._schemas[ros_type] = self._writer.register_schema(ros_type, "ros2msg", text.encode())
-            self._channels[topic] = self._writer.register_channel(topic, "cdr", self._schemas[ros_type])
+                self._schemas[ros_type] = self._writer.register_schema(ros_type, "ros2msg",
+                                                                       message_definition(ros_type).encode())
+            self._channels[topic] = self._writer.register_channel(
+                topic, "cdr", self._schemas[ros_type],
+                metadata={"offered_qos_profiles": rosbag2_yaml(qos), "topic_type_hash": type_hash})
         return self._channels[topic]
 
-    def write(self, topic: str, msg, log_time_ns: int) -> None:
-        channel = self.channel(topic, type(msg).ROS_TYPE)
-        data = msg.serialize()
-        self._writer.add_message(channel, log_time=log_time_ns, data=data, publish_time=log_time_ns,
-                                 sequence=self.count)
+    def write(self, topic: str, data: bytes, log_time_ns: int) -> None:
+        self._writer.add_message(self._channels[topic], log_time=log_time_ns, data=bytes(data),
+                                 publish_time=log_time_ns, sequence=self.count)
         self.count += 1
         if self.count % 64 == 0:
             self._fh.flush()

@@ -1,8 +1,18 @@
-"""Topic names of the deployment (DESIGN.md, "Topics"). Every message carries its simulator step."""
+"""Topic names of the deployment (DESIGN.md, "Topics") and the action message. Every message carries its step.
+
+An action is a std_msgs/Int32MultiArray whose layout names its three entries: [step, agent, action]. Step -1
+is the start-up "ready" of an agent. (A standard type: a custom interface does not build from these wheels.)
+"""
+
+from __future__ import annotations
+
+from std_msgs.msg import Int32MultiArray, MultiArrayDimension
 
 MAP = "/map"  # ground truth, map QoS, for viewers
-STATUS = "/exploration_status"  # std_msgs/String JSON {step, coverage, done, ...}, map QoS
-READY_STEP = 0xFFFFFFFF  # AgentAction.step of the start-up handshake
+STATUS = "/exploration_status"  # std_msgs/String JSON {step, coverage, done, absent, ...}, map QoS
+CLOCK = "/clock"  # rosgraph_msgs/Clock, simulation time
+READY_STEP = -1  # the step of an agent's start-up "ready"
+ACTION_FIELDS = ("step", "agent", "action")
 
 
 def agent_ns(k: int) -> str:
@@ -27,3 +37,25 @@ def action(k: int) -> str:
 
 def global_map(k: int) -> str:
     return f"{agent_ns(k)}/global_map"
+
+
+def agent_topics(k: int) -> dict[str, str]:
+    """Every per-agent topic name of agent k, by kind."""
+    return {"local_map": local_map(k), "transmission_map": transmission_map(k), "pose": pose(k),
+            "action": action(k), "global_map": global_map(k)}
+
+
+def action_msg(step: int, agent: int, act: int) -> Int32MultiArray:
+    msg = Int32MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=name, size=1, stride=1) for name in ACTION_FIELDS]
+    msg.data = [int(step), int(agent), int(act)]
+    return msg
+
+
+def parse_action(msg: Int32MultiArray) -> tuple[int, int, int]:
+    """(step, agent, action); ValueError('bad action: ...') when the message is not an action."""
+    labels = tuple(d.label for d in msg.layout.dim)
+    if labels != ACTION_FIELDS or len(msg.data) != 3:
+        raise ValueError(f"bad action: expected labels {ACTION_FIELDS} and 3 values, got {labels} / {len(msg.data)}")
+    step, agent, act = (int(v) for v in msg.data)
+    return step, agent, act

@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import inspect
 import math
+import textwrap
+import typing
+from collections.abc import Iterator
 from dataclasses import dataclass, field
+from functools import cache
 from typing import Any
 
 MAP_FAMILIES = ("rect", "rooms")
@@ -145,3 +151,42 @@ def _check_positive(name: str, value: Any) -> None:
         raise ConfigError(f"{name} must be a finite number, got {value!r}")
     if value <= 0:
         raise ConfigError(f"{name} must be positive, got {value}")
+
+
+@cache
+def field_docs(cls: type) -> dict[str, str]:
+    """{field: the string literal right after its annotation} from the class source."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    docs = {}
+    for node, nxt in zip(body, body[1:]):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) and isinstance(nxt, ast.Expr)
+                and isinstance(nxt.value, ast.Constant) and isinstance(nxt.value.value, str)):
+            docs[node.target.id] = " ".join(nxt.value.value.split())
+    return docs
+
+
+def config_leaves(cls: type, default: Any = None, path: tuple[str, ...] = ()) -> Iterator[tuple]:
+    """(path, type, default, help) of every non-dataclass field of a config dataclass, depth first; the help is
+    the docstring written under the field. Used for command-line flags and ROS parameters alike."""
+    default = cls() if default is None else default
+    hints = typing.get_type_hints(cls)
+    docs = field_docs(cls)
+    for f in dataclasses.fields(cls):
+        value = getattr(default, f.name)
+        if dataclasses.is_dataclass(hints[f.name]):
+            yield from config_leaves(hints[f.name], value, (*path, f.name))
+        else:
+            yield (*path, f.name), hints[f.name], value, docs.get(f.name, "")
+
+
+def config_from_leaves(cls: type, values: dict[tuple[str, ...], Any], path: tuple[str, ...] = ()) -> Any:
+    """The `cls` instance whose leaf fields (paths as `config_leaves` gives them) take `values`; nested
+    dataclasses are built and validated on the way."""
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        sub = (*path, f.name)
+        kwargs[f.name] = (config_from_leaves(hints[f.name], values, sub) if dataclasses.is_dataclass(hints[f.name])
+                          else values[sub])
+    return cls(**kwargs)

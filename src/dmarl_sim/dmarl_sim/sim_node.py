@@ -1,144 +1,213 @@
-"""The simulator node: the world in lockstep with one agent process per robot.
+"""The simulator node (rclpy): the world in lockstep with one agent node per robot.
 
-Publishes /map (latched), then every step each agent's local_map, transmission_map and pose (stamped with the
-step), waits for every agent's action for that step (an agent whose action does not come within
---action-timeout stays, which is logged and counted), steps the world, and publishes /exploration_status.
-At the end it writes the metrics JSON (the schema of `dmarl eval`) plus the trajectories.
-The world itself is `BatchEnv` with one world; this module only wires topics around it.
+Publishes /map (latched), then every step /clock (simulation time), each agent's local_map, transmission_map
+and pose (stamped with the step), waits for the actions of the agents that are present, steps the world and
+publishes /exploration_status. An agent whose action does not come within `action_timeout` stays and is then
+absent: it is not waited for again (the team runs at full speed) until it publishes an action again. At the
+end it writes the metrics JSON (the `dmarl eval` record) plus the trajectories.
+
+Parameters (`--ros-args -p name:=value` or a params file): every EnvConfig field (the world; `horizon` defaults
+to 1000 here), `test_map` | `map` | `map_seed`, `seed`, `action_timeout`, `startup_timeout`, `policy_name`, `out`.
+The world itself is `BatchEnv` with one world; this node only wires topics, parameters and timers around it.
 """
 
-import argparse
+from __future__ import annotations
+
 import json
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import OccupancyGrid
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Int32MultiArray, String
 
-from dmarl_msgs_py import topics
+from dmarl_msgs_py import qos, ros, topics
 from dmarl_msgs_py.fileio import atomic_write_json
 from dmarl_msgs_py.grid import cell_to_pose, grid_to_msg, stamp_of
-from dmarl_msgs_py.msg import AgentAction, OccupancyGrid, PoseStamped, String
-from dmarl_msgs_py.node import Node
-from dmarl_msgs_py.validate import agent_action
+from dmarl_msgs_py.validate import Rejections
 
-from .actions import COMM, NUM_MOVES, STAY
+from .actions import COMM, NUM_ACTIONS, NUM_MOVES, STAY
 from .batch_env import BatchEnv
 from .config import EnvConfig
-from .evaluation import map_record, result_record
-from .maps import read_map_yaml, sample_starts
+from .evaluation import EVAL_HORIZON, map_record, result_record
+from .maps import MapFileError, read_map_yaml, sample_starts
+from .params import declare, declare_config
 from .testmaps import MapCase, generated_case, load_testset
 
 
-def world_from_args(args: argparse.Namespace, cfg: EnvConfig) -> MapCase:
-    """--test-map I (default 0), --map FILE.yaml or --map-seed S. A map file gets the starts that
-    `dmarl eval --maps-dir` gives the first map of a folder (SeedSequence([seed, 0]))."""
-    if args.map is not None:
-        grid = read_map_yaml(args.map).grid
-        rng = np.random.default_rng(np.random.SeedSequence([args.seed, 0]))
-        return MapCase(args.map.stem, grid, sample_starts(rng, grid, cfg.num_agents, cfg.start_placement,
-                                                          cfg.comm_cells))
-    if args.map_seed is not None:
-        return generated_case(np.random.default_rng(args.map_seed), cfg, f"seed_{args.map_seed}")
+def choose_world(cfg: EnvConfig, test_map: int, map_file: str, map_seed: int, seed: int
+                 ) -> tuple[MapCase, tuple[float, float]]:
+    """The map and starts (and the map's origin): `map` (a map_server YAML; its starts are the ones `dmarl eval
+    --maps-dir` gives the first map of a folder), else `map_seed` >= 0, else shipped test map `test_map`."""
+    if map_file and map_seed >= 0:
+        raise ValueError("give either map or map_seed, not both")
+    if map_file:
+        loaded = read_map_yaml(map_file)
+        if abs(loaded.resolution - cfg.cell_size) > 1e-9:
+            raise MapFileError(f"{map_file}: resolution {loaded.resolution} m per cell, but the world (and its "
+                               f"policy) uses cell_size {cfg.cell_size} m; resample the map or change cell_size")
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 0]))
+        starts = sample_starts(rng, loaded.grid, cfg.num_agents, cfg.start_placement, cfg.comm_cells)
+        return MapCase(Path(map_file).stem, loaded.grid, starts), (loaded.origin[0], loaded.origin[1])
+    if map_seed >= 0:
+        return generated_case(np.random.default_rng(map_seed), cfg, f"seed_{map_seed}"), (0.0, 0.0)
     cases = load_testset()
-    if not 0 <= args.test_map < len(cases):
-        raise ValueError(f"--test-map must be in 0..{len(cases) - 1}, got {args.test_map}")
-    return cases[args.test_map]
+    if not 0 <= test_map < len(cases):
+        raise ValueError(f"test_map must be in 0..{len(cases) - 1}, got {test_map}")
+    if len(cases[test_map].starts) != cfg.num_agents:
+        raise ValueError(f"test map {test_map} has starts for {len(cases[test_map].starts)} agents, the world "
+                         f"has num_agents={cfg.num_agents}; use map_seed or map")
+    return cases[test_map], (0.0, 0.0)
 
 
-class SimNode:
-    def __init__(self, cfg: EnvConfig, case: MapCase, action_timeout: float, domain_id: int | None):
-        self.cfg, self.case = cfg, case
-        self.N = cfg.num_agents
-        self.node = Node("dmarl_sim", domain_id=domain_id)
-        self.log = self.node.logger
-        self.env = BatchEnv(cfg, 1, autoreset=False)
-        self.env.reset(maps=[case.grid], starts=[case.starts])
-        self.action_timeout = action_timeout
-        n = self.node
-        self.map_pub = n.create_publisher(OccupancyGrid, topics.MAP, qos="map")
-        self.status_pub = n.create_publisher(String, topics.STATUS, qos="map")
-        self.local_pubs = [n.create_publisher(OccupancyGrid, topics.local_map(k)) for k in range(self.N)]
-        self.trans_pubs = [n.create_publisher(OccupancyGrid, topics.transmission_map(k)) for k in range(self.N)]
-        self.pose_pubs = [n.create_publisher(PoseStamped, topics.pose(k)) for k in range(self.N)]
+class SimNode(Node):
+    def __init__(self, context, stopper: ros.Stopper):
+        super().__init__("dmarl_sim", context=context)
+        self.stopper = stopper
+        self.cfg = declare_config(self, EnvConfig, EnvConfig(horizon=EVAL_HORIZON))
+        test_map = declare(self, "test_map", 0, "index of a shipped test map (used without map and map_seed)")
+        map_file = declare(self, "map", "", "a map_server YAML (its resolution must equal cell_size)")
+        map_seed = declare(self, "map_seed", -1, "generate the map from this seed (>= 0)")
+        seed = declare(self, "seed", 0, "seed of the start cells on a map file")
+        self.action_timeout = declare(self, "action_timeout", 5.0, "seconds to wait for an agent's action before "
+                                      "it counts as absent (it stays)")
+        self.startup_timeout = declare(self, "startup_timeout", 60.0, "seconds to wait for every agent to be ready")
+        self.policy_name = declare(self, "policy_name", "deployed", "label of the run in the metrics")
+        self.out = declare(self, "out", "", "write the metrics JSON here")
+        self.listeners = declare(self, "listeners", 0, "subscribers beyond the team (a recorder) that every "
+                                 "topic must reach before step 0")
+        if self.action_timeout <= 0 or self.startup_timeout <= 0:
+            raise ValueError("action_timeout and startup_timeout must be positive")
+        self.case, self.origin = choose_world(self.cfg, test_map, map_file, map_seed, seed)
+        self.N = self.cfg.num_agents
+        self.env = BatchEnv(self.cfg, 1, autoreset=False)
+        self.env.reset(maps=[self.case.grid], starts=[self.case.starts])
+        self.rejections = Rejections(self.get_logger())
+        self.map_pub = self.create_publisher(OccupancyGrid, topics.MAP, qos.MAP)
+        self.map_pub.publish(grid_to_msg(self.case.grid, self.cfg.cell_size, origin_xy=self.origin))  # latched
+        self.status_pub = self.create_publisher(String, topics.STATUS, qos.MAP)
+        self.clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, qos.CLOCK)
+        self.local_pubs = [self.create_publisher(OccupancyGrid, topics.local_map(k), qos.DEFAULT)
+                           for k in range(self.N)]
+        self.trans_pubs = [self.create_publisher(OccupancyGrid, topics.transmission_map(k), qos.DEFAULT)
+                           for k in range(self.N)]
+        self.pose_pubs = [self.create_publisher(PoseStamped, topics.pose(k), qos.DEFAULT) for k in range(self.N)]
         self.actions: dict[int, dict[int, int]] = {}  # step -> agent -> action
         self.ready: set[int] = set()
         self.stale = 0
         for k in range(self.N):
-            n.create_subscription(AgentAction, topics.action(k), self._on_action, validate=agent_action(k))
+            self.create_subscription(Int32MultiArray, topics.action(k),
+                                     self.rejections.guard(topics.action(k), lambda m, k=k: self._on_action(k, m)),
+                                     qos.DEFAULT)
         self.missing: list[dict] = []  # {"agent", "step"} for actions that did not come in time
         self.absent: set[int] = set()
-        n.create_timer(0.5, lambda: self.publish_status(False))  # heartbeat while waiting for actions
+        # heartbeat while waiting for actions, on the wall clock (the node's own clock is simulation time)
+        self.create_timer(0.5, lambda: self.publish_status(False), clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.trajectory = [self.env.pos[0].copy()]
         self.coverage = [float(self.env.coverage[0])]
         self.step_times: list[float] = []
+        self.step_had_absent: list[bool] = []  # an agent was absent (not waited for) at that step
         self.action_counts = np.zeros(3, dtype=np.int64)  # moves, stay, comm (a missing action counts as stay)
+        self.executor_ = SingleThreadedExecutor(context=context)
+        self.executor_.add_node(self)
 
-    def _on_action(self, msg: AgentAction) -> None:
-        if msg.step == topics.READY_STEP:
-            self.ready.add(int(msg.agent_id))
+    def _on_action(self, k: int, msg) -> None:
+        step, agent, action = topics.parse_action(msg)
+        if agent != k:
+            raise ValueError(f"wrong agent id: {agent} on agent {k}'s topic")
+        if step == topics.READY_STEP:
+            self.ready.add(k)
             return
-        if msg.step != int(self.env.t[0]):
+        if not 0 <= action < NUM_ACTIONS:
+            raise ValueError(f"action out of range: {action}")
+        t = int(self.env.t[0])
+        if k in self.absent and t - 1 <= step <= t:
+            self.absent.discard(k)  # it is back: wait for it again from the next step on
+            self.get_logger().info(f"agent {k} is back at step {t}")
+        if step != t:
             self.stale += 1  # an action for another step: too late or from the future
             return
-        self.actions.setdefault(int(msg.step), {})[int(msg.agent_id)] = int(msg.action)
+        self.actions.setdefault(step, {})[k] = action
 
-    def wait_for_agents(self, timeout: float) -> None:
-        end = time.monotonic() + timeout
-        self.node.spin(until=lambda: len(self.ready) == self.N, timeout_s=timeout)
-        if len(self.ready) < self.N and time.monotonic() >= end:
-            absent = sorted(set(range(self.N)) - self.ready)
-            raise TimeoutError(f"agents {absent} did not report ready within {timeout:.0f} s")
+    def spin_until(self, cond, timeout_s: float) -> bool:
+        return ros.spin_until(self.executor_, cond, timeout_s, stop=lambda: self.stopper.stopping)
+
+    def wait_for_agents(self) -> None:
+        extra = self.listeners
+        per_agent = [*self.local_pubs, *self.trans_pubs]
+
+        def all_ready() -> bool:
+            return (len(self.ready) == self.N and all(p.get_subscription_count() >= 1 + extra for p in per_agent)
+                    and all(p.get_subscription_count() >= self.N + extra for p in self.pose_pubs)
+                    and self.clock_pub.get_subscription_count() >= extra)
+
+        self.spin_until(all_ready, self.startup_timeout)
+        if self.stopper.stopping:
+            raise KeyboardInterrupt
+        if len(self.ready) == self.N and not all_ready():
+            raise TimeoutError(f"within {self.startup_timeout:.0f} s: the agents are ready but the {extra} extra "
+                               "listener(s) did not match every topic")
+        if len(self.ready) < self.N:
+            missing = sorted(set(range(self.N)) - self.ready)
+            never = [k for k in missing if self.count_publishers(topics.action(k)) == 0]
+            waiting = [k for k in missing if k not in never]
+            parts = ([f"agents {never} never started (nothing publishes their action topic)"] if never else []) + \
+                ([f"agents {waiting} run but did not report ready"] if waiting else [])
+            raise TimeoutError(f"within {self.startup_timeout:.0f} s: " + "; ".join(parts))
 
     def publish_observations(self) -> None:
         t = int(self.env.t[0])
         stamp = stamp_of(t)
-        l = self.cfg.cell_size
+        clock = ClockMsg()
+        clock.clock = stamp
+        self.clock_pub.publish(clock)
+        cell = self.cfg.cell_size
         for k in range(self.N):
-            self.local_pubs[k].publish(grid_to_msg(self.env.maps[0, k, 0], l, stamp))
-            self.trans_pubs[k].publish(grid_to_msg(self.env.maps[0, k, 2], l, stamp))
+            self.local_pubs[k].publish(grid_to_msg(self.env.maps[0, k, 0], cell, stamp, origin_xy=self.origin))
+            self.trans_pubs[k].publish(grid_to_msg(self.env.maps[0, k, 2], cell, stamp, origin_xy=self.origin))
             y, x = self.env.pos[0, k]
-            self.pose_pubs[k].publish(cell_to_pose(int(y), int(x), l, stamp))
+            self.pose_pubs[k].publish(cell_to_pose(int(y), int(x), cell, stamp, origin_xy=self.origin))
 
     def publish_status(self, done: bool, **extra) -> None:
-        status = {"step": int(self.env.t[0]), "coverage": float(self.env.coverage[0]), "done": done, **extra}
-        self.status_pub.publish(String(json.dumps(status)))
+        status = {"step": int(self.env.t[0]), "coverage": float(self.env.coverage[0]), "done": done,
+                  "absent": sorted(self.absent), **extra}
+        self.status_pub.publish(String(data=json.dumps(status)))
 
-    def run(self, horizon: int) -> dict:
-        self.map_pub.publish(grid_to_msg(self.case.grid, self.cfg.cell_size))
+    def run(self) -> dict:
         result = None
         while result is None:
-            if self.node.stopping:
+            if self.stopper.stopping:
                 raise KeyboardInterrupt
             t = int(self.env.t[0])
             start = time.monotonic()
             self.publish_observations()
-            # wait for the agents that answered last step; an absent one is not waited for again until it is back
-            present = set(range(self.N)) - self.absent
-            self.node.spin(until=lambda t=t, p=present: p <= set(self.actions.get(t, {})),
-                           timeout_s=self.action_timeout)
-            if self.absent:  # a short grace, so an agent that is back is heard
-                self.node.spin(until=lambda t=t: len(self.actions.get(t, {})) == self.N, timeout_s=0.1)
+            present = set(range(self.N)) - self.absent  # an absent agent is not waited for
+            self.spin_until(lambda t=t, p=present: p <= set(self.actions.get(t, {})), self.action_timeout)
             got = self.actions.pop(t, {})
             acts = np.full((1, self.N), STAY, dtype=np.int64)
             for k in range(self.N):
                 if k in got:
                     acts[0, k] = got[k]
-                    if k in self.absent:
-                        self.absent.discard(k)
-                        self.log.info(f"agent {k} is back at step {t}")
                 else:
                     self.missing.append({"agent": k, "step": t})
-                    if k not in self.absent:
+                    if k in present:
                         self.absent.add(k)
-                        self.log.warning(f"no action from agent {k} for step {t} within {self.action_timeout} s: "
-                                         "it stays until it answers again")
+                        self.get_logger().warning(f"no action from agent {k} for step {t} within "
+                                                  f"{self.action_timeout} s: it stays until it answers again")
             self.action_counts += [(acts < NUM_MOVES).sum(), (acts == STAY).sum(), (acts == COMM).sum()]
             _, _, term, trunc, info = self.env.step(acts)
             self.trajectory.append(self.env.pos[0].copy())
             self.coverage.append(float(self.env.coverage[0]))
             self.step_times.append(time.monotonic() - start)
-            if term[0] or trunc[0] or int(self.env.t[0]) >= horizon:
+            self.step_had_absent.append(len(present) < self.N)
+            if term[0] or trunc[0]:
                 final = info.get("final") or self.env.episode_metrics(np.array([0]), term)
                 result = {**map_record(self.case.name, final, 0), "success": bool(term[0])}
             else:
@@ -147,18 +216,25 @@ class SimNode:
         self.publish_status(True, n_steps=result["n_steps"], success=result["success"])
         return result
 
-    def metrics(self, per_map: dict, policy: str) -> dict:
+    def metrics(self, per_map: dict) -> dict:
         """The evaluation record of `dmarl eval` for this one map, plus what only a deployment has."""
         steps = np.array(self.step_times)
+        had_absent = np.array(self.step_had_absent, dtype=bool)
+
+        def rate(mask: np.ndarray) -> float | None:
+            return float(mask.sum() / steps[mask].sum()) if mask.any() else None
+
+        shares = dict(zip(("move", "stay", "comm"), (self.action_counts / max(1, self.action_counts.sum())).tolist()))
         return {
-            **result_record(policy, self.cfg, [per_map], [self.coverage], dict(zip(
-                ("move", "stay", "comm"), (self.action_counts / max(1, self.action_counts.sum())).tolist()))),
+            **result_record(self.policy_name, self.cfg, [per_map], [self.coverage], shares),
             "deployed": {
                 "missing_actions": self.missing,
                 "absent_steps": absent_ranges(self.missing),
                 "stale_actions": self.stale,
-                "rejected": {f"{t}: {k}": v for (t, k), v in self.node.rejected.items()},
+                "rejected": self.rejections.as_dict(),
                 "steps_per_s": float(len(steps) / steps.sum()) if steps.size else None,
+                "steps_per_s_all_present": rate(~had_absent),
+                "steps_per_s_with_absent": rate(had_absent),  # a dead robot must not slow the team
             },
             "trajectories_yx": np.stack(self.trajectory, axis=1).tolist(),  # (N, T+1, 2)
             "global_maps": self.env.maps[0, :, 1].tolist(),
@@ -178,53 +254,40 @@ def absent_ranges(missing: list[dict]) -> dict[str, list[list[int]]]:
     return out
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="dmarl_sim", description=__doc__.splitlines()[0])
-    where = p.add_mutually_exclusive_group()
-    where.add_argument("--test-map", type=int, default=0, help="index of a shipped test map (default 0)")
-    where.add_argument("--map", type=Path, default=None, help="a map_server YAML")
-    where.add_argument("--map-seed", type=int, default=None, help="generate a map from this seed")
-    p.add_argument("--env-json", default=None, help="EnvConfig as JSON (default: the paper's)")
-    p.add_argument("--horizon", type=int, default=1000)
-    p.add_argument("--seed", type=int, default=0, help="seed of the starts for --map")
-    p.add_argument("--action-timeout", type=float, default=5.0, help="seconds to wait for each agent's action")
-    p.add_argument("--startup-timeout", type=float, default=60.0)
-    p.add_argument("--policy-name", default="deployed")
-    p.add_argument("--out", type=Path, default=None, help="metrics JSON")
-    p.add_argument("--domain", type=int, default=None, help="DDS domain (default ROS_DOMAIN_ID, else 0)")
-    return p
-
-
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def main(args: list[str] | None = None) -> int:
+    stopper = ros.Stopper().install()
     try:
-        cfg = EnvConfig.from_dict(json.loads(args.env_json)) if args.env_json else EnvConfig()
-        cfg = cfg.replace(horizon=args.horizon)
-        case = world_from_args(args, cfg)
-        sim = SimNode(cfg, case, args.action_timeout, args.domain)
-    except (ValueError, OSError) as exc:
+        context = ros.init(sys.argv if args is None else args)
+    except ValueError as exc:
         print(f"dmarl_sim: error: {exc}", file=sys.stderr)
         return 2
-    sim.node.install_signal_handlers()
     try:
-        sim.wait_for_agents(args.startup_timeout)
-        sim.log.info(f"{sim.N} agents ready on {case.name}; running")
-        result = sim.run(args.horizon)
-    except TimeoutError as exc:
-        sim.log.error(str(exc))
-        return 3
-    except KeyboardInterrupt:
-        sim.log.info("interrupted")
-        sim.publish_status(True, interrupted=True)
-        return 130
-    metrics = sim.metrics(result, args.policy_name)
-    if args.out:
-        atomic_write_json(args.out, metrics)
-    sim.log.info(f"done: n_steps {result['n_steps']}, success {result['success']}, "
+        sim = SimNode(context, stopper)
+    except (ValueError, OSError) as exc:
+        print(f"dmarl_sim: error: {exc}", file=sys.stderr)
+        rclpy.shutdown(context=context)
+        return 2
+    log = sim.get_logger()
+    code = 0
+    try:
+        sim.wait_for_agents()
+        log.info(f"{sim.N} agents ready on {sim.case.name}; running")
+        result = sim.run()
+        if sim.out:
+            atomic_write_json(sim.out, sim.metrics(result))
+        log.info(f"done: n_steps {result['n_steps']}, success {result['success']}, "
                  f"{len(sim.missing)} missing actions")
-    time.sleep(0.3)  # let the final status reach the agents
-    sim.node.close()
-    return 0
+        sim.spin_until(None, 0.3)  # let the final status reach the agents
+    except TimeoutError as exc:
+        log.error(str(exc))
+        code = 3
+    except KeyboardInterrupt:
+        log.info(f"interrupted ({stopper.signal_name or 'stop'})")
+        sim.publish_status(True, interrupted=True)
+        code = 130
+    sim.destroy_node()
+    rclpy.shutdown(context=context)
+    return code
 
 
 if __name__ == "__main__":

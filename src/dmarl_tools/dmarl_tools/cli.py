@@ -70,6 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--domain", type=int, default=None, help="DDS domain (default ROS_DOMAIN_ID, else 0)")
     la.add_argument("--drop-rate", type=float, default=0.0, help="lossy radio: share of exchanged maps lost")
 
+    lf = sub.add_parser("launch-files", help="write the params YAML and a ROS 2 launch file of a deployment")
+    lf.add_argument("--policy", type=Path, default=Path("models/case4"), help="model folder")
+    lf.add_argument("--out", type=Path, default=Path("src/dmarl_agent/launch"), help="folder for the two files")
+    lf.add_argument("--run-dir", type=Path, default=Path("out/launch"), help="where the nodes write results")
+    lf.add_argument("--horizon", type=_positive_int, default=EVAL_HORIZON)
+
     rs = sub.add_parser("results", help="regenerate docs/results.md and its figures from models/")
     rs.add_argument("--models", type=Path, default=Path("models"))
     rs.add_argument("--docs", type=Path, default=Path("docs"))
@@ -86,7 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--worlds", type=_positive_int, default=256)
     be.add_argument("--seconds", type=float, default=3.0)
 
-    bd = bsub.add_parser("dds", help="OccupancyGrid codec vs the standard one; messages/s between processes")
+    bd = bsub.add_parser("ros", help="numpy <-> OccupancyGrid, rclpy serialization; messages/s between processes")
     bd.add_argument("--out", type=Path, default=None)
     bd.add_argument("--seconds", type=float, default=2.0)
 
@@ -168,10 +174,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     if args.what == "env":
         result = bench_env(num_worlds=args.worlds, seconds=args.seconds)
-    elif args.what == "dds":
-        from .bench_dds import bench_dds
+    elif args.what == "ros":
+        from .bench_ros import bench_ros
 
-        result = bench_dds(seconds=args.seconds)
+        result = bench_ros(seconds=args.seconds)
     elif args.what == "launch":
         from .bench import bench_launch
 
@@ -244,6 +250,20 @@ def cmd_launch(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_launch_files(args: argparse.Namespace) -> int:
+    from dmarl_agent.checkpoint import read_config
+    from dmarl_agent.launch import launch_file_text, node_parameters, params_yaml
+
+    meta = read_config(args.policy)
+    name = args.policy.name
+    nodes = node_parameters(meta, args.horizon, {"test_map": 0}, args.run_dir, policy=str(args.policy))
+    params = atomic_write(args.out / f"{name}.params.yaml", params_yaml(nodes).encode())
+    launch_file = atomic_write(args.out / f"{name}.launch.py",
+                               launch_file_text(meta["num_agents"], params.name).encode())
+    print(f"wrote {params} and {launch_file}")
+    return 0
+
+
 def cmd_results(args: argparse.Namespace) -> int:
     from .results import make_results
 
@@ -267,6 +287,7 @@ def cmd_reliability(args: argparse.Namespace) -> int:
 
 COMMANDS = {
     "reliability": cmd_reliability, "results": cmd_results, "launch": cmd_launch, "train": cmd_train,
+    "launch-files": cmd_launch_files,
     "eval": cmd_eval, "baselines": cmd_baselines, "bench": cmd_bench, "maps": cmd_maps,
 }
 

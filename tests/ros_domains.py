@@ -1,4 +1,4 @@
-"""DDS domain ids for tests: every call gives an id no other test of this process has used, so tests never
+"""ROS domain ids for tests: every call gives an id no other test of this process has used, so tests never
 cross-talk (a second pytest process on the machine starts from another base)."""
 
 import itertools

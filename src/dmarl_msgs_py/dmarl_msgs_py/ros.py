@@ -1,0 +1,116 @@
+"""The ROS 2 process rules of the project, in one place: loopback-only discovery by default, the domain id,
+rclpy start-up without rclpy's own signal handlers (our nodes stop their loops cleanly on SIGINT/SIGTERM),
+and `spin_until`, the loop every node waits in.
+
+Every process the project starts runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless the user set another
+range: with it Fast DDS addresses only 127.0.0.1; without it, it multicasts on every interface.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable, Mapping
+
+DISCOVERY_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
+DISCOVERY_RANGES = ("LOCALHOST", "SUBNET", "OFF", "SYSTEM_DEFAULT")
+MAX_DOMAIN_ID = 232  # ROS 2's limit for Fast DDS ports
+
+
+def domain_id(value: int | str | None = None) -> int:
+    """A checked domain id: `value`, else ROS_DOMAIN_ID, else 0. ValueError names a bad one."""
+    source = "domain"
+    if value is None:
+        value, source = os.environ.get("ROS_DOMAIN_ID", "").strip() or "0", "ROS_DOMAIN_ID"
+    try:
+        number = int(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{source} must be an integer 0..{MAX_DOMAIN_ID}, got {value!r}") from None
+    if not 0 <= number <= MAX_DOMAIN_ID:
+        raise ValueError(f"{source} must be in 0..{MAX_DOMAIN_ID}, got {number}")
+    return number
+
+
+def loopback_environment(base: Mapping[str, str] | None = None, domain: int | None = None) -> dict[str, str]:
+    """The environment for a child ROS process: the caller's, with LOCALHOST discovery unless a range was set,
+    Fast DDS as middleware, and `domain` as ROS_DOMAIN_ID when given."""
+    env = dict(os.environ if base is None else base)
+    env.setdefault(DISCOVERY_ENV, "LOCALHOST")
+    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    if domain is not None:
+        env["ROS_DOMAIN_ID"] = str(domain_id(domain))
+    return env
+
+
+def ensure_loopback() -> None:
+    """Apply `loopback_environment` to this process (before rclpy.init)."""
+    rng = os.environ.setdefault(DISCOVERY_ENV, "LOCALHOST")
+    if rng not in DISCOVERY_RANGES:
+        raise ValueError(f"{DISCOVERY_ENV} must be one of {DISCOVERY_RANGES}, got {rng!r}")
+    os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+
+
+class Stopper:
+    """SIGINT / SIGTERM set a flag that the nodes' loops check (rclpy's own handlers are off, so a signal never
+    raises inside a callback and every node can still write its results)."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.signal_name = ""
+        self._previous: dict[int, object] = {}
+
+    def install(self) -> Stopper:
+        def handler(signum, _frame):
+            self.signal_name = signal.Signals(signum).name
+            self.event.set()
+
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            self._previous[signum] = signal.signal(signum, handler)
+        return self
+
+    def restore(self) -> None:
+        """Put back the handlers that were there before `install` (a library call must not keep them)."""
+        for signum, previous in self._previous.items():
+            signal.signal(signum, previous)
+        self._previous.clear()
+
+    @property
+    def stopping(self) -> bool:
+        return self.event.is_set()
+
+
+def init(args: list[str] | None = None, domain: int | None = None):
+    """rclpy.init for a project process: loopback discovery, checked domain id, no rclpy signal handlers."""
+    ensure_loopback()
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    context = rclpy.context.Context()
+    rclpy.init(args=args, context=context, domain_id=domain_id(domain),
+               signal_handler_options=SignalHandlerOptions.NO)
+    return context
+
+
+def executor_for(node):
+    """A single-threaded executor on the node's own context, with the node added."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    return executor
+
+
+def spin_until(executor, cond: Callable[[], bool] | None, timeout_s: float | None,
+               stop: Callable[[], bool] = lambda: False) -> bool:
+    """Run callbacks until cond() (True), `timeout_s` passes or stop() (False). `cond` None: until the time."""
+    end = None if timeout_s is None else time.monotonic() + timeout_s
+    while not stop():
+        if cond is not None and cond():
+            return True
+        left = None if end is None else end - time.monotonic()
+        if left is not None and left <= 0:
+            return False
+        executor.spin_once(timeout_sec=0.05 if left is None else min(0.05, left))
+    return cond() if cond is not None else False

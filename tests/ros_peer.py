@@ -1,0 +1,111 @@
+"""A second OS process for the ROS tests: `python ros_peer.py ROLE [ARGS]` (domain from ROS_DOMAIN_ID)."""
+
+import json
+import sys
+import time
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import OccupancyGrid
+from rclpy.node import Node
+
+from dmarl_msgs_py import qos, ros
+from dmarl_msgs_py.grid import cell_to_pose, grid_to_msg, stamp_of
+
+
+def wait_matched(pub, timeout=15.0):
+    end = time.monotonic() + timeout
+    while pub.get_subscription_count() == 0 and time.monotonic() < end:
+        time.sleep(0.01)
+    if pub.get_subscription_count() == 0:
+        sys.exit("no subscriber matched")
+
+
+def observe(node: Node, names: list[str], topic_list: list[str], seconds: float) -> dict:
+    """What an outsider sees of a running deployment: node names, each named node's declared parameters
+    (through its list_parameters service) and whether messages arrive on each topic."""
+    from rcl_interfaces.msg import Log
+    from rcl_interfaces.srv import ListParameters
+    from rclpy.qos import QoSDurabilityPolicy, QoSProfile
+    from rosgraph_msgs.msg import Clock
+
+    types = {"/clock": Clock, "/rosout": Log}
+    got: dict[str, int] = {t: 0 for t in topic_list}
+    for t in topic_list:
+        msg_type = types.get(t, PoseStamped if t.endswith("/pose") else OccupancyGrid)
+        profile = qos.MAP if t == "/map" else qos.DEFAULT
+        if t == "/rosout":  # rosout is published transient-local with a deep queue
+            profile = QoSProfile(depth=100, durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
+        node.create_subscription(msg_type, t, lambda _m, t=t: got.__setitem__(t, got[t] + 1), profile)
+    executor = ros.executor_for(node)
+    end = time.monotonic() + seconds
+    seen: list[str] = []
+    params: dict[str, list[str]] = {}
+    while time.monotonic() < end and (len(params) < len(names) or min(got.values()) == 0):
+        executor.spin_once(timeout_sec=0.05)
+        seen = sorted(ns.rstrip("/") + "/" + n for n, ns in node.get_node_names_and_namespaces())
+        for full in names:
+            if full in seen and full not in params:
+                client = node.create_client(ListParameters, f"{full}/list_parameters")
+                if client.wait_for_service(timeout_sec=2.0):
+                    future = client.call_async(ListParameters.Request())
+                    executor.spin_until_future_complete(future, timeout_sec=5.0)
+                    if future.result() is not None:
+                        params[full] = sorted(future.result().result.names)
+    return {"nodes": seen, "parameters": params, "received": got}
+
+
+def main() -> None:
+    role = sys.argv[1]
+    context = ros.init(None)
+    node = Node(f"peer_{role}", context=context)
+    if role == "maps":  # publish N maps whose cell (0, 0) carries the index mod 3
+        count = int(sys.argv[2])
+        pub = node.create_publisher(OccupancyGrid, "/probe/map", qos.DEFAULT)
+        wait_matched(pub)
+        for i in range(count):
+            pub.publish(grid_to_msg(np.full((50, 50), i % 3, dtype=np.int8), stamp=stamp_of(i)))
+            time.sleep(0.002)
+        time.sleep(1.0)
+    elif role == "latched":  # transient-local maps, then stay alive for late joiners
+        pub = node.create_publisher(OccupancyGrid, "/probe/latched", qos.MAP)
+        for i in range(3):
+            pub.publish(grid_to_msg(np.full((4, 5), i, dtype=np.int8), stamp=stamp_of(i)))
+        print("published", flush=True)
+        time.sleep(float(sys.argv[2]))
+    elif role == "hostile":  # well-typed but malformed messages, then one good message each
+        grids = node.create_publisher(OccupancyGrid, "/probe/map", qos.DEFAULT)
+        poses = node.create_publisher(PoseStamped, "/probe/pose", qos.DEFAULT)
+        wait_matched(grids)
+        wait_matched(poses)
+        for width, height, cells in ((4, 3, 11), (4, 3, 0), (5, 3, 12)):  # size mismatches
+            bad = grid_to_msg(np.zeros((3, 4), np.int8))
+            bad.info.width, bad.info.height, bad.data = width, height, [0] * cells
+            grids.publish(bad)
+        bad = grid_to_msg(np.zeros((3, 4), np.int8))
+        bad.data = [0] * 11 + [101]
+        grids.publish(bad)
+        nan = cell_to_pose(1, 1, 0.5)
+        nan.pose.position.x = float("nan")
+        poses.publish(nan)
+        time.sleep(0.2)
+        grids.publish(grid_to_msg(np.zeros((3, 4), np.int8)))
+        poses.publish(cell_to_pose(0, 1, 1.0))  # x = 1.5
+        time.sleep(1.0)
+    elif role == "spin":  # spin until SIGTERM, then leave cleanly
+        stopper = ros.Stopper().install()
+        executor = ros.executor_for(node)
+        print("spinning", flush=True)
+        while not stopper.stopping:
+            executor.spin_once(timeout_sec=0.05)
+        print("clean exit", flush=True)
+    elif role == "observe":  # NAMES TOPICS SECONDS (comma-separated lists)
+        names, topic_list = sys.argv[2].split(","), sys.argv[3].split(",")
+        print(json.dumps(observe(node, names, topic_list, float(sys.argv[4]))), flush=True)
+    node.destroy_node()
+    rclpy.shutdown(context=context)
+
+
+if __name__ == "__main__":
+    main()

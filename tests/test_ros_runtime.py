@@ -1,0 +1,133 @@
+"""The ROS 2 layer the nodes share (rclpy, Fast DDS, loopback): processes talk, latched maps reach late joiners,
+malformed messages are rejected and counted, SIGTERM stops a node cleanly, and every process stays on loopback."""
+
+import ast
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import OccupancyGrid
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from ros_domains import fresh_domain
+
+from dmarl_msgs_py import qos, ros
+from dmarl_msgs_py.grid import grid_from_msg
+from dmarl_msgs_py.validate import Rejections, finite_pose
+
+ROOT = Path(__file__).resolve().parents[1]
+PEER = Path(__file__).with_name("ros_peer.py")
+
+
+@pytest.fixture
+def domain():
+    return fresh_domain()
+
+
+@pytest.fixture
+def ros_node(domain):
+    context = ros.init(None, domain)
+    node = Node("probe", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    yield node, executor
+    node.destroy_node()
+    rclpy.shutdown(context=context)
+
+
+def peer(domain, *args, **kwargs):
+    env = ros.loopback_environment(domain=domain)
+    return subprocess.Popen([sys.executable, str(PEER), *map(str, args)], env=env, text=True, **kwargs)
+
+
+def test_publish_and_subscribe_between_processes(domain, ros_node):
+    node, executor = ros_node
+    got = []
+    node.create_subscription(OccupancyGrid, "/probe/map", lambda m: got.append(grid_from_msg(m)), qos.DEFAULT)
+    proc = peer(domain, "maps", 50)
+    ros.spin_until(executor, lambda: len(got) >= 50, 30)
+    proc.wait(timeout=30)
+    assert len(got) == 50
+    assert [int(g[0, 0]) for g in got] == [i % 3 for i in range(50)] and got[0].shape == (50, 50)
+
+
+def test_late_joining_subscriber_gets_the_last_transient_local_map(domain, ros_node):
+    node, executor = ros_node
+    proc = peer(domain, "latched", 10, stdout=subprocess.PIPE)
+    assert proc.stdout.readline().strip() == "published"
+    time.sleep(0.5)  # the publisher has published before we subscribe
+    got = []
+    node.create_subscription(OccupancyGrid, "/probe/latched", lambda m: got.append(grid_from_msg(m)), qos.MAP)
+    ros.spin_until(executor, lambda: bool(got), 15)
+    proc.kill()
+    assert len(got) == 1 and int(got[0][0, 0]) == 2  # keep-last 1: only the newest
+
+
+def test_malformed_messages_are_rejected_counted_and_the_node_keeps_running(domain, ros_node, capfd):
+    node, executor = ros_node
+    rejections = Rejections(node.get_logger())
+    grids, poses = [], []
+    node.create_subscription(OccupancyGrid, "/probe/map", rejections.guard("/probe/map", grids.append, grid_from_msg),
+                             qos.DEFAULT)
+    node.create_subscription(PoseStamped, "/probe/pose", rejections.guard("/probe/pose", poses.append, finite_pose),
+                             qos.DEFAULT)
+    proc = peer(domain, "hostile")
+    ros.spin_until(executor, lambda: len(grids) >= 1 and len(poses) >= 1, 30)
+    ros.spin_until(executor, None, 0.5)
+    proc.wait(timeout=30)
+    assert len(grids) == 1 and grids[0].info.width == 4
+    assert len(poses) == 1 and poses[0].pose.position.x == 1.5
+    assert rejections.counts[("/probe/map", "size mismatch")] == 3
+    assert rejections.counts[("/probe/map", "illegal value")] == 1
+    assert rejections.counts[("/probe/pose", "non-finite pose")] == 1
+    err = capfd.readouterr().err
+    assert err.count("rejected a message on /probe/map: size mismatch") == 1  # logged once per kind
+
+
+def test_a_handler_error_is_counted_not_raised(ros_node):
+    node, _ = ros_node
+    rejections = Rejections(node.get_logger())
+    callback = rejections.guard("/t", lambda m: 1 / 0)
+    callback(object())
+    assert rejections.counts == {("/t", "handler error ZeroDivisionError"): 1}
+
+
+def test_sigterm_stops_a_spinning_node_cleanly(domain):
+    proc = peer(domain, "spin", stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout.readline().strip() == "spinning"
+    proc.terminate()
+    out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0 and "clean exit" in out, err
+
+
+def test_loopback_is_the_default_and_a_chosen_range_is_kept(monkeypatch):
+    monkeypatch.delenv("ROS_AUTOMATIC_DISCOVERY_RANGE", raising=False)
+    env = ros.loopback_environment(domain=7)
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and env["ROS_DOMAIN_ID"] == "7"
+    assert env["RMW_IMPLEMENTATION"] == "rmw_fastrtps_cpp"
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
+    assert ros.loopback_environment()["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"  # the user asked for it
+    with pytest.raises(ValueError, match="ROS_DOMAIN_ID must be an integer"):
+        monkeypatch.setenv("ROS_DOMAIN_ID", "abc")
+        ros.domain_id()
+    with pytest.raises(ValueError, match="domain must be in 0..232, got 300"):
+        ros.domain_id(300)
+
+
+def test_every_child_process_is_started_with_the_loopback_environment():
+    """Static check: each subprocess the project starts gets `env=` built by ros.loopback_environment."""
+    offenders = []
+    for path in (ROOT / "src").rglob("*.py"):
+        tree = ast.parse(path.read_text())
+        for call in ast.walk(tree):
+            if isinstance(call, ast.Call) and getattr(call.func, "attr", "") in ("Popen", "run") and \
+                    getattr(call.func.value, "id", "") == "subprocess":
+                if not any(k.arg == "env" for k in call.keywords):
+                    offenders.append(f"{path.relative_to(ROOT)}:{call.lineno}")
+    assert offenders == [], offenders
+    assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"  # this test process (conftest)
