@@ -131,3 +131,20 @@ def test_every_child_process_is_started_with_the_loopback_environment():
                     offenders.append(f"{path.relative_to(ROOT)}:{call.lineno}")
     assert offenders == [], offenders
     assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"  # this test process (conftest)
+
+
+def test_bench_ros_keys(tmp_path):
+    import json
+
+    out = tmp_path / "ros.json"
+    r = subprocess.run([sys.executable, "-m", "dmarl_tools.cli", "bench", "ros", "--seconds", "0.3", "--out", str(out)],
+                       capture_output=True, text=True, timeout=180, env=ros.loopback_environment())
+    assert r.returncode == 0, r.stderr
+    data = json.loads(out.read_text())
+    assert {"to_msg_us", "from_msg_us", "serialize_deserialize_us", "msgs_per_s_50", "msgs_per_s_200"} <= set(data)
+    for size in ("50x50", "200x200"):
+        detail = data["detail"][size]
+        assert 0 < detail["received"] <= detail["sent"]  # the subscriber cannot count more than was sent
+        # the byte copy beats rclpy's element-wise assignment of a numpy array (the reason for the fast path)
+        assert data["to_msg_us"][size] < data["naive_to_msg_us"][size]
+    assert data["msgs_per_s_50"] == round(data["detail"]["50x50"]["received_per_s"])

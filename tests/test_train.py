@@ -1,6 +1,7 @@
 """The HAPPO trainer end to end on a small map: checkpoints that load and act, determinism, resume, bad fits."""
 
 import hashlib
+import json
 import pickle
 from dataclasses import replace
 from pathlib import Path
@@ -22,16 +23,23 @@ SMALL = TrainConfig(env=EnvConfig(reward_case=4, horizon=40, grid_size=16), tota
                     threads=1, log_tensorboard=False)
 
 
+def weights(folder: Path) -> Path:
+    """The folder holding the model's weights files (config.json names it)."""
+    return folder / json.loads((folder / "config.json").read_text()).get("weights_dir", ".")
+
+
 def weights_digest(folder: Path) -> str:
     h = hashlib.sha256()
-    for p in sorted(folder.glob("*.safetensors")):
+    for p in sorted(weights(folder).glob("*.safetensors")):
         h.update(p.read_bytes())
     return h.hexdigest()
 
 
 def test_training_runs_the_whole_loop_and_the_checkpoint_loads_and_acts(tmp_path):
     out = train(replace(SMALL, out=str(tmp_path / "m")), log=lambda *_: None)
-    expected = ["config.json", "critic.safetensors", "logs/metrics.csv"] + [f"actor_{k}.safetensors" for k in range(4)]
+    expected = ["config.json", "logs/metrics.csv"]
+    files = ["critic.safetensors"] + [f"actor_{k}.safetensors" for k in range(4)]
+    expected += [f"{weights(out).name}/{n}" for n in files]
     for name in expected:
         assert (out / name).exists(), name
     csv = (out / "logs" / "metrics.csv").read_text()
@@ -74,7 +82,7 @@ def test_checkpoint_that_does_not_fit_is_named(tmp_path):
     with pytest.raises(CheckpointError, match="grid_size=16, the environment has 50"):
         load_model(out, EnvConfig())
     # a truncated weights file
-    path = out / "actor_1.safetensors"
+    path = weights(out) / "actor_1.safetensors"
     path.write_bytes(path.read_bytes()[:100])
     with pytest.raises(CheckpointError, match="actor_1.safetensors: contents differ from the sha256"):
         load_model(out)
@@ -90,8 +98,8 @@ def test_loading_never_unpickles(tmp_path):
         def __reduce__(self):
             return (Path.touch, (marker,))
 
-    (out / "critic.safetensors").write_bytes(pickle.dumps(Evil()))
-    torch.save({"x": Evil()}, out / "actor_0.safetensors")
+    (weights(out) / "critic.safetensors").write_bytes(pickle.dumps(Evil()))
+    torch.save({"x": Evil()}, weights(out) / "actor_0.safetensors")
     import json
 
     meta = json.loads((out / "config.json").read_text())
@@ -127,17 +135,69 @@ def test_wrong_shapes_layout_and_missing_files_are_named(tmp_path):
     with pytest.raises(CheckpointError, match="bad observation layout"):
         load_model(out)
     rewrite(lambda m: None)
-    backup = (out / "actor_3.safetensors").read_bytes()
-    (out / "actor_3.safetensors").unlink()
+    backup = (weights(out) / "actor_3.safetensors").read_bytes()
+    (weights(out) / "actor_3.safetensors").unlink()
     with pytest.raises(CheckpointError, match="actor_3.safetensors: missing"):
         load_model(out)
-    (out / "actor_3.safetensors").write_bytes(backup)
-    tensors = load_file(str(out / "actor_2.safetensors"))
+    (weights(out) / "actor_3.safetensors").write_bytes(backup)
+    tensors = load_file(str(weights(out) / "actor_2.safetensors"))
     tensors["head.weight"] = tensors["head.weight"][:5]
-    save_file(tensors, str(out / "actor_2.safetensors"))
+    save_file(tensors, str(weights(out) / "actor_2.safetensors"))
     rewrite(lambda m: m["files"].pop("actor_2.safetensors"))
     with pytest.raises(CheckpointError, match=r"actor_2.safetensors: tensor head.weight has shape \(5, 32\)"):
         load_model(out)
     (out / "config.json").write_text("{not json")
     with pytest.raises(CheckpointError, match="config.json: not valid JSON"):
         load_model(out)
+
+
+def test_a_folder_that_holds_a_model_is_refused_unless_resumed_or_overwritten(tmp_path):
+    out = train(replace(SMALL, out=str(tmp_path / "m")), log=lambda *_: None)
+    before = weights_digest(out)
+    with pytest.raises(ValueError, match="already holds a model or training run .*--resume.*--overwrite"):
+        train(replace(SMALL, out=str(out), seed=1), log=lambda *_: None)
+    assert weights_digest(out) == before  # nothing was touched
+    again = train(replace(SMALL, out=str(out), seed=1, overwrite=True), log=lambda *_: None)
+    assert weights_digest(again) != before
+    assert sorted(p.name for p in (out / "checkpoints").glob("it_*")) == ["it_000001", "it_000003"]
+
+
+def test_resume_refuses_a_changed_setting_and_names_it(tmp_path):
+    half = replace(SMALL, out=str(tmp_path / "r"), total_steps=SMALL.total_steps // 2)
+    train(half, log=lambda *_: None)
+    with pytest.raises(ValueError, match=r"trained with env.reward_case=4, not 1"):
+        train(replace(half, resume=True, env=SMALL.env.replace(reward_case=1)), log=lambda *_: None)
+    with pytest.raises(ValueError, match=r"trained with layout='centred', not 'plain'"):
+        train(replace(half, resume=True, layout="plain"), log=lambda *_: None)
+    train(replace(half, resume=True, total_steps=SMALL.total_steps), log=lambda *_: None)  # a bigger budget is fine
+
+
+def test_threads_beyond_the_cores_are_refused():
+    import os
+
+    with pytest.raises(ValueError, match=r"--threads must be in 1\.\."):
+        replace(SMALL, threads=(os.cpu_count() or 1) + 1).validate()
+
+
+def test_an_export_killed_at_any_moment_leaves_a_loadable_model(tmp_path):
+    """SIGKILL a process that exports the model over and over: the folder always loads (all-or-nothing)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = train(replace(SMALL, out=str(tmp_path / "m")), log=lambda *_: None)
+    script = (
+        "import json, sys\nfrom pathlib import Path\nfrom dmarl_agent.checkpoint import load_model, write_model\n"
+        "out = Path(sys.argv[1]); actors, critic, meta = load_model(out)\nprint('ready', flush=True)\n"
+        "i = 0\nwhile True:\n    i += 1\n    meta['train']['iterations'] = i\n"
+        "    write_model(out, actors, critic, meta)\n")
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        proc = subprocess.Popen([sys.executable, "-c", script, str(out)], stdout=subprocess.PIPE, text=True)
+        assert proc.stdout.readline().strip() == "ready"
+        time.sleep(float(rng.uniform(0.05, 0.4)))
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        load_model(out)  # raises CheckpointError if the kill left a mixed or half-written set
+        assert len([p for p in out.glob("weights_*") if p.is_dir()]) <= 2

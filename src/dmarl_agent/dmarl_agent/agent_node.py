@@ -30,7 +30,7 @@ from std_msgs.msg import Int32MultiArray, String
 
 from dmarl_msgs_py import qos, ros, topics
 from dmarl_msgs_py.fileio import atomic_write_json
-from dmarl_msgs_py.grid import grid_from_msg, grid_to_msg, pose_to_cell, stamp_of, step_and_round, step_of
+from dmarl_msgs_py.grid import STEP_PERIOD, grid_from_msg, grid_to_msg, pose_to_cell, stamp_of, step_and_round, step_of
 from dmarl_msgs_py.validate import Rejections, finite_pose, parse_status
 from dmarl_sim.actions import COMM, NUM_ACTIONS
 from dmarl_sim.cells import AGENT_IN_RANGE
@@ -41,6 +41,7 @@ from dmarl_sim.params import declare, declare_config
 
 from .policy import EVAL_MODES, AgentMemory, LearnedPolicy, act, load_policy
 
+STEP_NS = int(round(STEP_PERIOD * 1e9))
 STEP_WINDOW = 2  # observations may run this many steps ahead of the agent (it is still exchanging for t)
 
 
@@ -151,10 +152,15 @@ class AgentNode(Node):
         the newest step known (older ones are stale: dropped silently); further ahead is rejected."""
         if t < self.step:
             return False
-        newest = max(self.step, self.sim_step)
+        newest = max(self.step, self.sim_step, self.clock_step())
         if t > newest + STEP_WINDOW:
             raise ValueError(f"step out of window: step {t}, current {self.step}, simulator at {self.sim_step}")
         return True
+
+    def clock_step(self) -> int:
+        """The simulator's step from /clock (use_sim_time), -1 before the first tick."""
+        ns = self.get_clock().now().nanoseconds
+        return int(ns // STEP_NS) if self.get_parameter("use_sim_time").value and ns > 0 else -1
 
     def _cell(self, msg: PoseStamped) -> tuple[int, int]:
         finite_pose(msg)

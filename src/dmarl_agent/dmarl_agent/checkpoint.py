@@ -2,9 +2,11 @@
 
 models/NAME/
   config.json               env config, reward case, observation layout, network sizes, steps, seed, version,
-                            and the sha256 of every weights file (written last, so a half-written set is detected)
-  actor_<k>.safetensors     one per agent
+                            the folder of the weights and the sha256 of every weights file
+  actor_<k>.safetensors     one per agent (shipped models; an export writes them to weights_<NNNNNN>/)
   critic.safetensors
+  weights_<NNNNNN>/         an export: a new folder of weights each time; the atomic rename of config.json is
+                            the one switch from the old set to the new, so a kill leaves one whole model
   eval.json                 metrics on the 25 test maps (written by `dmarl eval --out` / the trainer)
   checkpoints/it_NNNNNN/    complete training states (weights, optimiser, value normaliser) for --resume
   checkpoints/LATEST        name of the newest complete one, replaced atomically after it is complete
@@ -20,7 +22,7 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save
 
-from dmarl_msgs_py.fileio import atomic_write, atomic_write_json
+from dmarl_msgs_py.fileio import atomic_write, atomic_write_json, fsync_dir
 from dmarl_sim.config import ConfigError, EnvConfig
 
 from .features import ObsLayout, critic_dim
@@ -43,17 +45,40 @@ def _save_tensors(path: Path, tensors: dict[str, torch.Tensor]) -> None:
 
 
 def write_model(out: Path, actors: list[Actor], critic: Critic, meta: dict[str, Any]) -> None:
-    """Write the exported policy files; config.json (with hashes) goes last."""
+    """Export the policy all-or-nothing: the weights go to a new folder (fsynced), then config.json, which
+    names that folder and the hashes, replaces the old one atomically; the previous weights are then removed."""
     out.mkdir(parents=True, exist_ok=True)
+    previous = _weights_dir_name(out)
+    name = f"weights_{meta.get('train', {}).get('iterations', 0):06d}"
+    if name == previous:
+        name += "b"
+    folder = out / name
+    if folder.exists():
+        shutil.rmtree(folder)
+    folder.mkdir()
     hashes = {}
     for k, actor in enumerate(actors):
-        path = out / f"actor_{k}.safetensors"
+        path = folder / f"actor_{k}.safetensors"
         _save_tensors(path, actor.state_dict())
         hashes[path.name] = _sha256(path)
-    _save_tensors(out / "critic.safetensors", critic.state_dict())
-    hashes["critic.safetensors"] = _sha256(out / "critic.safetensors")
+    _save_tensors(folder / "critic.safetensors", critic.state_dict())
+    hashes["critic.safetensors"] = _sha256(folder / "critic.safetensors")
+    fsync_dir(folder)
     atomic_write_json(out / "config.json", {**meta, "format": FORMAT, "code_version": CODE_VERSION,
-                                            "files": hashes})
+                                            "weights_dir": name, "files": hashes})
+    if previous not in (None, ".", name):
+        shutil.rmtree(out / previous, ignore_errors=True)
+    for stale in out.glob("weights_*"):  # folders of exports killed before their switch
+        if stale.is_dir() and stale.name != name:
+            shutil.rmtree(stale, ignore_errors=True)
+
+
+def _weights_dir_name(model_dir: Path) -> str | None:
+    try:
+        meta = json.loads((model_dir / "config.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return meta.get("weights_dir", ".") if isinstance(meta, dict) else None
 
 
 def read_config(model_dir: Path) -> dict[str, Any]:
@@ -66,11 +91,19 @@ def read_config(model_dir: Path) -> dict[str, Any]:
         raise CheckpointError(f"{path}: missing") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise CheckpointError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{path}: expected a JSON object, got {type(meta).__name__}")
     if meta.get("format") != FORMAT:
         raise CheckpointError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
     for key in ("env", "layout", "num_agents", "hidden", "files"):
         if key not in meta:
             raise CheckpointError(f"{path}: missing key {key!r}")
+    for key, kind in (("env", dict), ("layout", dict), ("files", dict), ("num_agents", int), ("hidden", int)):
+        if not isinstance(meta[key], kind) or isinstance(meta[key], bool):
+            raise CheckpointError(f"{path}: {key} must be a {kind.__name__}, got {meta[key]!r}")
+    weights = meta.get("weights_dir", ".")
+    if not isinstance(weights, str) or "/" in weights or weights in ("", ".."):
+        raise CheckpointError(f"{path}: weights_dir must name a folder inside the model, got {weights!r}")
     return meta
 
 
@@ -126,18 +159,19 @@ def load_model(model_dir: str | Path, env_cfg: EnvConfig | None = None) -> tuple
     except (TypeError, ValueError) as exc:
         raise CheckpointError(f"{model_dir}/config.json: bad observation layout ({exc})") from None
     size = saved.grid_size
+    weights = model_dir / meta.get("weights_dir", ".")
     actors = []
     for k in range(saved.num_agents):
-        path = model_dir / f"actor_{k}.safetensors"
+        path = weights / f"actor_{k}.safetensors"
         actor = Actor(layout, size, size, hidden=meta["hidden"])
         _load_into(actor, _load_tensors(path, meta["files"].get(path.name)), path)
         actors.append(actor.eval())
-    extra = sorted(p.name for p in model_dir.glob("actor_*.safetensors")
+    extra = sorted(p.name for p in weights.glob("actor_*.safetensors")
                    if p.name not in {f"actor_{k}.safetensors" for k in range(saved.num_agents)})
     if extra:
         raise CheckpointError(f"{model_dir}: {len(extra)} actor files beyond num_agents={saved.num_agents}: {extra}")
     critic = Critic(critic_dim(saved.num_agents, layout.coarse), saved.num_agents, hidden=meta["hidden"])
-    path = model_dir / "critic.safetensors"
+    path = weights / "critic.safetensors"
     _load_into(critic, _load_tensors(path, meta["files"].get(path.name)), path)
     return actors, critic.eval(), meta
 
@@ -162,8 +196,10 @@ def save_training_state(out: Path, iteration: int, tensors: dict[str, torch.Tens
         shutil.rmtree(final)
     tmp.rename(final)
     atomic_write(root / "LATEST", name.encode())
-    for old in sorted(p for p in root.glob("it_*") if p.is_dir())[:-keep]:
-        shutil.rmtree(old)
+    kept = sorted(p for p in root.glob("it_*") if p.is_dir() and p.name <= name)[-keep:]
+    for old in root.glob("it_*"):  # older ones, and any of a later iteration (left by another run)
+        if old.is_dir() and old not in kept:
+            shutil.rmtree(old)
     return final
 
 

@@ -94,8 +94,9 @@ def _spawn(module: str, ros_args: list[str], log_path: Path, env: dict) -> subpr
 
 def check_launch_values(policy: Path, out: Path, agents: int | None, test_map: int, map_file: Path | None,
                         map_seed: int | None, record: Path | None, domain: int | None, horizon: int, seed: int,
-                        drop_rate: float) -> tuple[dict, int]:
-    """Every value of a launch, checked before anything starts; (checkpoint config, domain id)."""
+                        drop_rate: float) -> tuple[dict, int | None]:
+    """Every value of a launch, checked before anything starts; (checkpoint config, the domain id the user chose
+    with --domain or ROS_DOMAIN_ID, else None)."""
     from dmarl_sim.testmaps import TESTSET_SIZE
 
     if not 0.0 <= drop_rate < 1.0:
@@ -113,7 +114,7 @@ def check_launch_values(policy: Path, out: Path, agents: int | None, test_map: i
     if record is not None and record.is_dir():
         raise LaunchError(f"--record {record} is a folder; name the .mcap file to write")
     try:
-        domain_id = ros.domain_id(domain)
+        domain_id = ros.domain_id(domain) if domain is not None or os.environ.get("ROS_DOMAIN_ID") else None
     except ValueError as exc:
         raise LaunchError(str(exc)) from None
     meta = read_config(policy)
@@ -134,6 +135,9 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
     meta, domain = check_launch_values(policy, out, agents, test_map, map_file, map_seed, record, domain, horizon,
                                        seed, drop_rate)
     n = meta["num_agents"]
+    # a run of its own: the domain the user chose, else a free one held for this run (two launches never meet)
+    claim = ros.claim_run_domain() if domain is None else None
+    domain = claim.domain if claim is not None else domain
     out.mkdir(parents=True, exist_ok=True)
     where = ({"map": str(map_file)} if map_file is not None else
              {"map_seed": map_seed} if map_seed is not None else {"test_map": test_map})
@@ -182,6 +186,8 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
 
         rclpy.shutdown(context=context)
         stopper.restore()
+        if claim is not None:
+            claim.release()
     if progress:
         sys.stderr.write("\n")
     if stopper.stopping:

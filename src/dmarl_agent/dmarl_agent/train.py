@@ -9,6 +9,7 @@ critic (Eq. 4). Checkpoints are written atomically and `--resume` continues the 
 
 import csv
 import math
+import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -235,6 +236,31 @@ def critic_update(critic, optim, vnorm: ValueNorm, rollout: Rollout, returns: to
     return {"losses/value": float(np.mean(vl))}
 
 
+RESUME_MAY_CHANGE = ("total_steps", "resume", "overwrite", "threads", "command", "eval_at_end", "log_tensorboard",
+                     "eval_interval", "checkpoint_interval", "out")
+
+
+def check_resumable(tc: TrainConfig, saved: dict) -> None:
+    """--resume continues the same run: every setting that shapes it must equal the checkpoint's (ValueError
+    names the first that differs); only the budget and bookkeeping (RESUME_MAY_CHANGE) may change."""
+    now = asdict(tc)
+
+    def flat(d: dict, prefix: str = "") -> dict:
+        out = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+        return out
+
+    now_flat, saved_flat = flat(now), flat(saved)
+    for key, value in now_flat.items():
+        if key.split(".")[0] in RESUME_MAY_CHANGE:
+            continue
+        if key not in saved_flat:
+            raise ValueError(f"--resume: the checkpoint does not record {key}; it was made by another version")
+        if saved_flat[key] != value:
+            raise ValueError(f"--resume: the checkpoint was trained with {key}={saved_flat[key]!r}, not {value!r}")
+
+
 def model_meta(tc: TrainConfig, cfg: EnvConfig, layout: ObsLayout, iteration: int, steps: int, wall: float) -> dict:
     return {
         "env": cfg.to_dict(), "reward_case": cfg.reward_case, "num_agents": cfg.num_agents,
@@ -258,11 +284,19 @@ def train(tc: TrainConfig, log=print) -> Path:
     critic_optim = torch.optim.Adam(critic.parameters(), lr=tc.critic_lr, eps=1e-5)
     vnorm = ValueNorm(N)
     start_it, wall_before = 0, 0.0
+    if not tc.resume:
+        held = [name for name in ("config.json", "checkpoints") if (out / name).exists()]
+        if held and not tc.overwrite:
+            raise ValueError(f"--out {out} already holds a model or training run ({', '.join(held)}); "
+                             "continue it with --resume, or replace it with --overwrite")
+        if held:
+            shutil.rmtree(out / "checkpoints", ignore_errors=True)  # a fresh run keeps none of the old states
     if tc.resume:
         loaded = load_training_state(out)
         if loaded is None:
             raise ValueError(f"--resume: no complete checkpoint in {out}/checkpoints")
         tensors, state = loaded
+        check_resumable(tc, state.get("config", {}))
         restore_training_tensors(tensors, actors, critic, optims, critic_optim, vnorm)
         start_it, wall_before = state["iteration"] + 1, state["wall_clock_s"]
         log(f"resuming {out} at iteration {start_it}")

@@ -3,6 +3,7 @@ under every field. `dmarl train` generates one flag per field from it (dmarl_too
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 from dmarl_sim.config import EnvConfig
@@ -58,10 +59,12 @@ class TrainConfig:
     """evaluate the final model on the 25 test maps and write eval.json (dmarl train)"""
     checkpoint_interval: int = 5
     """iterations between checkpoints"""
-    threads: int = 2
-    """torch threads"""
+    threads: int = field(default_factory=lambda: min(2, os.cpu_count() or 1))
+    """torch threads (at most the machine's cores)"""
     resume: bool = False
     """continue from the newest complete checkpoint in `out`"""
+    overwrite: bool = False
+    """replace a model or training run that `out` already holds (without it, such a folder is refused)"""
     log_tensorboard: bool = True
     """also write TensorBoard event files under out/logs"""
     command: str = ""
@@ -73,6 +76,9 @@ class TrainConfig:
                      "checkpoint_interval", "threads", "eval_maps", "eval_horizon"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+        cores = os.cpu_count() or 1
+        if not 1 <= self.threads <= cores:
+            raise ValueError(f"--threads must be in 1..{cores} (the cores of this machine), got {self.threads}")
         for name in ("lr", "critic_lr", "clip"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be positive, got {getattr(self, name)}")

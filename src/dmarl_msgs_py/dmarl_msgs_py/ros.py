@@ -33,6 +33,40 @@ def domain_id(value: int | str | None = None) -> int:
     return number
 
 
+RUN_DOMAINS = range(101, 201)  # where `claim_run_domain` looks for a free domain id
+
+
+class DomainClaim:
+    """A domain id held for one run: an exclusive lock file in the temp folder, released when the run ends (or
+    the process dies), so two runs started on one machine never share a domain."""
+
+    def __init__(self, domain: int, handle) -> None:
+        self.domain, self._handle = domain, handle
+
+    def release(self) -> None:
+        if self._handle is not None:
+            self._handle.close()
+            self._handle = None
+
+
+def claim_run_domain(candidates: range = RUN_DOMAINS) -> DomainClaim:
+    """The first free domain id of `candidates`, locked for this process."""
+    import fcntl
+    import tempfile
+
+    folder = os.path.join(tempfile.gettempdir(), "dmarl-domains")
+    os.makedirs(folder, exist_ok=True)
+    for domain in candidates:
+        handle = open(os.path.join(folder, f"{domain}.lock"), "w")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        return DomainClaim(domain, handle)
+    raise RuntimeError(f"every domain id in {candidates.start}..{candidates.stop - 1} is held by a running launch")
+
+
 def loopback_environment(base: Mapping[str, str] | None = None, domain: int | None = None) -> dict[str, str]:
     """The environment for a child ROS process: the caller's, with LOCALHOST discovery unless a range was set,
     Fast DDS as middleware, and `domain` as ROS_DOMAIN_ID when given."""
@@ -102,13 +136,38 @@ def executor_for(node):
     return executor
 
 
+def take_all(executor) -> int:
+    """Hand every message already queued on the executor's subscriptions to its callback, without building a
+    wait set per message (the executor's spin_once costs about 0.2 ms each; a lockstep step carries a dozen
+    messages per node). Returns how many were handled."""
+    from rclpy.subscription import Subscription
+
+    handled = 0
+    for node in executor.get_nodes():
+        for sub in node.subscriptions:
+            while True:
+                with sub.handle:
+                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                if taken is None:
+                    break
+                if sub._callback_type is Subscription.CallbackType.MessageOnly:
+                    sub.callback(taken[0])
+                else:
+                    sub.callback(*taken)
+                handled += 1
+    return handled
+
+
 def spin_until(executor, cond: Callable[[], bool] | None, timeout_s: float | None,
                stop: Callable[[], bool] = lambda: False) -> bool:
-    """Run callbacks until cond() (True), `timeout_s` passes or stop() (False). `cond` None: until the time."""
+    """Run callbacks until cond() (True), `timeout_s` passes or stop() (False). `cond` None: until the time.
+    Queued messages are taken directly (`take_all`); the executor waits (timers, services) when none is left."""
     end = None if timeout_s is None else time.monotonic() + timeout_s
     while not stop():
         if cond is not None and cond():
             return True
+        if take_all(executor):
+            continue
         left = None if end is None else end - time.monotonic()
         if left is not None and left <= 0:
             return False

@@ -229,13 +229,14 @@ def read_map_yaml(path: str | os.PathLike) -> MapFile:
     origin = meta["origin"]
     if not (isinstance(origin, list) and len(origin) == 3 and all(isinstance(v, (int, float)) for v in origin)):
         raise MapFileError(f"{path}: origin must be [x, y, yaw], got {origin!r}")
-    negate = int(meta.get("negate", 0))
+    negate = meta.get("negate", 0)
+    if negate not in (0, 1) or isinstance(negate, float):
+        raise MapFileError(f"{path}: negate must be 0 or 1, got {negate!r}")
     free_t, occupied_t = _threshold(meta, "free_thresh", 0.196, path), _threshold(meta, "occupied_thresh", 0.65, path)
     if free_t > occupied_t:
         raise MapFileError(f"{path}: free_thresh {free_t} is above occupied_thresh {occupied_t}")
     # cells between the thresholds are unknown to map_server; the simulator reads them as occupied
-    image = path.parent / str(meta["image"])
-    pixels = _read_pgm(image)
+    pixels = _read_pgm(_image_path(path, meta["image"]))
     p = pixels.astype(np.float64) / 255.0 if negate else (255.0 - pixels) / 255.0
     grid = np.full(pixels.shape, OCCUPIED, dtype=np.int8)  # unknown -> occupied
     grid[p < free_t] = FREE
@@ -251,6 +252,26 @@ def _threshold(meta: dict, key: str, default: float, path: Path) -> float:
     return float(value)
 
 
+MAX_MAP_CELLS = 1000 * 1000  # a larger map would need hours per run and gigabytes of metrics
+MAX_IMAGE_BYTES = 64 + 2 * 4 * MAX_MAP_CELLS  # a PGM of that many cells, P2 text included
+
+
+def _image_path(yaml_path: Path, image) -> Path:
+    """The YAML's `image`, relative paths resolved against the YAML's folder; only a regular file of bounded size
+    is accepted (not /dev/zero, a FIFO or a folder)."""
+    if not isinstance(image, str) or not image.strip():
+        raise MapFileError(f"{yaml_path}: image must be a file name, got {image!r}")
+    target = (yaml_path.parent / image).resolve()
+    if not target.exists():
+        raise MapFileError(f"{yaml_path}: image file {image!r} not found")
+    if not target.is_file():
+        raise MapFileError(f"{yaml_path}: image {image!r} is not a regular file")
+    if target.stat().st_size > MAX_IMAGE_BYTES:
+        raise MapFileError(f"{yaml_path}: image {image!r} is {target.stat().st_size} bytes, more than a "
+                           f"{MAX_MAP_CELLS}-cell map needs")
+    return target
+
+
 def _read_pgm(path: Path) -> np.ndarray:
     try:
         data = path.read_bytes()
@@ -260,7 +281,7 @@ def _read_pgm(path: Path) -> np.ndarray:
     i = 0
     magic_ok = data[:2] in (b"P5", b"P2")
     if not magic_ok:
-        raise MapFileError(f"{path}: not a PGM image (magic {data[:2]!r}, expected P5 or P2)")
+        raise MapFileError(f"{path}: not a PGM image (expected the P5 or P2 magic)")
     # header: magic, width, height, maxval, separated by whitespace, '#' comments allowed
     while len(tokens) < 4 and i < len(data):
         c = data[i : i + 1]
@@ -283,6 +304,8 @@ def _read_pgm(path: Path) -> np.ndarray:
         raise MapFileError(f"{path}: malformed PGM header {tokens!r}") from None
     if width <= 0 or height <= 0 or not 0 < maxval < 256:
         raise MapFileError(f"{path}: unsupported PGM size {width}x{height} or maxval {maxval}")
+    if width * height > MAX_MAP_CELLS:
+        raise MapFileError(f"{path}: {width}x{height} cells is more than the {MAX_MAP_CELLS} a map may have")
     if tokens[0] == b"P5":
         body = data[i + 1 : i + 1 + width * height]
         if len(body) != width * height:

@@ -41,6 +41,8 @@ from .maps import MapFileError, read_map_yaml, sample_starts
 from .params import declare, declare_config
 from .testmaps import MapCase, generated_case, load_testset
 
+STATUS_EVERY = 10  # steps between two /exploration_status messages (besides changes, the heartbeat and the end)
+
 
 def choose_world(cfg: EnvConfig, test_map: int, map_file: str, map_seed: int, seed: int
                  ) -> tuple[MapCase, tuple[float, float]]:
@@ -108,6 +110,7 @@ class SimNode(Node):
                                      qos.DEFAULT)
         self.missing: list[dict] = []  # {"agent", "step"} for actions that did not come in time
         self.absent: set[int] = set()
+        self.announced_absent: set[int] = set()  # the absent set the last status carried
         # heartbeat while waiting for actions, on the wall clock (the node's own clock is simulation time)
         self.create_timer(0.5, lambda: self.publish_status(False), clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.trajectory = [self.env.pos[0].copy()]
@@ -176,6 +179,7 @@ class SimNode(Node):
             self.pose_pubs[k].publish(cell_to_pose(int(y), int(x), cell, stamp, origin_xy=self.origin))
 
     def publish_status(self, done: bool, **extra) -> None:
+        self.announced_absent = set(self.absent)
         status = {"step": int(self.env.t[0]), "coverage": float(self.env.coverage[0]), "done": done,
                   "absent": sorted(self.absent), **extra}
         self.status_pub.publish(String(data=json.dumps(status)))
@@ -210,8 +214,8 @@ class SimNode(Node):
             if term[0] or trunc[0]:
                 final = info.get("final") or self.env.episode_metrics(np.array([0]), term)
                 result = {**map_record(self.case.name, final, 0), "success": bool(term[0])}
-            else:
-                self.publish_status(False)
+            elif self.absent != self.announced_absent or int(self.env.t[0]) % STATUS_EVERY == 0:
+                self.publish_status(False)  # on a change of who is absent, and every STATUS_EVERY steps
         self.publish_observations()  # the final observations, so agents hold the final maps too
         self.publish_status(True, n_steps=result["n_steps"], success=result["success"])
         return result
