@@ -126,6 +126,8 @@ def test_ctrl_c_on_the_launcher_stops_every_process(tmp_path):
     left = subprocess.run(["pgrep", "-f", "--", str(tmp_path / "out")], capture_output=True, text=True).stdout.split()
     assert left == [], f"processes left running: {left}"
     assert (tmp_path / "out" / "sim.log").exists()
+    for k in range(4):  # each agent, stopped while it waited, wrote what it knew
+        assert json.loads((tmp_path / "out" / f"agent_{k}.json").read_text())["steps"] >= 5
     status.close()
 
 
@@ -190,4 +192,23 @@ def test_the_launcher_reports_a_dead_simulator_and_keeps_the_files(tmp_path):
     assert (out / "sim.log").exists() and all((out / f"agent_{k}.log").exists() for k in range(4))
     for k in range(4):  # each agent exited on its own after the simulator went silent, writing what it knew
         assert json.loads((out / f"agent_{k}.json").read_text())["steps"] >= 10
+    status.close()
+
+
+def test_an_agent_stopped_for_10_s_catches_up_and_rejoins(tmp_path):
+    """SIGSTOP one agent for 10 s (past its 3 s simulator timeout): on SIGCONT it drains what was queued for it,
+    sees the simulator is alive, skips to the current step and is waited for again."""
+    domain = fresh_domain()
+    procs, status = start_system(domain, tmp_path, 1000, coverage_target=1.0)
+    status.wait_step(10)
+    procs[1].send_signal(signal.SIGSTOP)
+    time.sleep(10)
+    procs[1].send_signal(signal.SIGCONT)
+    assert procs["sim"].wait(timeout=240) == 0, (tmp_path / "sim.log").read_text()[-2000:]
+    assert procs[1].wait(timeout=30) == 0, (tmp_path / "agent_1.log").read_text()[-2000:]
+    log = (tmp_path / "agent_1.log").read_text()
+    assert "fell behind: skipping" in log and "it is gone" not in log
+    assert "agent 1 is back" in (tmp_path / "sim.log").read_text()
+    runs = json.loads((tmp_path / "metrics.json").read_text())["deployed"]["absent_steps"]["1"]
+    assert runs[-1][1] < 999, runs  # it answered again before the end
     status.close()

@@ -103,6 +103,7 @@ class AgentNode(Node):
         if not 0.0 <= self.drop_rate < 1.0:
             raise ValueError(f"--drop-rate must be in [0, 1), got {self.drop_rate}")
         policy = load_policy(policy_dir, env_cfg, seed=seed, mode=mode or None)
+        self.horizon = env_cfg.horizon  # the deployed run's horizon (the checkpoint's is its training T)
         self.brain = AgentBrain(policy, k)
         self.N = policy.cfg.num_agents
         if self.get_namespace() != topics.agent_ns(k):
@@ -226,7 +227,10 @@ class AgentNode(Node):
         absent = status.get("absent", [])
         if isinstance(absent, list):
             self.absent_peers = {a for a in absent if isinstance(a, int) and 0 <= a < self.N}
-        if status.get("done") is True and step >= self.step - 1:  # the last step may already be behind it
+        # the end of the run, checked: this run's step, and either success or the horizon (an interrupted
+        # simulator says so too); otherwise it is noise, not an order
+        ended = status.get("success") is True or step >= self.horizon or status.get("interrupted") is True
+        if status.get("done") is True and step >= self.step - 1 and ended:
             self.done = True
 
     # ------------------------------------------------------------------ protocol

@@ -5,8 +5,9 @@ DIR/params.yaml (a section per node) and passed with `--ros-args --params-file`;
 /agent_k. The same settings give `launch_file_text`, a ROS 2 launch file for machines that have `launch`.
 The launcher is itself an rclpy node: it follows /exploration_status for progress and, with --record, writes
 every topic to an MCAP file as rosbag2 does. Ctrl-C (or SIGTERM) stops every process cleanly.
-It writes DIR/metrics.json (the `dmarl eval` record, from the simulator), DIR/agent_<k>.json (each agent's
-final global map and exchange counters) and DIR/final.png (maps and trajectories).
+The nodes write the results themselves, so a dead launcher loses none: DIR/metrics.json and DIR/final.png (the
+simulator: the `dmarl eval` record, maps and trajectories; the launcher adds its own record to the JSON),
+DIR/agent_<k>.json (each agent's final global map and exchange counters).
 """
 
 from __future__ import annotations
@@ -19,13 +20,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 
 from dmarl_msgs_py import qos, ros, topics
 from dmarl_msgs_py.validate import parse_status
 from dmarl_sim.config import EnvConfig, config_leaves
-from dmarl_sim.render import run_panels, save_png
 
 from .checkpoint import read_config
 
@@ -203,7 +202,9 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
                          "domain": domain, "params": str(params),
                          "agent_exit_codes": {k: p.returncode for k, p in procs.items() if k != "sim"},
                          "recorded_messages": watcher.recorded}
-    write_picture(out / "final.png", metrics)
+    from dmarl_msgs_py.fileio import atomic_write_json
+
+    atomic_write_json(out / "metrics.json", metrics)  # with the exchanges and the launch record
     failed = {k: c for k, c in metrics["launch"]["agent_exit_codes"].items() if c != 0}
     missing = [f"agent_{k}.json" for k in range(n) if not (out / f"agent_{k}.json").exists()]
     if failed or missing:
@@ -295,10 +296,3 @@ def _stop_all(procs: dict[str, subprocess.Popen], grace: float) -> None:
         except subprocess.TimeoutExpired:
             p.kill()
             p.wait()
-
-
-def write_picture(path: Path, metrics: dict) -> None:
-    """Team map with every trajectory, then each agent's own global map with its trajectory."""
-    globals_ = np.array(metrics["global_maps"], dtype=np.int8)
-    save_png(path, run_panels(np.array(metrics["truth"], dtype=np.int8), np.minimum.reduce(list(globals_)),
-                              np.array(metrics["trajectories_yx"]), agent_maps=globals_))

@@ -246,6 +246,15 @@ class SimNode(Node):
         }
 
 
+def write_picture(path: Path, metrics: dict) -> None:
+    """final.png beside the metrics: the team map with every trajectory, then each agent's own global map."""
+    from .render import run_panels, save_png
+
+    globals_ = np.array(metrics["global_maps"], dtype=np.int8)
+    save_png(path, run_panels(np.array(metrics["truth"], dtype=np.int8), np.minimum.reduce(list(globals_)),
+                              np.array(metrics["trajectories_yx"]), agent_maps=globals_))
+
+
 def absent_ranges(missing: list[dict]) -> dict[str, list[list[int]]]:
     """{agent: [[first, last], ...]} runs of consecutive steps without an action."""
     out: dict[str, list[list[int]]] = {}
@@ -278,7 +287,9 @@ def main(args: list[str] | None = None) -> int:
         log.info(f"{sim.N} agents ready on {sim.case.name}; running")
         result = sim.run()
         if sim.out:
-            atomic_write_json(sim.out, sim.metrics(result))
+            metrics = sim.metrics(result)
+            atomic_write_json(sim.out, metrics)
+            write_picture(Path(sim.out).with_name("final.png"), metrics)
         log.info(f"done: n_steps {result['n_steps']}, success {result['success']}, "
                  f"{len(sim.missing)} missing actions")
         sim.spin_until(None, 0.3)  # let the final status reach the agents

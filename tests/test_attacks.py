@@ -1,0 +1,163 @@
+"""What a clumsy user or an outsider on the domain tries (issue: nothing from outside steers the run, nothing
+malformed crashes it, no fault loses a result): malformed but well-typed messages, forged status, bad launch
+values, hostile map files, two launches at once."""
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from ros_agents import MODEL, agent_node, close
+from ros_domains import fresh_domain
+from std_msgs.msg import String
+
+from dmarl_agent.checkpoint import CheckpointError, read_config
+from dmarl_agent.launch import launch
+from dmarl_agent.policy import load_policy
+from dmarl_msgs_py import ros
+from dmarl_msgs_py.grid import cell_to_pose, grid_to_msg, stamp_of
+from dmarl_sim.evaluation import evaluate
+from dmarl_sim.maps import MapFileError, read_map_yaml, write_map_yaml
+from dmarl_sim.testmaps import load_testset
+
+PEER = Path(__file__).with_name("ros_peer.py")
+DMARL = [sys.executable, "-m", "dmarl_tools.cli"]
+
+
+def _subscription(node, topic):
+    return next(s for s in node.subscriptions if s.topic_name == topic)
+
+
+def test_malformed_messages_change_no_state_of_an_agent():
+    node = agent_node(0)
+    node.sim_step = 3
+    local = _subscription(node, "/agent_0/local_map")
+    empty = grid_to_msg(np.zeros((1, 1), np.int8), stamp=stamp_of(3))
+    empty.info.width = empty.info.height = 0
+    empty.data = []
+    for msg in (empty, grid_to_msg(np.zeros((10, 10), np.int8), stamp=stamp_of(3)),
+                grid_to_msg(np.zeros((1, 1), np.int8), stamp=stamp_of(3)),
+                grid_to_msg(np.zeros((50, 50), np.int8), stamp=stamp_of(10**6))):
+        local.callback(msg)
+    _subscription(node, "/agent_0/pose").callback(cell_to_pose(10**9, 10**9, 0.5, stamp_of(3)))
+    _subscription(node, "/agent_1/global_map").callback(grid_to_msg(np.zeros((10, 10), np.int8), stamp=stamp_of(3)))
+    _subscription(node, "/exploration_status").callback(String(data='{"step": 50.0, "done": true}'))
+    assert node.obs == {} and node.poses == {} and node.inbox == {} and not node.done and node.step == 0
+    kinds = {kind for (_, kind) in node.rejections.counts}
+    assert {"empty map", "wrong size", "step out of window", "pose off the map", "bad status"} <= kinds, kinds
+    assert not any(k.startswith("handler error") for k in kinds)
+    # the right messages still go through
+    local.callback(grid_to_msg(np.full((50, 50), 2, np.int8), stamp=stamp_of(3)))
+    assert node.obs[3]["local"].shape == (50, 50)
+    close(node)
+
+
+def test_a_malformed_flood_during_a_launch_changes_nothing(tmp_path):
+    """A process on the same domain floods every agent topic with 0x0, 10x10, 1x1 maps, maps stamped step 10^6,
+    poses at cell 10^9 and a status {"step": 50.0, "done": true}: the run is the in-process run, step for step."""
+    domain = fresh_domain()
+    attacker = subprocess.Popen([sys.executable, str(PEER), "malformed", "40"], env=ros.loopback_environment(
+        domain=domain), stdout=subprocess.PIPE, text=True)
+    assert attacker.stdout.readline().strip() == "attacking"
+    try:
+        metrics = launch(MODEL, tmp_path / "run", test_map=0, domain=domain, horizon=60, progress=False,
+                         exchange_timeout=3.0)
+    finally:
+        attacker.kill()
+    policy = load_policy(MODEL)
+    ref = evaluate(policy, policy.cfg.replace(horizon=60), load_testset(limit=1))
+    assert metrics["per_map"][0] == ref["per_map"][0]
+    np.testing.assert_array_equal(np.array(metrics["trajectories_yx"]), ref["_recorded"]["trajectories"])
+    assert all(code == 0 for code in metrics["launch"]["agent_exit_codes"].values())
+    rejected = json.loads((tmp_path / "run" / "agent_0.json").read_text())["rejected"]
+    assert any("empty map" in k for k in rejected) and any("pose off the map" in k for k in rejected), rejected
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--seed", "-1"], "--seed and --map-seed must be >= 0"),
+    (["--map-seed", "-1"], "--seed and --map-seed must be >= 0"),
+    (["--test-map", "99"], "--test-map must be in 0..24, got 99"),
+    (["--drop-rate", "2"], "--drop-rate must be in [0, 1), got 2.0"),
+    (["--domain", "300"], "domain must be in 0..232, got 300"),
+    (["--agents", "3"], "has actors for 4 agents"),
+])
+def test_bad_launch_values_are_named_before_anything_starts(args, message, tmp_path):
+    start = time.monotonic()
+    r = subprocess.run(DMARL + ["launch", "--policy", str(MODEL), "--out", str(tmp_path / "o"), *args],
+                       capture_output=True, text=True, timeout=60, env=ros.loopback_environment())
+    assert r.returncode == 1 and message in r.stderr, r.stderr
+    assert time.monotonic() - start < 20 and not (tmp_path / "o" / "sim.log").exists()  # nothing was started
+
+
+def test_bad_places_and_environment_are_named(tmp_path):
+    (tmp_path / "file").write_text("x")
+    cases = [(["--out", str(tmp_path / "file")], {}, "is a file; name a folder"),
+             (["--record", str(tmp_path)], {}, "is a folder; name the .mcap file"),
+             ([], {"ROS_DOMAIN_ID": "abc"}, "ROS_DOMAIN_ID must be an integer")]
+    for args, env, message in cases:
+        r = subprocess.run(DMARL + ["launch", "--policy", str(MODEL), *args], capture_output=True, text=True,
+                           timeout=60, env={**ros.loopback_environment(), **env})
+        assert r.returncode == 1 and message in r.stderr, (args, r.stderr)
+
+
+def test_hostile_map_files_are_refused_with_a_message(tmp_path):
+    grid = np.zeros((8, 8), np.int8)
+    good = write_map_yaml(tmp_path / "m.yaml", grid, 0.5)
+    text = good.read_text()
+    os.mkfifo(tmp_path / "fifo")
+    for image, message in (("/dev/zero", "is not a regular file"), ("fifo", "is not a regular file"),
+                           (".", "is not a regular file"), ("/etc/passwd", "not a PGM image")):
+        bad = tmp_path / "bad.yaml"
+        bad.write_text(text.replace("image: m.pgm", f"image: {image}"))
+        with pytest.raises(MapFileError, match=message) as info:
+            read_map_yaml(bad)
+        assert "root:" not in str(info.value)  # never quotes the file it refused
+    for line, message in (("free_thresh: [1]", "free_thresh must be a number in"),
+                          ("negate: yes please", "negate must be 0 or 1")):
+        bad = tmp_path / "bad2.yaml"
+        key = line.split(":")[0]
+        bad.write_text("\n".join(x for x in text.splitlines() if not x.startswith(key)) + f"\n{line}\n")
+        with pytest.raises(MapFileError, match=message):
+            read_map_yaml(bad)
+
+
+def test_a_config_json_that_is_not_an_object_is_named(tmp_path):
+    (tmp_path / "m").mkdir()
+    (tmp_path / "m" / "config.json").write_text("[1, 2]")
+    with pytest.raises(CheckpointError, match="expected a JSON object, got list"):
+        read_config(tmp_path / "m")
+
+
+def test_two_launches_at_once_never_meet(tmp_path):
+    """Without --domain each launch holds a domain of its own, so they cannot cross-talk."""
+    env = {k: v for k, v in ros.loopback_environment().items() if k != "ROS_DOMAIN_ID"}
+    procs = [subprocess.Popen(DMARL + ["launch", "--policy", str(MODEL), "--out", str(tmp_path / f"run{i}"),
+                                       "--test-map", str(i), "--horizon", "60"], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for i in (0, 1)]
+    errors = [p.communicate(timeout=240)[1] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], errors
+    metrics = [json.loads((tmp_path / f"run{i}" / "metrics.json").read_text()) for i in (0, 1)]
+    assert metrics[0]["launch"]["domain"] != metrics[1]["launch"]["domain"]
+    policy = load_policy(MODEL)
+    for i in (0, 1):
+        ref = evaluate(policy, policy.cfg.replace(horizon=60), load_testset(limit=2)[i:i + 1])
+        assert metrics[i]["per_map"][0] == ref["per_map"][0] and metrics[i]["deployed"]["missing_actions"] == []
+    params = [(tmp_path / f"run{i}" / "params.yaml").read_text() for i in (0, 1)]
+    assert params[0] != params[1]
+
+
+def test_a_forged_status_is_data_not_an_order(tmp_path):
+    node = agent_node(0)
+    status = _subscription(node, "/exploration_status")
+    node.step = 20
+    status.callback(String(data='{"step": 3, "done": true}'))  # an old step: not this run's end
+    assert not node.done
+    status.callback(String(data='{"step": 20, "done": true, "coverage": 0.1}'))  # neither success nor horizon
+    assert not node.done
+    status.callback(String(data='{"step": 20, "done": true, "success": true, "coverage": 0.91}'))
+    assert node.done  # the end of a run that reached its target
+    close(node)
