@@ -119,6 +119,12 @@ def test_ctrl_c_on_the_launcher_stops_every_process(tmp_path):
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     status = Status(domain)
     status.wait_step(5)
+    pids = subprocess.run(["pgrep", "-f", "--", str(tmp_path / "out")], capture_output=True, text=True).stdout.split()
+    pids = [pid for pid in pids if int(pid) != launcher.pid]
+    assert len(pids) == 5  # the simulator and four agents
+    for pid in pids:  # every node the launcher started discovers on loopback only
+        environ = dict(e.split("=", 1) for e in Path(f"/proc/{pid}/environ").read_text().split("\0") if "=" in e)
+        assert environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and environ["ROS_DOMAIN_ID"] == str(domain)
     launcher.send_signal(signal.SIGINT)
     out, err = launcher.communicate(timeout=30)
     assert launcher.returncode == 1 and "interrupted; every process was stopped" in err
@@ -212,3 +218,17 @@ def test_an_agent_stopped_for_10_s_catches_up_and_rejoins(tmp_path):
     runs = json.loads((tmp_path / "metrics.json").read_text())["deployed"]["absent_steps"]["1"]
     assert runs[-1][1] < 999, runs  # it answered again before the end
     status.close()
+
+
+def test_an_agent_that_never_starts_is_named(tmp_path):
+    domain = fresh_domain()
+    procs = {"sim": start("dmarl_sim.sim_node", ["--params-file", write_params(tmp_path, 100), "-p",
+                          "startup_timeout:=25.0"], tmp_path / "sim.log", domain)}
+    for k in (0, 2, 3):  # agent 1 is never started
+        procs[k] = agent(k, domain, tmp_path)
+    assert procs["sim"].wait(timeout=60) == 3
+    log = (tmp_path / "sim.log").read_text()
+    assert "agents [1] never started" in log and "agents [0, 2, 3] run but did not report ready" in log, log
+    for k in (0, 2, 3):
+        procs[k].terminate()
+        procs[k].wait(timeout=30)

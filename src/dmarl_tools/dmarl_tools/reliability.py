@@ -15,40 +15,86 @@ import numpy as np
 from dmarl_agent.launch import launch
 from dmarl_msgs_py.fileio import atomic_write, atomic_write_json
 
-FAULTS = [
-    ("agent process killed (SIGKILL) mid-run", "the simulator waits `--action-timeout`, then that agent stays each "
-     "step without further waiting; the run finishes; `metrics.json: deployed.absent_steps` says which agent and "
-     "which steps", "tests/test_faults.py::test_agent_killed_then_restarted"),
-    ("agent restarted mid-run", "it handshakes, joins at the current step, rebuilds its global map from its local map "
-     "(everything it sensed) and later exchanges; the simulator logs that it is back",
+FAULTS = [  # (fault or attack, behaviour, what is kept, shown by)
+    ("agent process killed (SIGKILL) mid-run", "waited for once (`action_timeout`), then absent: it stays and is not "
+     "waited for, so the team keeps its speed; peers do not wait on it in exchanges",
+     "the run; `metrics.json: deployed.absent_steps`, `steps_per_s_with_absent`",
      "tests/test_faults.py::test_agent_killed_then_restarted"),
-    ("simulator killed", "every agent exits within 5 s with 'no message from the simulator … it is gone' and exit "
-     "code 4, after writing its final map; the launcher reports the simulator's exit code and keeps the files written",
-     "tests/test_faults.py::test_simulator_killed_every_agent_exits_within_5_s"),
-    ("lossy radio (drop rate on map exchange)", "runs finish; lost maps are counted (`exchanges.lost`); the "
-     "curve below", "`dmarl reliability` (this page)"),
-    ("short data, width × height mismatch, values outside -1..100, NaN pose, bad resolution", "rejected before any "
-     "handler, counted per (topic, kind), logged once per kind; the node keeps running",
-     "tests/test_dds_runtime.py::test_malformed_samples_are_rejected_counted_and_the_node_keeps_running"),
-    ("random bytes and random messages on every topic an agent subscribes to, another agent's id, stale or future "
-     "steps", "no exception escapes a handler; the agent's maps stay 50 × 50 with values 0/1/2",
-     "tests/test_fuzz.py (hypothesis)"),
-    ("truncated or non-CDR bytes", "Cyclone drops malformed CDR before Python; our decoder raises DecodeError for "
-     "what it cannot parse", "tests/test_msgs_wire.py::test_truncated_and_foreign_bytes_are_decode_errors"),
-    ("a map from an agent out of range", "never merged; counted as `exchanges.out_of_range`",
+    ("agent restarted mid-run", "handshakes, joins at the current step, rebuilds its map from sensing; the "
+     "simulator waits for it again", "the run", "tests/test_faults.py::test_agent_killed_then_restarted"),
+    ("agent stopped (SIGSTOP) 10 s, then continued", "drains what was queued before judging the simulator silent, "
+     "skips to the newest step, is waited for again", "the agent and the run",
+     "tests/test_faults.py::test_an_agent_stopped_for_10_s_catches_up_and_rejoins"),
+    ("simulator killed", "every agent exits within 5 s (code 4) after writing its final map; the launcher reports "
+     "the simulator's exit code and its last log lines", "agent_k.json, every log",
+     "tests/test_faults.py::test_simulator_killed_every_agent_exits_within_5_s, "
+     "test_the_launcher_reports_a_dead_simulator_and_keeps_the_files"),
+    ("Ctrl-C / SIGTERM of the launcher", "every process is stopped; agents stopped while waiting write their results",
+     "agent_k.json, logs", "tests/test_faults.py::test_ctrl_c_on_the_launcher_stops_every_process"),
+    ("launcher (and children) SIGKILLed", "nothing half-written under a final name; the nodes write their own "
+     "results (a launcher killed alone leaves them running to the end)", "whole JSON/PNG files; the recording's "
+     "finished chunks in `run.mcap.part`", "tests/test_faults.py::test_a_launch_killed_mid_run_leaves_readable_files"),
+    ("malformed but well-typed messages: 0×0, 10×10 or 1×1 maps, a pose at cell 10⁹, steps stamped 10⁶, a status "
+     "with `\"step\": 50.0`", "checked against the world (/map shape, resolution, origin), the map bounds and the "
+     "step window before any state changes; rejected, counted per (topic, kind), logged once",
+     "the run, step for step", "tests/test_attacks.py::test_a_malformed_flood_during_a_launch_changes_nothing, "
+     "test_malformed_messages_change_no_state_of_an_agent"),
+    ("forged `done` status", "data to check: accepted only for this run's step and with success or at the horizon",
+     "the run", "tests/test_attacks.py::test_a_forged_status_is_data_not_an_order"),
+    ("two launches at the same time", "each holds a domain id of its own (lock file) unless the user picks one",
+     "both runs, each equal to its in-process run", "tests/test_attacks.py::test_two_launches_at_once_never_meet"),
+    ("random messages on every topic an agent subscribes to", "no exception escapes a callback; maps stay 50 × 50 "
+     "with values 0/1/2", "the node", "tests/test_fuzz.py (hypothesis)"),
+    ("a map from an agent out of range", "never merged; counted as `exchanges.out_of_range`", "Eq. 1",
      "tests/test_deployment.py::test_a_map_from_an_agent_out_of_range_never_enters"),
-    ("checkpoint with wrong shapes, agent count, reward case, layout, grid size; truncated, corrupt or missing file",
-     "CheckpointError naming the file and the field; weights load with safetensors only, never unpickled",
-     "tests/test_train.py (checkpoint tests)"),
-    ("training killed", "`--resume` continues from the newest complete checkpoint (LATEST is replaced only after a "
-     "checkpoint folder is complete) and ends with the same weights as an uninterrupted run",
-     "tests/test_train.py::test_same_seed_same_weights_and_resume_ends_where_an_uninterrupted_run_ends"),
-    ("results, maps, recordings written while killed", "JSON, PNG, maps and checkpoints are written to a temporary "
-     "file and renamed; an MCAP recording is renamed from `.part` when closed",
-     "tests/test_maps_and_bad_input.py::test_writes_are_atomic_and_keep_the_old_file_on_failure"),
-    ("invalid command-line values and configs", "a message that names the value; exit code 2",
-     "tests/test_maps_and_bad_input.py::test_cli_reports_bad_values_and_exits_nonzero and config tests"),
+    ("lossy radio (drop rate on map exchange)", "runs finish; lost maps are counted (`exchanges.lost`)", "the run",
+     "`dmarl reliability` (the curve below), tests/test_units.py::test_lossy_radio_drops_the_stated_share_of_"
+     "received_maps"),
+    ("bad launch values (`--seed -1`, `--map-seed -1`, `--test-map 99`, `--drop-rate 2`, `--domain 300`, "
+     "`ROS_DOMAIN_ID=abc`, `--out` a file, `--record` a folder, a checkpoint that does not load)",
+     "refused before any process starts, with a message naming the value (exit 1)", "everything",
+     "tests/test_attacks.py::test_bad_launch_values_are_named_before_anything_starts, "
+     "test_bad_places_and_environment_are_named"),
+    ("hostile map files: `image:` /dev/zero, a FIFO, a folder, /etc/passwd; `free_thresh: [1]`, `negate: yes "
+     "please`; more than 10⁶ cells", "only a regular file of bounded size is read (relative to the YAML's folder); "
+     "a message names the problem and never quotes the file", "everything",
+     "tests/test_attacks.py::test_hostile_map_files_are_refused_with_a_message"),
+    ("checkpoint with wrong shapes, agent count, reward case, layout, grid size; truncated, corrupt, missing "
+     "files; config.json that is a list", "CheckpointError naming the file and the field; safetensors only, "
+     "never unpickled", "the model", "tests/test_train.py, tests/test_attacks.py"),
+    ("model export killed at any moment", "weights go to a new folder; config.json's atomic rename switches to "
+     "it", "a loadable model, old or new", "tests/test_train.py::test_an_export_killed_at_any_moment_leaves_a_"
+     "loadable_model"),
+    ("`dmarl train` into a folder that holds a model", "refused unless `--resume` or `--overwrite`; a fresh run "
+     "clears old training states", "the model", "tests/test_train.py::test_a_folder_that_holds_a_model_is_refused_"
+     "unless_resumed_or_overwritten"),
+    ("`--resume` with a changed setting (`--case 1` on case 4, `--layout plain`)", "refused, naming the field",
+     "the run", "tests/test_train.py::test_resume_refuses_a_changed_setting_and_names_it"),
+    ("training killed", "`--resume` continues from the newest complete checkpoint and ends with the same weights",
+     "the run", "tests/test_train.py::test_same_seed_same_weights_and_resume_ends_where_an_uninterrupted_run_ends"),
+    ("`--threads` beyond the machine's cores", "refused with a message", "everything",
+     "tests/test_train.py::test_threads_beyond_the_cores_are_refused"),
 ]
+
+SECURITY = """## What this stops, and what it does not
+
+The nodes trust nothing they receive: every message is checked against the world and the current step, and
+status is data, not an order. A run is isolated from other runs of the project by its own domain id. This stops
+accidents (two launches, stale or mistyped publishers, malformed data) and makes a crash by input impossible.
+It does **not** authenticate anyone: a process on the same domain that publishes well-formed messages for the
+current step on an agent's action topic, or a plausible pose or map, can still steer that agent or the team.
+The rclpy of these wheels does not hand the publisher's GID to a callback (its message info has timestamps and
+sequence numbers only), so per-message binding of a role to one participant is not available here.
+
+What would stop it is SROS2 (DDS-Security): a certificate per enclave (`/dmarl/sim`, `/dmarl/agent_k`), signed
+permissions per topic (only the simulator may publish `/agent_k/local_map`, `/agent_k/pose`, `/clock`,
+`/exploration_status`; only agent k may publish `/agent_k/action` and `/agent_k/global_map`), and encryption
+of the payload. Measured here: the Fast DDS of the `ros-jazzy-rmw-fastrtps-cpp` wheel is built without the
+security plugins (`strings .venv/lib/libfastrtps.so.2.14.5 | grep -c -e PKI-DH -e Access-Permissions` gives 0;
+no rmw_cyclonedds wheel exists), so DDS-Security cannot be tested on this machine. The
+layout is ready for it: one node per process, one enclave each, and every topic a role publishes is listed in
+docs/deployment.md.
+"""
 
 
 def degradation(policy: Path, rates: list[float], maps: int, horizon: int = 1000) -> list[dict]:
@@ -75,9 +121,10 @@ def make_reliability(policy: Path, rates: list[float], maps: int, docs: Path = P
     start = time.perf_counter()
     rows = degradation(policy, rates, maps)
     atomic_write_json(docs / "reliability_curve.json", {"policy": str(policy), "rows": rows})
-    lines = ["# Reliability: faults and bad input", "",
-             "| fault or bad input | what happens | shown by |", "| --- | --- | --- |"]
-    lines += [f"| {a} | {b} | {c} |" for a, b, c in FAULTS]
+    lines = ["# Reliability: faults, attacks and bad input", "",
+             "| fault or attack | behaviour | what is kept | shown by |", "| --- | --- | --- | --- |"]
+    lines += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in FAULTS]
+    lines += ["", SECURITY]
     lines += ["", "## Lossy radio: steps to 90 % against the drop rate", "",
               f"`.venv/bin/dmarl reliability --policy {policy} --maps {maps} --rates "
               f"{','.join(str(r) for r in rates)}` (deployed: simulator + 4 agent processes per run; test maps "
