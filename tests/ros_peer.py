@@ -122,6 +122,17 @@ def main() -> None:
                         pub.publish(msg)
             status.publish(String(data='{"step": 50.0, "done": true}'))
             time.sleep(0.02)
+    elif role == "forge-ready":  # SECONDS: a "ready" for every agent, again and again
+        from std_msgs.msg import Int32MultiArray
+
+        from dmarl_msgs_py import topics
+
+        pubs = [node.create_publisher(Int32MultiArray, topics.action(k), qos.DEFAULT) for k in range(4)]
+        end = time.monotonic() + float(sys.argv[2])
+        while time.monotonic() < end:
+            for k, pub in enumerate(pubs):
+                pub.publish(topics.action_msg(topics.READY_STEP, k, 0))
+            time.sleep(0.1)
     elif role == "spin":  # spin until SIGTERM, then leave cleanly
         stopper = ros.Stopper().install()
         executor = ros.executor_for(node)

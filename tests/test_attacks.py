@@ -161,3 +161,16 @@ def test_a_forged_status_is_data_not_an_order(tmp_path):
     status.callback(String(data='{"step": 20, "done": true, "success": true, "coverage": 0.91}'))
     assert node.done  # the end of a run that reached its target
     close(node)
+
+
+def test_a_forged_ready_does_not_start_the_simulator(tmp_path):
+    """An outsider says "ready" for all four agents: the simulator does not start without agents that read it."""
+    domain = fresh_domain()
+    forger = subprocess.Popen([sys.executable, str(PEER), "forge-ready", "30"], env=ros.loopback_environment(
+        domain=domain))
+    sim = subprocess.run([sys.executable, "-m", "dmarl_sim.sim_node", "--ros-args", "-p", "startup_timeout:=8.0",
+                          "-p", f"out:={tmp_path / 'metrics.json'}"], env=ros.loopback_environment(domain=domain),
+                         capture_output=True, text=True, timeout=60)
+    forger.kill()
+    assert sim.returncode == 3 and "running" not in sim.stderr, sim.stderr
+    assert not (tmp_path / "metrics.json").exists()

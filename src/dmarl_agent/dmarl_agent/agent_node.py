@@ -252,13 +252,17 @@ class AgentNode(Node):
                 return False  # the simulator, the N-1 peers (and a recorder) read this agent's actions
             if self.map_pub.get_subscription_count() < self.N - 1 + self.listeners:
                 return False
-            return (self.count_publishers(topics.local_map(k)) > 0
+            own = [topics.local_map(k), topics.transmission_map(k), topics.MAP]
+            return (all(self.count_publishers(t) == 1 for t in own)  # the simulator's alone
                     and all(self.count_publishers(topics.global_map(j)) > 0 for j in range(self.N) if j != k))
 
         if not self.spin_until(matched, timeout):
             if self.stopping:
                 raise KeyboardInterrupt
-            raise TimeoutError(f"agent {k}: simulator or peers not matched within {timeout:.0f} s")
+            crowded = [t for t in (topics.local_map(k), topics.transmission_map(k), topics.MAP)
+                       if self.count_publishers(t) > 1]
+            raise TimeoutError(f"agent {k}: simulator or peers not matched within {timeout:.0f} s"
+                               + (f"; more than one publisher on {crowded}" if crowded else ""))
         self.action_pub.publish(topics.action_msg(topics.READY_STEP, k, 0))
 
     def in_range(self, t: int) -> list[int]:

@@ -166,7 +166,7 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
             watcher.executor.spin_once(timeout_sec=0.1)
             status = watcher.status
             for name, p in procs.items():
-                if name != "sim" and p.poll() is not None and name not in died and not status.get("done"):
+                if name != "sim" and p.poll() not in (None, 0) and name not in died and not status.get("done"):
                     died[name] = p.returncode
                     watcher.get_logger().warning(f"{name} exited with code {p.returncode} at step "
                                                  f"{status.get('step')}: {_tail(out / (name + '.log'))}")

@@ -111,6 +111,7 @@ class SimNode(Node):
         self.missing: list[dict] = []  # {"agent", "step"} for actions that did not come in time
         self.absent: set[int] = set()
         self.announced_absent: set[int] = set()  # the absent set the last status carried
+        self.crowded: dict[str, int] = {}  # action topic -> status periods with more than one publisher
         # heartbeat while waiting for actions, on the wall clock (the node's own clock is simulation time)
         self.create_timer(0.5, lambda: self.publish_status(False), clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.trajectory = [self.env.pos[0].copy()]
@@ -147,13 +148,17 @@ class SimNode(Node):
         per_agent = [*self.local_pubs, *self.trans_pubs]
 
         def all_ready() -> bool:
-            return (len(self.ready) == self.N and all(p.get_subscription_count() >= 1 + extra for p in per_agent)
+            return (len(self.ready) == self.N and not self.crowded_topics()
+                    and all(p.get_subscription_count() >= 1 + extra for p in per_agent)
                     and all(p.get_subscription_count() >= self.N + extra for p in self.pose_pubs)
                     and self.clock_pub.get_subscription_count() >= extra)
 
         self.spin_until(all_ready, self.startup_timeout)
         if self.stopper.stopping:
             raise KeyboardInterrupt
+        if self.crowded_topics():
+            raise TimeoutError(f"within {self.startup_timeout:.0f} s: more than one publisher on "
+                               f"{self.crowded_topics()} (another run or an outsider on this domain); not starting")
         if len(self.ready) == self.N and not all_ready():
             raise TimeoutError(f"within {self.startup_timeout:.0f} s: the agents are ready but the {extra} extra "
                                "listener(s) did not match every topic")
@@ -164,6 +169,19 @@ class SimNode(Node):
             parts = ([f"agents {never} never started (nothing publishes their action topic)"] if never else []) + \
                 ([f"agents {waiting} run but did not report ready"] if waiting else [])
             raise TimeoutError(f"within {self.startup_timeout:.0f} s: " + "; ".join(parts))
+
+    def note_crowding(self) -> None:
+        """During the run: a second publisher on an agent's action topic is counted and reported once (a
+        restarted agent's old endpoint lingers for a while too, so this is a report, not a stop)."""
+        for topic in self.crowded_topics():
+            if topic not in self.crowded:
+                self.get_logger().warning(f"more than one publisher on {topic}: an outsider may be acting for "
+                                          "that agent (see docs/reliability.md)")
+            self.crowded[topic] = self.crowded.get(topic, 0) + 1
+
+    def crowded_topics(self) -> list[str]:
+        """Action topics with more than one publisher: each must be agent k's alone."""
+        return [topics.action(k) for k in range(self.N) if self.count_publishers(topics.action(k)) > 1]
 
     def publish_observations(self) -> None:
         t = int(self.env.t[0])
@@ -215,6 +233,8 @@ class SimNode(Node):
                 final = info.get("final") or self.env.episode_metrics(np.array([0]), term)
                 result = {**map_record(self.case.name, final, 0), "success": bool(term[0])}
             elif self.absent != self.announced_absent or int(self.env.t[0]) % STATUS_EVERY == 0:
+                if int(self.env.t[0]) % STATUS_EVERY == 0:
+                    self.note_crowding()
                 self.publish_status(False)  # on a change of who is absent, and every STATUS_EVERY steps
         self.publish_observations()  # the final observations, so agents hold the final maps too
         self.publish_status(True, n_steps=result["n_steps"], success=result["success"])
@@ -236,6 +256,7 @@ class SimNode(Node):
                 "absent_steps": absent_ranges(self.missing),
                 "stale_actions": self.stale,
                 "rejected": self.rejections.as_dict(),
+                "crowded_action_topics": self.crowded,
                 "steps_per_s": float(len(steps) / steps.sum()) if steps.size else None,
                 "steps_per_s_all_present": rate(~had_absent),
                 "steps_per_s_with_absent": rate(had_absent),  # a dead robot must not slow the team
