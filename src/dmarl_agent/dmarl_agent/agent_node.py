@@ -390,9 +390,7 @@ def main(args: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         code = 130
     agent.write_result()
-    agent.destroy_node()
-    rclpy.shutdown(context=context)
-    return code
+    return ros.close_and_exit([agent], context, code)
 
 
 if __name__ == "__main__":

@@ -173,3 +173,26 @@ def spin_until(executor, cond: Callable[[], bool] | None, timeout_s: float | Non
             return False
         executor.spin_once(timeout_sec=0.05 if left is None else min(0.05, left))
     return cond() if cond is not None else False
+
+
+def close_and_exit(nodes: list, context, code: int, timeout_s: float = 5.0) -> int:
+    """Destroy the nodes and shut rclpy down, then return `code`. Fast DDS can block for tens of seconds while it
+    tears down endpoints matched with a peer that died (a SIGKILLed agent): results are written before this is
+    called, so past `timeout_s` the process leaves without waiting (os._exit with the same code)."""
+    import rclpy
+
+    def teardown() -> None:
+        for node in nodes:
+            node.destroy_node()
+        rclpy.shutdown(context=context)
+
+    worker = threading.Thread(target=teardown, daemon=True)
+    worker.start()
+    worker.join(timeout_s)
+    if worker.is_alive():
+        import sys
+
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code

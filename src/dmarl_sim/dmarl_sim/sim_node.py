@@ -321,9 +321,7 @@ def main(args: list[str] | None = None) -> int:
         log.info(f"interrupted ({stopper.signal_name or 'stop'})")
         sim.publish_status(True, interrupted=True)
         code = 130
-    sim.destroy_node()
-    rclpy.shutdown(context=context)
-    return code
+    return ros.close_and_exit([sim], context, code)
 
 
 if __name__ == "__main__":

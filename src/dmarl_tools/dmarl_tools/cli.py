@@ -6,11 +6,10 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
 
 from dmarl_agent.train_config import TrainConfig
 from dmarl_msgs_py.fileio import atomic_write, atomic_write_json
-from dmarl_sim.baselines import BASELINES, COMPARABLE_BASELINES, REFERENCE_BASELINES, Baseline
+from dmarl_sim.baselines import BASELINES
 from dmarl_sim.config import ConfigError, EnvConfig
 from dmarl_sim.evaluation import EVAL_HORIZON, evaluate, public, table
 from dmarl_sim.maps import MapFileError
@@ -138,35 +137,17 @@ def cmd_eval(args: argparse.Namespace) -> int:
         atomic_write_json(args.out, public(result))
         print(f"wrote {args.out}")
     if args.png:
+        from .results import write_run_picture
+
         write_run_picture(args.png, result)
         print(f"wrote {args.png}")
     return 0
 
 
-def write_run_picture(path: Path, result: dict[str, Any]) -> None:
-    from dmarl_sim.render import run_panels, save_png
-
-    rec = result["_recorded"]
-    save_png(path, run_panels(rec["truth"], rec["team_map"], rec["trajectories"], scale=8))
-
-
 def cmd_baselines(args: argparse.Namespace) -> int:
-    results = []
-    cfg = EnvConfig(horizon=EVAL_HORIZON)
-    cases = load_testset(limit=args.maps)
-    args.out.mkdir(parents=True, exist_ok=True)
-    for name in COMPARABLE_BASELINES + REFERENCE_BASELINES:
-        result = evaluate(Baseline(name, seed=0), cfg, cases)
-        results.append(result)
-        atomic_write_json(args.out / f"baseline_{name}.json", public(result))
-        write_run_picture(args.out / f"baseline_{name}_{cases[0].name}.png", result)
-        print(f"{name}: mean steps {result['n_steps']['mean']:.1f}, robustness {result['robustness']:.2f}", flush=True)
-    text = table(results)
-    print()
-    print(text)
-    print(f"(reference only, free unlimited sharing: {', '.join(REFERENCE_BASELINES)})")
-    atomic_write(args.out / "baselines_table.txt", (text + "\n").encode())
-    print(f"wrote {args.out}/baselines_table.txt, baseline_*.json and baseline_*_{cases[0].name}.png")
+    from .results import baseline_report
+
+    baseline_report(args.out, args.maps)
     return 0
 
 

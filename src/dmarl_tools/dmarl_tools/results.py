@@ -14,7 +14,7 @@ import numpy as np
 
 from dmarl_agent.policy import load_policy
 from dmarl_msgs_py.fileio import atomic_write, atomic_write_json
-from dmarl_sim.baselines import COMPARABLE_BASELINES, Baseline
+from dmarl_sim.baselines import COMPARABLE_BASELINES, REFERENCE_BASELINES, Baseline
 from dmarl_sim.cells import FREE, UNKNOWN
 from dmarl_sim.config import EnvConfig
 from dmarl_sim.evaluation import EVAL_HORIZON, evaluate, public, table
@@ -120,6 +120,33 @@ def fig5(results: dict[str, dict], path: Path) -> None:
                                extra_maps=(shared,), scale=4, gap=4))
     if rows:
         save_png(path, join(rows, 6, axis=0))
+
+
+def write_run_picture(path: Path, result: dict) -> None:
+    """The team map of a result's recorded map, with every trajectory."""
+    from dmarl_sim.render import run_panels, save_png
+
+    rec = result["_recorded"]
+    save_png(path, run_panels(rec["truth"], rec["team_map"], rec["trajectories"], scale=8))
+
+
+def baseline_report(out: Path, maps: int, log=print) -> str:
+    """Every baseline on the first `maps` test maps: JSON and a picture each, and the Table-I text table."""
+    cfg = EnvConfig(horizon=EVAL_HORIZON)
+    cases = load_testset(limit=maps)
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    for name in COMPARABLE_BASELINES + REFERENCE_BASELINES:
+        result = evaluate(Baseline(name, seed=0), cfg, cases)
+        results.append(result)
+        atomic_write_json(out / f"baseline_{name}.json", public(result))
+        write_run_picture(out / f"baseline_{name}_{cases[0].name}.png", result)
+        log(f"{name}: mean steps {result['n_steps']['mean']:.1f}, robustness {result['robustness']:.2f}")
+    text = table(results)
+    atomic_write(out / "baselines_table.txt", (text + "\n").encode())
+    log(f"\n{text}\n(reference only, free unlimited sharing: {', '.join(REFERENCE_BASELINES)})")
+    log(f"wrote {out}/baselines_table.txt, baseline_*.json and baseline_*_{cases[0].name}.png")
+    return text
 
 
 def make_results(models: Path = Path("models"), docs: Path = Path("docs")) -> Path:
