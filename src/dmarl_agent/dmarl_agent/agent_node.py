@@ -20,7 +20,6 @@ import sys
 import time
 
 import numpy as np
-import rclpy
 import torch
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid
@@ -368,19 +367,11 @@ class AgentNode(Node):
 def main(args: list[str] | None = None) -> int:
     from .checkpoint import CheckpointError
 
-    stopper = ros.Stopper().install()
-    try:
-        context = ros.init(sys.argv if args is None else args)
-    except ValueError as exc:
-        print(f"dmarl_agent: error: {exc}", file=sys.stderr)
-        return 2
-    try:
-        torch.set_num_threads(1)
-        agent = AgentNode(context, stopper)
-    except (CheckpointError, ValueError, OSError) as exc:
-        print(f"dmarl_agent: error: {exc}", file=sys.stderr)
-        rclpy.shutdown(context=context)
-        return 2
+    torch.set_num_threads(1)
+    started = ros.start_node("dmarl_agent", args, AgentNode, (CheckpointError, ValueError, OSError))
+    if isinstance(started, int):
+        return started
+    agent, context, _stopper = started
     try:
         agent.handshake(agent.startup_timeout)
         code = agent.run(first_timeout=agent.startup_timeout)

@@ -196,3 +196,25 @@ def close_and_exit(nodes: list, context, code: int, timeout_s: float = 5.0) -> i
         sys.stderr.flush()
         os._exit(code)
     return code
+
+
+def start_node(prog: str, args: list[str] | None, make_node: Callable, errors: tuple = (ValueError, OSError)):
+    """The start of a node's main(): signal handlers, rclpy.init with the ROS arguments, then `make_node(context,
+    stopper)`. Returns (node, context, stopper), or the exit code 2 after printing `prog: error: ...` when the
+    arguments, parameters or files are bad."""
+    import sys
+
+    import rclpy
+
+    stopper = Stopper().install()
+    try:
+        context = init(sys.argv if args is None else args)
+    except ValueError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return make_node(context, stopper), context, stopper
+    except errors as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        rclpy.shutdown(context=context)
+        return 2

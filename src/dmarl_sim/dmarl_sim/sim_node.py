@@ -19,7 +19,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid
 from rclpy.clock import Clock, ClockType
@@ -289,18 +288,10 @@ def absent_ranges(missing: list[dict]) -> dict[str, list[list[int]]]:
 
 
 def main(args: list[str] | None = None) -> int:
-    stopper = ros.Stopper().install()
-    try:
-        context = ros.init(sys.argv if args is None else args)
-    except ValueError as exc:
-        print(f"dmarl_sim: error: {exc}", file=sys.stderr)
-        return 2
-    try:
-        sim = SimNode(context, stopper)
-    except (ValueError, OSError) as exc:
-        print(f"dmarl_sim: error: {exc}", file=sys.stderr)
-        rclpy.shutdown(context=context)
-        return 2
+    started = ros.start_node("dmarl_sim", args, SimNode)
+    if isinstance(started, int):
+        return started
+    sim, context, stopper = started
     log = sim.get_logger()
     code = 0
     try:
