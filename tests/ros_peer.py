@@ -40,11 +40,11 @@ def observe(node: Node, names: list[str], topic_list: list[str], seconds: float)
         node.create_subscription(msg_type, t, lambda _m, t=t: got.__setitem__(t, got[t] + 1), profile)
     executor = ros.executor_for(node)
     end = time.monotonic() + seconds
-    seen: list[str] = []
+    seen: set[str] = set()  # every node seen at any time (agents leave when the run ends)
     params: dict[str, list[str]] = {}
     while time.monotonic() < end and (len(params) < len(names) or min(got.values()) == 0):
         executor.spin_once(timeout_sec=0.05)
-        seen = sorted(ns.rstrip("/") + "/" + n for n, ns in node.get_node_names_and_namespaces())
+        seen |= {ns.rstrip("/") + "/" + n for n, ns in node.get_node_names_and_namespaces()}
         for full in names:
             if full in seen and full not in params:
                 client = node.create_client(ListParameters, f"{full}/list_parameters")
@@ -53,7 +53,7 @@ def observe(node: Node, names: list[str], topic_list: list[str], seconds: float)
                     executor.spin_until_future_complete(future, timeout_sec=5.0)
                     if future.result() is not None:
                         params[full] = sorted(future.result().result.names)
-    return {"nodes": seen, "parameters": params, "received": got}
+    return {"nodes": sorted(seen), "parameters": params, "received": got}
 
 
 def main() -> None:

@@ -46,7 +46,7 @@ def test_malformed_messages_change_no_state_of_an_agent():
     _subscription(node, "/agent_0/pose").callback(cell_to_pose(10**9, 10**9, 0.5, stamp_of(3)))
     _subscription(node, "/agent_1/global_map").callback(grid_to_msg(np.zeros((10, 10), np.int8), stamp=stamp_of(3)))
     _subscription(node, "/exploration_status").callback(String(data='{"step": 50.0, "done": true}'))
-    assert node.obs == {} and node.poses == {} and node.inbox == {} and not node.done and node.step == 0
+    assert node.obs == {} and node.partners == {} and node.inbox == {} and not node.done and node.step == 0
     kinds = {kind for (_, kind) in node.rejections.counts}
     assert {"empty map", "wrong size", "step out of window", "pose off the map", "bad status"} <= kinds, kinds
     assert not any(k.startswith("handler error") for k in kinds)

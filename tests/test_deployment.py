@@ -18,7 +18,7 @@ from dmarl_sim.testmaps import load_testset
 
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "models" / "case4"
-HORIZON = 80
+HORIZON = 200
 
 
 NODES = ["/dmarl_sim"] + [f"/agent_{k}/agent" for k in range(4)]
@@ -111,8 +111,7 @@ def test_a_map_from_an_agent_out_of_range_never_enters(tmp_path):
     trans[12, 12] = trans[12, 18] = 1  # itself and agent 1 (6 cells away) are in range
     brain.observe(local, trans, (12, 12))
     t = node.step = 7
-    node.poses[t] = {0: (12, 12), 1: (12, 18), 2: (40, 40), 3: (2, 45)}  # agents 2 and 3 are far away
-    node.peer_actions[t] = {1: 9, 2: 9, 3: 8}
+    node.partners[t] = [1]  # the simulator named agent 1 (in range, chose comm); agent 2 is far away
     near_map = unknown.copy()
     near_map[10:15, 16:21] = 0
     far_map = np.zeros((50, 50), dtype=np.int8)  # claims the whole map is known free

@@ -205,7 +205,7 @@ def test_an_agent_stopped_for_10_s_catches_up_and_rejoins(tmp_path):
     """SIGSTOP one agent for 10 s (past its 3 s simulator timeout): on SIGCONT it drains what was queued for it,
     sees the simulator is alive, skips to the current step and is waited for again."""
     domain = fresh_domain()
-    procs, status = start_system(domain, tmp_path, 1000, coverage_target=1.0)
+    procs, status = start_system(domain, tmp_path, 2500, coverage_target=1.0)  # long enough to outlast the stop
     status.wait_step(10)
     procs[1].send_signal(signal.SIGSTOP)
     time.sleep(10)
@@ -216,7 +216,7 @@ def test_an_agent_stopped_for_10_s_catches_up_and_rejoins(tmp_path):
     assert "fell behind: skipping" in log and "it is gone" not in log
     assert "agent 1 is back" in (tmp_path / "sim.log").read_text()
     runs = json.loads((tmp_path / "metrics.json").read_text())["deployed"]["absent_steps"]["1"]
-    assert runs[-1][1] < 999, runs  # it answered again before the end
+    assert runs[-1][1] < 2499, runs  # it answered again before the end
     status.close()
 
 

@@ -4,8 +4,9 @@ exchange over ROS 2 topics.
 Each step t the agent takes the simulator's local_map, transmission_map and pose for t, folds its local map
 into its global map, chooses an action with its actor (same features, memory and random stream as in
 evaluation) and publishes it. When it chooses `comm` it exchanges global maps on /agent_<k>/global_map with
-the agents that are within r_c at t (their pose is marked in its transmission map) and chose comm too, in
-N-1 relay rounds (round r stamped r ms into step t), so a multi-hop cluster ends with the union of Eq. 1.
+its partners, the agents within r_c at t that chose comm too, as the simulator names them on
+/agent_<k>/comm_partners, in N-1 relay rounds (round r stamped r ms into step t), so a multi-hop cluster ends
+with the union of Eq. 1.
 Every incoming message is checked against the world (/map gives its shape, resolution and origin) and the
 current step before any state changes; a rejected one is counted and logged once per kind.
 
@@ -31,8 +32,7 @@ from dmarl_msgs_py import qos, ros, topics
 from dmarl_msgs_py.fileio import atomic_write_json
 from dmarl_msgs_py.grid import STEP_PERIOD, grid_from_msg, grid_to_msg, pose_to_cell, stamp_of, step_and_round, step_of
 from dmarl_msgs_py.validate import Rejections, finite_pose, parse_status
-from dmarl_sim.actions import COMM, NUM_ACTIONS
-from dmarl_sim.cells import AGENT_IN_RANGE
+from dmarl_sim.actions import COMM
 from dmarl_sim.config import EnvConfig
 from dmarl_sim.evaluation import EVAL_HORIZON
 from dmarl_sim.masks import action_mask
@@ -112,10 +112,8 @@ class AgentNode(Node):
         self.world: tuple[int, int] | None = None  # (H, W) from /map
         self.origin = (0.0, 0.0)
         self.obs: dict[int, dict] = {}  # step -> {"local", "trans", "pose"}
-        self.poses: dict[int, dict[int, tuple[int, int]]] = {}  # step -> agent -> cell
-        self.peer_actions: dict[int, dict[int, int]] = {}  # step -> agent -> action
+        self.partners: dict[int, list[int]] = {}  # step -> comm partners the simulator announced
         self.inbox: dict[tuple[int, int], dict[int, np.ndarray | None]] = {}  # (step, round) -> sender -> map
-        self.absent_peers: set[int] = set()  # agents the simulator reports as absent (not waited for)
         self.done = False
         self.step = 0
         self.sim_step = -1  # newest step the simulator announced (status)
@@ -127,10 +125,10 @@ class AgentNode(Node):
         self._subscribe(OccupancyGrid, topics.MAP, self._on_world, qos.MAP)
         self._subscribe(OccupancyGrid, topics.local_map(k), lambda m: self._on_obs("local", m))
         self._subscribe(OccupancyGrid, topics.transmission_map(k), lambda m: self._on_obs("trans", m))
+        self._subscribe(PoseStamped, topics.pose(k), self._on_pose)
+        self._subscribe(Int32MultiArray, topics.comm_partners(k), self._on_partners)
         for j in range(self.N):
-            self._subscribe(PoseStamped, topics.pose(j), lambda m, j=j: self._on_pose(j, m))
             if j != k:
-                self._subscribe(Int32MultiArray, topics.action(j), lambda m, j=j: self._on_peer_action(j, m))
                 self._subscribe(OccupancyGrid, topics.global_map(j), lambda m, j=j: self._on_map(j, m))
         self._subscribe(String, topics.STATUS, self._on_status, qos.MAP)
         self.executor_ = SingleThreadedExecutor(context=context)
@@ -175,6 +173,10 @@ class AgentNode(Node):
         grid = grid_from_msg(msg, expected_resolution=self.res)
         if self.world is not None and grid.shape != self.world:
             raise ValueError(f"world changed: /map is {grid.shape}, it was {self.world}")
+        if self.world is None and grid.shape != (self.brain.cfg.grid_size,) * 2:
+            n = self.brain.cfg.grid_size
+            self.get_logger().warning(f"the world is {grid.shape[0]} x {grid.shape[1]} cells; this policy was trained "
+                                      f"on {n} x {n} maps and may explore worse here")
         self.world = grid.shape
         self.origin = (float(msg.info.origin.position.x), float(msg.info.origin.position.y))
 
@@ -185,24 +187,19 @@ class AgentNode(Node):
             self.last_heard = time.monotonic()
             self.obs.setdefault(t, {})[kind] = grid
 
-    def _on_pose(self, j: int, msg: PoseStamped) -> None:
+    def _on_pose(self, msg: PoseStamped) -> None:
         t = step_of(msg.header.stamp)
         cell = self._cell(msg)
-        if not self._step_ok(t):
-            return
-        self.poses.setdefault(t, {})[j] = cell
-        if j == self.k:
+        if self._step_ok(t):
             self.last_heard = time.monotonic()
             self.obs.setdefault(t, {})["pose"] = cell
 
-    def _on_peer_action(self, j: int, msg: Int32MultiArray) -> None:
-        step, agent, action = topics.parse_action(msg)
-        if agent != j:
-            raise ValueError(f"wrong agent id: {agent} on agent {j}'s topic")
-        if not (step == topics.READY_STEP or 0 <= action < NUM_ACTIONS):
-            raise ValueError(f"action out of range: {action}")
-        if step != topics.READY_STEP and self._step_ok(step):
-            self.peer_actions.setdefault(step, {})[j] = action
+    def _on_partners(self, msg: Int32MultiArray) -> None:
+        step, partners = topics.parse_partners(msg, self.N)
+        if self.k in partners:
+            raise ValueError(f"bad partners: agent {self.k} listed as its own partner")
+        if self._step_ok(step):
+            self.partners[step] = partners
 
     def _on_map(self, j: int, msg: OccupancyGrid) -> None:
         t, rnd = step_and_round(msg.header.stamp)
@@ -223,9 +220,6 @@ class AgentNode(Node):
             return  # stale
         self.last_heard = time.monotonic()  # the simulator's heartbeat
         self.sim_step = max(self.sim_step, step)
-        absent = status.get("absent", [])
-        if isinstance(absent, list):
-            self.absent_peers = {a for a in absent if isinstance(a, int) and 0 <= a < self.N}
         # the end of the run, checked: this run's step, and either success or the horizon (an interrupted
         # simulator says so too); otherwise it is noise, not an order
         ended = status.get("success") is True or step >= self.horizon or status.get("interrupted") is True
@@ -247,8 +241,8 @@ class AgentNode(Node):
         k = self.k
 
         def matched() -> bool:
-            if self.world is None or self.action_pub.get_subscription_count() < self.N + self.listeners:
-                return False  # the simulator, the N-1 peers (and a recorder) read this agent's actions
+            if self.world is None or self.action_pub.get_subscription_count() < 1 + self.listeners:
+                return False  # the simulator (and a recorder) read this agent's actions
             if self.map_pub.get_subscription_count() < self.N - 1 + self.listeners:
                 return False
             own = [topics.local_map(k), topics.transmission_map(k), topics.MAP]
@@ -263,11 +257,6 @@ class AgentNode(Node):
             raise TimeoutError(f"agent {k}: simulator or peers not matched within {timeout:.0f} s"
                                + (f"; more than one publisher on {crowded}" if crowded else ""))
         self.action_pub.publish(topics.action_msg(topics.READY_STEP, k, 0))
-
-    def in_range(self, t: int) -> list[int]:
-        """Agents whose pose at t is marked in this agent's transmission map at t."""
-        trans = self.brain.trans
-        return [j for j, (y, x) in self.poses.get(t, {}).items() if j != self.k and trans[y, x] == AGENT_IN_RANGE]
 
     def _complete_steps(self) -> list[int]:
         return sorted(t for t, o in self.obs.items() if {"local", "trans", "pose"} <= set(o))
@@ -316,7 +305,7 @@ class AgentNode(Node):
             if action == COMM:
                 self.exchange(t)
             self.step = t + 1
-            for table in (self.poses, self.peer_actions, self.obs):
+            for table in (self.partners, self.obs):
                 for old in [s for s in table if s <= t]:
                     del table[old]
             for key in [key for key in self.inbox if key[0] <= t]:
@@ -332,11 +321,10 @@ class AgentNode(Node):
 
     def exchange(self, t: int) -> None:
         """Relay rounds 0..N-2 with the in-range agents that chose comm at t."""
-        # poses of every agent for t come with the observations; wait briefly for stragglers
-        self.spin_until(lambda: len(self.poses.get(t, {})) >= self.N, self.exchange_timeout)
-        near = [j for j in self.in_range(t) if j not in self.absent_peers]  # an absent agent chose nothing
-        self.spin_until(lambda: all(j in self.peer_actions.get(t, {}) for j in near), self.exchange_timeout)
-        partners = [j for j in near if self.peer_actions.get(t, {}).get(j) == COMM]
+        # the simulator names the partners once it has every present agent's action for t
+        if not self.spin_until(lambda: t in self.partners, self.sim_timeout):
+            self.exchanges["timeouts"] += 1
+        partners = self.partners.get(t, [])
         if not partners:
             self.exchanges["out_of_range"] += len(self.inbox.get((t, 0), {}))  # never merged
             return

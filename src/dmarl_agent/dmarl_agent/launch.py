@@ -248,7 +248,8 @@ class Watcher:
                 t = topics.agent_topics(k)
                 streams += [(t["local_map"], OccupancyGrid, qos.DEFAULT), (t["transmission_map"], OccupancyGrid,
                             qos.DEFAULT), (t["pose"], PoseStamped, qos.DEFAULT),
-                            (t["action"], Int32MultiArray, qos.DEFAULT), (t["global_map"], OccupancyGrid, qos.DEFAULT)]
+                            (t["action"], Int32MultiArray, qos.DEFAULT), (t["global_map"], OccupancyGrid, qos.DEFAULT),
+                            (t["comm_partners"], Int32MultiArray, qos.DEFAULT)]
             for name, msg_type, offered in streams:
                 depth = qos.MAP if offered is qos.MAP else qos.RECORD
                 self.node.create_subscription(msg_type, name, lambda data, name=name: self._record(name, data),

@@ -100,6 +100,8 @@ class SimNode(Node):
         self.trans_pubs = [self.create_publisher(OccupancyGrid, topics.transmission_map(k), qos.DEFAULT)
                            for k in range(self.N)]
         self.pose_pubs = [self.create_publisher(PoseStamped, topics.pose(k), qos.DEFAULT) for k in range(self.N)]
+        self.partner_pubs = [self.create_publisher(Int32MultiArray, topics.comm_partners(k), qos.DEFAULT)
+                             for k in range(self.N)]
         self.actions: dict[int, dict[int, int]] = {}  # step -> agent -> action
         self.ready: set[int] = set()
         self.stale = 0
@@ -144,12 +146,11 @@ class SimNode(Node):
 
     def wait_for_agents(self) -> None:
         extra = self.listeners
-        per_agent = [*self.local_pubs, *self.trans_pubs]
+        per_agent = [*self.local_pubs, *self.trans_pubs, *self.pose_pubs, *self.partner_pubs]
 
         def all_ready() -> bool:
             return (len(self.ready) == self.N and not self.crowded_topics()
                     and all(p.get_subscription_count() >= 1 + extra for p in per_agent)
-                    and all(p.get_subscription_count() >= self.N + extra for p in self.pose_pubs)
                     and self.clock_pub.get_subscription_count() >= extra)
 
         self.spin_until(all_ready, self.startup_timeout)
@@ -195,6 +196,15 @@ class SimNode(Node):
             y, x = self.env.pos[0, k]
             self.pose_pubs[k].publish(cell_to_pose(int(y), int(x), cell, stamp, origin_xy=self.origin))
 
+    def publish_partners(self, t: int, acts: np.ndarray) -> None:
+        """To each agent that chose comm at t: the agents within r_c of it at t that chose comm too (the direct
+        links of Eq. 1's clusters; the agents relay for the rest)."""
+        comm = acts == COMM
+        within = self.env.within[0]  # (N, N) direct links at the positions of step t
+        for k in np.flatnonzero(comm):
+            partners = [int(j) for j in np.flatnonzero(comm & within[k]) if j != k]
+            self.partner_pubs[k].publish(topics.partners_msg(t, partners))
+
     def publish_status(self, done: bool, **extra) -> None:
         self.announced_absent = set(self.absent)
         status = {"step": int(self.env.t[0]), "coverage": float(self.env.coverage[0]), "done": done,
@@ -222,6 +232,7 @@ class SimNode(Node):
                         self.absent.add(k)
                         self.get_logger().warning(f"no action from agent {k} for step {t} within "
                                                   f"{self.action_timeout} s: it stays until it answers again")
+            self.publish_partners(t, acts[0])
             self.action_counts += [(acts < NUM_MOVES).sum(), (acts == STAY).sum(), (acts == COMM).sum()]
             _, _, term, trunc, info = self.env.step(acts)
             self.trajectory.append(self.env.pos[0].copy())

@@ -109,8 +109,9 @@ def bench_train(iterations: int = 3, num_worlds: int = 16, horizon: int = 200) -
 
 
 def bench_launch(policy, steps: int = 300) -> dict[str, Any]:
-    """Steps/s of the deployed system (simulator + one process per agent over loopback DDS) and of the
-    in-process env + the same actors on the same map, and bytes on the wire per step (from a recording)."""
+    """Steps/s of the deployed system (simulator + one rclpy process per agent, loopback) as a user runs it, of
+    the same deployment recorded (`--record`: one more reader on every topic), and of the in-process env with the
+    same actors on the same map; bytes on the wire per step from the recording."""
     import tempfile
     from pathlib import Path
 
@@ -120,6 +121,7 @@ def bench_launch(policy, steps: int = 300) -> dict[str, Any]:
     from dmarl_sim.testmaps import load_testset
 
     with tempfile.TemporaryDirectory() as tmp:
+        plain = launch(Path(policy), Path(tmp) / "plain", horizon=steps, progress=False)
         rec = Path(tmp) / "run.mcap"
         metrics = launch(Path(policy), Path(tmp) / "out", horizon=steps, record=rec, progress=False)
         from mcap.reader import make_reader
@@ -139,11 +141,13 @@ def bench_launch(policy, steps: int = 300) -> dict[str, Any]:
     evaluate(policy_obj, policy_obj.cfg.replace(horizon=steps), load_testset(limit=1))
     inproc = n / (time.perf_counter() - start)
     return {
-        "deployed_steps_per_s": round(metrics["deployed"]["steps_per_s"], 1),
+        "deployed_steps_per_s": round(plain["deployed"]["steps_per_s"], 1),
+        "deployed_recorded_steps_per_s": round(metrics["deployed"]["steps_per_s"], 1),
         "inprocess_steps_per_s": round(inproc, 1),
         "bytes_per_step": round(total / max(n, 1)),
         "messages_per_step": round(n_msgs / max(n, 1), 1),
         "steps": n,
         "agents": len(metrics["global_maps"]),
-        "note": "payload bytes of every topic but /map (CDR), from an MCAP recording of the same run",
+        "note": "deployed: without recording; bytes and messages: payload of every topic but /map (CDR), from the "
+        "MCAP recording of the recorded run",
     }

@@ -76,6 +76,7 @@ def throughput(size: int, seconds: float, domain: int) -> dict:
     while time.monotonic() - start < seconds:
         pub.publish(msg)
         sent += 1
+    time.sleep(0.3)  # let the subscriber take what is still queued for it before the end marker
     msg.header.frame_id = "end"
     for _ in range(20):  # the end marker may be dropped under keep-last; repeat it
         pub.publish(msg)
