@@ -177,6 +177,15 @@ def test_a_launch_killed_mid_run_leaves_readable_files(tmp_path):
         except (McapError, struct.error, EOFError):
             pass  # the cut: the last chunk or the summary is missing
     assert n >= 80 * 4  # at least one pose per agent per step reached before the kill
+    # and it can be finished into a complete, indexed MCAP that a seeking reader opens
+    r = subprocess.run([sys.executable, "-m", "dmarl_tools.cli", "recording", "finish", str(part)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and f"({n} messages)" in r.stdout, r.stdout + r.stderr
+    from mcap.reader import make_reader
+
+    with open(tmp_path / "r.mcap", "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None and sum(summary.statistics.channel_message_counts.values()) == n
     status.close()
 
 

@@ -62,3 +62,39 @@ class McapRecorder:
     def close(self) -> Path:
         self._writer.finish()
         return self._file.commit()
+
+
+def finish_partial(partial: str | os.PathLike, out: str | os.PathLike | None = None) -> tuple[Path, int]:
+    """A recording cut by a crash (`run.mcap.part`, readable only as a stream) rewritten as a complete MCAP with
+    its summary and index (default: the name without `.part`). Every message of the finished chunks is kept;
+    the partial file is left as it is. Returns (path, messages)."""
+    import struct
+
+    from mcap.exceptions import McapError
+    from mcap.reader import NonSeekingReader
+
+    partial = Path(partial)
+    target = Path(out) if out is not None else partial.with_name(partial.name.removesuffix(".part"))
+    if target.exists():
+        raise ValueError(f"{target} exists; name another output")
+    with open(partial, "rb") as fh, AtomicFile(target) as dst:
+        writer = Writer(dst, compression=CompressionType.ZSTD)
+        writer.start(profile="ros2", library="dmarl (finished from a partial recording)")
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        count = 0
+        try:
+            for schema, channel, message in NonSeekingReader(fh).iter_messages(log_time_order=False):
+                if schema is not None and schema.id not in schemas:
+                    schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+                if channel.id not in channels:
+                    channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding,
+                                                                   schemas.get(channel.schema_id, 0),
+                                                                   dict(channel.metadata))
+                writer.add_message(channels[channel.id], log_time=message.log_time, data=message.data,
+                                   publish_time=message.publish_time, sequence=message.sequence)
+                count += 1
+        except (McapError, struct.error, EOFError):
+            pass  # the cut: the rest of the last chunk and the summary are missing
+        writer.finish()
+    return target, count

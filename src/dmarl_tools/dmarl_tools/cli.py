@@ -76,6 +76,12 @@ def build_parser() -> argparse.ArgumentParser:
     lf.add_argument("--run-dir", type=Path, default=Path("out/launch"), help="where the nodes write results")
     lf.add_argument("--horizon", type=_positive_int, default=EVAL_HORIZON)
 
+    rf = sub.add_parser("recording", help="recordings: finish one cut by a crash (run.mcap.part)")
+    rfs = rf.add_subparsers(dest="what", required=True)
+    fin = rfs.add_parser("finish", help="rewrite a .part recording as a complete MCAP (keeps every finished chunk)")
+    fin.add_argument("partial", type=Path, help="the .mcap.part file a killed launch left")
+    fin.add_argument("--out", type=Path, default=None, help="default: the name without .part")
+
     rs = sub.add_parser("results", help="regenerate docs/results.md and its figures from models/")
     rs.add_argument("--models", type=Path, default=Path("models"))
     rs.add_argument("--docs", type=Path, default=Path("docs"))
@@ -246,6 +252,16 @@ def cmd_launch_files(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_recording(args: argparse.Namespace) -> int:
+    from dmarl_msgs_py.record import finish_partial
+
+    if not args.partial.is_file():
+        raise CliError(f"{args.partial}: no such recording")
+    path, count = finish_partial(args.partial, args.out)
+    print(f"wrote {path} ({count} messages)")
+    return 0
+
+
 def cmd_results(args: argparse.Namespace) -> int:
     from .results import make_results
 
@@ -269,7 +285,7 @@ def cmd_reliability(args: argparse.Namespace) -> int:
 
 COMMANDS = {
     "reliability": cmd_reliability, "results": cmd_results, "launch": cmd_launch, "train": cmd_train,
-    "launch-files": cmd_launch_files,
+    "launch-files": cmd_launch_files, "recording": cmd_recording,
     "eval": cmd_eval, "baselines": cmd_baselines, "bench": cmd_bench, "maps": cmd_maps,
 }
 
