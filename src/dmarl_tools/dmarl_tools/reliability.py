@@ -33,7 +33,8 @@ FAULTS = [  # (fault or attack, behaviour, what is kept, shown by)
      "agent_k.json, logs", "tests/test_faults.py::test_ctrl_c_on_the_launcher_stops_every_process"),
     ("launcher (and children) SIGKILLed", "nothing half-written under a final name; the nodes write their own "
      "results (a launcher killed alone leaves them running to the end)", "whole JSON/PNG files; the recording's "
-     "finished chunks in `run.mcap.part`, which `dmarl recording finish` rewrites as a complete MCAP", "tests/test_faults.py::test_a_launch_killed_mid_run_leaves_readable_files"),
+     "finished chunks in `run.mcap.part`, which `dmarl recording finish` rewrites as a complete MCAP",
+     "tests/test_faults.py::test_a_launch_killed_mid_run_leaves_readable_files"),
     ("malformed but well-typed messages: 0×0, 10×10 or 1×1 maps, a pose at cell 10⁹, steps stamped 10⁶, a status "
      "with `\"step\": 50.0`", "checked against the world (/map shape, resolution, origin), the map bounds and the "
      "step window before any state changes; rejected, counted per (topic, kind), logged once",
