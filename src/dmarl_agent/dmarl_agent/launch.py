@@ -173,8 +173,8 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
             step = status.get("step", -1)
             if progress and step != shown and (tty or step % 50 == 0 or status.get("done")):
                 shown = step
-                line = (f"step {step:4d}  coverage {float(status.get('coverage', 0)):.3f}  messages "
-                        f"{watcher.messages}  {time.monotonic() - start:5.1f} s")
+                line = (f"step {step:4d}  coverage {float(status.get('coverage', 0)):.3f}  recorded "
+                        f"{watcher.recorded}  {time.monotonic() - start:5.1f} s")
                 sys.stderr.write(f"\r{line} " if tty else line + "\n")
                 sys.stderr.flush()
         ros.spin_until(watcher.executor, None, 0.3)  # the final status
@@ -234,7 +234,6 @@ class Watcher:
 
         self.node = Node("dmarl_launch", context=context)
         self.status: dict = {}
-        self.messages = 0
         self.recorded = 0
         self.recorder = None
         self.node.create_subscription(String, topics.STATUS, self._on_status, qos.MAP)
@@ -269,10 +268,8 @@ class Watcher:
             self.status = status
 
     def _record(self, topic: str, data: bytes) -> None:
-        self.messages += 1
-        if self.recorder is not None:
-            self.recorder.write(topic, data, time.time_ns())
-            self.recorded += 1
+        self.recorder.write(topic, data, time.time_ns())
+        self.recorded += 1
 
     def close(self) -> None:
         if self.recorder is not None:
