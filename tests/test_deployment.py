@@ -123,3 +123,23 @@ def test_a_map_from_an_agent_out_of_range_never_enters(tmp_path):
     assert (g[40:45, 40:45] == 2).all() and (g == 2).sum() == 2500 - 25 - 25  # agent 2's never did
     assert node.exchanges["out_of_range"] == 3 and node.exchanges["received"] == 3
     close(node)
+
+
+FRONTIER_MODEL = ROOT / "models" / "case4_frontier"
+
+
+def test_a_frontier_model_deploys_for_another_team_size_and_equals_eval(tmp_path):
+    """One shared checkpoint, three agents (it was trained on mixed teams): the deployed run equals `dmarl eval`."""
+    from dmarl_sim.testmaps import generated_case
+
+    horizon, map_seed = 150, 7
+    metrics = launch(FRONTIER_MODEL, tmp_path / "run", agents=3, map_seed=map_seed, domain=fresh_domain(),
+                     horizon=horizon, progress=False, exchange_timeout=3.0)
+    policy = load_policy(FRONTIER_MODEL, load_policy(FRONTIER_MODEL).cfg.replace(num_agents=3))
+    cfg = policy.cfg.replace(horizon=horizon)
+    case = generated_case(np.random.default_rng(map_seed), cfg, f"seed_{map_seed}")
+    ref = evaluate(policy, cfg, [case])
+    assert len(metrics["trajectories_yx"]) == 3
+    np.testing.assert_array_equal(np.array(metrics["trajectories_yx"]), ref["_recorded"]["trajectories"])
+    assert metrics["per_map"][0] == ref["per_map"][0]
+    assert metrics["deployed"]["missing_actions"] == [] and metrics["launch"]["died"] == {}

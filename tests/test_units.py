@@ -13,7 +13,15 @@ import torch
 
 from dmarl_agent.features import ObsLayout, actor_features
 from dmarl_agent.policy import load_policy
-from dmarl_agent.train import Rollout, ValueNorm, collect, correction_factor, gae, happo_actor_updates
+from dmarl_agent.train import (
+    Rollout,
+    ValueNorm,
+    agent_samples,
+    collect,
+    correction_factor,
+    gae,
+    happo_actor_updates,
+)
 from dmarl_agent.train_config import TrainConfig
 from dmarl_sim.actions import NUM_ACTIONS
 from dmarl_sim.baselines import Baseline
@@ -103,10 +111,10 @@ def test_happo_update_carries_the_factor_only_when_policies_change():
     rollout = collect(env, actors, layout, tc, cases, torch.Generator().manual_seed(0))
     adv = torch.randn_like(rollout.rewards)
     frozen = [torch.optim.SGD(a.parameters(), lr=0.0) for a in actors]
-    stats = happo_actor_updates(actors, frozen, rollout, adv, tc, np.array([1, 0]), True)
+    stats = happo_actor_updates(actors, frozen, lambda k: agent_samples(rollout, adv, k, True), tc, np.array([1, 0]))
     assert stats["losses/factor_std"] == pytest.approx(0.0, abs=1e-6)  # unchanged policies: M stays 1
     moving = [torch.optim.Adam(a.parameters(), lr=1e-2) for a in actors]
-    stats = happo_actor_updates(actors, moving, rollout, adv, tc, np.array([1, 0]), True)
+    stats = happo_actor_updates(actors, moving, lambda k: agent_samples(rollout, adv, k, True), tc, np.array([1, 0]))
     assert stats["losses/factor_std"] > 1e-3
 
 

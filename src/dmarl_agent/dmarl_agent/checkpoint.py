@@ -132,9 +132,14 @@ def _load_into(module: torch.nn.Module, tensors: dict[str, torch.Tensor], path: 
     module.load_state_dict(tensors)
 
 
-def check_env_fits(meta: dict[str, Any], env_cfg: EnvConfig | None, path: Path) -> EnvConfig:
-    """The checkpoint's env config; if `env_cfg` is given, every field that shapes observations or rewards
-    must match, else CheckpointError names the field."""
+FIT_FIELDS = ("num_agents", "reward_case", "cell_size", "detection_range", "comm_range", "grid_size")
+FRONTIER_FIT_FIELDS = ("cell_size", "detection_range", "comm_range")  # what a frontier model's features assume
+
+
+def check_env_fits(meta: dict[str, Any], env_cfg: EnvConfig | None, path: Path,
+                   fields: tuple[str, ...] = FIT_FIELDS) -> EnvConfig:
+    """The checkpoint's env config; if `env_cfg` is given, every field of `fields` (those that shape the
+    observations or rewards the policy was trained on) must match, else CheckpointError names the field."""
     try:
         saved = EnvConfig.from_dict(meta["env"])
     except (ConfigError, TypeError) as exc:
@@ -142,7 +147,7 @@ def check_env_fits(meta: dict[str, Any], env_cfg: EnvConfig | None, path: Path) 
     if meta["num_agents"] != saved.num_agents:
         raise CheckpointError(f"{path}/config.json: num_agents {meta['num_agents']} but env has {saved.num_agents}")
     if env_cfg is not None:
-        for name in ("num_agents", "reward_case", "cell_size", "detection_range", "comm_range", "grid_size"):
+        for name in fields:
             a, b = getattr(saved, name), getattr(env_cfg, name)
             if a != b:
                 raise CheckpointError(f"{path}: checkpoint was trained with {name}={a!r}, the environment has {b!r}")
@@ -174,6 +179,22 @@ def load_model(model_dir: str | Path, env_cfg: EnvConfig | None = None) -> tuple
     path = weights / "critic.safetensors"
     _load_into(critic, _load_tensors(path, meta["files"].get(path.name)), path)
     return actors, critic.eval(), meta
+
+
+def load_frontier_model(model_dir: str | Path, env_cfg: EnvConfig | None = None):
+    """The shared actor, critic and config of a frontier-selection model folder (any team and map size; the
+    sensing and radio ranges must be the checkpoint's). Raises CheckpointError naming the problem."""
+    from .frontier import FrontierActor, FrontierCritic
+
+    model_dir = Path(model_dir)
+    meta = read_config(model_dir)
+    check_env_fits(meta, env_cfg, model_dir, FRONTIER_FIT_FIELDS)
+    weights = model_dir / meta.get("weights_dir", ".")
+    actor, critic = FrontierActor(meta["hidden"]), FrontierCritic(meta["hidden"])
+    for module, name in ((actor, "actor_0.safetensors"), (critic, "critic.safetensors")):
+        path = weights / name
+        _load_into(module, _load_tensors(path, meta["files"].get(name)), path)
+    return actor.eval(), critic.eval(), meta
 
 
 # ----------------------------------------------------------------- training states for --resume

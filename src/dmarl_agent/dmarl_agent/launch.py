@@ -121,8 +121,12 @@ def check_launch_values(policy: Path, out: Path, agents: int | None, test_map: i
 
     load_policy(policy)  # the weights load and fit their config (raises CheckpointError naming the problem)
     n = meta["num_agents"]
-    if agents is not None and agents != n:
-        raise LaunchError(f"--agents {agents}: the checkpoint {policy} has actors for {n} agents")
+    if meta.get("action_space") == "frontier":  # one shared actor: any team size
+        if agents is not None:
+            meta = {**meta, "num_agents": agents, "env": {**meta["env"], "num_agents": agents}}
+    elif agents is not None and agents != n:
+        raise LaunchError(f"--agents {agents}: the checkpoint {policy} has actors for {n} agents "
+                          "(a frontier-selection model runs any team size)")
     return meta, domain_id
 
 

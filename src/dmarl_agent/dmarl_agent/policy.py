@@ -12,11 +12,24 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dmarl_sim.actions import COMM
 from dmarl_sim.batch_env import BatchEnv, BatchObs
+from dmarl_sim.cells import UNKNOWN
 from dmarl_sim.config import EnvConfig
 
-from .checkpoint import load_model
+from .checkpoint import load_frontier_model, load_model, read_config
 from .features import ObsLayout, actor_features
+from .frontier import (
+    COMM_CHOICE,
+    COMM_PHASES,
+    STAY_CHOICE,
+    Candidates,
+    FrontierActor,
+    FrontierMemory,
+    candidates,
+    choice_mask,
+    choices_to_actions,
+)
 from .networks import Actor
 
 EVAL_MODES = ("sample", "greedy")
@@ -101,11 +114,87 @@ class LearnedPolicy:
             mem.visit(self.env.pos[:, k])
 
 
+@dataclass
+class FrontierDecision:
+    actions: np.ndarray  # (M,) primitive actions sent to the world
+    choices: np.ndarray  # (M,) chosen slot: a candidate index, STAY_CHOICE or COMM_CHOICE
+    candidates: Candidates
+    mask: torch.Tensor  # (M, NUM_CHOICES) bool
+    log_prob: torch.Tensor  # (M,) log pi(choice | o)
+
+
+@torch.no_grad()
+def act_frontier(actor: FrontierActor, memory: FrontierMemory, global_map: np.ndarray, trans: np.ndarray,
+                 position: np.ndarray, action_mask: np.ndarray, uniforms: np.ndarray | None, move_uniforms: np.ndarray,
+                 comm_cells: float, teacher: bool = False, allow_comm: bool = True) -> FrontierDecision:
+    """M agents choose a frontier target, stay or comm, and the planner turns it into a primitive action.
+    global_map, trans: (M, H, W); position: (M, 2); action_mask: (M, 10); uniforms: (M,) for the choice (argmax
+    when None); move_uniforms: (M,) for the planner's random move after a failed one. `teacher`: take MinPos's
+    target and the heuristics' comm rule (every COMM_PHASES steps when a teammate is in range) instead of the
+    actor's choice, for the imitation warm start. `allow_comm=False` masks comm out (an ablation). Records the
+    choice in `memory`."""
+    comm_allowed = np.asarray(action_mask[:, COMM]).astype(bool) & allow_comm
+    cand = candidates(global_map, trans, position, memory, comm_allowed, comm_cells)
+    mask = choice_mask(cand, comm_allowed)
+    logits = actor(cand.features, cand.context, mask)
+    log_probs = torch.log_softmax(logits, -1)
+    if teacher:
+        choices = cand.minpos_choice.copy()
+        choices[~cand.valid.any(1).numpy()] = STAY_CHOICE
+        choices[comm_allowed & (memory.t % COMM_PHASES == 0)] = COMM_CHOICE
+    else:
+        choices = choose(log_probs.exp().double().numpy(), uniforms)
+    choices = choices.astype(np.int64)
+    actions = choices_to_actions(cand, choices, position, action_mask, memory.collided(position), move_uniforms)
+    memory.remember(actions, position, (global_map == UNKNOWN).reshape(len(position), -1).sum(1))
+    log_prob = log_probs.gather(1, torch.from_numpy(choices)[:, None]).squeeze(1)
+    return FrontierDecision(actions, choices, cand, mask, log_prob)
+
+
+class FrontierPolicy:
+    """`reset(env)`, `act(obs)`, `observe(info)` over a BatchEnv: one shared actor for every agent of any team
+    and map size. Agent k of world b samples from its own stream [seed, b, k], two uniforms a step."""
+
+    def __init__(self, actor: FrontierActor, cfg: EnvConfig, name: str = "frontier", mode: str = "sample",
+                 seed: int = 0, teacher: bool = False, allow_comm: bool = True):
+        if mode not in EVAL_MODES:
+            raise ValueError(f"evaluation mode must be one of {EVAL_MODES}, got {mode!r}")
+        self.actor, self.cfg, self.name, self.mode, self.seed = actor, cfg, name, mode, seed
+        self.teacher = teacher  # act as the imitation teacher (MinPos over the candidates), not the actor
+        self.allow_comm = allow_comm  # False: comm is never chosen (the ablation of docs/results_discussion.md)
+
+    def agent_rng(self, world: int, agent: int) -> np.random.Generator:
+        return np.random.default_rng([self.seed, world, agent])
+
+    def reset(self, env: BatchEnv) -> None:
+        self.env = env
+        B, N = env.num_worlds, env.num_agents
+        self.memory = FrontierMemory(B * N, env.height, env.width)
+        self.rngs = [self.agent_rng(b, k) for b in range(B) for k in range(N)]
+
+    def act(self, obs: BatchObs) -> np.ndarray:
+        B, N = obs.position.shape[:2]
+        u = np.array([r.random(2) for r in self.rngs])  # (B*N, 2): choice, planner
+        maps = obs.maps.reshape(B * N, 3, *obs.maps.shape[-2:])
+        d = act_frontier(self.actor, self.memory, maps[:, 1], maps[:, 2], obs.position.reshape(-1, 2),
+                         obs.action_mask.reshape(B * N, -1), None if self.mode == "greedy" else u[:, 0], u[:, 1],
+                         self.env.cfg.comm_cells, teacher=self.teacher, allow_comm=self.allow_comm)
+        return d.actions.reshape(B, N)
+
+    def observe(self, info: dict) -> None:
+        pass
+
+
 def load_policy(model_dir: str | Path, env_cfg: EnvConfig | None = None, seed: int = 0,
-                mode: str | None = None) -> LearnedPolicy:
+                mode: str | None = None) -> LearnedPolicy | FrontierPolicy:
     """A model folder as a policy. With `env_cfg` (the environment it is deployed or evaluated in) every field
     that shapes observations or rewards must match the checkpoint's, else CheckpointError names it. The policy's
-    `cfg` is the checkpoint's env config; the mode defaults to the one the model was evaluated with."""
+    `cfg` is the checkpoint's env config; the mode defaults to the one the model was evaluated with. A frontier
+    model (one shared actor) runs in any team and map size: its `cfg` is `env_cfg` when given."""
+    if read_config(Path(model_dir)).get("action_space") == "frontier":
+        actor, _critic, meta = load_frontier_model(model_dir, env_cfg)
+        cfg = env_cfg or EnvConfig.from_dict(meta["env"])
+        return FrontierPolicy(actor, cfg, name=str(model_dir), mode=mode or meta.get("eval_mode", "greedy"), seed=seed)
     actors, _critic, meta = load_model(model_dir, env_cfg)
     cfg = EnvConfig.from_dict(meta["env"])
     return LearnedPolicy(actors, ObsLayout(**meta["layout"]), cfg, name=str(model_dir),

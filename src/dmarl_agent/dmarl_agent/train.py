@@ -13,6 +13,7 @@ import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -177,29 +178,45 @@ def correction_factor(factor: torch.Tensor, new_logp: torch.Tensor, old_logp: to
     return factor * torch.exp(new_logp - old_logp).clamp(0.0, FACTOR_CLAMP)
 
 
-def happo_actor_updates(actors, optims, rollout: Rollout, adv: torch.Tensor, tc: TrainConfig,
-                        order: np.ndarray, use_masks: bool) -> dict:
+@dataclass
+class AgentSamples:
+    """Agent k's alive samples of one rollout, as the actor update needs them."""
+
+    inputs: tuple[torch.Tensor, ...]  # actor inputs, each (S, ...)
+    mask: torch.Tensor | None  # (S, A) bool, or None when masks are off
+    actions: torch.Tensor  # (S,) chosen action (or choice) index
+    old_logp: torch.Tensor  # (S,) log pi_old
+    adv: torch.Tensor  # (S,) advantages (normalised here)
+
+
+def agent_samples(rollout: Rollout, adv: torch.Tensor, k: int, use_masks: bool) -> AgentSamples:
+    """Agent k's alive samples of a primitive-action rollout."""
+    alive = rollout.alive.reshape(-1)
+    return AgentSamples((rollout.feats[:, :, k].reshape(-1, rollout.feats.shape[-1])[alive],),
+                        rollout.masks[:, :, k].reshape(-1, NUM_ACTIONS)[alive] if use_masks else None,
+                        rollout.actions[:, :, k].reshape(-1)[alive], rollout.logp[:, :, k].reshape(-1)[alive],
+                        adv[:, :, k].reshape(-1)[alive])
+
+
+def happo_actor_updates(actors, optims, samples_of, tc: TrainConfig, order: np.ndarray) -> dict:
     """Sequential HAPPO update. The agent order is a random permutation each iteration; the correction factor
     M (Eq. 3) starts at 1 and is multiplied by each updated agent's ratio pi_new/pi_old before the next agent
-    optimises its clipped objective (Eq. 2) on M * A."""
-    alive = rollout.alive.reshape(-1)
-    S = int(alive.sum())
-    factor = torch.ones(S)
+    optimises its clipped objective (Eq. 2) on M * A. `samples_of(k)` gives agent k's AgentSamples; `actors[k]`
+    may be one shared network for every k (the frontier policy), updated k after k in the same order."""
+    factor: torch.Tensor | None = None
     losses, entropies, clipfracs = [], [], []
     for k in order:
-        x = rollout.feats[:, :, k].reshape(-1, rollout.feats.shape[-1])[alive]
-        m = rollout.masks[:, :, k].reshape(-1, NUM_ACTIONS)[alive]
-        a = rollout.actions[:, :, k].reshape(-1)[alive]
-        old = rollout.logp[:, :, k].reshape(-1)[alive]
-        A = adv[:, :, k].reshape(-1)[alive]
-        A = (A - A.mean()) / (A.std() + 1e-8)
+        s = samples_of(k)
+        S = len(s.actions)
+        factor = torch.ones(S) if factor is None else factor
+        A = (s.adv - s.adv.mean()) / (s.adv.std() + 1e-8)
         for _ in range(tc.epochs):
             perm = torch.randperm(S)
             for mb in perm.chunk(tc.minibatches):
-                logits = actors[k](x[mb], m[mb] if use_masks else None)
+                logits = actors[k](*(x[mb] for x in s.inputs), None if s.mask is None else s.mask[mb])
                 logp_all = torch.log_softmax(logits, -1)
-                new = logp_all.gather(1, a[mb, None]).squeeze(1)
-                ratio = torch.exp(new - old[mb])
+                new = logp_all.gather(1, s.actions[mb, None]).squeeze(1)
+                ratio = torch.exp(new - s.old_logp[mb])
                 surr = torch.min(ratio * A[mb], torch.clamp(ratio, 1 - tc.clip, 1 + tc.clip) * A[mb])
                 entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
                 loss = -(factor[mb] * surr).mean() - tc.ent_coef * entropy
@@ -211,23 +228,22 @@ def happo_actor_updates(actors, optims, rollout: Rollout, adv: torch.Tensor, tc:
                 entropies.append(entropy.item())
                 clipfracs.append(((ratio - 1).abs() > tc.clip).float().mean().item())
         with torch.no_grad():
-            new_all = torch.log_softmax(actors[k](x, m if use_masks else None), -1).gather(1, a[:, None]).squeeze(1)
-            factor = correction_factor(factor, new_all, old)
+            logits = actors[k](*s.inputs, s.mask)
+            new_all = torch.log_softmax(logits, -1).gather(1, s.actions[:, None]).squeeze(1)
+            factor = correction_factor(factor, new_all, s.old_logp)
     return {"losses/policy": float(np.mean(losses)), "losses/entropy": float(np.mean(entropies)),
             "losses/clipfrac": float(np.mean(clipfracs)), "losses/factor_std": float(factor.std())}
 
 
-def critic_update(critic, optim, vnorm: ValueNorm, rollout: Rollout, returns: torch.Tensor, tc: TrainConfig) -> dict:
-    """Eq. 4 on normalised returns."""
-    alive = rollout.alive.reshape(-1)
-    s = rollout.states[:-1].reshape(-1, rollout.states.shape[-1])[alive]
-    target = returns.reshape(-1, returns.shape[-1])[alive]
-    vnorm.update(target)
+def critic_update(critic, optim, vnorm: ValueNorm, inputs: tuple[torch.Tensor, ...], target: torch.Tensor,
+                  tc: TrainConfig) -> dict:
+    """Eq. 4 on normalised returns. inputs: the critic's inputs, each (S, ...); target: (S, N) returns."""
+    vnorm.update(target.reshape(-1, vnorm.mean.shape[0]))
     target_n = vnorm.normalize(target)
     vl = []
     for _ in range(tc.epochs):
-        for mb in torch.randperm(len(s)).chunk(tc.minibatches):
-            loss = ((critic(s[mb]) - target_n[mb]) ** 2).mean()
+        for mb in torch.randperm(len(target)).chunk(tc.minibatches):
+            loss = ((critic(*(x[mb] for x in inputs)) - target_n[mb]) ** 2).mean()
             optim.zero_grad()
             loss.backward()
             nn.utils.clip_grad_norm_(critic.parameters(), tc.max_grad_norm)
@@ -272,6 +288,10 @@ def model_meta(tc: TrainConfig, cfg: EnvConfig, layout: ObsLayout, iteration: in
 
 def train(tc: TrainConfig, log=print) -> Path:
     tc.validate()
+    if tc.action_space == "frontier":
+        from .train_frontier import train_frontier
+
+        return train_frontier(tc, log)
     torch.set_num_threads(tc.threads)
     torch.manual_seed(tc.seed)
     out = Path(tc.out)
@@ -316,8 +336,11 @@ def train(tc: TrainConfig, log=print) -> Path:
             values = vnorm.denormalize(critic(rollout.states))
         adv, returns = gae(rollout, values, tc.gamma, tc.gae_lambda)
         order = np.random.default_rng([tc.seed, it, 3]).permutation(N)
-        metrics = happo_actor_updates(actors, optims, rollout, adv, tc, order, tc.masks)
-        metrics.update(critic_update(critic, critic_optim, vnorm, rollout, returns, tc))
+        samples_of = partial(agent_samples, rollout, adv, use_masks=tc.masks)
+        metrics = happo_actor_updates(actors, optims, samples_of, tc, order)
+        alive = rollout.alive.reshape(-1)
+        states = rollout.states[:-1].reshape(-1, rollout.states.shape[-1])[alive]
+        metrics.update(critic_update(critic, critic_optim, vnorm, (states,), returns.reshape(-1, N)[alive], tc))
         t2 = time.perf_counter()
         steps = (it + 1) * tc.num_worlds * cfg.horizon
         samples = int(rollout.alive.sum()) * N

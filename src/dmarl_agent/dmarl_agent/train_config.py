@@ -23,6 +23,15 @@ class TrainConfig:
     """output model folder"""
     num_worlds: int = 16
     """B: worlds rolled out in parallel per iteration"""
+    action_space: str = "primitive"
+    """'primitive' (the paper's 10 actions, one actor per agent) or 'frontier' (learned frontier selection: one
+    shared actor choosing a frontier target, stay or comm; any team and map size)"""
+    team_sizes: str = ""
+    """frontier only: comma-separated team sizes drawn per iteration (empty: env.num_agents)"""
+    grid_sizes: str = ""
+    """frontier only: comma-separated map sizes drawn per iteration (empty: env.grid_size)"""
+    imitation_iterations: int = 0
+    """frontier only: first iterations that imitate MinPos over the candidates (warm start) before HAPPO"""
     layout: str = "centred"
     """observation layout: 'centred' (crop + pooled view + memory) or 'plain' (the paper's 3 maps)"""
     masks: bool = True
@@ -88,3 +97,23 @@ class TrainConfig:
             raise ValueError(f"--ent-coef must be >= 0 and --max-grad-norm > 0, got {self.ent_coef}, "
                              f"{self.max_grad_norm}")
         ObsLayout(kind=self.layout, memory=self.memory)  # raises naming a bad layout
+        if self.action_space not in ("primitive", "frontier"):
+            raise ValueError(f"--action-space must be 'primitive' or 'frontier', got {self.action_space!r}")
+        if self.action_space == "primitive" and (self.team_sizes or self.grid_sizes or self.imitation_iterations):
+            raise ValueError("--team-sizes, --grid-sizes and --imitation-iterations need --action-space frontier")
+        if self.imitation_iterations < 0:
+            raise ValueError(f"--imitation-iterations must be >= 0, got {self.imitation_iterations}")
+        for name, low in (("team_sizes", 1), ("grid_sizes", 8)):
+            for value in self.sizes(name):
+                if value < low:
+                    raise ValueError(f"--{name.replace('_', '-')}: every entry must be >= {low}, got {value}")
+
+    def sizes(self, name: str) -> list[int]:
+        """The team or grid sizes of a frontier run (`team_sizes` / `grid_sizes`; default: the env's one)."""
+        text = getattr(self, name)
+        if not text:
+            return [self.env.num_agents if name == "team_sizes" else self.env.grid_size]
+        try:
+            return [int(v) for v in text.split(",")]
+        except ValueError:
+            raise ValueError(f"--{name.replace('_', '-')} must be comma-separated integers, got {text!r}") from None

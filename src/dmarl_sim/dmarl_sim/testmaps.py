@@ -38,6 +38,26 @@ def generated_case(rng: np.random.Generator, cfg: EnvConfig, name: str) -> MapCa
     return MapCase(name, grid, sample_starts(rng, grid, cfg.num_agents, cfg.start_placement, cfg.comm_cells))
 
 
+FAMILIES = {  # name: (EnvConfig overrides, description); generated maps, never the 25 test maps
+    "dense": ({"obstacle_density": 0.35}, "35 % rectangles, uniform starts"),
+    "clustered": ({"start_placement": "clustered"}, "20 % rectangles, all agents start within r_c/2 of one cell"),
+    "rooms": ({"map_family": "rooms"}, "rooms with doors + 20 % obstacles, uniform starts"),
+    "rect": ({}, "20 % rectangles, uniform starts (the test maps' generator, other seeds)"),
+}
+FAMILY_NAMESPACE = 0xFA11_0001  # first word of every family map's SeedSequence entropy
+
+
+def family_maps(name: str, count: int = TESTSET_SIZE, base: EnvConfig | None = None) -> list[MapCase]:
+    """`count` maps of a family, with the starts of `base`'s team (default EnvConfig()) on `base`'s map size.
+    Map i is drawn from SeedSequence([FAMILY_NAMESPACE, family index, i])."""
+    if name not in FAMILIES:
+        raise ValueError(f"unknown map family {name!r}; known: {', '.join(FAMILIES)}")
+    cfg = (base or EnvConfig()).replace(**FAMILIES[name][0])
+    idx = list(FAMILIES).index(name)
+    return [generated_case(np.random.default_rng(np.random.SeedSequence([FAMILY_NAMESPACE, idx, i])), cfg,
+                           f"{name}_{i:02d}") for i in range(count)]
+
+
 def testset_dir(version: str = TESTSET_VERSION) -> Path:
     return Path(str(resources.files("dmarl_sim") / "testmaps" / version))
 

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from dmarl_sim.actions import COMM
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.config import EnvConfig
 from dmarl_sim.env import parallel_env
@@ -105,6 +106,54 @@ def bench_train(iterations: int = 3, num_worlds: int = 16, horizon: int = 200) -
         "iterations": iterations, "num_worlds": num_worlds, "horizon": horizon,
         "note": "agent-samples: one agent's observation-action pair; update counts every epoch's pass",
         "torch_threads": __import__("torch").get_num_threads(),
+    }
+
+
+def bench_frontier(num_worlds: int = 16, num_agents: int = 4, warmup_steps: int = 40, seconds: float = 2.0
+                   ) -> dict[str, Any]:
+    """Candidate computation of the frontier policy (BFS wavefront, tiles, features) for B x N agents: one call over
+    the (B*N, H, W) stack against one call per agent, and the baselines' per-agent scipy BFS alone, on the maps
+    of a MinPos-driven run after `warmup_steps` steps. Figures are agent-rows per second."""
+    from dmarl_agent.frontier import FrontierActor, FrontierMemory, candidates
+    from dmarl_agent.policy import FrontierPolicy
+    from dmarl_sim.baselines import GridGraph
+
+    cfg = EnvConfig(num_agents=num_agents)
+    env = BatchEnv(cfg, num_worlds, autoreset=False)
+    obs = env.reset(seed=0)
+    teacher = FrontierPolicy(FrontierActor(), cfg, mode="greedy", teacher=True)
+    teacher.reset(env)
+    for _ in range(warmup_steps):
+        obs, *_ = env.step(teacher.act(obs))
+    M = num_worlds * num_agents
+    maps = obs.maps.reshape(M, 3, env.height, env.width).copy()
+    pos = obs.position.reshape(M, 2).copy()
+    comm = obs.action_mask.reshape(M, -1)[:, COMM].astype(bool)
+    mem = FrontierMemory(M, env.height, env.width)
+    ones = [FrontierMemory(1, env.height, env.width) for _ in range(M)]
+    graph = GridGraph(env.height, env.width)
+
+    def stacked() -> None:
+        candidates(maps[:, 1], maps[:, 2], pos, mem, comm, cfg.comm_cells)
+
+    def one_by_one() -> None:
+        for m in range(M):
+            candidates(maps[m:m + 1, 1], maps[m:m + 1, 2], pos[m:m + 1], ones[m], comm[m:m + 1], cfg.comm_cells)
+
+    def scipy_bfs() -> None:
+        for m in range(M):
+            graph.distances(maps[m, 1], np.array([pos[m, 0] * env.width + pos[m, 1]]))
+
+    rates = {}
+    for name, fn in (("stacked", stacked), ("one_by_one", one_by_one), ("scipy_bfs_only", scipy_bfs)):
+        n, dt = _timed(fn, seconds)
+        rates[name] = n * M / dt
+    return {
+        "candidate_rows_per_s_stacked": round(rates["stacked"]),
+        "candidate_rows_per_s_one_by_one": round(rates["one_by_one"]),
+        "bfs_rows_per_s_scipy_per_agent": round(rates["scipy_bfs_only"]),
+        "stacked_over_one_by_one": round(rates["stacked"] / rates["one_by_one"], 2),
+        "rows": M, "grid": env.height, "after_steps": warmup_steps,
     }
 
 

@@ -13,7 +13,7 @@ from dmarl_sim.baselines import BASELINES
 from dmarl_sim.config import ConfigError, EnvConfig
 from dmarl_sim.evaluation import EVAL_HORIZON, evaluate, public, table
 from dmarl_sim.maps import MapFileError
-from dmarl_sim.testmaps import TESTSET_SIZE, load_map_dir, load_testset, make_testset
+from dmarl_sim.testmaps import FAMILIES, TESTSET_SIZE, family_maps, load_map_dir, load_testset, make_testset
 
 from .config_args import add_config_arguments, config_from_args
 
@@ -40,6 +40,12 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--policy", required=True, help=f"a baseline ({', '.join(BASELINES)}) or models/NAME")
     ev.add_argument("--maps", type=_positive_int, default=TESTSET_SIZE, help="use the first N test maps")
     ev.add_argument("--maps-dir", type=Path, default=None, help="evaluate on every map_server YAML in DIR")
+    ev.add_argument("--family", choices=tuple(FAMILIES), default=None,
+                    help="generated maps of this family instead of the 25 test maps (default with --agents or "
+                    "--grid-size: rect)")
+    ev.add_argument("--agents", type=_positive_int, default=None, help="team size (generated maps; default 4)")
+    ev.add_argument("--grid-size", type=_positive_int, default=None, help="map side in cells (generated maps)")
+    ev.add_argument("--horizon", type=_positive_int, default=EVAL_HORIZON, help="steps before a run counts failed")
     ev.add_argument("--out", type=Path, default=None, help="write the metrics JSON here")
     ev.add_argument("--png", type=Path, default=None, help="write a picture of the run on the first map")
     ev.add_argument("--seed", type=int, default=0, help="seed of the policy's randomness")
@@ -83,6 +89,8 @@ def build_parser() -> argparse.ArgumentParser:
     fin.add_argument("--out", type=Path, default=None, help="default: the name without .part")
 
     rs = sub.add_parser("results", help="regenerate docs/results.md and its figures from models/")
+    rs.add_argument("--frontier-only", action="store_true",
+                    help="regenerate only the learned-frontier section (docs/results_frontier.json)")
     rs.add_argument("--models", type=Path, default=Path("models"))
     rs.add_argument("--docs", type=Path, default=Path("docs"))
 
@@ -127,14 +135,23 @@ def build_parser() -> argparse.ArgumentParser:
 def _eval_cases(args: argparse.Namespace, cfg: EnvConfig):
     if args.maps_dir is not None:
         return load_map_dir(args.maps_dir, cfg.num_agents, cfg, seed=args.seed)[: args.maps]
+    if args.family is not None or args.agents is not None or args.grid_size is not None:
+        return family_maps(args.family or "rect", args.maps, cfg)
     return load_testset(limit=args.maps)
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from dmarl_agent.policy import make_policy
 
+    if args.maps_dir is not None and (args.family or args.grid_size):
+        raise CliError("--maps-dir brings its own maps: it cannot be combined with --family or --grid-size")
     policy, cfg = make_policy(args.policy, args.seed, args.tie_break)
-    cfg = cfg.replace(horizon=EVAL_HORIZON)
+    overrides = {**(FAMILIES[args.family][0] if args.family else {}),
+                 **({"num_agents": args.agents} if args.agents else {}),
+                 **({"grid_size": args.grid_size} if args.grid_size else {})}
+    if overrides:  # the world to run in; a model that cannot run there says which field it was trained with
+        policy, cfg = make_policy(args.policy, args.seed, args.tie_break, cfg.replace(**overrides))
+    cfg = cfg.replace(horizon=args.horizon)
     cases = _eval_cases(args, cfg)
     result = evaluate(policy, cfg, cases)
     result["policy"] = args.policy
@@ -171,9 +188,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
         result = bench_launch(args.policy, steps=args.steps)
     elif args.what == "train":
-        from .bench import bench_train
+        from .bench import bench_frontier, bench_train
 
         result = bench_train(iterations=args.iterations)
+        result["frontier_candidates"] = bench_frontier()
     else:  # pragma: no cover - argparse restricts choices
         raise CliError(f"unknown benchmark {args.what!r}")
     if args.out:
@@ -263,9 +281,11 @@ def cmd_recording(args: argparse.Namespace) -> int:
 
 
 def cmd_results(args: argparse.Namespace) -> int:
-    from .results import make_results
+    from .results import frontier_report, make_results
 
-    print(f"wrote {make_results(args.models, args.docs)}")
+    if not args.frontier_only:
+        print(f"wrote {make_results(args.models, args.docs)}")
+    print(f"wrote {frontier_report(args.models, args.docs)} (frontier section)")
     return 0
 
 

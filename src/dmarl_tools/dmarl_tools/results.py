@@ -7,6 +7,7 @@ case, on one test map). Every number comes from a run made by this command.
 """
 
 import csv
+import json
 import time
 from pathlib import Path
 
@@ -18,7 +19,7 @@ from dmarl_sim.baselines import COMPARABLE_BASELINES, REFERENCE_BASELINES, Basel
 from dmarl_sim.cells import FREE, UNKNOWN
 from dmarl_sim.config import EnvConfig
 from dmarl_sim.evaluation import EVAL_HORIZON, evaluate, public, table
-from dmarl_sim.testmaps import MapCase, generated_case, load_testset
+from dmarl_sim.testmaps import FAMILIES, MapCase, family_maps, load_testset
 
 PAPER_TABLE_I = {  # Table I of the paper: n_steps mean/std, J mean/std, IG mean/std, robustness
     1: (588.75, 189.79, 0.26, 0.10, 365.50, 61.87, 0.48),
@@ -26,21 +27,7 @@ PAPER_TABLE_I = {  # Table I of the paper: n_steps mean/std, J mean/std, IG mean
     3: (462.29, 187.19, 0.24, 0.04, 701.50, None, 0.92),
     4: (416.39, 160.31, 0.25, 0.04, 445.23, 216.11, 0.92),
 }
-FAMILIES = {  # name: (EnvConfig overrides, description)
-    "dense": ({"obstacle_density": 0.35}, "35 % rectangles, uniform starts"),
-    "clustered": ({"start_placement": "clustered"}, "20 % rectangles, all agents start within r_c/2 of one cell"),
-    "rooms": ({"map_family": "rooms"}, "rooms with doors + 20 % obstacles, uniform starts"),
-}
-FAMILY_NAMESPACE = 0xFA11_0001
 CASES = ("case1", "case2", "case3", "case4")
-
-
-def family_maps(name: str, count: int = 25) -> list[MapCase]:
-    overrides, _ = FAMILIES[name]
-    cfg = EnvConfig(**overrides)
-    idx = list(FAMILIES).index(name)
-    return [generated_case(np.random.default_rng(np.random.SeedSequence([FAMILY_NAMESPACE, idx, i])), cfg,
-                           f"{name}_{i:02d}") for i in range(count)]
 
 
 def _policies(models: Path) -> dict[str, Path]:
@@ -155,7 +142,7 @@ def make_results(models: Path = Path("models"), docs: Path = Path("docs")) -> Pa
     fig_dir.mkdir(parents=True, exist_ok=True)
     test = evaluate_all(models, load_testset(), {})
     families = {name: evaluate_all(models, family_maps(name), overrides, record=None)
-                for name, (overrides, _) in FAMILIES.items()}
+                for name, (overrides, _) in FAMILIES.items() if name != "rect"}
     fig4a(models, fig_dir / "fig4a_training_reward.png")
     fig4b(test, fig_dir / "fig4b_steps_boxplot.png")
     fig5(test, fig_dir / "fig5_case_runs_map00.png")
@@ -176,7 +163,7 @@ def make_results(models: Path = Path("models"), docs: Path = Path("docs")) -> Pa
     paper = [f"| paper, study case {k} | {p[0]} | {p[1]} | {p[2]} | {p[3]} | {p[4]} | "
              f"{'–' if p[5] is None else p[5]} | {p[6]} |" for k, p in PAPER_TABLE_I.items()]
     lines += ours[:2] + paper + ours[2:]
-    for fam, (_, desc) in FAMILIES.items():
+    for fam, (_, desc) in ((f, v) for f, v in FAMILIES.items() if f != "rect"):
         lines += ["", f"## Map family `{fam}`: {desc} (25 generated maps, none used in training)", "",
                   table(list(families[fam].values()), list(families[fam]), markdown=True)]
     lines += ["", "## Figures", "", "![Fig. 4a](figures/fig4a_training_reward.png)", "",
@@ -187,4 +174,89 @@ def make_results(models: Path = Path("models"), docs: Path = Path("docs")) -> Pa
     lines += ["Which of the paper's claims hold, and why: `docs/results_discussion.md`.", ""]
     out = docs / "results.md"
     atomic_write(out, "\n".join(lines).encode())
+    return out
+
+
+FRONTIER_SEEDS = ("case4_frontier", "case4_frontier_seed1", "case4_frontier_seed2")
+FRONTIER_BEGIN, FRONTIER_END = "<!-- frontier:begin -->", "<!-- frontier:end -->"
+TRANSFER_SETTINGS = ((8, 100, 2000), (2, 50, 1000))  # (agents, grid size, horizon)
+
+
+def frontier_report(models: Path = Path("models"), docs: Path = Path("docs")) -> Path:
+    """Learned frontier selection against MinPos and nearest frontier, each comparison in this one run: the 25
+    test maps, each family, other teams and map sizes (same checkpoint), and comm masked out. Writes
+    docs/results_frontier.json and the section between FRONTIER_BEGIN and FRONTIER_END of docs/results.md."""
+    start = time.perf_counter()
+    seeds = [m for m in FRONTIER_SEEDS if (models / m / "config.json").exists()]
+    if not seeds:
+        raise FileNotFoundError(f"no frontier model in {models} (expected {', '.join(FRONTIER_SEEDS)})")
+    base = EnvConfig(horizon=EVAL_HORIZON)
+
+    def run_all(cases, cfg: EnvConfig, names: list[str], baselines=("minpos", "frontier")) -> dict[str, dict]:
+        out = {n: evaluate(load_policy(models / n, cfg), cfg, cases, record=None) for n in names}
+        out.update({b: evaluate(Baseline(b), cfg, cases, record=None) for b in baselines})
+        return out
+
+    test_cases = load_testset()
+    test = run_all(test_cases, base, seeds, ("minpos", "frontier", "minpos-oracle"))
+    if (models / "case4" / "config.json").exists():
+        test["case4"] = evaluate(load_policy(models / "case4"), load_policy(models / "case4").cfg.replace(
+            horizon=EVAL_HORIZON), test_cases, record=None)
+    no_comm = {}
+    for n in seeds:
+        policy = load_policy(models / n, base)
+        policy.allow_comm = False
+        no_comm[n] = evaluate(policy, base, test_cases, record=None)
+    families = {f: run_all(family_maps(f, 25, base), base.replace(**FAMILIES[f][0]), seeds)
+                for f in ("dense", "clustered", "rooms")}
+    transfer = {}
+    for agents, size, horizon in TRANSFER_SETTINGS:
+        cfg = base.replace(num_agents=agents, grid_size=size, horizon=horizon)
+        transfer[f"{agents} agents, {size} x {size}, horizon {horizon}"] = run_all(
+            family_maps("rect", 25, cfg), cfg, seeds[:1])
+    walls = {n: json.loads((models / n / "config.json").read_text())["train"] for n in seeds}
+
+    def brief(r: dict) -> dict:
+        return {k: v for k, v in public(r).items() if k != "coverage_curves"}
+
+    atomic_write_json(docs / "results_frontier.json", {
+        "test": {k: brief(v) for k, v in test.items()}, "test_comm_masked": {k: brief(v) for k, v in no_comm.items()},
+        "families": {f: {k: brief(v) for k, v in r.items()} for f, r in families.items()},
+        "transfer": {s: {k: brief(v) for k, v in r.items()} for s, r in transfer.items()}})
+    minpos = test["minpos"]["n_steps"]["mean"]
+    lines = [FRONTIER_BEGIN, "## Learned frontier selection (`--action-space frontier`) against the heuristics", "",
+             "Regenerated by `.venv/bin/dmarl results --frontier-only` "
+             f"({time.perf_counter() - start:.0f} s): every comparison below comes from this one run. Frontier models "
+             "act greedily (their eval mode), baselines break ties at random (seed 0); a map not explored to 90 % "
+             "counts the horizon.", "",
+             "Training (docs/training.md): " + "; ".join(
+                 f"`{n}` seed {w['seed']}, {w['iterations']} iterations, {w['wall_clock_s'] / 60:.1f} min"
+                 for n, w in walls.items()) + ".", "",
+             "### The 25 test maps (4 agents, 50 x 50, horizon 1000)", "",
+             table(list(test.values()), list(test), markdown=True), "",
+             f"MinPos needs {minpos:.1f} steps; 0.9 x MinPos = {0.9 * minpos:.1f}. " + " ".join(
+                 f"`{n}`: {test[n]['n_steps']['mean']:.1f} ({test[n]['n_steps']['mean'] / minpos:.2f} x MinPos, "
+                 f"robustness {test[n]['robustness']:.2f})." for n in seeds), ""]
+    for f, r in families.items():
+        lines += [f"### Family `{f}`: {FAMILIES[f][1]} (25 generated maps)", "",
+                  table(list(r.values()), list(r), markdown=True), ""]
+    for s, r in transfer.items():
+        lines += [f"### {s} (25 generated `rect` maps; the same checkpoint)", "",
+                  table(list(r.values()), list(r), markdown=True), ""]
+    lines += ["### What the comm action buys in this action space (test maps)", "",
+              "| model | steps, comm allowed | steps, comm masked | Jaccard allowed | Jaccard masked | comm share |",
+              "| --- | --- | --- | --- | --- | --- |"]
+    lines += [f"| `{n}` | {test[n]['n_steps']['mean']:.1f} | {no_comm[n]['n_steps']['mean']:.1f} | "
+              f"{test[n]['jaccard']['mean']:.2f} | {no_comm[n]['jaccard']['mean']:.2f} | "
+              f"{test[n]['action_shares']['comm']:.3f} |" for n in seeds]
+    lines += ["", FRONTIER_END]
+    section = "\n".join(lines)
+    out = docs / "results.md"
+    text = out.read_text() if out.exists() else "# Results\n"
+    if FRONTIER_BEGIN in text and FRONTIER_END in text:
+        head, rest = text.split(FRONTIER_BEGIN, 1)
+        text = head + section + rest.split(FRONTIER_END, 1)[1]
+    else:
+        text = text.rstrip("\n") + "\n\n" + section + "\n"
+    atomic_write(out, text.encode())
     return out

@@ -1,0 +1,344 @@
+"""Learned frontier selection: the action space beside the paper's primitive one.
+
+Each step an agent chooses one of up to MAX_CANDIDATES frontier targets of *its own* global map, or *stay*, or
+*comm* (the paper's enhancement stays the policy's decision). A planner then turns the target into the next of
+the 8 moves, so the world, the wire and the nodes are unchanged: agents still send one primitive action a step.
+
+Candidates: the map is cut into BLOCK x BLOCK tiles; a tile's candidate is its frontier cell (known free, next to
+an unknown cell) nearest to the agent by BFS over its known free cells; the nearest MAX_CANDIDATES tiles are
+kept. Everything an agent uses is its own: its global map, its transmission map (teammates within r_c now),
+what it saw of teammates before (sightings, aged) and its own clock. No agent index and no team size enters a
+feature, so one network runs for any team and any map size. All worlds and agents are computed at once: the BFS
+is one wavefront over a (M, H, W) stack (`wavefront`), M = worlds x agents.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.ndimage import maximum_filter
+from torch import nn
+
+from dmarl_sim.actions import ACTION_DELTAS, COMM, NUM_MOVES, STAY
+from dmarl_sim.cells import AGENT_IN_RANGE, FREE, UNKNOWN
+
+BLOCK = 5  # tile side in cells: one candidate per tile (the sensing window of the paper's 5 x 5 view)
+MAX_CANDIDATES = 16  # K: frontier targets offered per step
+DIST_SCALE = 50.0  # cells; distances enter features divided by this (a fixed scale, not the map size)
+SIGHT_DECAY = 30.0  # steps; a teammate seen `age` steps ago weighs exp(-age / SIGHT_DECAY)
+COMM_PHASES = 10  # the shared clock modulo this (agents that both choose comm must do so in the same step)
+CANDIDATE_FEATURES = 10
+CONTEXT_FEATURES = 7 + COMM_PHASES
+NUM_CHOICES = MAX_CANDIDATES + 2  # K targets, then stay, then comm
+STAY_CHOICE, COMM_CHOICE = MAX_CANDIDATES, MAX_CANDIDATES + 1
+_NEVER = -1_000_000  # "never happened" step
+MOVE_DELTAS = ACTION_DELTAS[:NUM_MOVES]  # (8, 2) [dy, dx]
+MOVE_PREFERENCE = np.array([0, 4, 1, 5, 2, 6, 3, 7])  # planner ties: straight moves first, then diagonals
+
+
+def dilate(x: np.ndarray) -> np.ndarray:
+    """8-neighbour dilation of a (M, H, W) bool stack (separable: rows, then columns)."""
+    r = x.copy()
+    r[:, 1:] |= x[:, :-1]
+    r[:, :-1] |= x[:, 1:]
+    c = r.copy()
+    c[:, :, 1:] |= r[:, :, :-1]
+    c[:, :, :-1] |= r[:, :, 1:]
+    return c
+
+
+def wavefront(passable: np.ndarray, sources: np.ndarray) -> np.ndarray:
+    """BFS distances (8-connected, unit cost) over `passable` cells from `sources`, for every map of a stack at once.
+    passable, sources: (M, H, W) bool (sources count as passable). Returns (M, H, W) float32, inf unreachable."""
+    walk = passable | sources
+    reached = sources.copy()
+    waited = np.zeros(sources.shape, dtype=np.int32)  # wavefront steps before the cell was reached
+    while True:
+        grown = dilate(reached) & walk
+        if np.array_equal(grown, reached):
+            return np.where(reached, waited, np.inf).astype(np.float32)
+        waited += ~reached
+        reached = grown
+
+
+def box_sum_at(mask: np.ndarray, cells: np.ndarray, radius: int) -> np.ndarray:
+    """Count of True cells of (M, H, W) `mask` in the (2r+1)^2 square around each of (M, K, 2) `cells` (clipped
+    at the border), from one integral image. Returns (M, K) int64."""
+    M, H, W = mask.shape
+    integral = np.zeros((M, H + 1, W + 1), dtype=np.int64)
+    integral[:, 1:, 1:] = mask.cumsum(1).cumsum(2)
+    y0, y1 = np.clip(cells[..., 0] - radius, 0, H), np.clip(cells[..., 0] + radius + 1, 0, H)
+    x0, x1 = np.clip(cells[..., 1] - radius, 0, W), np.clip(cells[..., 1] + radius + 1, 0, W)
+    rows = np.arange(M)[:, None]
+    return integral[rows, y1, x1] - integral[rows, y0, x1] - integral[rows, y1, x0] + integral[rows, y0, x0]
+
+
+@dataclass
+class Candidates:
+    """One step's choice set for M agents (rows)."""
+
+    cells: torch.Tensor  # (M, K, 2) int64 [y, x] of each target (0 where invalid)
+    valid: torch.Tensor  # (M, K) bool
+    features: torch.Tensor  # (M, K, CANDIDATE_FEATURES) float32
+    context: torch.Tensor  # (M, CONTEXT_FEATURES) float32
+    dist: np.ndarray  # (M, H, W) BFS distance from the agent over its known free cells
+    free: np.ndarray  # (M, H, W) bool, known free cells of the agent's global map
+    unknown: np.ndarray  # (M, H, W) bool, unknown cells
+    minpos_choice: np.ndarray  # (M,) index of the candidate MinPos would pick (for the warm start)
+
+
+class FrontierMemory:
+    """What each of M agents remembers: its clock, its last action and cell, its last comm, and where it saw
+    teammates (the step of the latest sighting per cell)."""
+
+    def __init__(self, num: int, height: int, width: int):
+        self.t = np.zeros(num, dtype=np.int64)
+        self.last_action = np.full(num, -1, dtype=np.int64)
+        self.last_position = np.full((num, 2), -1, dtype=np.int64)
+        self.last_comm = np.full(num, _NEVER, dtype=np.int64)
+        self.unknown_at_comm = np.full(num, -1, dtype=np.int64)
+        self.sighted = np.full((num, height, width), _NEVER, dtype=np.int64)
+
+    def collided(self, position: np.ndarray) -> np.ndarray:
+        """(M,) bool: the agent chose a move last step and is still on the same cell."""
+        return (self.last_action >= 0) & (self.last_action < NUM_MOVES) & (self.last_position == position).all(1)
+
+    def remember(self, actions: np.ndarray, position: np.ndarray, unknown: np.ndarray) -> None:
+        comm = actions == COMM
+        self.last_comm = np.where(comm, self.t, self.last_comm)
+        self.unknown_at_comm = np.where(comm, unknown, self.unknown_at_comm)
+        self.last_action = actions.astype(np.int64).copy()
+        self.last_position = position.copy()
+        self.t += 1
+
+
+def teammates(trans: np.ndarray, position: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cells of the teammates each agent sees now: (M, P, 2) [y, x] padded, and (M, P) bool valid."""
+    seen = trans == AGENT_IN_RANGE
+    rows = np.arange(len(position))
+    seen[rows, position[:, 0], position[:, 1]] = False
+    m, ys, xs = np.nonzero(seen)
+    counts = np.bincount(m, minlength=len(position))
+    p = max(1, int(counts.max()) if counts.size else 1)
+    slot = np.arange(len(m)) - np.repeat(np.cumsum(counts) - counts, counts)
+    cells = np.zeros((len(position), p, 2), dtype=np.int64)
+    valid = np.zeros((len(position), p), dtype=bool)
+    cells[m, slot] = np.stack([ys, xs], 1)
+    valid[m, slot] = True
+    return cells, valid
+
+
+def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, memory: FrontierMemory,
+               comm_allowed: np.ndarray, comm_cells: float) -> Candidates:
+    """The choice set of M agents. global_map, trans: (M, H, W) int8; position: (M, 2); comm_allowed: (M,) bool.
+    Updates the sightings of `memory` with what the transmission maps show now."""
+    M, H, W = global_map.shape
+    rows = np.arange(M)
+    mates, mates_valid = teammates(trans, position)
+    mm, pp = np.nonzero(mates_valid)
+    memory.sighted[mm, mates[mm, pp, 0], mates[mm, pp, 1]] = memory.t[mm]
+
+    free, unknown = global_map == FREE, global_map == UNKNOWN
+    me = np.zeros((M, H, W), dtype=bool)
+    me[rows, position[:, 0], position[:, 1]] = True
+    dist = wavefront(free, me)
+    reach = free & dilate(unknown) & np.isfinite(dist) & ~me  # reachable frontier cells
+
+    # one candidate per tile: its nearest frontier cell (ties: the lowest cell index inside the tile)
+    hb, wb = -(-H // BLOCK), -(-W // BLOCK)
+    n_tiles, in_tile = hb * wb, BLOCK * BLOCK
+    none = H * W + 1  # "no frontier cell" distance
+    key = np.full((M, hb * BLOCK, wb * BLOCK), none * in_tile, dtype=np.int64)
+    key[:, :H, :W] = np.where(reach, dist, none).astype(np.int64) * in_tile
+    tiles = key.reshape(M, hb, BLOCK, wb, BLOCK).transpose(0, 1, 3, 2, 4).reshape(M, n_tiles, in_tile)
+    tiles = tiles + np.arange(in_tile)
+    inner = tiles.argmin(-1)  # (M, T)
+    tile_d = np.take_along_axis(tiles, inner[..., None], -1)[..., 0] // in_tile
+    k = min(MAX_CANDIDATES, n_tiles)
+    tile = np.argsort(tile_d, axis=1, kind="stable")[:, :k]  # the nearest tiles (ties: the lower index)
+    cand_d = np.full((M, MAX_CANDIDATES), none, dtype=np.int64)
+    cand_d[:, :k] = np.take_along_axis(tile_d, tile, 1)
+    valid = cand_d < none
+    inner_k = np.take_along_axis(inner, tile, 1)
+    cells = np.zeros((M, MAX_CANDIDATES, 2), dtype=np.int64)
+    cells[:, :k, 0] = (tile // wb) * BLOCK + inner_k // BLOCK
+    cells[:, :k, 1] = (tile % wb) * BLOCK + inner_k % BLOCK
+    cells[~valid] = 0
+    d = np.where(valid, cand_d, 0).astype(np.float64)
+
+    # what a target would reveal: unknown cells in the sensing window and in a wider one around it
+    g5 = box_sum_at(unknown, cells, 2) / 25.0
+    g15 = box_sum_at(unknown, cells, 7) / 225.0
+
+    # teammates in range now: straight-line (Chebyshev) distance to each target, and how many are closer than me
+    cheb = np.maximum(np.abs(cells[:, :, None, 0] - mates[:, None, :, 0]),
+                      np.abs(cells[:, :, None, 1] - mates[:, None, :, 1])).astype(np.float64)
+    cheb = np.where(mates_valid[:, None, :], cheb, np.inf)  # (M, K, P)
+    closer = (cheb < d[:, :, None]).sum(-1).astype(np.float64)
+    nearest_mate = np.minimum(cheb.min(-1), DIST_SCALE)
+
+    # teammates seen before: freshness of the latest sighting within r_c of each target
+    r = int(comm_cells)
+    latest = maximum_filter(memory.sighted, size=(1, 2 * r + 1, 2 * r + 1), mode="constant", cval=_NEVER)
+    seen_at = latest[rows[:, None], cells[..., 0], cells[..., 1]]
+    near_fresh = np.exp(-(memory.t[:, None] - seen_at) / SIGHT_DECAY)
+
+    # MinPos's pick among the candidates: fewest visible teammates closer, then the nearest
+    minpos_key = np.where(valid, closer * none + d, np.inf)
+    minpos_choice = minpos_key.argmin(1)
+    minpos_rank = np.argsort(np.argsort(minpos_key, axis=1, kind="stable"), axis=1) / MAX_CANDIDATES
+    features = np.stack([
+        d / DIST_SCALE,
+        (d - d[:, :1]) / DIST_SCALE,
+        g5,
+        g15,
+        np.minimum(closer, 3) / 3,
+        nearest_mate / DIST_SCALE,
+        near_fresh,
+        np.broadcast_to(np.arange(MAX_CANDIDATES) == 0, (M, MAX_CANDIDATES)),
+        minpos_rank,
+        minpos_rank == 0,
+    ], -1)
+    features = np.where(valid[:, :, None], features, 0.0).astype(np.float32)
+
+    unknown_now = unknown.reshape(M, -1).sum(1)
+    new_since_comm = np.where(memory.unknown_at_comm >= 0, memory.unknown_at_comm - unknown_now, unknown_now)
+    since_comm = np.minimum(memory.t - memory.last_comm, 20) / 20.0
+    phase = np.eye(COMM_PHASES)[memory.t % COMM_PHASES]
+    context = np.concatenate([np.stack([
+        1.0 - unknown_now / float(H * W),
+        np.minimum(mates_valid.sum(1), 3) / 3.0,
+        comm_allowed,
+        since_comm,
+        memory.collided(position),
+        valid.sum(1) / MAX_CANDIDATES,
+        np.minimum(np.maximum(new_since_comm, 0), 200) / 200.0,
+    ], 1), phase], 1).astype(np.float32)
+    return Candidates(torch.from_numpy(cells), torch.from_numpy(valid), torch.from_numpy(features),
+                      torch.from_numpy(context), dist, free, unknown, minpos_choice)
+
+
+def choice_mask(c: Candidates, comm_allowed: np.ndarray) -> torch.Tensor:
+    """(M, NUM_CHOICES) bool: valid targets, stay always, comm when a teammate is within r_c."""
+    fixed = torch.stack([torch.ones(len(comm_allowed), dtype=torch.bool), torch.from_numpy(comm_allowed)], 1)
+    return torch.cat([c.valid, fixed], 1)
+
+
+def bounded_wavefront(passable: np.ndarray, sources: np.ndarray, limit: np.ndarray) -> np.ndarray:
+    """`wavefront`, but row m only needs distances up to limit[m]: stops after max(limit) steps."""
+    walk = passable | sources
+    reached = sources.copy()
+    waited = np.zeros(sources.shape, dtype=np.int32)
+    for _ in range(int(limit.max(initial=0))):
+        grown = dilate(reached) & walk
+        if np.array_equal(grown, reached):
+            break
+        waited += ~reached
+        reached = grown
+    return np.where(reached, waited, np.inf).astype(np.float32)
+
+
+def first_steps(free: np.ndarray, unknown: np.ndarray, position: np.ndarray, target: np.ndarray,
+                target_dist: np.ndarray) -> np.ndarray:
+    """The first move of a shortest path from each agent to its target over known free cells: among the agent's
+    neighbours one step nearer the target (a BFS from the target, as far as the agent), the one whose sensing
+    window holds the most unknown cells (ties: straight moves first, then ACTION_DELTAS order).
+    free, unknown: (M, H, W) bool; position, target: (M, 2); target_dist: (M,) BFS distance agent -> target.
+    Returns (M,) move indices."""
+    M, H, W = free.shape
+    rows = np.arange(M)
+    src = np.zeros_like(free)
+    src[rows, target[:, 0], target[:, 1]] = True
+    here = np.zeros_like(free)
+    here[rows, position[:, 0], position[:, 1]] = True
+    to_target = bounded_wavefront(free | here, src, target_dist.astype(np.int64))
+    nb = position[:, None, :] + MOVE_DELTAS[None]  # (M, 8, 2)
+    inside = (nb[..., 0] >= 0) & (nb[..., 0] < H) & (nb[..., 1] >= 0) & (nb[..., 1] < W)
+    nbc = np.where(inside[..., None], nb, 0)
+    nearer = inside & (to_target[rows[:, None], nbc[..., 0], nbc[..., 1]] == (target_dist - 1)[:, None])
+    gain = box_sum_at(unknown, nbc, 2)  # (M, 8)
+    score = np.where(nearer, gain * 16 + (15 - MOVE_PREFERENCE)[None], -1)
+    return score.argmax(1)
+
+
+def choices_to_actions(c: Candidates, choice: np.ndarray, position: np.ndarray, action_mask: np.ndarray,
+                       collided: np.ndarray, uniforms: np.ndarray) -> np.ndarray:
+    """The planner: a chosen target becomes the first move of a shortest path to it over known free cells. After a
+    failed move, or when that move is not allowed (a teammate stands there), a random allowed move (`uniforms`)."""
+    actions = np.where(choice == COMM_CHOICE, COMM, STAY).astype(np.int64)
+    idx = np.flatnonzero(choice < MAX_CANDIDATES)
+    if idx.size:
+        target = c.cells.numpy()[idx, choice[idx]]
+        target_dist = c.dist[idx, target[:, 0], target[:, 1]]
+        move = first_steps(c.free[idx], c.unknown[idx], position[idx], target, target_dist)
+        moves = np.asarray(action_mask[:, :NUM_MOVES]).astype(bool)
+        actions[idx] = move
+        stuck = idx[collided[idx] | ~moves[idx, move]]
+        for m in stuck:
+            allowed = np.flatnonzero(moves[m])
+            actions[m] = allowed[min(int(uniforms[m] * len(allowed)), len(allowed) - 1)] if allowed.size else STAY
+    return actions
+
+
+def _mlp(i: int, h: int, o: int, gain: float = 2**0.5) -> nn.Sequential:
+    layers = [nn.Linear(i, h), nn.ReLU(), nn.Linear(h, o)]
+    for layer, g in ((layers[0], 2**0.5), (layers[2], gain)):
+        nn.init.orthogonal_(layer.weight, g)
+        nn.init.zeros_(layer.bias)
+    return nn.Sequential(*layers)
+
+
+class CandidateEncoder(nn.Module):
+    """Candidates and context -> per-candidate embeddings (one self-attention layer, padding masked) and a
+    pooled agent embedding. Permutation-equivariant over candidates; no agent index anywhere."""
+
+    def __init__(self, hidden: int):
+        super().__init__()
+        self.cand = _mlp(CANDIDATE_FEATURES, hidden, hidden)
+        self.ctx = _mlp(CONTEXT_FEATURES, hidden, hidden)
+        self.attn = nn.MultiheadAttention(hidden, 4, batch_first=True)
+
+    def forward(self, feats: torch.Tensor, context: torch.Tensor, valid: torch.Tensor):
+        ctx = self.ctx(context)
+        e = torch.relu(self.cand(feats) + ctx[:, None])
+        pad = ~valid
+        pad = pad & ~(pad.all(1, keepdim=True) & (torch.arange(pad.shape[1]) == 0))  # a row with none keeps one key
+        a, _ = self.attn(e, e, e, key_padding_mask=pad, need_weights=False)
+        e = e + a
+        w = valid.float()[:, :, None]
+        pooled = (e * w).sum(1) / w.sum(1).clamp(min=1.0)
+        return e, torch.cat([ctx, pooled], -1)
+
+
+class FrontierActor(nn.Module):
+    """pi(choice | candidates, context): a logit per candidate (pointer over the set) plus stay and comm."""
+
+    def __init__(self, hidden: int = 64):
+        super().__init__()
+        self.encoder = CandidateEncoder(hidden)
+        self.point = _mlp(hidden, hidden, 1, 0.01)
+        self.fixed = _mlp(2 * hidden, hidden, 2, 0.01)
+
+    def forward(self, feats: torch.Tensor, context: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        e, agent = self.encoder(feats, context, mask[:, :MAX_CANDIDATES])
+        logits = torch.cat([self.point(e)[..., 0], self.fixed(agent)], -1)
+        return torch.where(mask, logits, torch.full_like(logits, -1e8))
+
+
+class FrontierCritic(nn.Module):
+    """V_k for each agent of a team of any size: its own embedding, the team's mean embedding and the world's
+    coverage and clock. feats: (B, N, K, F), context: (B, N, C), valid: (B, N, K), world: (B, 2) -> (B, N)."""
+
+    def __init__(self, hidden: int = 64):
+        super().__init__()
+        self.encoder = CandidateEncoder(hidden)
+        self.head = _mlp(4 * hidden + 2, hidden, 1, 1.0)
+
+    def forward(self, feats, context, valid, world) -> torch.Tensor:
+        B, N = context.shape[:2]
+        _, agent = self.encoder(feats.flatten(0, 1), context.flatten(0, 1), valid.flatten(0, 1))
+        agent = agent.view(B, N, -1)
+        team = agent.mean(1, keepdim=True).expand(-1, N, -1)
+        return self.head(torch.cat([agent, team, world[:, None].expand(-1, N, -1)], -1))[..., 0]

@@ -1,0 +1,271 @@
+"""HAPPO over learned frontier selection (`dmarl_agent.frontier`), readable top to bottom.
+
+One shared actor and one critic for teams of any size. One iteration: draw a team size and a map size
+(`team_sizes` x `grid_sizes`), reset B worlds on fresh training maps, roll them out for up to T = horizon steps
+(until every world has finished), compute per-agent GAE advantages with the critic, then the HAPPO sequential
+update (`train.happo_actor_updates`: a random agent order, the correction factor M carried from agent to agent)
+and the critic. The actor is shared, so updating for agent k moves every agent's policy; M still carries the
+ratios of the agents updated before k, as in the heterogeneous case (docs/training.md).
+
+The first `imitation_iterations` iterations are a warm start: the teacher (MinPos over the candidates, comm every
+COMM_PHASES steps when a teammate is in range) acts, and the actor learns its choices by cross-entropy while the
+critic learns the teacher's returns. Without it HAPPO starts from a uniform choice of target every step, which
+only dithers. Everything after it is HAPPO on the reward case of `env`.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from dmarl_sim.actions import COMM, NUM_MOVES, STAY
+from dmarl_sim.batch_env import BatchEnv
+from dmarl_sim.evaluation import evaluate
+
+from .checkpoint import (
+    CODE_VERSION,
+    load_training_state,
+    restore_training_tensors,
+    save_training_state,
+    training_tensors,
+    write_model,
+)
+from .frontier import BLOCK, MAX_CANDIDATES, FrontierActor, FrontierCritic, FrontierMemory, candidates, choice_mask
+from .policy import FrontierPolicy, act_frontier
+from .train import (
+    AgentSamples,
+    MetricsLog,
+    ValueNorm,
+    check_resumable,
+    critic_update,
+    gae,
+    happo_actor_updates,
+    training_maps,
+    validation_maps,
+)
+from .train_config import TrainConfig
+
+IMITATION_SMOOTHING = 0.1  # keeps the warm-started policy stochastic enough for HAPPO to explore other choices
+
+
+@dataclass
+class FrontierRollout:
+    feats: torch.Tensor  # (T+1, B, N, K, F) candidate features (the last: the final observation, for V(s_T))
+    context: torch.Tensor  # (T+1, B, N, C)
+    masks: torch.Tensor  # (T+1, B, N, K+2) bool choice masks
+    world: torch.Tensor  # (T+1, B, 2) coverage and clock (critic only)
+    choices: torch.Tensor  # (T, B, N) chosen slot
+    logp: torch.Tensor  # (T, B, N) log pi_old(choice | o)
+    rewards: torch.Tensor  # (T, B, N)
+    alive: torch.Tensor  # (T, B) the world had not finished before step t
+    terminal: torch.Tensor  # (T, B) the world terminated (coverage reached) at step t
+    stats: dict
+
+    def critic_inputs(self, steps: slice) -> tuple[torch.Tensor, ...]:
+        """(feats, context, valid, world) of the given steps, flattened over (step, world)."""
+        return (self.feats[steps].flatten(0, 1), self.context[steps].flatten(0, 1),
+                self.masks[steps][..., :MAX_CANDIDATES].flatten(0, 1), self.world[steps].flatten(0, 1))
+
+
+def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: torch.Generator,
+            teacher: bool) -> FrontierRollout:
+    B, N, T = env.num_worlds, env.num_agents, env.cfg.horizon
+    obs = env.reset(maps=[c.grid for c in cases], starts=[c.starts for c in cases])
+    M = B * N
+    memory = FrontierMemory(M, env.height, env.width)
+    feats, context, masks, world = [], [], [], []
+    choices, logp, rewards, alive, terminal = [], [], [], [], []
+    done = np.zeros(B, dtype=bool)
+    counts = np.zeros(3)
+    ep_reward = np.zeros(B)
+    for _ in range(T):
+        u = torch.rand(M, 2, generator=gen, dtype=torch.float64).numpy()
+        maps = obs.maps.reshape(M, 3, env.height, env.width)
+        d = act_frontier(actor, memory, maps[:, 1], maps[:, 2], obs.position.reshape(M, 2),
+                         obs.action_mask.reshape(M, -1), u[:, 0], u[:, 1], env.cfg.comm_cells, teacher=teacher)
+        feats.append(d.candidates.features.view(B, N, MAX_CANDIDATES, -1))
+        context.append(d.candidates.context.view(B, N, -1))
+        masks.append(d.mask.view(B, N, -1))
+        world.append(torch.from_numpy(np.stack([env.coverage, env.t / T], 1)).float())
+        choices.append(torch.from_numpy(d.choices).view(B, N))
+        logp.append(d.log_prob.view(B, N))
+        step_actions = d.actions.reshape(B, N)
+        live = ~done
+        la = step_actions[live]
+        counts += [(la < NUM_MOVES).sum(), (la == STAY).sum(), (la == COMM).sum()]
+        obs, rew, term, trunc, _ = env.step(np.where(done[:, None], STAY, step_actions))
+        alive.append(torch.from_numpy(live))
+        rewards.append(torch.from_numpy(rew * live[:, None]))
+        terminal.append(torch.from_numpy(term & live))
+        ep_reward += rew.mean(1) * live
+        done |= term | trunc
+        if done.all():
+            break
+    maps = obs.maps.reshape(M, 3, env.height, env.width)
+    position = obs.position.reshape(M, 2)
+    comm_allowed = obs.action_mask.reshape(M, -1)[:, COMM].astype(bool)
+    last = candidates(maps[:, 1], maps[:, 2], position, memory, comm_allowed, env.cfg.comm_cells)
+    feats.append(last.features.view(B, N, MAX_CANDIDATES, -1))
+    context.append(last.context.view(B, N, -1))
+    masks.append(choice_mask(last, comm_allowed).view(B, N, -1))
+    world.append(torch.from_numpy(np.stack([env.coverage, env.t / T], 1)).float())
+    total = max(1, counts.sum())
+    term_t = torch.stack(terminal)
+    stats = {
+        "charts/episode_reward": float(ep_reward.mean()),
+        "charts/episode_steps": float(env.t.mean()),
+        "charts/team_size": N, "charts/grid_size": env.height,
+        "charts/share_move": counts[0] / total, "charts/share_stay": counts[1] / total,
+        "charts/share_comm": counts[2] / total,
+        "charts/collisions_per_episode": float(env.collisions.mean()),
+        "charts/success_rate": float(term_t.any(0).float().mean()),
+    }
+    return FrontierRollout(torch.stack(feats), torch.stack(context), torch.stack(masks), torch.stack(world),
+                           torch.stack(choices), torch.stack(logp),
+                           torch.stack(rewards).float(), torch.stack(alive), term_t, stats)
+
+
+def agent_samples(r: FrontierRollout, adv: torch.Tensor, k: int) -> AgentSamples:
+    """Agent k's alive samples (the actor's inputs: candidate features, context; its choice mask)."""
+    T = len(r.choices)
+    alive = r.alive.reshape(-1)
+    return AgentSamples((r.feats[:T, :, k].flatten(0, 1)[alive], r.context[:T, :, k].flatten(0, 1)[alive]),
+                        r.masks[:T, :, k].flatten(0, 1)[alive], r.choices[:, :, k].reshape(-1)[alive],
+                        r.logp[:, :, k].reshape(-1)[alive], adv[:, :, k].reshape(-1)[alive])
+
+
+def imitation_update(actor, optim, r: FrontierRollout, tc: TrainConfig) -> dict:
+    """Cross-entropy of the actor on the teacher's choices (every agent's alive samples)."""
+    T = len(r.choices)
+    alive = r.alive[:, :, None].expand(-1, -1, r.choices.shape[2]).reshape(-1)
+    feats = r.feats[:T].flatten(0, 2)[alive]
+    context = r.context[:T].flatten(0, 2)[alive]
+    mask = r.masks[:T].flatten(0, 2)[alive]
+    target = r.choices.reshape(-1)[alive]  # the teacher acted, so its choices are the executed ones
+    losses, hits = [], []
+    for _ in range(tc.epochs):
+        for mb in torch.randperm(len(target)).chunk(tc.minibatches):
+            logits = actor(feats[mb], context[mb], mask[mb])
+            logp = torch.log_softmax(logits, -1)
+            allowed = mask[mb].float()
+            spread = (logp * allowed).sum(-1) / allowed.sum(-1)  # smoothing over the allowed choices only
+            picked = logp.gather(1, target[mb, None])[:, 0]
+            loss = -((1 - IMITATION_SMOOTHING) * picked + IMITATION_SMOOTHING * spread).mean()
+            optim.zero_grad()
+            loss.backward()
+            nn.utils.clip_grad_norm_(actor.parameters(), tc.max_grad_norm)
+            optim.step()
+            losses.append(loss.item())
+            hits.append((logits.argmax(-1) == target[mb]).float().mean().item())
+    return {"losses/imitation": float(np.mean(losses)), "losses/imitation_accuracy": float(np.mean(hits))}
+
+
+def model_meta(tc: TrainConfig, iteration: int, steps: int, wall: float, eval_mode: str) -> dict:
+    cfg = tc.env
+    return {
+        "action_space": "frontier", "env": cfg.to_dict(), "reward_case": cfg.reward_case,
+        "num_agents": cfg.num_agents, "layout": {"kind": "frontier", "block": BLOCK, "candidates": MAX_CANDIDATES},
+        "hidden": tc.hidden, "eval_mode": eval_mode, "team_sizes": tc.sizes("team_sizes"),
+        "grid_sizes": tc.sizes("grid_sizes"), "code_version": CODE_VERSION,
+        "train": {**asdict(tc), "iterations": iteration, "env_steps": steps, "wall_clock_s": round(wall, 1)},
+        "seed": tc.seed,
+    }
+
+
+def train_frontier(tc: TrainConfig, log=print) -> Path:
+    tc.validate()
+    torch.set_num_threads(tc.threads)
+    torch.manual_seed(tc.seed)
+    out = Path(tc.out)
+    cfg = tc.env
+    actor, critic = FrontierActor(tc.hidden), FrontierCritic(tc.hidden)
+    optim = torch.optim.Adam(actor.parameters(), lr=tc.lr, eps=1e-5)
+    critic_optim = torch.optim.Adam(critic.parameters(), lr=tc.critic_lr, eps=1e-5)
+    vnorm = ValueNorm(1)  # one scale for every agent: teams differ in size from iteration to iteration
+    start_it, wall_before = 0, 0.0
+    if not tc.resume:
+        held = [name for name in ("config.json", "checkpoints") if (out / name).exists()]
+        if held and not tc.overwrite:
+            raise ValueError(f"--out {out} already holds a model or training run ({', '.join(held)}); "
+                             "continue it with --resume, or replace it with --overwrite")
+        if held:
+            shutil.rmtree(out / "checkpoints", ignore_errors=True)
+    else:
+        loaded = load_training_state(out)
+        if loaded is None:
+            raise ValueError(f"--resume: no complete checkpoint in {out}/checkpoints")
+        tensors, state = loaded
+        check_resumable(tc, state.get("config", {}))
+        restore_training_tensors(tensors, [actor], critic, [optim], critic_optim, vnorm)
+        start_it, wall_before = state["iteration"] + 1, state["wall_clock_s"]
+        log(f"resuming {out} at iteration {start_it}")
+    settings = [(n, g) for n in tc.sizes("team_sizes") for g in tc.sizes("grid_sizes")]
+    iterations = math.ceil(tc.total_steps / (tc.num_worlds * cfg.horizon))
+    envs: dict[tuple[int, int], BatchEnv] = {}
+    val_cases = validation_maps(cfg, tc.eval_maps)
+    logger = MetricsLog(out / "logs", tc.log_tensorboard, resume_from=start_it)
+    t_start = time.perf_counter()
+    latest_eval = "-"
+    steps = 0
+    for it in range(start_it, iterations):
+        t0 = time.perf_counter()
+        rng = np.random.default_rng([tc.seed, it, 4])
+        n, g = settings[int(rng.integers(len(settings)))]
+        if (n, g) not in envs:
+            envs[(n, g)] = BatchEnv(cfg.replace(num_agents=n, grid_size=g), tc.num_worlds, autoreset=False)
+        env = envs[(n, g)]
+        gen = torch.Generator().manual_seed(int(np.random.SeedSequence([tc.seed, it, 1]).generate_state(1)[0]))
+        torch.manual_seed(int(np.random.SeedSequence([tc.seed, it, 2]).generate_state(1)[0]))
+        imitating = it < tc.imitation_iterations
+        rollout = collect(env, actor, tc, training_maps(tc.seed, it, env.cfg, tc.num_worlds), gen, imitating)
+        t1 = time.perf_counter()
+        T = len(rollout.choices)
+        with torch.no_grad():
+            values = vnorm.denormalize(critic(*rollout.critic_inputs(slice(0, T + 1))).unsqueeze(-1))[..., 0]
+        values = values.view(T + 1, tc.num_worlds, n)
+        adv, returns = gae(rollout, values, tc.gamma, tc.gae_lambda)
+        if imitating:
+            metrics = imitation_update(actor, optim, rollout, tc)
+        else:
+            order = np.random.default_rng([tc.seed, it, 3]).permutation(n)
+            metrics = happo_actor_updates([actor] * n, [optim] * n, partial(agent_samples, rollout, adv), tc, order)
+            metrics["charts/agent_order"] = "".join(map(str, order))
+        alive = rollout.alive.reshape(-1)
+        inputs = tuple(x.view(T * tc.num_worlds, *x.shape[1:])[alive] for x in rollout.critic_inputs(slice(0, T)))
+        metrics.update(critic_update(critic, critic_optim, vnorm, inputs, returns.reshape(-1, n)[alive], tc))
+        t2 = time.perf_counter()
+        steps += T * tc.num_worlds
+        samples = int(rollout.alive.sum()) * n
+        metrics.update(rollout.stats)
+        metrics.update({"charts/env_steps": (it + 1) * tc.num_worlds * cfg.horizon, "charts/imitating": imitating,
+                        "charts/rollout_samples_per_s": samples / (t1 - t0),
+                        "charts/update_samples_per_s": samples * tc.epochs / (t2 - t1)})
+        if (it + 1) % tc.eval_interval == 0 or it + 1 == iterations:
+            policy = FrontierPolicy(actor, cfg, mode="greedy", seed=0)
+            res = evaluate(policy, cfg.replace(horizon=tc.eval_horizon), val_cases, record=None)
+            metrics.update({"eval/robustness": res["robustness"], "eval/mean_steps": res["n_steps"]["mean"],
+                            "eval/share_comm": res["action_shares"]["comm"]})
+            latest_eval = f"val steps {res['n_steps']['mean']:.1f} robust {res['robustness']:.2f}"
+        wall = wall_before + time.perf_counter() - t_start
+        logger.write(it, metrics)
+        sys.stderr.write(f"\rit {it + 1}/{iterations} {'imitation' if imitating else 'happo'} N={n} G={g} "
+                         f"steps/ep {rollout.stats['charts/episode_steps']:.0f} "
+                         f"{samples / (t2 - t0):.0f} samples/s | {latest_eval}   ")
+        sys.stderr.flush()
+        if (it + 1) % tc.checkpoint_interval == 0 or it + 1 == iterations:
+            meta = model_meta(tc, it + 1, (it + 1) * tc.num_worlds * cfg.horizon, wall, "greedy")
+            save_training_state(out, it, training_tensors([actor], critic, [optim], critic_optim, vnorm),
+                                {"wall_clock_s": wall, "config": asdict(tc)})
+            write_model(out, [actor], critic, meta)
+    sys.stderr.write("\n")
+    logger.close()
+    return out

@@ -1,0 +1,140 @@
+"""Learned frontier selection: the batched BFS, the planner, the candidate set, the network's symmetry, any team
+and map size, and a real (tiny) training run with its checkpoint."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from dmarl_agent.checkpoint import CheckpointError
+from dmarl_agent.frontier import (
+    MAX_CANDIDATES,
+    NUM_CHOICES,
+    FrontierActor,
+    FrontierMemory,
+    candidates,
+    choice_mask,
+    first_steps,
+    wavefront,
+)
+from dmarl_agent.policy import FrontierPolicy, load_policy
+from dmarl_agent.train import train
+from dmarl_agent.train_config import TrainConfig
+from dmarl_sim.actions import ACTION_DELTAS
+from dmarl_sim.baselines import GridGraph
+from dmarl_sim.cells import AGENT_IN_RANGE, FREE, OCCUPIED, UNKNOWN
+from dmarl_sim.config import EnvConfig
+from dmarl_sim.evaluation import evaluate
+from dmarl_sim.testmaps import family_maps
+
+
+def random_maps(seed: int, count: int, size: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.where(rng.random((count, size, size)) < 0.3, OCCUPIED, FREE).astype(np.int8)
+
+
+def test_stacked_wavefront_equals_the_baselines_bfs():
+    grids = random_maps(0, 5, 23)
+    sources = np.zeros(grids.shape, dtype=bool)
+    sources[np.arange(5), [3, 10, 0, 22, 7], [4, 10, 0, 22, 15]] = True
+    dist = wavefront(grids == FREE, sources)
+    graph = GridGraph(23, 23)
+    for m in range(5):
+        src = np.flatnonzero(sources[m].ravel())
+        ref, _ = graph.distances(grids[m], src)
+        np.testing.assert_array_equal(dist[m].ravel(), ref[0].astype(np.float32))
+
+
+def test_the_planners_first_move_is_one_step_nearer_the_target():
+    grids = random_maps(1, 40, 20)
+    rng = np.random.default_rng(2)
+    free = grids == FREE
+    pos = np.array([np.argwhere(f)[rng.integers(f.sum())] for f in free])
+    src = np.zeros_like(free)
+    src[np.arange(40), pos[:, 0], pos[:, 1]] = True
+    dist = wavefront(free, src)
+    reach = [np.argwhere(np.isfinite(d) & (d >= 1)) for d in dist]
+    rows = [m for m in range(40) if len(reach[m])]
+    target = np.array([reach[m][rng.integers(len(reach[m]))] for m in rows])
+    rows = np.array(rows)
+    target_dist = dist[rows, target[:, 0], target[:, 1]]
+    moves = first_steps(free[rows], np.zeros_like(free[rows]), pos[rows], target, target_dist)
+    nxt = pos[rows] + ACTION_DELTAS[moves]
+    graph = GridGraph(20, 20)
+    for i, m in enumerate(rows):
+        assert free[m, nxt[i, 0], nxt[i, 1]]
+        d_from_next, _ = graph.distances(grids[m], np.array([nxt[i, 0] * 20 + nxt[i, 1]]))
+        d_from_here = dist[m, target[i, 0], target[i, 1]]
+        assert d_from_next[0, target[i, 0] * 20 + target[i, 1]] == d_from_here - 1
+
+
+def test_candidates_are_reachable_frontier_cells_and_minpos_avoids_a_teammates_target():
+    grid = np.full((1, 20, 20), UNKNOWN, dtype=np.int8)
+    grid[0, 5:15, 2:18] = FREE  # a known corridor; frontiers on its rim
+    trans = np.zeros_like(grid)
+    me, mate = (10, 4), (10, 15)
+    trans[0, me[0], me[1]] = trans[0, mate[0], mate[1]] = AGENT_IN_RANGE
+    memory = FrontierMemory(1, 20, 20)
+    c = candidates(grid, trans, np.array([me]), memory, np.array([True]), comm_cells=20.0)
+    cells = c.cells[0][c.valid[0]].numpy()
+    assert len(cells) > 2
+    for y, x in cells:
+        assert grid[0, y, x] == FREE and (grid[0, y - 1:y + 2, x - 1:x + 2] == UNKNOWN).any()
+    d = c.dist[0, cells[:, 0], cells[:, 1]]
+    assert (np.diff(d) >= 0).all(), "candidates are ordered nearest first"
+    chosen = cells[c.minpos_choice[0]]
+    mine = np.abs(chosen - np.array(me)).max()
+    theirs = np.abs(chosen - np.array(mate)).max()
+    assert mine <= theirs, "MinPos's pick is a target no visible teammate is closer to"
+    assert memory.sighted[0, mate[0], mate[1]] == 0 and memory.sighted[0, me[0], me[1]] < 0
+    mask = choice_mask(c, np.array([True]))
+    assert mask.shape == (1, NUM_CHOICES) and bool(mask[0, -1]) and bool(mask[0, -2])
+
+
+def test_actor_is_equivariant_to_the_order_of_candidates():
+    torch.manual_seed(0)
+    actor = FrontierActor(32).eval()
+    feats = torch.randn(3, MAX_CANDIDATES, 10)
+    context = torch.randn(3, 17)
+    mask = torch.ones(3, NUM_CHOICES, dtype=torch.bool)
+    mask[1, 5:MAX_CANDIDATES] = False
+    perm = torch.randperm(MAX_CANDIDATES)
+    full = torch.cat([perm, torch.arange(MAX_CANDIDATES, NUM_CHOICES)])
+    with torch.no_grad():
+        a = actor(feats, context, mask)
+        b = actor(feats[:, perm], context, mask[:, full])
+    np.testing.assert_allclose(a[:, full][mask[:, full]], b[mask[:, full]], rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("agents,size", [(2, 24), (6, 40)])
+def test_one_actor_runs_any_team_and_map_size(agents, size):
+    cfg = EnvConfig(num_agents=agents, grid_size=size, horizon=30)
+    result = evaluate(FrontierPolicy(FrontierActor(16), cfg, mode="sample", seed=1), cfg,
+                      family_maps("rect", 2, cfg))
+    assert len(result["per_map"]) == 2 and all(m["coverage"] > 0 for m in result["per_map"])
+    teacher = evaluate(FrontierPolicy(FrontierActor(16), cfg, mode="greedy", teacher=True), cfg,
+                       family_maps("rect", 2, cfg))
+    assert all(m["coverage"] > result["per_map"][i]["coverage"] * 0.5 for i, m in enumerate(teacher["per_map"]))
+
+
+def test_a_tiny_frontier_training_run_writes_a_model_any_team_can_load(tmp_path):
+    out = tmp_path / "frontier"
+    tc = TrainConfig(env=EnvConfig(grid_size=16, horizon=40), action_space="frontier", team_sizes="2,3",
+                     imitation_iterations=1, total_steps=3 * 4 * 40, num_worlds=4, hidden=16, epochs=1,
+                     eval_interval=3, eval_maps=1, eval_horizon=40, checkpoint_interval=1, out=str(out),
+                     log_tensorboard=False, threads=1)
+    train(tc, log=lambda *_: None)
+    meta = json.loads((out / "config.json").read_text())
+    assert meta["action_space"] == "frontier" and meta["train"]["iterations"] == 3
+    rows = (out / "logs" / "metrics.csv").read_text().splitlines()
+    header = rows[0].split(",")
+    imitating = [r.split(",")[header.index("charts/imitating")] for r in rows[1:]]
+    assert imitating == ["True", "False", "False"]
+    for n in (2, 5):  # teams it did and did not train with
+        policy = load_policy(out, EnvConfig(grid_size=20, num_agents=n))
+        assert isinstance(policy, FrontierPolicy) and policy.cfg.num_agents == n
+    with pytest.raises(CheckpointError, match="comm_range"):
+        load_policy(out, EnvConfig(comm_range=3.0))
+    with pytest.raises(ValueError, match="team_sizes"):
+        train(TrainConfig(**{**tc.__dict__, "team_sizes": "2,4", "resume": True, "total_steps": 4 * 4 * 40}))
