@@ -2,6 +2,7 @@
 and map size, and a real (tiny) training run with its checkpoint."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -138,3 +139,19 @@ def test_a_tiny_frontier_training_run_writes_a_model_any_team_can_load(tmp_path)
         load_policy(out, EnvConfig(comm_range=3.0))
     with pytest.raises(ValueError, match="team_sizes"):
         train(TrainConfig(**{**tc.__dict__, "team_sizes": "2,4", "resume": True, "total_steps": 4 * 4 * 40}))
+
+
+def test_eval_runs_baselines_at_any_team_map_size_and_family_and_names_a_misfit(tmp_path, capsys):
+    from dmarl_tools.cli import main
+
+    out = tmp_path / "minpos.json"
+    assert main(["eval", "--policy", "minpos", "--agents", "3", "--grid-size", "24", "--family", "rooms",
+                 "--maps", "2", "--horizon", "60", "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["maps"] == ["rooms_00", "rooms_01"] and result["horizon"] == 60
+    assert {"n_steps", "jaccard", "ig", "robustness", "per_map", "coverage_curves"} <= set(result)
+    assert all(len(c) <= 61 for c in result["coverage_curves"])
+    model = Path(__file__).resolve().parents[1] / "models" / "case4"
+    assert main(["eval", "--policy", str(model), "--agents", "2", "--maps", "1"]) == 2
+    assert "trained with num_agents=4, the environment has 2" in capsys.readouterr().err
+    assert main(["eval", "--policy", "minpos", "--maps-dir", str(tmp_path), "--grid-size", "30"]) == 2

@@ -219,6 +219,28 @@ def test_oracle_baselines_plan_on_the_union_map_without_communicating():
     assert mp["robustness"] == 1.0 and mp["action_shares"]["comm"] == 0
 
 
+def test_minpos_gain_leaves_a_small_pocket_for_a_large_unknown_area():
+    """A corridor: one unknown cell two steps west, a wide unknown area four steps east. MinPos goes to the nearest
+    frontier (west); minpos-gain trades two steps for the 15 unknown cells the eastern window would reveal."""
+    cfg = EnvConfig(grid_size=20, num_agents=1)
+    env = BatchEnv(cfg, 1, autoreset=False)
+    obs = env.reset(maps=[np.zeros((20, 20), np.int8)], starts=[np.array([[10, 10]])])
+    grid = np.full((20, 20), OCCUPIED, dtype=np.int8)
+    grid[10, 7:15] = FREE
+    grid[10, 7] = UNKNOWN  # the pocket: frontier cell (10, 8), two steps away
+    grid[8:13, 15:20] = UNKNOWN  # the area: frontier cell (10, 14), four steps away
+    obs.maps[0, 0, 1] = grid
+    obs.maps[0, 0, 2] = 0
+    obs.maps[0, 0, 2, 10, 10] = AGENT_IN_RANGE
+    moves = {}
+    for name in ("minpos", "minpos-gain"):
+        policy = Baseline(name, comm_period=10**6)
+        policy.reset(env)
+        policy._mem.t[:] = 1
+        moves[name] = int(policy.act(obs)[0, 0])
+    assert moves == {"minpos": 6, "minpos-gain": 2}  # left (west) and right (east)
+
+
 def test_lossy_radio_drops_the_stated_share_of_received_maps():
     from ros_agents import agent_node, close
 

@@ -55,6 +55,8 @@ from .train import (
 from .train_config import TrainConfig
 
 IMITATION_SMOOTHING = 0.1  # keeps the warm-started policy stochastic enough for HAPPO to explore other choices
+IMITATION_LR = 1e-3  # the warm start's own Adam (supervised: a larger step than HAPPO's)
+IMITATION_EPOCHS = 8
 
 
 @dataclass
@@ -152,7 +154,7 @@ def imitation_update(actor, optim, r: FrontierRollout, tc: TrainConfig) -> dict:
     mask = r.masks[:T].flatten(0, 2)[alive]
     target = r.choices.reshape(-1)[alive]  # the teacher acted, so its choices are the executed ones
     losses, hits = [], []
-    for _ in range(tc.epochs):
+    for _ in range(IMITATION_EPOCHS):
         for mb in torch.randperm(len(target)).chunk(tc.minibatches):
             logits = actor(feats[mb], context[mb], mask[mb])
             logp = torch.log_softmax(logits, -1)
@@ -190,6 +192,7 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
     actor, critic = FrontierActor(tc.hidden), FrontierCritic(tc.hidden)
     optim = torch.optim.Adam(actor.parameters(), lr=tc.lr, eps=1e-5)
     critic_optim = torch.optim.Adam(critic.parameters(), lr=tc.critic_lr, eps=1e-5)
+    imitation_optim = torch.optim.Adam(actor.parameters(), lr=IMITATION_LR)
     vnorm = ValueNorm(1)  # one scale for every agent: teams differ in size from iteration to iteration
     start_it, wall_before = 0, 0.0
     if not tc.resume:
@@ -234,7 +237,7 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
         values = values.view(T + 1, tc.num_worlds, n)
         adv, returns = gae(rollout, values, tc.gamma, tc.gae_lambda)
         if imitating:
-            metrics = imitation_update(actor, optim, rollout, tc)
+            metrics = imitation_update(actor, imitation_optim, rollout, tc)
         else:
             order = np.random.default_rng([tc.seed, it, 3]).permutation(n)
             metrics = happo_actor_updates([actor] * n, [optim] * n, partial(agent_samples, rollout, adv), tc, order)

@@ -179,7 +179,7 @@ def make_results(models: Path = Path("models"), docs: Path = Path("docs")) -> Pa
 
 FRONTIER_SEEDS = ("case4_frontier", "case4_frontier_seed1", "case4_frontier_seed2")
 FRONTIER_BEGIN, FRONTIER_END = "<!-- frontier:begin -->", "<!-- frontier:end -->"
-TRANSFER_SETTINGS = ((8, 100, 2000), (2, 50, 1000))  # (agents, grid size, horizon)
+TRANSFER_SETTINGS = ((8, 100, 2000, 10), (2, 50, 1000, 25))  # (agents, grid size, horizon, maps)
 
 
 def frontier_report(models: Path = Path("models"), docs: Path = Path("docs")) -> Path:
@@ -192,13 +192,17 @@ def frontier_report(models: Path = Path("models"), docs: Path = Path("docs")) ->
         raise FileNotFoundError(f"no frontier model in {models} (expected {', '.join(FRONTIER_SEEDS)})")
     base = EnvConfig(horizon=EVAL_HORIZON)
 
-    def run_all(cases, cfg: EnvConfig, names: list[str], baselines=("minpos", "frontier")) -> dict[str, dict]:
+    def run_all(cases, cfg: EnvConfig, names: list[str], baselines=("minpos", "minpos-gain", "frontier")
+                ) -> dict[str, dict]:
         out = {n: evaluate(load_policy(models / n, cfg), cfg, cases, record=None) for n in names}
         out.update({b: evaluate(Baseline(b), cfg, cases, record=None) for b in baselines})
         return out
 
     test_cases = load_testset()
-    test = run_all(test_cases, base, seeds, ("minpos", "frontier", "minpos-oracle"))
+    test = run_all(test_cases, base, seeds, ("minpos", "minpos-gain", "frontier", "minpos-oracle"))
+    teacher = load_policy(models / seeds[0], base)
+    teacher.teacher = True  # the warm start's teacher: MinPos over the same candidates, through the same planner
+    test["teacher (MinPos over the candidates)"] = evaluate(teacher, base, test_cases, record=None)
     if (models / "case4" / "config.json").exists():
         test["case4"] = evaluate(load_policy(models / "case4"), load_policy(models / "case4").cfg.replace(
             horizon=EVAL_HORIZON), test_cases, record=None)
@@ -210,10 +214,10 @@ def frontier_report(models: Path = Path("models"), docs: Path = Path("docs")) ->
     families = {f: run_all(family_maps(f, 25, base), base.replace(**FAMILIES[f][0]), seeds)
                 for f in ("dense", "clustered", "rooms")}
     transfer = {}
-    for agents, size, horizon in TRANSFER_SETTINGS:
+    for agents, size, horizon, count in TRANSFER_SETTINGS:
         cfg = base.replace(num_agents=agents, grid_size=size, horizon=horizon)
-        transfer[f"{agents} agents, {size} x {size}, horizon {horizon}"] = run_all(
-            family_maps("rect", 25, cfg), cfg, seeds[:1])
+        transfer[f"{agents} agents, {size} x {size}, horizon {horizon}, {count} maps"] = run_all(
+            family_maps("rect", count, cfg), cfg, seeds[:1], ("minpos", "frontier"))
     walls = {n: json.loads((models / n / "config.json").read_text())["train"] for n in seeds}
 
     def brief(r: dict) -> dict:
@@ -241,7 +245,7 @@ def frontier_report(models: Path = Path("models"), docs: Path = Path("docs")) ->
         lines += [f"### Family `{f}`: {FAMILIES[f][1]} (25 generated maps)", "",
                   table(list(r.values()), list(r), markdown=True), ""]
     for s, r in transfer.items():
-        lines += [f"### {s} (25 generated `rect` maps; the same checkpoint)", "",
+        lines += [f"### {s} (generated `rect` maps; the seed-0 checkpoint)", "",
                   table(list(r.values()), list(r), markdown=True), ""]
     lines += ["### What the comm action buys in this action space (test maps)", "",
               "| model | steps, comm allowed | steps, comm masked | Jaccard allowed | Jaccard masked | comm share |",
