@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# The training runs behind models/: the four reward cases (seed 0), case 4 with seeds 1 and 2, and the plain
-# variant, each with the same budget, two at a time with one torch thread each (2 cores). Resumable: a run
+# The training runs behind models/: the four reward cases (seed 0), case 4 with seeds 1 and 2, the plain
+# variant and the three frontier-selection seeds, each with the same budget, two at a time with one torch thread each (2 cores). Resumable: a run
 # whose model folder has a checkpoint continues with --resume.
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -18,3 +18,11 @@ run case2 --case 2 --seed 0 & run case3 --case 3 --seed 0 & wait
 run case4_seed1 --case 4 --seed 1 & run case4_seed2 --case 4 --seed 2 & wait
 run case4_plain --case 4 --seed 0 --layout plain --no-masks --no-memory --no-comm-without-gain-is-stay --no-eval-at-end &
 wait
+# learned frontier selection (docs/training.md): one shared actor, mixed teams, MinPos warm start
+frontier() {  # name, seed
+  STEPS=384000 run "$1" --seed "$2" --action-space frontier --team-sizes 2,4,8 --imitation-iterations 6 \
+    --num-worlds 16 --horizon 400 --no-comm-without-gain-is-stay --hidden 64 --lr 2e-4 --critic-lr 5e-4 \
+    --ent-coef 0.003 --epochs 5 --minibatches 2 --eval-interval 4 --checkpoint-interval 4
+}
+frontier case4_frontier 0 & frontier case4_frontier_seed1 1 & wait
+frontier case4_frontier_seed2 2
