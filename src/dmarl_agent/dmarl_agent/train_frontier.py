@@ -192,6 +192,7 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
     actor, critic = FrontierActor(tc.hidden), FrontierCritic(tc.hidden)
     optim = torch.optim.Adam(actor.parameters(), lr=tc.lr, eps=1e-5)
     critic_optim = torch.optim.Adam(critic.parameters(), lr=tc.critic_lr, eps=1e-5)
+    # not part of the --resume state: a run resumed inside the warm start restarts this optimiser's moments
     imitation_optim = torch.optim.Adam(actor.parameters(), lr=IMITATION_LR)
     vnorm = ValueNorm(1)  # one scale for every agent: teams differ in size from iteration to iteration
     start_it, wall_before = 0, 0.0
@@ -218,7 +219,6 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
     logger = MetricsLog(out / "logs", tc.log_tensorboard, resume_from=start_it)
     t_start = time.perf_counter()
     latest_eval = "-"
-    steps = 0
     for it in range(start_it, iterations):
         t0 = time.perf_counter()
         rng = np.random.default_rng([tc.seed, it, 4])
@@ -246,7 +246,6 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
         inputs = tuple(x.view(T * tc.num_worlds, *x.shape[1:])[alive] for x in rollout.critic_inputs(slice(0, T)))
         metrics.update(critic_update(critic, critic_optim, vnorm, inputs, returns.reshape(-1, n)[alive], tc))
         t2 = time.perf_counter()
-        steps += T * tc.num_worlds
         samples = int(rollout.alive.sum()) * n
         metrics.update(rollout.stats)
         metrics.update({"charts/env_steps": (it + 1) * tc.num_worlds * cfg.horizon, "charts/imitating": imitating,
