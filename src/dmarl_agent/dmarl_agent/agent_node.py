@@ -38,50 +38,39 @@ from dmarl_sim.evaluation import EVAL_HORIZON
 from dmarl_sim.masks import action_mask
 from dmarl_sim.params import declare, declare_config
 
-from .frontier import FrontierMemory
-from .policy import EVAL_MODES, AgentMemory, FrontierPolicy, LearnedPolicy, act, act_frontier, load_policy
+from .policy import EVAL_MODES, FrontierPolicy, LearnedPolicy, load_policy
 
 STEP_NS = int(round(STEP_PERIOD * 1e9))
 STEP_WINDOW = 2  # observations may run this many steps ahead of the agent (it is still exchanging for t)
 
 
 class AgentBrain:
-    """Agent k's decision making without DDS: global map, memory, its actor (actor k, or the shared frontier
-    actor), random stream [seed, 0, k] (world 0 of evaluation)."""
+    """Agent k's decision making without DDS: global map, memory, the policy's per-agent inference (actor k, or
+    the shared frontier actor), random stream [seed, 0, k] (world 0 of evaluation)."""
 
     def __init__(self, policy: LearnedPolicy | FrontierPolicy, agent_id: int):
-        n = policy.cfg.num_agents if isinstance(policy, FrontierPolicy) else len(policy.actors)
-        if not 0 <= agent_id < n:
-            raise ValueError(f"agent id must be in 0..{n - 1}, got {agent_id}")
+        if not 0 <= agent_id < policy.team_size:
+            raise ValueError(f"agent id must be in 0..{policy.team_size - 1}, got {agent_id}")
         self.policy, self.cfg, self.k = policy, policy.cfg, agent_id
-        self.frontier = isinstance(policy, FrontierPolicy)
         self.rng = policy.agent_rng(0, agent_id)
         self.global_map: np.ndarray | None = None
-        self.memory: AgentMemory | FrontierMemory | None = None
+        self.memory = None
 
     def observe(self, local: np.ndarray, trans: np.ndarray, position: tuple[int, int]) -> None:
         if self.global_map is None:
             self.global_map = local.copy()
-            self.memory = (FrontierMemory if self.frontier else AgentMemory)(1, *local.shape)
+            self.memory = self.policy.agent_memory(*local.shape)
         else:
             np.minimum(self.global_map, local, out=self.global_map)  # own sensing enters the global map
         self.local, self.trans, self.position = local, trans, np.array(position)
 
     def note_position(self) -> None:
-        if not self.frontier:
-            self.memory.visit(self.position[None])
+        self.policy.moved(self.memory, self.position)
 
     def decide(self) -> int:
-        mask = action_mask(self.global_map, self.trans, self.position)[None]
-        p = self.policy
-        if self.frontier:  # two uniforms a step, drawn as FrontierPolicy.act draws them
-            u = self.rng.random(2)
-            return int(act_frontier(p.actor, self.memory, self.global_map[None], self.trans[None], self.position[None],
-                                    mask, None if p.mode == "greedy" else u[:1], u[1:], self.cfg.comm_cells).actions[0])
-        maps = np.stack([self.local, self.global_map, self.trans])[None]
-        u = None if p.mode == "greedy" else np.array([self.rng.random()])
-        return int(act(p.actors[self.k], p.layout, maps, self.position[None], self.memory, mask, u, p.use_masks,
-                       self.cfg.num_agents).actions[0])
+        mask = action_mask(self.global_map, self.trans, self.position)
+        return self.policy.decide_one(self.k, self.memory, self.local, self.global_map, self.trans, self.position,
+                                      mask, self.rng)
 
     def merge(self, other: np.ndarray) -> None:
         np.minimum(self.global_map, other, out=self.global_map)  # Eq. 1: union of known cells

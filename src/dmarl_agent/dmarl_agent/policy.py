@@ -113,6 +113,24 @@ class LearnedPolicy:
         for k, mem in enumerate(self.memory):
             mem.visit(self.env.pos[:, k])
 
+    # one deployed agent (the agent node): the same inference on world 0
+    @property
+    def team_size(self) -> int:
+        return len(self.actors)
+
+    def agent_memory(self, height: int, width: int) -> AgentMemory:
+        return AgentMemory(1, height, width)
+
+    def moved(self, memory: AgentMemory, position: np.ndarray) -> None:
+        memory.visit(position[None])
+
+    def decide_one(self, k: int, memory: AgentMemory, local: np.ndarray, global_map: np.ndarray, trans: np.ndarray,
+                   position: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> int:
+        maps = np.stack([local, global_map, trans])[None]
+        u = None if self.mode == "greedy" else np.array([rng.random()])
+        return int(act(self.actors[k], self.layout, maps, position[None], memory, mask[None], u, self.use_masks,
+                       self.cfg.num_agents).actions[0])
+
 
 @dataclass
 class FrontierDecision:
@@ -183,6 +201,24 @@ class FrontierPolicy:
 
     def observe(self, info: dict) -> None:
         pass
+
+    # one deployed agent (the agent node): the same inference on world 0
+    @property
+    def team_size(self) -> int:
+        return self.cfg.num_agents
+
+    def agent_memory(self, height: int, width: int) -> FrontierMemory:
+        return FrontierMemory(1, height, width)
+
+    def moved(self, memory: FrontierMemory, position: np.ndarray) -> None:
+        pass  # the frontier memory is updated when the agent decides
+
+    def decide_one(self, k: int, memory: FrontierMemory, local: np.ndarray, global_map: np.ndarray,
+                   trans: np.ndarray, position: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> int:
+        u = rng.random(2)  # two uniforms a step, as `act` draws them
+        return int(act_frontier(self.actor, memory, global_map[None], trans[None], position[None], mask[None],
+                                None if self.mode == "greedy" else u[:1], u[1:], self.cfg.comm_cells,
+                                allow_comm=self.allow_comm).actions[0])
 
 
 def load_policy(model_dir: str | Path, env_cfg: EnvConfig | None = None, seed: int = 0,

@@ -286,6 +286,30 @@ def model_meta(tc: TrainConfig, cfg: EnvConfig, layout: ObsLayout, iteration: in
     }
 
 
+def start_or_resume(tc: TrainConfig, out: Path, actors, critic, optims, critic_optim, vnorm: ValueNorm,
+                    log=print) -> tuple[int, float]:
+    """A fresh run refuses a folder that holds a model or run unless --overwrite (then drops its old states);
+    --resume restores the newest complete checkpoint into the given networks, optimisers and normaliser after
+    checking the config. Returns (first iteration, wall-clock already spent)."""
+    if not tc.resume:
+        held = [name for name in ("config.json", "checkpoints") if (out / name).exists()]
+        if held and not tc.overwrite:
+            raise ValueError(f"--out {out} already holds a model or training run ({', '.join(held)}); "
+                             "continue it with --resume, or replace it with --overwrite")
+        if held:
+            shutil.rmtree(out / "checkpoints", ignore_errors=True)  # a fresh run keeps none of the old states
+        return 0, 0.0
+    loaded = load_training_state(out)
+    if loaded is None:
+        raise ValueError(f"--resume: no complete checkpoint in {out}/checkpoints")
+    tensors, state = loaded
+    check_resumable(tc, state.get("config", {}))
+    restore_training_tensors(tensors, actors, critic, optims, critic_optim, vnorm)
+    start_it = state["iteration"] + 1
+    log(f"resuming {out} at iteration {start_it}")
+    return start_it, state["wall_clock_s"]
+
+
 def train(tc: TrainConfig, log=print) -> Path:
     tc.validate()
     if tc.action_space == "frontier":
@@ -303,23 +327,7 @@ def train(tc: TrainConfig, log=print) -> Path:
     optims = [torch.optim.Adam(a.parameters(), lr=tc.lr, eps=1e-5) for a in actors]
     critic_optim = torch.optim.Adam(critic.parameters(), lr=tc.critic_lr, eps=1e-5)
     vnorm = ValueNorm(N)
-    start_it, wall_before = 0, 0.0
-    if not tc.resume:
-        held = [name for name in ("config.json", "checkpoints") if (out / name).exists()]
-        if held and not tc.overwrite:
-            raise ValueError(f"--out {out} already holds a model or training run ({', '.join(held)}); "
-                             "continue it with --resume, or replace it with --overwrite")
-        if held:
-            shutil.rmtree(out / "checkpoints", ignore_errors=True)  # a fresh run keeps none of the old states
-    if tc.resume:
-        loaded = load_training_state(out)
-        if loaded is None:
-            raise ValueError(f"--resume: no complete checkpoint in {out}/checkpoints")
-        tensors, state = loaded
-        check_resumable(tc, state.get("config", {}))
-        restore_training_tensors(tensors, actors, critic, optims, critic_optim, vnorm)
-        start_it, wall_before = state["iteration"] + 1, state["wall_clock_s"]
-        log(f"resuming {out} at iteration {start_it}")
+    start_it, wall_before = start_or_resume(tc, out, actors, critic, optims, critic_optim, vnorm, log)
     iterations = math.ceil(tc.total_steps / (tc.num_worlds * cfg.horizon))
     env = BatchEnv(cfg, tc.num_worlds, autoreset=False)
     val_cases = validation_maps(cfg, tc.eval_maps)

@@ -16,7 +16,6 @@ only dithers. Everything after it is HAPPO on the reward case of `env`.
 from __future__ import annotations
 
 import math
-import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -33,8 +32,6 @@ from dmarl_sim.evaluation import evaluate
 
 from .checkpoint import (
     CODE_VERSION,
-    load_training_state,
-    restore_training_tensors,
     save_training_state,
     training_tensors,
     write_model,
@@ -45,10 +42,10 @@ from .train import (
     AgentSamples,
     MetricsLog,
     ValueNorm,
-    check_resumable,
     critic_update,
     gae,
     happo_actor_updates,
+    start_or_resume,
     training_maps,
     validation_maps,
 )
@@ -195,23 +192,7 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
     # not part of the --resume state: a run resumed inside the warm start restarts this optimiser's moments
     imitation_optim = torch.optim.Adam(actor.parameters(), lr=IMITATION_LR)
     vnorm = ValueNorm(1)  # one scale for every agent: teams differ in size from iteration to iteration
-    start_it, wall_before = 0, 0.0
-    if not tc.resume:
-        held = [name for name in ("config.json", "checkpoints") if (out / name).exists()]
-        if held and not tc.overwrite:
-            raise ValueError(f"--out {out} already holds a model or training run ({', '.join(held)}); "
-                             "continue it with --resume, or replace it with --overwrite")
-        if held:
-            shutil.rmtree(out / "checkpoints", ignore_errors=True)
-    else:
-        loaded = load_training_state(out)
-        if loaded is None:
-            raise ValueError(f"--resume: no complete checkpoint in {out}/checkpoints")
-        tensors, state = loaded
-        check_resumable(tc, state.get("config", {}))
-        restore_training_tensors(tensors, [actor], critic, [optim], critic_optim, vnorm)
-        start_it, wall_before = state["iteration"] + 1, state["wall_clock_s"]
-        log(f"resuming {out} at iteration {start_it}")
+    start_it, wall_before = start_or_resume(tc, out, [actor], critic, [optim], critic_optim, vnorm, log)
     settings = [(n, g) for n in tc.sizes("team_sizes") for g in tc.sizes("grid_sizes")]
     iterations = math.ceil(tc.total_steps / (tc.num_worlds * cfg.horizon))
     envs: dict[tuple[int, int], BatchEnv] = {}
