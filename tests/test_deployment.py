@@ -86,6 +86,9 @@ def test_recording_decodes_with_mcap_ros2(deployed):
             assert schema.encoding == "ros2msg" and channel.message_encoding == "cdr"
             if schema.name == "nav_msgs/msg/OccupancyGrid":
                 assert len(msg.data) == msg.info.width * msg.info.height
+            if channel.topic.endswith("/transmission_map"):  # agents 100, no agent within r_c 0, beyond r_c -1
+                values = set(np.unique(np.asarray(msg.data)).tolist())
+                assert values == {-1, 0, 100} or values == {-1, 100}, values
     expected = {"/map", "/exploration_status", "/clock"} | {f"/agent_{k}/{t}" for k in range(4)
                                                   for t in ("local_map", "transmission_map", "pose", "action")}
     assert expected <= set(seen)

@@ -1,5 +1,6 @@
 """numpy <-> OccupancyGrid at the message boundary (DESIGN.md, the grid contract)."""
 
+import math
 from array import array
 
 import numpy as np
@@ -7,7 +8,18 @@ import pytest
 from nav_msgs.msg import OccupancyGrid
 from rclpy.serialization import deserialize_message, serialize_message
 
-from dmarl_msgs_py.grid import GridError, grid_from_msg, grid_to_msg, stamp_of, step_and_round, step_of
+from dmarl_msgs_py.grid import (
+    GridError,
+    grid_from_msg,
+    grid_to_msg,
+    stamp_of,
+    step_and_round,
+    step_of,
+    transmission_from_msg,
+    transmission_to_msg,
+)
+from dmarl_sim.batch_env import BatchEnv
+from dmarl_sim.config import EnvConfig
 
 
 def test_values_layout_and_metadata():
@@ -30,7 +42,11 @@ def test_the_fast_path_gives_the_bytes_of_plain_assignment():
     fast = grid_to_msg(grid, stamp=stamp_of(3))
     slow = grid_to_msg(grid, stamp=stamp_of(3))
     slow.data = [int(v) for v in np.frombuffer(fast.data, np.int8)]  # rclpy's element-wise path
-    assert serialize_message(fast) == serialize_message(slow)
+    fast_bytes, slow_bytes = serialize_message(fast), serialize_message(slow)
+    # the cells close the CDR message; the header has alignment padding that Fast CDR leaves uninitialised
+    assert fast_bytes[-grid.size:] == slow_bytes[-grid.size:] == grid_to_msg(grid).data.tobytes()
+    assert len(fast_bytes) == len(slow_bytes)
+    assert deserialize_message(fast_bytes, OccupancyGrid) == deserialize_message(slow_bytes, OccupancyGrid)
 
 
 def test_steps_and_relay_rounds_travel_in_the_stamp():
@@ -75,3 +91,40 @@ def test_bad_grids_are_named():
         grid_to_msg(np.zeros(3))
     with pytest.raises(GridError, match="expected 5 x 5"):
         grid_from_msg(grid_to_msg(np.zeros((3, 4), dtype=np.int8)), expected_shape=(5, 5))
+
+
+def test_a_transmission_map_travels_as_an_occupancy_grid_of_agents():
+    """100 where an agent is, 0 where the radio range shows none, -1 beyond r_c: what a viewer should draw, and
+    no free space claimed where the receiver cannot know (DESIGN.md keeps the OccupancyGrid type)."""
+    env = BatchEnv(EnvConfig(), 1, autoreset=False)
+    env.reset(seed=3)
+    for k in range(env.num_agents):
+        trans, radio = env.maps[0, k, 2], env.radio_range(0, k)
+        y, x = env.pos[0, k]
+        assert radio.sum() == sum(math.hypot(cy - y, cx - x) <= 10 for cy in range(50) for cx in range(50))  # r_c / l
+        msg = transmission_to_msg(trans, radio, 0.5, stamp_of(4))
+        wire = np.frombuffer(msg.data, np.int8).reshape(50, 50)
+        assert wire[y, x] == 100 and set(np.unique(wire[~radio])) == {-1}
+        assert ((wire == 100) == (trans == 1)).all() and ((wire == 0) == (radio & (trans == 0))).all()
+        back = transmission_from_msg(deserialize_message(serialize_message(msg), OccupancyGrid), (50, 50), 0.5)
+        np.testing.assert_array_equal(back, trans)
+        in_range = [j for j in range(env.num_agents) if env.within[0, k, j]]
+        assert sorted(map(tuple, np.argwhere(back == 1))) == sorted(tuple(env.pos[0, j]) for j in in_range)
+
+
+def test_bad_transmission_maps_are_named():
+    radio = np.zeros((3, 4), bool)
+    radio[0, :2] = True
+    trans = np.zeros((3, 4), np.int8)
+    trans[0, 0] = 1
+    with pytest.raises(GridError, match="marks an agent outside the radio range"):
+        transmission_to_msg(np.ones((3, 4), np.int8), radio)
+    with pytest.raises(GridError, match="values must be 0 or 1, found 2"):
+        transmission_to_msg(trans + 1, radio)
+    msg = transmission_to_msg(trans, radio)
+    assert msg.data.tolist()[:4] == [100, 0, -1, -1]
+    msg.data[1] = 57  # a probability means nothing in a map of agents
+    with pytest.raises(GridError, match="transmission map cell value 57; it holds -1, 0 or 100 only"):
+        transmission_from_msg(msg)
+    with pytest.raises(GridError, match="expected 5 x 5"):
+        transmission_from_msg(transmission_to_msg(trans, radio), expected_shape=(5, 5))

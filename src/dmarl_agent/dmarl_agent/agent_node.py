@@ -30,7 +30,16 @@ from std_msgs.msg import Int32MultiArray, String
 
 from dmarl_msgs_py import qos, ros, topics
 from dmarl_msgs_py.fileio import atomic_write_json
-from dmarl_msgs_py.grid import STEP_PERIOD, grid_from_msg, grid_to_msg, pose_to_cell, stamp_of, step_and_round, step_of
+from dmarl_msgs_py.grid import (
+    STEP_PERIOD,
+    grid_from_msg,
+    grid_to_msg,
+    pose_to_cell,
+    stamp_of,
+    step_and_round,
+    step_of,
+    transmission_from_msg,
+)
 from dmarl_msgs_py.validate import Rejections, finite_pose, parse_status
 from dmarl_sim.actions import COMM
 from dmarl_sim.config import EnvConfig
@@ -121,7 +130,7 @@ class AgentNode(Node):
         self.map_pub = self.create_publisher(OccupancyGrid, topics.global_map(k), qos.DEFAULT)
         self._subscribe(OccupancyGrid, topics.MAP, self._on_world, qos.MAP)
         self._subscribe(OccupancyGrid, topics.local_map(k), lambda m: self._on_obs("local", m))
-        self._subscribe(OccupancyGrid, topics.transmission_map(k), lambda m: self._on_obs("trans", m))
+        self._subscribe(OccupancyGrid, topics.transmission_map(k), lambda m: self._on_obs("trans", m, True))
         self._subscribe(PoseStamped, topics.pose(k), self._on_pose)
         self._subscribe(Int32MultiArray, topics.comm_partners(k), self._on_partners)
         for j in range(self.N):
@@ -137,10 +146,12 @@ class AgentNode(Node):
 
     # ------------------------------------------------------------------ checks against the world
 
-    def _grid(self, msg: OccupancyGrid) -> np.ndarray:
+    def _grid(self, msg: OccupancyGrid, agents: bool = False) -> np.ndarray:
+        """A map of this world (an occupancy grid of agents when `agents`: the transmission map)."""
         if self.world is None:
             raise ValueError("no world yet: a map before /map arrived")
-        return grid_from_msg(msg, expected_shape=self.world, expected_resolution=self.res)
+        decode = transmission_from_msg if agents else grid_from_msg
+        return decode(msg, expected_shape=self.world, expected_resolution=self.res)
 
     def _step_ok(self, t: int) -> bool:
         """A message for step t may change state only if t is the current step or within STEP_WINDOW ahead of
@@ -177,9 +188,9 @@ class AgentNode(Node):
         self.world = grid.shape
         self.origin = (float(msg.info.origin.position.x), float(msg.info.origin.position.y))
 
-    def _on_obs(self, kind: str, msg: OccupancyGrid) -> None:
+    def _on_obs(self, kind: str, msg: OccupancyGrid, agents: bool = False) -> None:
         t = step_of(msg.header.stamp)
-        grid = self._grid(msg)
+        grid = self._grid(msg, agents)
         if self._step_ok(t):
             self.last_heard = time.monotonic()
             self.obs.setdefault(t, {})[kind] = grid

@@ -1,6 +1,7 @@
 """The grid contract at the message boundary (nav_msgs/OccupancyGrid from the ROS 2 wheels): internal int8
 (H, W) [y, x], 0 free / 1 occupied / 2 unexplored <-> wire 0 / 100 / -1, row-major from cell (0, 0) at the
-bottom-left, origin its corner. Simulation time: step t is stamped t * STEP_PERIOD seconds (also on /clock).
+bottom-left, origin its corner. A transmission map travels as an occupancy grid of agents (`transmission_to_msg`).
+Simulation time: step t is stamped t * STEP_PERIOD seconds (also on /clock).
 
 The cells travel as `array('b', bytes)`: assigning a numpy array to `OccupancyGrid.data` goes element by element
 (414 µs for 50 x 50) where the byte copy takes about 2 µs; the reverse is a zero-copy `np.frombuffer`.
@@ -51,24 +52,53 @@ def step_of(stamp: Time) -> int:
 def grid_to_msg(grid: np.ndarray, resolution: float = 0.5, stamp: Time | None = None, frame_id: str = FRAME_ID,
                 origin_xy: tuple[float, float] = (0.0, 0.0)) -> OccupancyGrid:
     """Internal 0/1/2 grid -> OccupancyGrid (0/100/-1)."""
+    grid = _checked_grid(grid, 2, "grid")
+    return _occupancy_msg(_TO_WIRE[grid.astype(np.intp).ravel()], grid.shape, resolution, stamp, frame_id, origin_xy)
+
+
+def transmission_to_msg(trans: np.ndarray, radio_range: np.ndarray, resolution: float = 0.5,
+                        stamp: Time | None = None, frame_id: str = FRAME_ID,
+                        origin_xy: tuple[float, float] = (0.0, 0.0)) -> OccupancyGrid:
+    """A transmission map as what it is, an occupancy grid of agents: 100 at the cell of every agent within r_c
+    (the receiver included), 0 at the other cells within r_c (no agent there), -1 beyond r_c (the receiver cannot
+    know). `trans` is internal 0 / 1 (AGENT_IN_RANGE), `radio_range` the (H, W) bool disk of cells within r_c."""
+    trans = _checked_grid(trans, 1, "transmission map")
+    radio_range = np.asarray(radio_range, dtype=bool)
+    if radio_range.shape != trans.shape:
+        raise GridError(f"radio range shape {radio_range.shape} differs from the transmission map's {trans.shape}")
+    if (trans.astype(bool) & ~radio_range).any():
+        raise GridError("transmission map marks an agent outside the radio range")
+    wire = np.where(trans.astype(bool), WIRE_OCCUPIED, np.where(radio_range, WIRE_FREE, WIRE_UNKNOWN))
+    return _occupancy_msg(wire.astype(np.int8).ravel(), trans.shape, resolution, stamp, frame_id, origin_xy)
+
+
+def _checked_grid(grid: np.ndarray, top: int, what: str) -> np.ndarray:
+    """`grid` as an array, refused unless 2-D with internal values 0..top."""
     grid = np.asarray(grid)
     if grid.ndim != 2:
-        raise GridError(f"grid must be 2-D (height, width), got shape {grid.shape}")
+        raise GridError(f"{what} must be 2-D (height, width), got shape {grid.shape}")
+    if grid.size and (grid.min() < 0 or grid.max() > top):
+        bad = grid[(grid < 0) | (grid > top)].ravel()[0]
+        legal = ", ".join(str(v) for v in range(top)) + f" or {top}"
+        raise GridError(f"internal {what} values must be {legal}, found {int(bad)}")
+    return grid
+
+
+def _occupancy_msg(wire: np.ndarray, shape: tuple[int, int], resolution: float, stamp: Time | None,
+                   frame_id: str, origin_xy: tuple[float, float]) -> OccupancyGrid:
+    """An OccupancyGrid around wire cells (int8, row-major): the header and metadata every map shares."""
     if not (isinstance(resolution, (int, float)) and math.isfinite(resolution) and resolution > 0):
         raise GridError(f"resolution must be positive, got {resolution!r}")
-    if grid.size and (grid.min() < 0 or grid.max() > 2):
-        bad = grid[(grid < 0) | (grid > 2)].ravel()[0]
-        raise GridError(f"internal grid values must be 0, 1 or 2, found {int(bad)}")
     stamp = stamp or Time()
     msg = OccupancyGrid()
     msg.header.stamp = stamp
     msg.header.frame_id = frame_id
     msg.info.map_load_time = stamp
     msg.info.resolution = float(resolution)
-    msg.info.height, msg.info.width = grid.shape
+    msg.info.height, msg.info.width = shape
     msg.info.origin.position.x, msg.info.origin.position.y = float(origin_xy[0]), float(origin_xy[1])
     msg.info.origin.orientation.w = 1.0
-    msg.data = array("b", _TO_WIRE[grid.astype(np.intp).ravel()].tobytes())
+    msg.data = array("b", wire.tobytes())
     return msg
 
 
@@ -76,6 +106,30 @@ def grid_from_msg(msg: OccupancyGrid, expected_shape: tuple[int, int] | None = N
                   expected_resolution: float | None = None) -> np.ndarray:
     """OccupancyGrid -> internal (height, width) int8 0/1/2. Wire values 1..99 (probabilities) are read as
     occupied from 50 up, free below (the map_server convention). Raises GridError naming the problem."""
+    data = _wire_cells(msg, expected_shape, expected_resolution)
+    out = _FROM_WIRE[data.view(np.uint8)]
+    if (out == _ILLEGAL).any():
+        bad = data[out == _ILLEGAL].ravel()[0]
+        raise GridError(f"illegal value: cell value {int(bad)} outside -1..100")
+    return out.reshape(int(msg.info.height), int(msg.info.width))
+
+
+def transmission_from_msg(msg: OccupancyGrid, expected_shape: tuple[int, int] | None = None,
+                          expected_resolution: float | None = None) -> np.ndarray:
+    """An agent-occupancy OccupancyGrid (see `transmission_to_msg`) -> internal (height, width) int8: 1 at the
+    cells of agents in range, 0 elsewhere. Only -1, 0 and 100 are legal: a transmission map is not a
+    probability map. Raises GridError naming the problem."""
+    data = _wire_cells(msg, expected_shape, expected_resolution)
+    legal = (data == WIRE_FREE) | (data == WIRE_OCCUPIED) | (data == WIRE_UNKNOWN)
+    if not legal.all():
+        bad = data[~legal].ravel()[0]
+        raise GridError(f"illegal value: transmission map cell value {int(bad)}; it holds -1, 0 or 100 only")
+    return (data == WIRE_OCCUPIED).astype(np.int8).reshape(int(msg.info.height), int(msg.info.width))
+
+
+def _wire_cells(msg: OccupancyGrid, expected_shape: tuple[int, int] | None,
+                expected_resolution: float | None) -> np.ndarray:
+    """The cells of an OccupancyGrid as a flat int8 array, after checking size, shape and resolution."""
     width, height = int(msg.info.width), int(msg.info.height)
     data = np.frombuffer(msg.data, dtype=np.int8) if isinstance(msg.data, array) else np.asarray(msg.data, np.int16)
     if width * height != data.size:
@@ -97,11 +151,7 @@ def grid_from_msg(msg: OccupancyGrid, expected_shape: tuple[int, int] | None = N
             bad = data[(data < -1) | (data > 100)].ravel()[0]
             raise GridError(f"illegal value: cell value {int(bad)} outside -1..100")
         data = data.astype(np.int8)
-    out = _FROM_WIRE[data.view(np.uint8)]
-    if (out == _ILLEGAL).any():
-        bad = data[out == _ILLEGAL].ravel()[0]
-        raise GridError(f"illegal value: cell value {int(bad)} outside -1..100")
-    return out.reshape(height, width)
+    return data
 
 
 def cell_to_pose(y: int, x: int, resolution: float, stamp: Time | None = None, frame_id: str = FRAME_ID,

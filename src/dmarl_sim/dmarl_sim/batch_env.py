@@ -207,6 +207,14 @@ class BatchEnv:
         self.action_mask[:, :, COMM] = self.within.sum(-1) > 1
         del B
 
+    def radio_range(self, world: int, k: int) -> np.ndarray:
+        """(H, W) bool: the cells within r_c of agent k in world `world` (where its transmission map can show an
+        agent), by the same euclidean cell distance as the direct links."""
+        y, x = self.pos[world, k]
+        rows = (np.arange(self.height) - y) ** 2
+        cols = (np.arange(self.width) - x) ** 2
+        return rows[:, None] + cols[None, :] <= self.cfg.comm_cells**2
+
     def _clusters(self, comm: np.ndarray) -> np.ndarray:
         """(B, N, N) bool: k and j are in one communication cluster (chains of direct links between
         agents that chose comm). Non-communicating agents are alone."""

@@ -29,7 +29,7 @@ from std_msgs.msg import Int32MultiArray, String
 
 from dmarl_msgs_py import qos, ros, topics
 from dmarl_msgs_py.fileio import atomic_write_json
-from dmarl_msgs_py.grid import cell_to_pose, grid_to_msg, stamp_of
+from dmarl_msgs_py.grid import cell_to_pose, grid_to_msg, stamp_of, transmission_to_msg
 from dmarl_msgs_py.validate import Rejections
 
 from .actions import COMM, NUM_ACTIONS, NUM_MOVES, STAY
@@ -192,7 +192,8 @@ class SimNode(Node):
         cell = self.cfg.cell_size
         for k in range(self.N):
             self.local_pubs[k].publish(grid_to_msg(self.env.maps[0, k, 0], cell, stamp, origin_xy=self.origin))
-            self.trans_pubs[k].publish(grid_to_msg(self.env.maps[0, k, 2], cell, stamp, origin_xy=self.origin))
+            self.trans_pubs[k].publish(transmission_to_msg(self.env.maps[0, k, 2], self.env.radio_range(0, k), cell,
+                                                           stamp, origin_xy=self.origin))
             y, x = self.env.pos[0, k]
             self.pose_pubs[k].publish(cell_to_pose(int(y), int(x), cell, stamp, origin_xy=self.origin))
 
