@@ -89,8 +89,12 @@ def build_parser() -> argparse.ArgumentParser:
     fin.add_argument("--out", type=Path, default=None, help="default: the name without .part")
 
     rs = sub.add_parser("results", help="regenerate docs/results.md and its figures from models/")
-    rs.add_argument("--frontier-only", action="store_true",
-                    help="regenerate only the learned-frontier section (docs/results_frontier.json)")
+    only = rs.add_mutually_exclusive_group()
+    only.add_argument("--frontier-only", action="store_true",
+                      help="regenerate only the learned-frontier section (docs/results_frontier.json)")
+    only.add_argument("--main-only", action="store_true",
+                      help="regenerate only the paper's study (Table I, families, figures); the frontier section "
+                           "already in docs/results.md is kept")
     rs.add_argument("--models", type=Path, default=Path("models"))
     rs.add_argument("--docs", type=Path, default=Path("docs"))
 
@@ -285,7 +289,8 @@ def cmd_results(args: argparse.Namespace) -> int:
 
     if not args.frontier_only:
         print(f"wrote {make_results(args.models, args.docs)}")
-    print(f"wrote {frontier_report(args.models, args.docs)} (frontier section)")
+    if not args.main_only:
+        print(f"wrote {frontier_report(args.models, args.docs)} (frontier section)")
     return 0
 
 
