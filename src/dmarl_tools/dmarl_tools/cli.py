@@ -123,6 +123,13 @@ def build_parser() -> argparse.ArgumentParser:
     bl2.add_argument("--policy", type=Path, default=Path("models/case4"))
     bl2.add_argument("--steps", type=_positive_int, default=300)
 
+    rc = sub.add_parser("reward-check", help="per-agent discounted return of each reward case for fixed behaviours "
+                                             "(MinPos, minpos-gain, the frontier teacher) beside their steps")
+    rc.add_argument("--team-sizes", default="2,4,8", help="comma-separated team sizes")
+    rc.add_argument("--worlds", type=_positive_int, default=16, help="training-distribution maps per team size")
+    rc.add_argument("--horizon", type=_positive_int, default=400)
+    rc.add_argument("--out", type=Path, default=None, help="also write the figures as JSON")
+
     mp = sub.add_parser("maps", help="map files")
     msub = mp.add_subparsers(dest="what", required=True)
     mt = msub.add_parser("make-testset", help="regenerate a test set folder from its seeds")
@@ -308,10 +315,26 @@ def cmd_reliability(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_reward_check(args: argparse.Namespace) -> int:
+    from .reward_check import reward_check
+
+    try:
+        sizes = tuple(int(n) for n in args.team_sizes.split(","))
+    except ValueError:
+        raise CliError(f"--team-sizes must be comma-separated whole numbers, got {args.team_sizes!r}") from None
+    if any(n < 1 for n in sizes):
+        raise CliError(f"--team-sizes must be >= 1, got {sizes}")
+    result = reward_check(sizes, args.worlds, args.horizon)
+    if args.out:
+        atomic_write_json(args.out, result)
+    return 0
+
+
 COMMANDS = {
     "reliability": cmd_reliability, "results": cmd_results, "launch": cmd_launch, "train": cmd_train,
     "launch-files": cmd_launch_files, "recording": cmd_recording,
     "eval": cmd_eval, "baselines": cmd_baselines, "bench": cmd_bench, "maps": cmd_maps,
+    "reward-check": cmd_reward_check,
 }
 
 

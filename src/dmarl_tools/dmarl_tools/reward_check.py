@@ -1,0 +1,62 @@
+"""Does a reward case rank policies as the metric does? For fixed behaviours (MinPos, minpos-gain, the frontier
+warm start's teacher) on training-distribution maps, the per-agent discounted return of each of the four reward
+cases beside the steps to 90 %. RL can only find a behaviour its reward pays for: where a faster explorer earns
+less return, no amount of training on that case will prefer it (docs/training.md).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dmarl_agent.frontier import FrontierActor
+from dmarl_agent.policy import FrontierPolicy
+from dmarl_agent.train import training_maps
+from dmarl_sim.baselines import Baseline
+from dmarl_sim.batch_env import BatchEnv
+from dmarl_sim.config import EnvConfig
+
+POLICIES = ("minpos", "minpos-gain", "frontier-teacher")
+MAP_SEED = 123  # a namespace of training_maps no shipped run used for iteration 0 (their seeds are 0-2)
+
+
+def _policy(name: str, cfg: EnvConfig):
+    if name == "frontier-teacher":  # acts by the teacher's rule; the (untrained) actor's logits are not used
+        return FrontierPolicy(FrontierActor(), cfg, teacher=True)
+    return Baseline(name, seed=0)
+
+
+def returns_and_steps(name: str, cfg: EnvConfig, worlds: int, gamma: float) -> tuple[float, float]:
+    """Mean over worlds and agents of the discounted return from step 0, and the mean steps to 90 % (horizon if
+    not reached), of policy `name` in `cfg` on `worlds` training maps."""
+    cases = training_maps(MAP_SEED, 0, cfg, worlds)
+    env = BatchEnv(cfg, worlds, autoreset=False)
+    obs = env.reset(maps=[c.grid for c in cases], starts=[c.starts for c in cases])
+    policy = _policy(name, cfg)
+    policy.reset(env)
+    done = np.zeros(worlds, dtype=bool)
+    discounted = np.zeros((worlds, cfg.num_agents))
+    steps = np.full(worlds, float(cfg.horizon))
+    for t in range(cfg.horizon):
+        obs, reward, terminated, truncated, info = env.step(policy.act(obs))
+        policy.observe(info)
+        discounted += gamma**t * reward * ~done[:, None]
+        steps[~done & terminated] = t + 1
+        done |= terminated | truncated
+        if done.all():
+            break
+    return float(discounted.mean()), float(steps.mean())
+
+
+def reward_check(team_sizes=(2, 4, 8), worlds: int = 16, horizon: int = 400, gamma: float = 0.99,
+                 log=print) -> dict:
+    """{case: {team size: {policy: {"return": R, "steps": S}}}} for the four reward cases; logs a table."""
+    out: dict = {}
+    for case in (1, 2, 3, 4):
+        out[case] = {}
+        for n in team_sizes:
+            cfg = EnvConfig(num_agents=n, horizon=horizon, reward_case=case, comm_without_gain_is_stay=False)
+            row = {p: dict(zip(("return", "steps"), returns_and_steps(p, cfg, worlds, gamma))) for p in POLICIES}
+            out[case][n] = row
+            log(f"case {case}  N={n}  " + "  |  ".join(f"{p} return {v['return']:7.2f} steps {v['steps']:6.1f}"
+                                                    for p, v in row.items()))
+    return out
