@@ -71,6 +71,13 @@ class ValueNorm:
         return x * std + mean
 
 
+def seed_iteration(seed: int, iteration: int) -> torch.Generator:
+    """The random streams of one iteration, from the run's seed and the iteration alone (so --resume replays
+    them): seeds torch's global generator (minibatch order) and returns the rollout's action generator."""
+    torch.manual_seed(int(np.random.SeedSequence([seed, iteration, 2]).generate_state(1)[0]))
+    return torch.Generator().manual_seed(int(np.random.SeedSequence([seed, iteration, 1]).generate_state(1)[0]))
+
+
 def training_maps(seed: int, iteration: int, cfg: EnvConfig, count: int) -> list[MapCase]:
     """Fresh maps and starts for one iteration, from SeedSequence([seed, iteration]) (never test maps)."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, iteration]))
@@ -336,8 +343,7 @@ def train(tc: TrainConfig, log=print) -> Path:
     latest_eval = "-"
     for it in range(start_it, iterations):
         t0 = time.perf_counter()
-        gen = torch.Generator().manual_seed(int(np.random.SeedSequence([tc.seed, it, 1]).generate_state(1)[0]))
-        torch.manual_seed(int(np.random.SeedSequence([tc.seed, it, 2]).generate_state(1)[0]))
+        gen = seed_iteration(tc.seed, it)
         rollout = collect(env, actors, layout, tc, training_maps(tc.seed, it, cfg, tc.num_worlds), gen)
         t1 = time.perf_counter()
         with torch.no_grad():

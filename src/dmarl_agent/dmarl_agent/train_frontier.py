@@ -45,6 +45,7 @@ from .train import (
     critic_update,
     gae,
     happo_actor_updates,
+    seed_iteration,
     start_or_resume,
     training_maps,
     validation_maps,
@@ -207,8 +208,7 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
         if (n, g) not in envs:
             envs[(n, g)] = BatchEnv(cfg.replace(num_agents=n, grid_size=g), tc.num_worlds, autoreset=False)
         env = envs[(n, g)]
-        gen = torch.Generator().manual_seed(int(np.random.SeedSequence([tc.seed, it, 1]).generate_state(1)[0]))
-        torch.manual_seed(int(np.random.SeedSequence([tc.seed, it, 2]).generate_state(1)[0]))
+        gen = seed_iteration(tc.seed, it)
         imitating = it < tc.imitation_iterations
         rollout = collect(env, actor, tc, training_maps(tc.seed, it, env.cfg, tc.num_worlds), gen, imitating)
         t1 = time.perf_counter()
