@@ -10,8 +10,10 @@ import torch
 
 from dmarl_agent.checkpoint import CheckpointError
 from dmarl_agent.frontier import (
+    CANDIDATE_FEATURES,
     MAX_CANDIDATES,
     NUM_CHOICES,
+    PREFERENCE_SIZE,
     FrontierActor,
     FrontierMemory,
     candidates,
@@ -22,8 +24,10 @@ from dmarl_agent.frontier import (
 from dmarl_agent.policy import FrontierPolicy, load_policy
 from dmarl_agent.train import train
 from dmarl_agent.train_config import TrainConfig
+from dmarl_agent.train_frontier import es_fitness
 from dmarl_sim.actions import ACTION_DELTAS
 from dmarl_sim.baselines import GridGraph
+from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.cells import AGENT_IN_RANGE, FREE, OCCUPIED, UNKNOWN
 from dmarl_sim.config import EnvConfig
 from dmarl_sim.evaluation import evaluate
@@ -108,6 +112,35 @@ def test_actor_is_equivariant_to_the_order_of_candidates():
     np.testing.assert_allclose(a[:, full][mask[:, full]], b[mask[:, full]], rtol=1e-4, atol=1e-5)
 
 
+def test_the_preference_term_adds_to_the_logits_per_row():
+    torch.manual_seed(0)
+    actor = FrontierActor(16).eval()
+    with torch.no_grad():
+        actor.preference.copy_(torch.linspace(-1, 1, PREFERENCE_SIZE))
+    feats, context = torch.rand(3, MAX_CANDIDATES, CANDIDATE_FEATURES), torch.randn(3, 17)
+    mask = torch.ones(3, NUM_CHOICES, dtype=torch.bool)
+    rows = actor.preference.detach().expand(3, -1).clone()
+    rows[1, 2] += 4.0  # row 1 weighs feature 2 (the unknown share of a target's window) 4 more
+    with torch.no_grad():
+        own, given = actor(feats, context, mask), actor(feats, context, mask, rows)
+    np.testing.assert_allclose(given[[0, 2]], own[[0, 2]], rtol=1e-6)
+    np.testing.assert_allclose(given[1, :MAX_CANDIDATES] - own[1, :MAX_CANDIDATES], 4.0 * feats[1, :, 2], atol=1e-5)
+    np.testing.assert_allclose(given[1, MAX_CANDIDATES:], own[1, MAX_CANDIDATES:], rtol=1e-6)
+
+
+def test_es_members_see_the_same_maps_and_luck_so_only_behaviour_differs():
+    cfg = EnvConfig(num_agents=3, grid_size=24, horizon=60)
+    cases = family_maps("rect", 2, cfg)
+    actor = FrontierActor(16).eval()
+    theta = actor.preference.detach()
+    other = theta.clone()
+    other[CANDIDATE_FEATURES] = 50.0  # a member that always stays
+    fitness, steps = es_fitness(BatchEnv(cfg, 3 * len(cases), autoreset=False), actor,
+                                torch.stack([theta, theta, other]), cases, torch.Generator().manual_seed(0), 0.95)
+    assert fitness[0] == fitness[1] and steps[0] == steps[1]
+    assert steps[2] == 60 and fitness[2] < fitness[0]  # staying never reaches the target and earns r_rep
+
+
 @pytest.mark.parametrize("agents,size", [(2, 24), (6, 40)])
 def test_one_actor_runs_any_team_and_map_size(agents, size):
     cfg = EnvConfig(num_agents=agents, grid_size=size, horizon=30)
@@ -139,6 +172,24 @@ def test_a_tiny_frontier_training_run_writes_a_model_any_team_can_load(tmp_path)
         load_policy(out, EnvConfig(comm_range=3.0))
     with pytest.raises(ValueError, match="team_sizes"):
         train(TrainConfig(**{**tc.__dict__, "team_sizes": "2,4", "resume": True, "total_steps": 4 * 4 * 40}))
+
+
+def test_an_es_run_learns_the_preference_and_resumes_to_the_same_weights(tmp_path):
+    def config(out, total_iterations: int, resume: bool = False) -> TrainConfig:
+        return TrainConfig(env=EnvConfig(grid_size=16, horizon=30), action_space="frontier", team_sizes="2,3",
+                           imitation_iterations=1, frontier_learner="es", es_pairs=2,
+                           total_steps=2 * 30 + (total_iterations - 1) * 2 * 2 * 2 * 30, num_worlds=2, hidden=16,
+                           epochs=1, eval_interval=10, eval_maps=1, eval_horizon=30, checkpoint_interval=1,
+                           out=str(out), log_tensorboard=False, threads=1, eval_at_end=False, resume=resume)
+
+    train(config(tmp_path / "whole", 3), log=lambda *_: None)
+    train(config(tmp_path / "parts", 2), log=lambda *_: None)
+    train(config(tmp_path / "parts", 3, resume=True), log=lambda *_: None)
+    whole, parts = (load_policy(tmp_path / name).actor.preference.detach() for name in ("whole", "parts"))
+    assert torch.count_nonzero(whole) > 0
+    torch.testing.assert_close(whole, parts, rtol=0, atol=0)
+    rows = (tmp_path / "whole" / "logs" / "metrics.csv").read_text().splitlines()
+    assert "charts/es_return_mean" in rows[0] and len(rows) == 4
 
 
 def test_eval_runs_baselines_at_any_team_map_size_and_family_and_names_a_misfit(tmp_path, capsys):

@@ -193,7 +193,11 @@ def load_frontier_model(model_dir: str | Path, env_cfg: EnvConfig | None = None)
     actor, critic = FrontierActor(meta["hidden"]), FrontierCritic(meta["hidden"])
     for module, name in ((actor, "actor_0.safetensors"), (critic, "critic.safetensors")):
         path = weights / name
-        _load_into(module, _load_tensors(path, meta["files"].get(name)), path)
+        tensors = _load_tensors(path, meta["files"].get(name))
+        if module is actor and "preference" not in tensors and "frontier_learner" not in meta.get("train", {}):
+            # trained before the actor had a preference term (HAPPO only): that term was zero
+            tensors["preference"] = torch.zeros_like(actor.preference)
+        _load_into(module, tensors, path)
     return actor.eval(), critic.eval(), meta
 
 

@@ -312,18 +312,30 @@ class CandidateEncoder(nn.Module):
         return e, torch.cat([ctx, pooled], -1)
 
 
+PREFERENCE_SIZE = CANDIDATE_FEATURES + 2  # a weight per candidate feature, then biases of stay and comm
+
+
 class FrontierActor(nn.Module):
-    """pi(choice | candidates, context): a logit per candidate (pointer over the set) plus stay and comm."""
+    """pi(choice | candidates, context): a logit per candidate (pointer over the set) plus stay and comm.
+
+    `preference` adds a linear term to those logits: w . features for each candidate, b_stay, b_comm. It starts at
+    zero (the warm start alone) and is what the evolution-strategies stage of `train_frontier` learns; a caller
+    may pass one preference per row instead (the ES population, evaluated in one batch)."""
 
     def __init__(self, hidden: int = 64):
         super().__init__()
         self.encoder = CandidateEncoder(hidden)
         self.point = _mlp(hidden, hidden, 1, 0.01)
         self.fixed = _mlp(2 * hidden, hidden, 2, 0.01)
+        self.preference = nn.Parameter(torch.zeros(PREFERENCE_SIZE))
 
-    def forward(self, feats: torch.Tensor, context: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    def forward(self, feats: torch.Tensor, context: torch.Tensor, mask: torch.Tensor,
+                preference: torch.Tensor | None = None) -> torch.Tensor:
+        """feats (M, K, F), context (M, C), mask (M, K+2), preference (M, F+2) or None (the actor's own)."""
         e, agent = self.encoder(feats, context, mask[:, :MAX_CANDIDATES])
-        logits = torch.cat([self.point(e)[..., 0], self.fixed(agent)], -1)
+        pref = (self.preference if preference is None else preference).expand(len(feats), PREFERENCE_SIZE)
+        point = self.point(e)[..., 0] + torch.einsum("mkf,mf->mk", feats, pref[:, :CANDIDATE_FEATURES])
+        logits = torch.cat([point, self.fixed(agent) + pref[:, CANDIDATE_FEATURES:]], -1)
         return torch.where(mask, logits, torch.full_like(logits, -1e8))
 
 

@@ -144,17 +144,19 @@ class FrontierDecision:
 @torch.no_grad()
 def act_frontier(actor: FrontierActor, memory: FrontierMemory, global_map: np.ndarray, trans: np.ndarray,
                  position: np.ndarray, action_mask: np.ndarray, uniforms: np.ndarray | None, move_uniforms: np.ndarray,
-                 comm_cells: float, teacher: bool = False, allow_comm: bool = True) -> FrontierDecision:
+                 comm_cells: float, teacher: bool = False, allow_comm: bool = True,
+                 preference: torch.Tensor | None = None) -> FrontierDecision:
     """M agents choose a frontier target, stay or comm, and the planner turns it into a primitive action.
     global_map, trans: (M, H, W); position: (M, 2); action_mask: (M, 10); uniforms: (M,) for the choice (argmax
     when None); move_uniforms: (M,) for the planner's random move after a failed one. `teacher`: take MinPos's
     target and the heuristics' comm rule (every COMM_PHASES steps when a teammate is in range) instead of the
-    actor's choice, for the imitation warm start. `allow_comm=False` masks comm out (an ablation). Records the
-    choice in `memory`."""
+    actor's choice, for the imitation warm start. `allow_comm=False` masks comm out (an ablation). `preference`:
+    (M, F+2) per-row preference terms in place of the actor's own (`FrontierActor`). Records the choice in
+    `memory`."""
     comm_allowed = np.asarray(action_mask[:, COMM]).astype(bool) & allow_comm
     cand = candidates(global_map, trans, position, memory, comm_allowed, comm_cells)
     mask = choice_mask(cand, comm_allowed)
-    logits = actor(cand.features, cand.context, mask)
+    logits = actor(cand.features, cand.context, mask, preference)
     log_probs = torch.log_softmax(logits, -1)
     if teacher:
         choices = cand.minpos_choice.copy()

@@ -32,6 +32,15 @@ class TrainConfig:
     """frontier only: comma-separated map sizes drawn per iteration (empty: env.grid_size)"""
     imitation_iterations: int = 0
     """frontier only: first iterations that imitate MinPos over the candidates (warm start) before HAPPO"""
+    frontier_learner: str = "happo"
+    """frontier only, after the warm start: 'happo' (clipped sequential updates of the whole actor) or 'es'
+    (evolution strategies on the actor's preference term: whole greedy episodes scored by the reward case)"""
+    es_pairs: int = 6
+    """es only: antithetic pairs of perturbations per iteration (each scored on the same num_worlds maps)"""
+    es_sigma: float = 0.5
+    """es only: standard deviation of the perturbations of the preference term"""
+    es_lr: float = 0.1
+    """es only: Adam step size on the preference term"""
     layout: str = "centred"
     """observation layout: 'centred' (crop + pooled view + memory) or 'plain' (the paper's 3 maps)"""
     masks: bool = True
@@ -101,6 +110,13 @@ class TrainConfig:
             raise ValueError(f"--action-space must be 'primitive' or 'frontier', got {self.action_space!r}")
         if self.action_space == "primitive" and (self.team_sizes or self.grid_sizes or self.imitation_iterations):
             raise ValueError("--team-sizes, --grid-sizes and --imitation-iterations need --action-space frontier")
+        if self.frontier_learner not in ("happo", "es"):
+            raise ValueError(f"--frontier-learner must be 'happo' or 'es', got {self.frontier_learner!r}")
+        if self.frontier_learner == "es" and self.action_space != "frontier":
+            raise ValueError("--frontier-learner es needs --action-space frontier")
+        if self.es_pairs < 1 or self.es_sigma <= 0 or self.es_lr <= 0:
+            raise ValueError(f"--es-pairs must be >= 1 and --es-sigma, --es-lr > 0, got {self.es_pairs}, "
+                             f"{self.es_sigma}, {self.es_lr}")
         if self.imitation_iterations < 0:
             raise ValueError(f"--imitation-iterations must be >= 0, got {self.imitation_iterations}")
         for name, low in (("team_sizes", 1), ("grid_sizes", 8)):

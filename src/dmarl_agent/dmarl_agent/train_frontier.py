@@ -143,6 +143,67 @@ def agent_samples(r: FrontierRollout, adv: torch.Tensor, k: int) -> AgentSamples
                         r.logp[:, :, k].reshape(-1)[alive], adv[:, :, k].reshape(-1)[alive])
 
 
+def es_fitness(env: BatchEnv, actor: FrontierActor, preferences: torch.Tensor, cases, gen: torch.Generator,
+               gamma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Score each of P preference terms by whole greedy episodes on the same maps: `env` holds P x len(cases)
+    worlds (member-major), every member sees the same maps, starts and planner uniforms (common random numbers,
+    so a pair's difference is its behaviour, not its luck). Returns, per member, the mean over worlds and agents
+    of the discounted return of the reward case, and the mean steps to the coverage target (horizon if not)."""
+    P, B, N, T = len(preferences), len(cases), env.num_agents, env.cfg.horizon
+    obs = env.reset(maps=[c.grid for _ in range(P) for c in cases], starts=[c.starts for _ in range(P) for c in cases])
+    M = P * B * N
+    memory = FrontierMemory(M, env.height, env.width)
+    rows = preferences.repeat_interleave(B * N, 0)  # world w = member * B + map, agent rows inside it
+    done = np.zeros(P * B, dtype=bool)
+    discounted = np.zeros((P * B, N))
+    steps = np.full(P * B, float(T))
+    for t in range(T):
+        move_u = np.tile(torch.rand(B * N, generator=gen, dtype=torch.float64).numpy(), P)
+        maps = obs.maps.reshape(M, 3, env.height, env.width)
+        d = act_frontier(actor, memory, maps[:, 1], maps[:, 2], obs.position.reshape(M, 2),
+                         obs.action_mask.reshape(M, -1), None, move_u, env.cfg.comm_cells, preference=rows)
+        obs, rew, term, trunc, _ = env.step(np.where(done[:, None], STAY, d.actions.reshape(P * B, N)))
+        discounted += gamma**t * rew * ~done[:, None]
+        steps[~done & term] = t + 1
+        done |= term | trunc
+        if done.all():
+            break
+    return discounted.mean(1).reshape(P, B).mean(1), steps.reshape(P, B).mean(1)
+
+
+def es_update(env: BatchEnv, actor: FrontierActor, optim, cases, gen: torch.Generator, tc: TrainConfig) -> dict:
+    """One step of evolution strategies (Salimans et al. 2017) on the actor's preference term: antithetic
+    perturbations theta +- sigma eps, each scored by `es_fitness`, the gradient estimate
+    sum_p (F+_p - F-_p) eps_p / (2 P sigma) with F in units of the population's standard deviation, one Adam step
+    up it. The agents share the actor, and the score is the team's mean return: a cooperative objective."""
+    theta = actor.preference.detach()
+    eps = torch.randn(tc.es_pairs, theta.numel(), generator=gen)
+    population = torch.cat([theta + tc.es_sigma * eps, theta - tc.es_sigma * eps])
+    fitness, steps = es_fitness(env, actor, population, cases, gen, tc.gamma)
+    scale = max(float(fitness.std()), 1e-8)
+    diff = torch.from_numpy((fitness[: tc.es_pairs] - fitness[tc.es_pairs:]) / scale).float()
+    grad = (diff[:, None] * eps).sum(0) / (2 * tc.es_pairs * tc.es_sigma)
+    optim.zero_grad()
+    actor.preference.grad = -grad  # Adam descends; the return is to go up
+    optim.step()
+    return {"charts/es_return_mean": float(fitness.mean()), "charts/es_return_std": float(fitness.std()),
+            "charts/es_steps_mean": float(steps.mean()), "losses/es_grad_norm": float(grad.norm()),
+            "losses/es_preference_norm": float(actor.preference.detach().norm())}
+
+
+def iteration_env_steps(tc: TrainConfig, it: int) -> int:
+    """Environment steps iteration `it` may take: B worlds x T, and 2 x es_pairs times that for an ES iteration."""
+    es = tc.frontier_learner == "es" and it >= tc.imitation_iterations
+    return (2 * tc.es_pairs if es else 1) * tc.num_worlds * tc.env.horizon
+
+
+def num_iterations(tc: TrainConfig) -> int:
+    """Iterations of a run: the warm start, then as many as `total_steps` allows."""
+    warm = tc.imitation_iterations * iteration_env_steps(tc, 0)
+    rest = max(0, tc.total_steps - warm)
+    return tc.imitation_iterations + math.ceil(rest / iteration_env_steps(tc, tc.imitation_iterations))
+
+
 def imitation_update(actor, optim, r: FrontierRollout, tc: TrainConfig) -> dict:
     """Cross-entropy of the actor on the teacher's choices (every agent's alive samples)."""
     T = len(r.choices)
@@ -192,46 +253,66 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
     critic_optim = torch.optim.Adam(critic.parameters(), lr=tc.critic_lr, eps=1e-5)
     # not part of the --resume state: a run resumed inside the warm start restarts this optimiser's moments
     imitation_optim = torch.optim.Adam(actor.parameters(), lr=IMITATION_LR)
+    es = tc.frontier_learner == "es"
+    es_optim = torch.optim.Adam([actor.preference], lr=tc.es_lr)
+    learner_optim = es_optim if es else optim  # the optimiser whose state --resume restores
     vnorm = ValueNorm(1)  # one scale for every agent: teams differ in size from iteration to iteration
-    start_it, wall_before = start_or_resume(tc, out, [actor], critic, [optim], critic_optim, vnorm, log)
+    start_it, wall_before = start_or_resume(tc, out, [actor], critic, [learner_optim], critic_optim, vnorm, log)
     settings = [(n, g) for n in tc.sizes("team_sizes") for g in tc.sizes("grid_sizes")]
-    iterations = math.ceil(tc.total_steps / (tc.num_worlds * cfg.horizon))
-    envs: dict[tuple[int, int], BatchEnv] = {}
+    iterations = num_iterations(tc)
+    envs: dict[tuple[int, int, int], BatchEnv] = {}
     val_cases = validation_maps(cfg, tc.eval_maps)
     logger = MetricsLog(out / "logs", tc.log_tensorboard, resume_from=start_it)
     t_start = time.perf_counter()
     latest_eval = "-"
+    env_steps = sum(iteration_env_steps(tc, i) for i in range(start_it))
     for it in range(start_it, iterations):
         t0 = time.perf_counter()
         rng = np.random.default_rng([tc.seed, it, 4])
         n, g = settings[int(rng.integers(len(settings)))]
-        if (n, g) not in envs:
-            envs[(n, g)] = BatchEnv(cfg.replace(num_agents=n, grid_size=g), tc.num_worlds, autoreset=False)
-        env = envs[(n, g)]
-        gen = seed_iteration(tc.seed, it)
         imitating = it < tc.imitation_iterations
-        rollout = collect(env, actor, tc, training_maps(tc.seed, it, env.cfg, tc.num_worlds), gen, imitating)
-        t1 = time.perf_counter()
-        T = len(rollout.choices)
-        with torch.no_grad():
-            values = vnorm.denormalize(critic(*rollout.critic_inputs(slice(0, T + 1))).unsqueeze(-1))[..., 0]
-        values = values.view(T + 1, tc.num_worlds, n)
-        adv, returns = gae(rollout, values, tc.gamma, tc.gae_lambda)
-        if imitating:
-            metrics = imitation_update(actor, imitation_optim, rollout, tc)
+        es_step = es and not imitating
+        worlds = tc.num_worlds * (2 * tc.es_pairs if es_step else 1)
+        if (n, g, worlds) not in envs:
+            envs[(n, g, worlds)] = BatchEnv(cfg.replace(num_agents=n, grid_size=g), worlds, autoreset=False)
+        env = envs[(n, g, worlds)]
+        gen = seed_iteration(tc.seed, it)
+        cases = training_maps(tc.seed, it, env.cfg, tc.num_worlds)
+        env_steps += iteration_env_steps(tc, it)
+        if es_step:
+            metrics = es_update(env, actor, es_optim, cases, gen, tc)
+            samples = int(metrics["charts/es_steps_mean"] * worlds * n)
+            t2 = time.perf_counter()
+            metrics.update({"charts/team_size": n, "charts/grid_size": g,
+                            "charts/rollout_samples_per_s": samples / (t2 - t0)})
+            progress = f"es N={n} G={g} return {metrics['charts/es_return_mean']:.2f}"
         else:
-            order = np.random.default_rng([tc.seed, it, 3]).permutation(n)
-            metrics = happo_actor_updates([actor] * n, [optim] * n, partial(agent_samples, rollout, adv), tc, order)
-            metrics["charts/agent_order"] = "".join(map(str, order))
-        alive = rollout.alive.reshape(-1)
-        inputs = tuple(x.view(T * tc.num_worlds, *x.shape[1:])[alive] for x in rollout.critic_inputs(slice(0, T)))
-        metrics.update(critic_update(critic, critic_optim, vnorm, inputs, returns.reshape(-1, n)[alive], tc))
-        t2 = time.perf_counter()
-        samples = int(rollout.alive.sum()) * n
-        metrics.update(rollout.stats)
-        metrics.update({"charts/env_steps": (it + 1) * tc.num_worlds * cfg.horizon, "charts/imitating": imitating,
-                        "charts/rollout_samples_per_s": samples / (t1 - t0),
-                        "charts/update_samples_per_s": samples * tc.epochs / (t2 - t1)})
+            rollout = collect(env, actor, tc, cases, gen, imitating)
+            t1 = time.perf_counter()
+            T = len(rollout.choices)
+            with torch.no_grad():
+                values = vnorm.denormalize(critic(*rollout.critic_inputs(slice(0, T + 1))).unsqueeze(-1))[..., 0]
+            values = values.view(T + 1, tc.num_worlds, n)
+            adv, returns = gae(rollout, values, tc.gamma, tc.gae_lambda)
+            if imitating:
+                metrics = imitation_update(actor, imitation_optim, rollout, tc)
+            else:
+                order = np.random.default_rng([tc.seed, it, 3]).permutation(n)
+                metrics = happo_actor_updates([actor] * n, [optim] * n, partial(agent_samples, rollout, adv), tc,
+                                              order)
+                metrics["charts/agent_order"] = "".join(map(str, order))
+            alive = rollout.alive.reshape(-1)
+            inputs = tuple(x.view(T * tc.num_worlds, *x.shape[1:])[alive]
+                           for x in rollout.critic_inputs(slice(0, T)))
+            metrics.update(critic_update(critic, critic_optim, vnorm, inputs, returns.reshape(-1, n)[alive], tc))
+            t2 = time.perf_counter()
+            samples = int(rollout.alive.sum()) * n
+            metrics.update(rollout.stats)
+            metrics.update({"charts/rollout_samples_per_s": samples / (t1 - t0),
+                            "charts/update_samples_per_s": samples * tc.epochs / (t2 - t1)})
+            progress = (f"{'imitation' if imitating else 'happo'} N={n} G={g} "
+                        f"steps/ep {rollout.stats['charts/episode_steps']:.0f}")
+        metrics.update({"charts/env_steps": env_steps, "charts/imitating": imitating})
         if (it + 1) % tc.eval_interval == 0 or it + 1 == iterations:
             policy = FrontierPolicy(actor, cfg, mode="greedy", seed=0)
             res = evaluate(policy, cfg.replace(horizon=tc.eval_horizon), val_cases, record=None)
@@ -240,13 +321,12 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
             latest_eval = f"val steps {res['n_steps']['mean']:.1f} robust {res['robustness']:.2f}"
         wall = wall_before + time.perf_counter() - t_start
         logger.write(it, metrics)
-        sys.stderr.write(f"\rit {it + 1}/{iterations} {'imitation' if imitating else 'happo'} N={n} G={g} "
-                         f"steps/ep {rollout.stats['charts/episode_steps']:.0f} "
-                         f"{samples / (t2 - t0):.0f} samples/s | {latest_eval}   ")
+        sys.stderr.write(f"\rit {it + 1}/{iterations} {progress} {samples / (t2 - t0):.0f} samples/s | "
+                         f"{latest_eval}   ")
         sys.stderr.flush()
         if (it + 1) % tc.checkpoint_interval == 0 or it + 1 == iterations:
-            meta = model_meta(tc, it + 1, (it + 1) * tc.num_worlds * cfg.horizon, wall, "greedy")
-            save_training_state(out, it, training_tensors([actor], critic, [optim], critic_optim, vnorm),
+            meta = model_meta(tc, it + 1, env_steps, wall, "greedy")
+            save_training_state(out, it, training_tensors([actor], critic, [learner_optim], critic_optim, vnorm),
                                 {"wall_clock_s": wall, "config": asdict(tc)})
             write_model(out, [actor], critic, meta)
     sys.stderr.write("\n")
