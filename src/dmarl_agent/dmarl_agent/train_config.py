@@ -31,7 +31,7 @@ class TrainConfig:
     grid_sizes: str = ""
     """frontier only: comma-separated map sizes drawn per iteration (empty: env.grid_size)"""
     imitation_iterations: int = 0
-    """frontier only: first iterations that imitate MinPos over the candidates (warm start) before HAPPO"""
+    """frontier only: first iterations that imitate MinPos over the candidates (warm start) before HAPPO or ES"""
     frontier_learner: str = "happo"
     """frontier only, after the warm start: 'happo' (clipped sequential updates of the whole actor) or 'es'
     (evolution strategies on the actor's preference term: whole greedy episodes scored by the reward case)"""
