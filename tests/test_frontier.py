@@ -13,12 +13,17 @@ from dmarl_agent.frontier import (
     CANDIDATE_FEATURES,
     MAX_CANDIDATES,
     NUM_CHOICES,
+    PREFERENCE_GAIN,
     PREFERENCE_SIZE,
+    TILE_CANDIDATES,
+    UTILITY_SLOT,
     FrontierActor,
     FrontierMemory,
     candidates,
     choice_mask,
+    dilate,
     first_steps,
+    utility_pick,
     wavefront,
 )
 from dmarl_agent.policy import FrontierPolicy, load_policy
@@ -26,7 +31,7 @@ from dmarl_agent.train import train
 from dmarl_agent.train_config import TrainConfig
 from dmarl_agent.train_frontier import es_fitness
 from dmarl_sim.actions import ACTION_DELTAS
-from dmarl_sim.baselines import GridGraph
+from dmarl_sim.baselines import GAIN_WEIGHT, GridGraph
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.cells import AGENT_IN_RANGE, FREE, OCCUPIED, UNKNOWN
 from dmarl_sim.config import EnvConfig
@@ -86,8 +91,10 @@ def test_candidates_are_reachable_frontier_cells_and_minpos_avoids_a_teammates_t
     assert len(cells) > 2
     for y, x in cells:
         assert grid[0, y, x] == FREE and (grid[0, y - 1:y + 2, x - 1:x + 2] == UNKNOWN).any()
-    d = c.dist[0, cells[:, 0], cells[:, 1]]
-    assert (np.diff(d) >= 0).all(), "candidates are ordered nearest first"
+    tiles = c.cells[0, :TILE_CANDIDATES][c.valid[0, :TILE_CANDIDATES]].numpy()
+    d = c.dist[0, tiles[:, 0], tiles[:, 1]]
+    assert (np.diff(d) >= 0).all(), "tile candidates are ordered nearest first"
+    assert bool(c.valid[0, UTILITY_SLOT]) and c.features[0, UTILITY_SLOT, -1] == 1.0
     chosen = cells[c.minpos_choice[0]]
     mine = np.abs(chosen - np.array(me)).max()
     theirs = np.abs(chosen - np.array(mate)).max()
@@ -97,10 +104,36 @@ def test_candidates_are_reachable_frontier_cells_and_minpos_avoids_a_teammates_t
     assert mask.shape == (1, NUM_CHOICES) and bool(mask[0, -1]) and bool(mask[0, -2])
 
 
+def test_the_utility_slot_is_the_minpos_gain_rule_over_every_frontier_cell():
+    maps = random_maps(3, 4, 18)
+    known = np.random.default_rng(4).random(maps.shape) < 0.6
+    grid = np.where(known, maps, UNKNOWN).astype(np.int8)
+    grid[:, 9, 9] = FREE
+    free, unknown = grid == FREE, grid == UNKNOWN
+    here = np.zeros_like(free)
+    here[:, 9, 9] = True
+    dist = wavefront(free, here)
+    reach = free & dilate(unknown) & np.isfinite(dist) & ~here
+    no_mates = np.zeros((4, 1, 2), dtype=np.int64), np.zeros((4, 1), dtype=bool)
+    pick, has = utility_pick(reach, dist, unknown, *no_mates)
+    graph = GridGraph(18, 18)
+    for m in range(4):
+        d, _ = graph.distances(grid[m], np.array([9 * 18 + 9]))
+        best, best_key = None, np.inf
+        for y, x in zip(*np.nonzero(reach[m])):  # row-major: the first of equal keys is the lowest index
+            window = unknown[m, max(0, y - 2):y + 3, max(0, x - 2):x + 3].sum()
+            key = d[0, y * 18 + x] - GAIN_WEIGHT * window
+            if key < best_key:
+                best, best_key = (y, x), key
+        assert has[m] == (best is not None)
+        if best is not None:
+            assert tuple(pick[m]) == best
+
+
 def test_actor_is_equivariant_to_the_order_of_candidates():
     torch.manual_seed(0)
     actor = FrontierActor(32).eval()
-    feats = torch.randn(3, MAX_CANDIDATES, 10)
+    feats = torch.randn(3, MAX_CANDIDATES, CANDIDATE_FEATURES)
     context = torch.randn(3, 17)
     mask = torch.ones(3, NUM_CHOICES, dtype=torch.bool)
     mask[1, 5:MAX_CANDIDATES] = False
@@ -124,7 +157,8 @@ def test_the_preference_term_adds_to_the_logits_per_row():
     with torch.no_grad():
         own, given = actor(feats, context, mask), actor(feats, context, mask, rows)
     np.testing.assert_allclose(given[[0, 2]], own[[0, 2]], rtol=1e-6)
-    np.testing.assert_allclose(given[1, :MAX_CANDIDATES] - own[1, :MAX_CANDIDATES], 4.0 * feats[1, :, 2], atol=1e-5)
+    np.testing.assert_allclose(given[1, :MAX_CANDIDATES] - own[1, :MAX_CANDIDATES],
+                               4.0 * PREFERENCE_GAIN * feats[1, :, 2], atol=1e-5)
     np.testing.assert_allclose(given[1, MAX_CANDIDATES:], own[1, MAX_CANDIDATES:], rtol=1e-6)
 
 
@@ -172,6 +206,16 @@ def test_a_tiny_frontier_training_run_writes_a_model_any_team_can_load(tmp_path)
         load_policy(out, EnvConfig(comm_range=3.0))
     with pytest.raises(ValueError, match="team_sizes"):
         train(TrainConfig(**{**tc.__dict__, "team_sizes": "2,4", "resume": True, "total_steps": 4 * 4 * 40}))
+    older = tmp_path / "older"  # a model from before the utility slot: 16 candidates of 10 features
+    older.mkdir()
+    for f in out.iterdir():
+        if f.is_file():
+            (older / f.name).write_bytes(f.read_bytes())
+    (older / meta["weights_dir"]).symlink_to(out / meta["weights_dir"])
+    meta["layout"] = {"kind": "frontier", "block": 5, "candidates": 16}
+    (older / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="16 candidates with 10 features.*retrain"):
+        load_policy(older)
 
 
 def test_an_es_run_learns_the_preference_and_resumes_to_the_same_weights(tmp_path):

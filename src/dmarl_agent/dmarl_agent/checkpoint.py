@@ -184,19 +184,22 @@ def load_model(model_dir: str | Path, env_cfg: EnvConfig | None = None) -> tuple
 def load_frontier_model(model_dir: str | Path, env_cfg: EnvConfig | None = None):
     """The shared actor, critic and config of a frontier-selection model folder (any team and map size; the
     sensing and radio ranges must be the checkpoint's). Raises CheckpointError naming the problem."""
-    from .frontier import FrontierActor, FrontierCritic
+    from .frontier import CANDIDATE_FEATURES, MAX_CANDIDATES, FrontierActor, FrontierCritic
 
     model_dir = Path(model_dir)
     meta = read_config(model_dir)
     check_env_fits(meta, env_cfg, model_dir, FRONTIER_FIT_FIELDS)
+    layout = meta["layout"]
+    if (layout.get("candidates"), layout.get("features")) != (MAX_CANDIDATES, CANDIDATE_FEATURES):
+        raise CheckpointError(
+            f"{model_dir}/config.json: trained on {layout.get('candidates')} candidates with "
+            f"{layout.get('features', 10)} features each; this version offers {MAX_CANDIDATES} with "
+            f"{CANDIDATE_FEATURES} (retrain with `dmarl train --action-space frontier`)")
     weights = model_dir / meta.get("weights_dir", ".")
     actor, critic = FrontierActor(meta["hidden"]), FrontierCritic(meta["hidden"])
     for module, name in ((actor, "actor_0.safetensors"), (critic, "critic.safetensors")):
         path = weights / name
         tensors = _load_tensors(path, meta["files"].get(name))
-        if module is actor and "preference" not in tensors and "frontier_learner" not in meta.get("train", {}):
-            # trained before the actor had a preference term (HAPPO only): that term was zero
-            tensors["preference"] = torch.zeros_like(actor.preference)
         _load_into(module, tensors, path)
     return actor.eval(), critic.eval(), meta
 

@@ -5,8 +5,11 @@ Each step an agent chooses one of up to MAX_CANDIDATES frontier targets of *its 
 the 8 moves, so the world, the wire and the nodes are unchanged: agents still send one primitive action a step.
 
 Candidates: the map is cut into BLOCK x BLOCK tiles; a tile's candidate is its frontier cell (known free, next to
-an unknown cell) nearest to the agent by BFS over its known free cells; the nearest MAX_CANDIDATES tiles are
-kept. Everything an agent uses is its own: its global map, its transmission map (teammates within r_c now),
+an unknown cell) nearest to the agent by BFS over its known free cells; the nearest TILE_CANDIDATES tiles are
+kept. One more slot holds the frontier cell a utility heuristic would take over *every* frontier cell (MinPos's
+rank, then distance - GAIN_WEIGHT x unknown cells in its sensing window, the `minpos-gain` baseline's rule): what a
+heuristic computes is a fair feature (issue #12), and the policy learns whether to follow it.
+Everything an agent uses is its own: its global map, its transmission map (teammates within r_c now),
 what it saw of teammates before (sightings, aged) and its own clock. No agent index and no team size enters a
 feature, so one network runs for any team and any map size. All worlds and agents are computed at once: the BFS
 is one wavefront over a (M, H, W) stack (`wavefront`), M = worlds x agents.
@@ -18,18 +21,22 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from scipy.ndimage import maximum_filter
+from scipy.ndimage import maximum_filter, uniform_filter
 from torch import nn
 
 from dmarl_sim.actions import ACTION_DELTAS, COMM, NUM_MOVES, STAY
+from dmarl_sim.baselines import GAIN_WEIGHT
 from dmarl_sim.cells import AGENT_IN_RANGE, FREE, UNKNOWN
 
 BLOCK = 5  # tile side in cells: one candidate per tile (the sensing window of the paper's 5 x 5 view)
-MAX_CANDIDATES = 16  # K: frontier targets offered per step
+TILE_CANDIDATES = 16  # the nearest tiles offered per step
+MAX_CANDIDATES = TILE_CANDIDATES + 1  # K: frontier targets offered per step (the last: the utility pick)
+UTILITY_SLOT = TILE_CANDIDATES
+SENSE_RADIUS = 2  # cells; the 5 x 5 sensing window a target's unknown count is taken over
 DIST_SCALE = 50.0  # cells; distances enter features divided by this (a fixed scale, not the map size)
 SIGHT_DECAY = 30.0  # steps; a teammate seen `age` steps ago weighs exp(-age / SIGHT_DECAY)
 COMM_PHASES = 10  # the shared clock modulo this (agents that both choose comm must do so in the same step)
-CANDIDATE_FEATURES = 10
+CANDIDATE_FEATURES = 11
 CONTEXT_FEATURES = 7 + COMM_PHASES
 NUM_CHOICES = MAX_CANDIDATES + 2  # K targets, then stay, then comm
 STAY_CHOICE, COMM_CHOICE = MAX_CANDIDATES, MAX_CANDIDATES + 1
@@ -156,20 +163,24 @@ def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, 
     tiles = tiles + np.arange(in_tile)
     inner = tiles.argmin(-1)  # (M, T)
     tile_d = np.take_along_axis(tiles, inner[..., None], -1)[..., 0] // in_tile
-    k = min(MAX_CANDIDATES, n_tiles)
+    k = min(TILE_CANDIDATES, n_tiles)
     tile = np.argsort(tile_d, axis=1, kind="stable")[:, :k]  # the nearest tiles (ties: the lower index)
     cand_d = np.full((M, MAX_CANDIDATES), none, dtype=np.int64)
     cand_d[:, :k] = np.take_along_axis(tile_d, tile, 1)
-    valid = cand_d < none
     inner_k = np.take_along_axis(inner, tile, 1)
     cells = np.zeros((M, MAX_CANDIDATES, 2), dtype=np.int64)
     cells[:, :k, 0] = (tile // wb) * BLOCK + inner_k // BLOCK
     cells[:, :k, 1] = (tile % wb) * BLOCK + inner_k % BLOCK
+    pick, has_pick = utility_pick(reach, dist, unknown, mates, mates_valid)
+    cells[:, UTILITY_SLOT] = pick
+    cand_d[:, UTILITY_SLOT] = np.where(has_pick, dist[rows, pick[:, 0], pick[:, 1]], none)
+    valid = cand_d < none
     cells[~valid] = 0
     d = np.where(valid, cand_d, 0).astype(np.float64)
+    is_pick = valid & (cells == pick[:, None]).all(-1) & has_pick[:, None]
 
     # what a target would reveal: unknown cells in the sensing window and in a wider one around it
-    g5 = box_sum_at(unknown, cells, 2) / 25.0
+    g5 = box_sum_at(unknown, cells, SENSE_RADIUS) / 25.0
     g15 = box_sum_at(unknown, cells, 7) / 225.0
 
     # teammates in range now: straight-line (Chebyshev) distance to each target, and how many are closer than me
@@ -200,6 +211,7 @@ def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, 
         np.broadcast_to(np.arange(MAX_CANDIDATES) == 0, (M, MAX_CANDIDATES)),
         minpos_rank,
         minpos_rank == 0,
+        is_pick,
     ], -1)
     features = np.where(valid[:, :, None], features, 0.0).astype(np.float32)
 
@@ -218,6 +230,26 @@ def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, 
     ], 1), phase], 1).astype(np.float32)
     return Candidates(torch.from_numpy(cells), torch.from_numpy(valid), torch.from_numpy(features),
                       torch.from_numpy(context), dist, free, unknown, minpos_choice)
+
+
+def utility_pick(reach: np.ndarray, dist: np.ndarray, unknown: np.ndarray, mates: np.ndarray,
+                 mates_valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The frontier cell the `minpos-gain` rule takes among all of an agent's reachable frontier cells: fewest
+    visible teammates closer (Chebyshev, as the candidates' `closer`), then the least
+    distance - GAIN_WEIGHT x unknown cells in its sensing window (ties: the lowest cell index).
+    reach, unknown: (M, H, W) bool; dist: (M, H, W); mates: (M, P, 2), mates_valid: (M, P).
+    Returns (M, 2) [y, x] cells and (M,) bool: the agent has a reachable frontier cell."""
+    M, H, W = reach.shape
+    side = 2 * SENSE_RADIUS + 1
+    window = np.rint(uniform_filter(unknown.astype(np.float32), size=(1, side, side), mode="constant") * side * side)
+    ys, xs = np.arange(H)[None, :, None], np.arange(W)[None, None, :]
+    closer = np.zeros((M, H, W), dtype=np.float32)
+    for p in range(mates.shape[1]):
+        cheb = np.maximum(np.abs(ys - mates[:, p, 0, None, None]), np.abs(xs - mates[:, p, 1, None, None]))
+        closer += (cheb < dist) & mates_valid[:, p, None, None]
+    key = np.where(reach, closer * (4.0 * H * W) + dist - GAIN_WEIGHT * window, np.inf).reshape(M, -1)
+    flat = key.argmin(1)
+    return np.stack([flat // W, flat % W], 1).astype(np.int64), np.isfinite(key[np.arange(M), flat])
 
 
 def choice_mask(c: Candidates, comm_allowed: np.ndarray) -> torch.Tensor:
@@ -313,12 +345,16 @@ class CandidateEncoder(nn.Module):
 
 
 PREFERENCE_SIZE = CANDIDATE_FEATURES + 2  # a weight per candidate feature, then biases of stay and comm
+# logits per unit of preference: a feature's weight moves a choice by this many logits a unit, so a perturbation of
+# the evolution-strategies stage can outweigh the margins the warm start leaves (several logits)
+PREFERENCE_GAIN = 5.0
 
 
 class FrontierActor(nn.Module):
     """pi(choice | candidates, context): a logit per candidate (pointer over the set) plus stay and comm.
 
-    `preference` adds a linear term to those logits: w . features for each candidate, b_stay, b_comm. It starts at
+    `preference` adds a linear term to those logits, PREFERENCE_GAIN x (w . features for each candidate, b_stay,
+    b_comm). It starts at
     zero, the warm start fits it with the rest, and it is all the evolution-strategies stage of `train_frontier`
     learns; a caller
     may pass one preference per row instead (the ES population, evaluated in one batch)."""
@@ -334,7 +370,8 @@ class FrontierActor(nn.Module):
                 preference: torch.Tensor | None = None) -> torch.Tensor:
         """feats (M, K, F), context (M, C), mask (M, K+2), preference (M, F+2) or None (the actor's own)."""
         e, agent = self.encoder(feats, context, mask[:, :MAX_CANDIDATES])
-        pref = (self.preference if preference is None else preference).expand(len(feats), PREFERENCE_SIZE)
+        pref = PREFERENCE_GAIN * (self.preference if preference is None else preference).expand(len(feats),
+                                                                                                 PREFERENCE_SIZE)
         point = self.point(e)[..., 0] + torch.einsum("mkf,mf->mk", feats, pref[:, :CANDIDATE_FEATURES])
         logits = torch.cat([point, self.fixed(agent) + pref[:, CANDIDATE_FEATURES:]], -1)
         return torch.where(mask, logits, torch.full_like(logits, -1e8))

@@ -39,7 +39,16 @@ from .checkpoint import (
     training_tensors,
     write_model,
 )
-from .frontier import BLOCK, MAX_CANDIDATES, FrontierActor, FrontierCritic, FrontierMemory, candidates, choice_mask
+from .frontier import (
+    BLOCK,
+    CANDIDATE_FEATURES,
+    MAX_CANDIDATES,
+    FrontierActor,
+    FrontierCritic,
+    FrontierMemory,
+    candidates,
+    choice_mask,
+)
 from .policy import FrontierPolicy, act_frontier
 from .train import (
     AgentSamples,
@@ -237,7 +246,8 @@ def model_meta(tc: TrainConfig, iteration: int, steps: int, wall: float, eval_mo
     cfg = tc.env
     return {
         "action_space": "frontier", "env": cfg.to_dict(), "reward_case": cfg.reward_case,
-        "num_agents": cfg.num_agents, "layout": {"kind": "frontier", "block": BLOCK, "candidates": MAX_CANDIDATES},
+        "num_agents": cfg.num_agents, "layout": {"kind": "frontier", "block": BLOCK, "candidates": MAX_CANDIDATES,
+                                                 "features": CANDIDATE_FEATURES},
         "hidden": tc.hidden, "eval_mode": eval_mode, "team_sizes": tc.sizes("team_sizes"),
         "grid_sizes": tc.sizes("grid_sizes"), "code_version": CODE_VERSION,
         "train": {**asdict(tc), "iterations": iteration, "env_steps": steps, "wall_clock_s": round(wall, 1)},
