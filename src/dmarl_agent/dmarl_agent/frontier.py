@@ -345,16 +345,16 @@ class CandidateEncoder(nn.Module):
 
 
 PREFERENCE_SIZE = CANDIDATE_FEATURES + 2  # a weight per candidate feature, then biases of stay and comm
-# logits per unit of preference: a feature's weight moves a choice by this many logits a unit, so a perturbation of
-# the evolution-strategies stage can outweigh the margins the warm start leaves (several logits)
+# logits per unit of a feature's weight: a perturbation of the evolution-strategies stage can then outweigh the
+# margins the warm start leaves between candidates (several logits); the stay and comm biases are plain logits
 PREFERENCE_GAIN = 5.0
 
 
 class FrontierActor(nn.Module):
     """pi(choice | candidates, context): a logit per candidate (pointer over the set) plus stay and comm.
 
-    `preference` adds a linear term to those logits, PREFERENCE_GAIN x (w . features for each candidate, b_stay,
-    b_comm). It starts at
+    `preference` adds a linear term to those logits: PREFERENCE_GAIN x w . features for each candidate, b_stay,
+    b_comm. It starts at
     zero, the warm start fits it with the rest, and it is all the evolution-strategies stage of `train_frontier`
     learns; a caller
     may pass one preference per row instead (the ES population, evaluated in one batch)."""
@@ -370,9 +370,9 @@ class FrontierActor(nn.Module):
                 preference: torch.Tensor | None = None) -> torch.Tensor:
         """feats (M, K, F), context (M, C), mask (M, K+2), preference (M, F+2) or None (the actor's own)."""
         e, agent = self.encoder(feats, context, mask[:, :MAX_CANDIDATES])
-        pref = PREFERENCE_GAIN * (self.preference if preference is None else preference).expand(len(feats),
-                                                                                                 PREFERENCE_SIZE)
-        point = self.point(e)[..., 0] + torch.einsum("mkf,mf->mk", feats, pref[:, :CANDIDATE_FEATURES])
+        pref = (self.preference if preference is None else preference).expand(len(feats), PREFERENCE_SIZE)
+        weights = PREFERENCE_GAIN * pref[:, :CANDIDATE_FEATURES]
+        point = self.point(e)[..., 0] + torch.einsum("mkf,mf->mk", feats, weights)
         logits = torch.cat([point, self.fixed(agent) + pref[:, CANDIDATE_FEATURES:]], -1)
         return torch.where(mask, logits, torch.full_like(logits, -1e8))
 

@@ -220,7 +220,7 @@ def frontier_report(models: Path = Path("models"), docs: Path = Path("docs")) ->
     for agents, size, horizon, count in TRANSFER_SETTINGS:
         cfg = base.replace(num_agents=agents, grid_size=size, horizon=horizon)
         transfer[f"{agents} agents, {size} x {size}, horizon {horizon}, {count} maps"] = run_all(
-            family_maps("rect", count, cfg), cfg, seeds[:1], ("minpos", "frontier"))
+            family_maps("rect", count, cfg), cfg, seeds[:1])
     walls = {n: json.loads((models / n / "config.json").read_text())["train"] for n in seeds}
 
     def brief(r: dict) -> dict:
@@ -243,7 +243,8 @@ def frontier_report(models: Path = Path("models"), docs: Path = Path("docs")) ->
              table(list(test.values()), list(test), markdown=True), "",
              f"MinPos needs {minpos:.1f} steps; 0.9 x MinPos = {0.9 * minpos:.1f}. " + " ".join(
                  f"`{n}`: {test[n]['n_steps']['mean']:.1f} ({test[n]['n_steps']['mean'] / minpos:.2f} x MinPos, "
-                 f"robustness {test[n]['robustness']:.2f})." for n in seeds), ""]
+                 f"robustness {test[n]['robustness']:.2f})." for n in seeds),
+             f"The best classic heuristic here, minpos-gain, needs {test['minpos-gain']['n_steps']['mean']:.1f}.", ""]
     for f, r in families.items():
         lines += [f"### Family `{f}`: {FAMILIES[f][1]} (25 generated maps)", "",
                   table(list(r.values()), list(r), markdown=True), ""]
