@@ -14,6 +14,7 @@ from dmarl_agent.frontier import (
     MAX_CANDIDATES,
     NUM_CHOICES,
     PREFERENCE_GAIN,
+    PREFERENCE_NAMES,
     PREFERENCE_SIZE,
     TILE_CANDIDATES,
     UTILITY_SLOT,
@@ -234,6 +235,24 @@ def test_an_es_run_learns_the_preference_and_resumes_to_the_same_weights(tmp_pat
     torch.testing.assert_close(whole, parts, rtol=0, atol=0)
     rows = (tmp_path / "whole" / "logs" / "metrics.csv").read_text().splitlines()
     assert "charts/es_return_mean" in rows[0] and len(rows) == 4
+
+
+def test_es_moves_only_the_coordinates_it_searches(tmp_path):
+    def config(out, iterations: int, search: str = "is_utility_pick,comm") -> TrainConfig:
+        return TrainConfig(env=EnvConfig(grid_size=16, horizon=30), action_space="frontier", team_sizes="2",
+                           imitation_iterations=1, frontier_learner="es", es_pairs=2, es_sigma=1.0,
+                           es_search=search, total_steps=2 * 30 + (iterations - 1) * 2 * 2 * 2 * 30,
+                           num_worlds=2, hidden=16, epochs=1, eval_interval=10, eval_maps=1, eval_horizon=30,
+                           checkpoint_interval=1, out=str(out), log_tensorboard=False, threads=1,
+                           eval_at_end=False)
+
+    train(config(tmp_path / "warm", 1), log=lambda *_: None)
+    train(config(tmp_path / "es", 3), log=lambda *_: None)
+    warm, es = (load_policy(tmp_path / name).actor.preference.detach() for name in ("warm", "es"))
+    moved = (warm != es).nonzero().flatten().tolist()
+    assert moved and set(moved) <= {PREFERENCE_NAMES.index("is_utility_pick"), PREFERENCE_NAMES.index("comm")}
+    with pytest.raises(ValueError, match="unknown coordinate.*nearst"):
+        config(tmp_path / "bad", 2, "is_nearest,nearst").validate()
 
 
 def test_eval_runs_baselines_at_any_team_map_size_and_family_and_names_a_misfit(tmp_path, capsys):

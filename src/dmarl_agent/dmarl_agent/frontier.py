@@ -345,6 +345,10 @@ class CandidateEncoder(nn.Module):
 
 
 PREFERENCE_SIZE = CANDIDATE_FEATURES + 2  # a weight per candidate feature, then biases of stay and comm
+PREFERENCE_NAMES = ("distance", "excess_distance", "unknown_5x5", "unknown_15x15", "closer_teammates",
+                    "nearest_teammate", "teammate_sighting", "is_nearest", "minpos_rank", "is_minpos",
+                    "is_utility_pick", "stay", "comm")  # the features of `candidates`, in order, then the biases
+assert len(PREFERENCE_NAMES) == PREFERENCE_SIZE
 # logits per unit of a feature's weight: a perturbation of the evolution-strategies stage can then outweigh the
 # margins the warm start leaves between candidates (several logits); the stay and comm biases are plain logits
 PREFERENCE_GAIN = 5.0

@@ -41,6 +41,9 @@ class TrainConfig:
     """es only: standard deviation of the perturbations of the preference term"""
     es_lr: float = 0.1
     """es only: Adam step size on the preference term"""
+    es_search: str = ""
+    """es only: comma-separated coordinates of the preference term that ES perturbs and moves (names in
+    dmarl_agent.frontier.PREFERENCE_NAMES, e.g. is_nearest,is_minpos,is_utility_pick,stay,comm); empty: all"""
     layout: str = "centred"
     """observation layout: 'centred' (crop + pooled view + memory) or 'plain' (the paper's 3 maps)"""
     masks: bool = True
@@ -117,12 +120,24 @@ class TrainConfig:
         if self.es_pairs < 1 or self.es_sigma <= 0 or self.es_lr <= 0:
             raise ValueError(f"--es-pairs must be >= 1 and --es-sigma, --es-lr > 0, got {self.es_pairs}, "
                              f"{self.es_sigma}, {self.es_lr}")
+        self.es_coordinates()  # raises naming an unknown coordinate
         if self.imitation_iterations < 0:
             raise ValueError(f"--imitation-iterations must be >= 0, got {self.imitation_iterations}")
         for name, low in (("team_sizes", 1), ("grid_sizes", 8)):
             for value in self.sizes(name):
                 if value < low:
                     raise ValueError(f"--{name.replace('_', '-')}: every entry must be >= {low}, got {value}")
+
+    def es_coordinates(self) -> list[int]:
+        """Indices into the actor's preference term that the ES stage searches (`es_search`; empty: all)."""
+        from .frontier import PREFERENCE_NAMES
+
+        names = [n.strip() for n in self.es_search.split(",") if n.strip()]
+        unknown = [n for n in names if n not in PREFERENCE_NAMES]
+        if unknown:
+            raise ValueError(f"--es-search: unknown coordinate(s) {', '.join(unknown)}; "
+                             f"choose from {', '.join(PREFERENCE_NAMES)}")
+        return [PREFERENCE_NAMES.index(n) for n in names] if names else list(range(len(PREFERENCE_NAMES)))
 
     def sizes(self, name: str) -> list[int]:
         """The team or grid sizes of a frontier run (`team_sizes` / `grid_sizes`; default: the env's one)."""

@@ -184,12 +184,15 @@ def es_fitness(env: BatchEnv, actor: FrontierActor, preferences: torch.Tensor, c
 
 
 def es_update(env: BatchEnv, actor: FrontierActor, optim, cases, gen: torch.Generator, tc: TrainConfig) -> dict:
-    """One step of evolution strategies (Salimans et al. 2017) on the actor's preference term: antithetic
+    """One step of evolution strategies (Salimans et al. 2017) on the actor's preference term (the coordinates of
+    `es_search`): antithetic
     perturbations theta +- sigma eps, each scored by `es_fitness`, the gradient estimate
     sum_p (F+_p - F-_p) eps_p / (2 P sigma) with F in units of the population's standard deviation, one Adam step
     up it. The agents share the actor, and the score is the team's mean return: a cooperative objective."""
     theta = actor.preference.detach()
-    eps = torch.randn(tc.es_pairs, theta.numel(), generator=gen)
+    searched = torch.zeros(theta.numel())
+    searched[tc.es_coordinates()] = 1.0
+    eps = torch.randn(tc.es_pairs, theta.numel(), generator=gen) * searched  # the other coordinates stay put
     population = torch.cat([theta + tc.es_sigma * eps, theta - tc.es_sigma * eps])
     fitness, steps = es_fitness(env, actor, population, cases, gen, tc.gamma)
     scale = max(float(fitness.std()), 1e-8)
