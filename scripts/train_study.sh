@@ -18,11 +18,13 @@ run case2 --case 2 --seed 0 & run case3 --case 3 --seed 0 & wait
 run case4_seed1 --case 4 --seed 1 & run case4_seed2 --case 4 --seed 2 & wait
 run case4_plain --case 4 --seed 0 --layout plain --no-masks --no-memory --no-comm-without-gain-is-stay --no-eval-at-end &
 wait
-# learned frontier selection (docs/training.md): one shared actor, mixed teams, MinPos warm start
+# learned frontier selection (docs/training.md): one shared actor, mixed teams, MinPos warm start, then evolution
+# strategies on how far the actor trusts the heuristics' candidates (--es-search)
 frontier() {  # name, seed
-  STEPS=384000 run "$1" --seed "$2" --action-space frontier --team-sizes 2,4,8 --imitation-iterations 6 \
-    --num-worlds 16 --horizon 400 --no-comm-without-gain-is-stay --hidden 64 --lr 2e-4 --critic-lr 5e-4 \
-    --ent-coef 0.003 --epochs 5 --minibatches 2 --eval-interval 4 --checkpoint-interval 4
+  STEPS=633600 run "$1" --seed "$2" --action-space frontier --team-sizes 2,4,8 --imitation-iterations 6 \
+    --num-worlds 8 --horizon 400 --no-comm-without-gain-is-stay --hidden 64 --lr 2e-4 --critic-lr 5e-4 \
+    --gamma 0.95 --frontier-learner es --es-pairs 4 --es-sigma 0.5 --es-lr 0.15 \
+    --es-search is_nearest,is_minpos,is_utility_pick,stay,comm --eval-interval 4 --checkpoint-interval 2
 }
 frontier case4_frontier 0 & frontier case4_frontier_seed1 1 & wait
 frontier case4_frontier_seed2 2
