@@ -239,6 +239,15 @@ def test_minpos_gain_leaves_a_small_pocket_for_a_large_unknown_area():
         policy._mem.t[:] = 1
         moves[name] = int(policy.act(obs)[0, 0])
     assert moves == {"minpos": 6, "minpos-gain": 2}  # left (west) and right (east)
+    # the shipped learned frontier policy (one agent, a 20 x 20 map: neither was in its training) goes east too,
+    # where its own warm-start teacher (MinPos over the same candidates, same planner) goes west
+    model = Path(__file__).resolve().parents[1] / "models" / "case4_frontier"
+    for teacher, expected in ((True, 6), (False, 2)):
+        policy = load_policy(model, cfg)
+        policy.teacher = teacher
+        policy.reset(env)
+        moves[f"frontier, teacher={teacher}"] = int(policy.act(obs)[0, 0])
+        assert moves[f"frontier, teacher={teacher}"] == expected, moves
 
 
 def test_lossy_radio_drops_the_stated_share_of_received_maps():
