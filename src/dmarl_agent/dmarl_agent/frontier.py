@@ -358,10 +358,9 @@ class FrontierActor(nn.Module):
     """pi(choice | candidates, context): a logit per candidate (pointer over the set) plus stay and comm.
 
     `preference` adds a linear term to those logits: PREFERENCE_GAIN x w . features for each candidate, b_stay,
-    b_comm. It starts at
-    zero, the warm start fits it with the rest, and it is all the evolution-strategies stage of `train_frontier`
-    learns; a caller
-    may pass one preference per row instead (the ES population, evaluated in one batch)."""
+    b_comm. It starts at zero, the warm start fits it with the rest, and it is all the evolution-strategies stage
+    of `train_frontier` learns (the coordinates `es_search` names); a caller may pass one preference per row
+    instead (the ES population, evaluated in one batch)."""
 
     def __init__(self, hidden: int = 64):
         super().__init__()
