@@ -32,7 +32,7 @@ from dmarl_agent.train import train
 from dmarl_agent.train_config import TrainConfig
 from dmarl_agent.train_frontier import es_fitness
 from dmarl_sim.actions import ACTION_DELTAS
-from dmarl_sim.baselines import GAIN_WEIGHT, GridGraph
+from dmarl_sim.baselines import GAIN_WEIGHT, GridGraph, unknown_in_window
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.cells import AGENT_IN_RANGE, FREE, OCCUPIED, UNKNOWN
 from dmarl_sim.config import EnvConfig
@@ -116,7 +116,7 @@ def test_the_utility_slot_is_the_minpos_gain_rule_over_every_frontier_cell():
     dist = wavefront(free, here)
     reach = free & dilate(unknown) & np.isfinite(dist) & ~here
     no_mates = np.zeros((4, 1, 2), dtype=np.int64), np.zeros((4, 1), dtype=bool)
-    pick, has = utility_pick(reach, dist, unknown, *no_mates)
+    pick, has = utility_pick(reach, dist, unknown_in_window(unknown, 5), *no_mates)
     graph = GridGraph(18, 18)
     for m in range(4):
         d, _ = graph.distances(grid[m], np.array([9 * 18 + 9]))

@@ -21,11 +21,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from scipy.ndimage import maximum_filter, uniform_filter
+from scipy.ndimage import maximum_filter
 from torch import nn
 
 from dmarl_sim.actions import ACTION_DELTAS, COMM, NUM_MOVES, STAY
-from dmarl_sim.baselines import GAIN_WEIGHT
+from dmarl_sim.baselines import GAIN_WEIGHT, unknown_in_window
 from dmarl_sim.cells import AGENT_IN_RANGE, FREE, UNKNOWN
 
 BLOCK = 5  # tile side in cells: one candidate per tile (the sensing window of the paper's 5 x 5 view)
@@ -171,7 +171,8 @@ def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, 
     cells = np.zeros((M, MAX_CANDIDATES, 2), dtype=np.int64)
     cells[:, :k, 0] = (tile // wb) * BLOCK + inner_k // BLOCK
     cells[:, :k, 1] = (tile % wb) * BLOCK + inner_k % BLOCK
-    pick, has_pick = utility_pick(reach, dist, unknown, mates, mates_valid)
+    window = unknown_in_window(unknown, 2 * SENSE_RADIUS + 1)  # (M, H, W) what each cell would reveal
+    pick, has_pick = utility_pick(reach, dist, window, mates, mates_valid)
     cells[:, UTILITY_SLOT] = pick
     cand_d[:, UTILITY_SLOT] = np.where(has_pick, dist[rows, pick[:, 0], pick[:, 1]], none)
     valid = cand_d < none
@@ -180,7 +181,7 @@ def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, 
     is_pick = valid & (cells == pick[:, None]).all(-1) & has_pick[:, None]
 
     # what a target would reveal: unknown cells in the sensing window and in a wider one around it
-    g5 = box_sum_at(unknown, cells, SENSE_RADIUS) / 25.0
+    g5 = window[rows[:, None], cells[..., 0], cells[..., 1]] / 25.0
     g15 = box_sum_at(unknown, cells, 7) / 225.0
 
     # teammates in range now: straight-line (Chebyshev) distance to each target, and how many are closer than me
@@ -232,16 +233,15 @@ def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, 
                       torch.from_numpy(context), dist, free, unknown, minpos_choice)
 
 
-def utility_pick(reach: np.ndarray, dist: np.ndarray, unknown: np.ndarray, mates: np.ndarray,
+def utility_pick(reach: np.ndarray, dist: np.ndarray, window: np.ndarray, mates: np.ndarray,
                  mates_valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The frontier cell the `minpos-gain` rule takes among all of an agent's reachable frontier cells: fewest
     visible teammates closer (Chebyshev, as the candidates' `closer`), then the least
     distance - GAIN_WEIGHT x unknown cells in its sensing window (ties: the lowest cell index).
-    reach, unknown: (M, H, W) bool; dist: (M, H, W); mates: (M, P, 2), mates_valid: (M, P).
+    reach: (M, H, W) bool; dist: (M, H, W); window: (M, H, W) unknown cells around each cell
+    (`unknown_in_window`); mates: (M, P, 2), mates_valid: (M, P).
     Returns (M, 2) [y, x] cells and (M,) bool: the agent has a reachable frontier cell."""
     M, H, W = reach.shape
-    side = 2 * SENSE_RADIUS + 1
-    window = np.rint(uniform_filter(unknown.astype(np.float32), size=(1, side, side), mode="constant") * side * side)
     ys, xs = np.arange(H)[None, :, None], np.arange(W)[None, None, :]
     closer = np.zeros((M, H, W), dtype=np.float32)
     for p in range(mates.shape[1]):

@@ -206,10 +206,18 @@ def es_update(env: BatchEnv, actor: FrontierActor, optim, cases, gen: torch.Gene
             "losses/es_preference_norm": float(actor.preference.detach().norm())}
 
 
+def is_es_iteration(tc: TrainConfig, it: int) -> bool:
+    return tc.frontier_learner == "es" and it >= tc.imitation_iterations
+
+
+def iteration_worlds(tc: TrainConfig, it: int) -> int:
+    """Worlds iteration `it` rolls out: B, or B for each of the 2 x es_pairs members of an ES iteration."""
+    return (2 * tc.es_pairs if is_es_iteration(tc, it) else 1) * tc.num_worlds
+
+
 def iteration_env_steps(tc: TrainConfig, it: int) -> int:
-    """Environment steps iteration `it` may take: B worlds x T, and 2 x es_pairs times that for an ES iteration."""
-    es = tc.frontier_learner == "es" and it >= tc.imitation_iterations
-    return (2 * tc.es_pairs if es else 1) * tc.num_worlds * tc.env.horizon
+    """Environment steps iteration `it` may take: its worlds x T."""
+    return iteration_worlds(tc, it) * tc.env.horizon
 
 
 def num_iterations(tc: TrainConfig) -> int:
@@ -269,9 +277,8 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
     critic_optim = torch.optim.Adam(critic.parameters(), lr=tc.critic_lr, eps=1e-5)
     # not part of the --resume state: a run resumed inside the warm start restarts this optimiser's moments
     imitation_optim = torch.optim.Adam(actor.parameters(), lr=IMITATION_LR)
-    es = tc.frontier_learner == "es"
     es_optim = torch.optim.Adam([actor.preference], lr=tc.es_lr)
-    learner_optim = es_optim if es else optim  # the optimiser whose state --resume restores
+    learner_optim = es_optim if tc.frontier_learner == "es" else optim  # the optimiser whose state --resume restores
     vnorm = ValueNorm(1)  # one scale for every agent: teams differ in size from iteration to iteration
     start_it, wall_before = start_or_resume(tc, out, [actor], critic, [learner_optim], critic_optim, vnorm, log)
     settings = [(n, g) for n in tc.sizes("team_sizes") for g in tc.sizes("grid_sizes")]
@@ -287,8 +294,8 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
         rng = np.random.default_rng([tc.seed, it, 4])
         n, g = settings[int(rng.integers(len(settings)))]
         imitating = it < tc.imitation_iterations
-        es_step = es and not imitating
-        worlds = tc.num_worlds * (2 * tc.es_pairs if es_step else 1)
+        es_step = is_es_iteration(tc, it)
+        worlds = iteration_worlds(tc, it)
         if (n, g, worlds) not in envs:
             envs[(n, g, worlds)] = BatchEnv(cfg.replace(num_agents=n, grid_size=g), worlds, autoreset=False)
         env = envs[(n, g, worlds)]

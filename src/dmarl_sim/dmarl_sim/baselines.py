@@ -39,6 +39,14 @@ GAIN_WEIGHT = 0.5  # minpos-gain: steps of path one unknown cell in the window i
 _DELTA_TO_ACTION = {(int(dy), int(dx)): a for a, (dy, dx) in enumerate(ACTION_DELTAS[:NUM_MOVES])}
 
 
+def unknown_in_window(unknown: np.ndarray, side: int) -> np.ndarray:
+    """Unknown cells in the side x side window around every cell of a (..., H, W) bool map or stack (the
+    border clipped): what a target would reveal to the sensor. Returns int64 of the same shape."""
+    size = (1,) * (unknown.ndim - 2) + (side, side)
+    share = ndimage.uniform_filter(unknown.astype(np.float64), size=size, mode="constant")
+    return np.rint(share * side * side).astype(np.int64)
+
+
 class GridGraph:
     """Shortest paths over the free known cells of a (H, W) map, 8-connected, unit step cost."""
 
@@ -151,9 +159,7 @@ class Baseline:
         if not np.isfinite(d_me).any():
             return self._random_move(mask)
         if self.name == "minpos-gain":
-            window = 2 * self.env.cfg.sense_pad + 1
-            unknown = ndimage.uniform_filter((grid == UNKNOWN).astype(np.float64), size=window, mode="constant")
-            d_me = d_me - GAIN_WEIGHT * np.rint(unknown.ravel() * window * window)
+            d_me = d_me - GAIN_WEIGHT * unknown_in_window(grid == UNKNOWN, 2 * self.env.cfg.sense_pad + 1).ravel()
         if len(sources) > 1:
             rank = (dist[1:] < dist[0][None, :]).sum(0).astype(np.float64)
             score = np.where(np.isfinite(d_me), rank * 1e6 + d_me, np.inf)
