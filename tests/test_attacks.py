@@ -52,7 +52,7 @@ def test_malformed_messages_change_no_state_of_an_agent():
     assert not any(k.startswith("handler error") for k in kinds)
     # the right messages still go through
     local.callback(grid_to_msg(np.full((50, 50), 2, np.int8), stamp=stamp_of(3)))
-    assert node.obs[3]["local"].shape == (50, 50)
+    assert node.obs[3]["local_map"].shape == (50, 50)
     close(node)
 
 

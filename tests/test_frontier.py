@@ -28,16 +28,16 @@ from dmarl_agent.frontier import (
     wavefront,
 )
 from dmarl_agent.policy import FrontierPolicy, load_policy
-from dmarl_agent.train import train
 from dmarl_agent.train_config import TrainConfig
 from dmarl_agent.train_frontier import es_fitness
+from dmarl_agent.train_frontier import train_frontier as train
 from dmarl_sim.actions import ACTION_DELTAS
 from dmarl_sim.baselines import GAIN_WEIGHT, GridGraph, unknown_in_window
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.cells import AGENT_IN_RANGE, FREE, OCCUPIED, UNKNOWN
 from dmarl_sim.config import EnvConfig
 from dmarl_sim.evaluation import evaluate
-from dmarl_sim.testmaps import family_maps
+from dmarl_sim.testmaps import eval_set_maps
 
 
 def random_maps(seed: int, count: int, size: int) -> np.ndarray:
@@ -165,7 +165,7 @@ def test_the_preference_term_adds_to_the_logits_per_row():
 
 def test_es_members_see_the_same_maps_and_luck_so_only_behaviour_differs():
     cfg = EnvConfig(num_agents=3, grid_size=24, horizon=60)
-    cases = family_maps("rect", 2, cfg)
+    cases = eval_set_maps("rect", 2, cfg)
     actor = FrontierActor(16).eval()
     theta = actor.preference.detach()
     other = theta.clone()
@@ -180,10 +180,10 @@ def test_es_members_see_the_same_maps_and_luck_so_only_behaviour_differs():
 def test_one_actor_runs_any_team_and_map_size(agents, size):
     cfg = EnvConfig(num_agents=agents, grid_size=size, horizon=30)
     result = evaluate(FrontierPolicy(FrontierActor(16), cfg, mode="sample", seed=1), cfg,
-                      family_maps("rect", 2, cfg))
+                      eval_set_maps("rect", 2, cfg))
     assert len(result["per_map"]) == 2 and all(m["coverage"] > 0 for m in result["per_map"])
     teacher = evaluate(FrontierPolicy(FrontierActor(16), cfg, mode="greedy", teacher=True), cfg,
-                       family_maps("rect", 2, cfg))
+                       eval_set_maps("rect", 2, cfg))
     assert all(m["coverage"] > result["per_map"][i]["coverage"] * 0.5 for i, m in enumerate(teacher["per_map"]))
 
 

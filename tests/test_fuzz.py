@@ -81,7 +81,7 @@ def test_no_message_on_any_topic_crashes_an_agent_or_corrupts_its_map(agent, msg
     g = agent.brain.global_map
     assert g is None or (set(np.unique(g)) <= {0, 1, 2} and g.shape == (50, 50))
     for obs in agent.obs.values():
-        for kind in ("local", "trans"):
+        for kind in ("local_map", "transmission_map"):
             if kind in obs:
                 assert obs[kind].shape == (50, 50)
         if "pose" in obs:

@@ -12,8 +12,8 @@ import torch
 
 from dmarl_agent.checkpoint import CheckpointError, load_model
 from dmarl_agent.policy import load_policy
-from dmarl_agent.train import train
 from dmarl_agent.train_config import TrainConfig
+from dmarl_agent.train_primitive import train_primitive as train
 from dmarl_sim.config import EnvConfig
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import MapCase

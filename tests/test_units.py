@@ -12,17 +12,10 @@ import pytest
 import torch
 
 from dmarl_agent.features import ObsLayout, actor_features
+from dmarl_agent.happo import ValueNorm, correction_factor, gae, happo_actor_updates
 from dmarl_agent.policy import load_policy
-from dmarl_agent.train import (
-    Rollout,
-    ValueNorm,
-    agent_samples,
-    collect,
-    correction_factor,
-    gae,
-    happo_actor_updates,
-)
 from dmarl_agent.train_config import TrainConfig
+from dmarl_agent.train_primitive import agent_samples, collect
 from dmarl_sim.actions import NUM_ACTIONS
 from dmarl_sim.baselines import Baseline
 from dmarl_sim.batch_env import BatchEnv
@@ -60,20 +53,12 @@ def test_centred_features_read_the_maps_around_the_agent():
     assert vec[NUM_ACTIONS + 3] == pytest.approx(3 / 36)  # known share of the global map
 
 
-def _rollout(rewards, values_terminal, alive=None):
-    T, B, N = rewards.shape
-    return Rollout(feats=torch.zeros(T, B, N, 1), masks=torch.ones(T, B, N, NUM_ACTIONS, dtype=torch.bool),
-                   actions=torch.zeros(T, B, N, dtype=torch.long), logp=torch.zeros(T, B, N), rewards=rewards,
-                   states=torch.zeros(T + 1, B, 1),
-                   alive=alive if alive is not None else torch.ones(T, B, dtype=torch.bool), terminal=values_terminal,
-                   stats={})
-
-
 def test_gae_matches_the_recursion_by_hand():
     gamma, lam = 0.9, 0.8
     r = torch.tensor([[[1.0]], [[2.0]], [[3.0]]])  # T = 3, B = 1, N = 1
     v = torch.tensor([[[0.5]], [[1.0]], [[1.5]], [[2.0]]])
-    adv, ret = gae(_rollout(r, torch.zeros(3, 1, dtype=torch.bool)), v, gamma, lam)
+    alive = torch.ones(3, 1, dtype=torch.bool)
+    adv, ret = gae(r, alive, torch.zeros(3, 1, dtype=torch.bool), v, gamma, lam)
     d = [r[t, 0, 0] + gamma * v[t + 1, 0, 0] - v[t, 0, 0] for t in range(3)]  # truncated: bootstraps from V(s_3)
     a2 = d[2]
     a1 = d[1] + gamma * lam * a2
@@ -82,7 +67,7 @@ def test_gae_matches_the_recursion_by_hand():
     np.testing.assert_allclose(ret, adv + v[:-1], rtol=1e-6)
     # a world that terminates at step 1 takes no value from beyond it
     term = torch.tensor([[False], [True], [False]])
-    adv_t, _ = gae(_rollout(r, term), v, gamma, lam)
+    adv_t, _ = gae(r, alive, term, v, gamma, lam)
     assert adv_t[1, 0, 0] == pytest.approx(float(r[1, 0, 0] - v[1, 0, 0]))
     assert adv_t[0, 0, 0] == pytest.approx(float(d[0] + gamma * lam * adv_t[1, 0, 0]))
 

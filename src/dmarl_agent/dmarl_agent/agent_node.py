@@ -28,7 +28,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from std_msgs.msg import Int32MultiArray, String
 
-from dmarl_msgs_py import qos, ros, topics
+from dmarl_msgs_py import ros, topics
 from dmarl_msgs_py.fileio import atomic_write_json
 from dmarl_msgs_py.grid import (
     STEP_PERIOD,
@@ -117,7 +117,7 @@ class AgentNode(Node):
         self.res = policy.cfg.cell_size
         self.world: tuple[int, int] | None = None  # (H, W) from /map
         self.origin = (0.0, 0.0)
-        self.obs: dict[int, dict] = {}  # step -> {"local", "trans", "pose"}
+        self.obs: dict[int, dict] = {}  # step -> {kind of topics.OBSERVATION: its message, decoded}
         self.partners: dict[int, list[int]] = {}  # step -> comm partners the simulator announced
         self.inbox: dict[tuple[int, int], dict[int, np.ndarray | None]] = {}  # (step, round) -> sender -> map
         self.done = False
@@ -126,23 +126,31 @@ class AgentNode(Node):
         self.exchanges = {"sent": 0, "received": 0, "out_of_range": 0, "timeouts": 0, "lost": 0}
         self.drop_rng = np.random.default_rng([seed, 7, k])  # a lossy radio: each received map lost with drop_rate
         self.rejections = Rejections(self.get_logger())
-        self.action_pub = self.create_publisher(Int32MultiArray, topics.action(k), qos.DEFAULT)
-        self.map_pub = self.create_publisher(OccupancyGrid, topics.global_map(k), qos.DEFAULT)
-        self._subscribe(OccupancyGrid, topics.MAP, self._on_world, qos.MAP)
-        self._subscribe(OccupancyGrid, topics.local_map(k), lambda m: self._on_obs("local", m))
-        self._subscribe(OccupancyGrid, topics.transmission_map(k), lambda m: self._on_obs("trans", m, True))
-        self._subscribe(PoseStamped, topics.pose(k), self._on_pose)
-        self._subscribe(Int32MultiArray, topics.comm_partners(k), self._on_partners)
+        # every topic from the one topic table: this agent publishes its own, hears the simulator's to it and the
+        # other agents' global maps
+        own = topics.AGENT_TOPICS
+        self.action_pub = self.create_publisher(own["action"].msg_type, own["action"].full_name(k), own["action"].qos)
+        self.map_pub = self.create_publisher(own["global_map"].msg_type, own["global_map"].full_name(k),
+                                             own["global_map"].qos)
+        world = {t.name: t for t in topics.WORLD_TOPICS}
+        self._subscribe(world[topics.MAP], None, self._on_world)
+        self._subscribe(world[topics.STATUS], None, self._on_status)
+        self._subscribe(own["local_map"], k, lambda m: self._on_obs("local_map", m))
+        self._subscribe(own["transmission_map"], k, lambda m: self._on_obs("transmission_map", m, True))
+        self._subscribe(own["pose"], k, self._on_pose)
+        self._subscribe(own["comm_partners"], k, self._on_partners)
         for j in range(self.N):
             if j != k:
-                self._subscribe(OccupancyGrid, topics.global_map(j), lambda m, j=j: self._on_map(j, m))
-        self._subscribe(String, topics.STATUS, self._on_status, qos.MAP)
+                self._subscribe(own["global_map"], j, lambda m, j=j: self._on_map(j, m))
         self.executor_ = SingleThreadedExecutor(context=context)
         self.executor_.add_node(self)
         self.last_heard = time.monotonic()
 
-    def _subscribe(self, msg_type, topic: str, handler, profile=qos.DEFAULT) -> None:
-        self.create_subscription(msg_type, topic, self.rejections.guard(topic, handler), profile)
+    def _subscribe(self, topic: topics.Topic, k: int | None, handler) -> None:
+        """Subscribe to `topic` (of agent k, or a world topic when None) with its type and QoS from the table;
+        every message passes the rejection guard."""
+        name = topic.full_name(k)
+        self.create_subscription(topic.msg_type, name, self.rejections.guard(name, handler), topic.qos)
 
     # ------------------------------------------------------------------ checks against the world
 
@@ -267,7 +275,7 @@ class AgentNode(Node):
         self.action_pub.publish(topics.action_msg(topics.READY_STEP, k, 0))
 
     def _complete_steps(self) -> list[int]:
-        return sorted(t for t, o in self.obs.items() if {"local", "trans", "pose"} <= set(o))
+        return sorted(t for t, o in self.obs.items() if set(topics.OBSERVATION) <= set(o))
 
     def _wait_for_sim(self, cond, silence: float) -> bool:
         """Spin until cond() or done; False once the simulator has been silent (no observation, pose or status)
@@ -306,7 +314,7 @@ class AgentNode(Node):
             if t > self.step:
                 self.get_logger().warning(f"fell behind: skipping from step {self.step} to {t}")
             o = self.obs.pop(t)
-            self.brain.observe(o["local"], o["trans"], o["pose"])
+            self.brain.observe(o["local_map"], o["transmission_map"], o["pose"])
             self.brain.note_position()
             action = self.brain.decide()
             self.action_pub.publish(topics.action_msg(t, self.k, action))
@@ -322,10 +330,10 @@ class AgentNode(Node):
 
     def _final_observation(self, t: int) -> None:
         """After the last step the simulator publishes the final observations: fold them in."""
-        self.spin_until(lambda: {"local", "trans", "pose"} <= set(self.obs.get(t, {})), 1.0)
+        self.spin_until(lambda: set(topics.OBSERVATION) <= set(self.obs.get(t, {})), 1.0)
         o = self.obs.get(t, {})
-        if {"local", "trans", "pose"} <= set(o) and self.brain.global_map is not None:
-            self.brain.observe(o["local"], o["trans"], o["pose"])
+        if set(topics.OBSERVATION) <= set(o) and self.brain.global_map is not None:
+            self.brain.observe(o["local_map"], o["transmission_map"], o["pose"])
 
     def exchange(self, t: int) -> None:
         """Relay rounds 0..N-2 with the in-range agents that chose comm at t."""

@@ -154,54 +154,48 @@ def check_env_fits(meta: dict[str, Any], env_cfg: EnvConfig | None, path: Path,
     return saved
 
 
-def load_model(model_dir: str | Path, env_cfg: EnvConfig | None = None) -> tuple[list[Actor], Critic, dict]:
-    """Actors, critic and config of a model folder, verified. Raises CheckpointError naming the problem."""
+def load_model(model_dir: str | Path, env_cfg: EnvConfig | None = None) -> tuple[list[torch.nn.Module], torch.nn.Module,
+                                                                            dict]:
+    """Actors, critic and config of a model folder, verified; raises CheckpointError naming the problem.
+    A primitive-action model has one actor per agent and must fit `env_cfg` in every field of FIT_FIELDS; a
+    frontier-selection model (`action_space: frontier`) has one shared actor (the list holds it once) for any team
+    and map size, and must fit it in FRONTIER_FIT_FIELDS."""
     model_dir = Path(model_dir)
     meta = read_config(model_dir)
-    saved = check_env_fits(meta, env_cfg, model_dir)
+    frontier = meta.get("action_space") == "frontier"
+    saved = check_env_fits(meta, env_cfg, model_dir, FRONTIER_FIT_FIELDS if frontier else FIT_FIELDS)
+    weights = model_dir / meta.get("weights_dir", ".")
+    actors, critic = _frontier_networks(meta, model_dir) if frontier else _primitive_networks(meta, saved, model_dir)
+    names = [f"actor_{k}.safetensors" for k in range(len(actors))]
+    extra = sorted(p.name for p in weights.glob("actor_*.safetensors") if p.name not in names)
+    if extra:
+        raise CheckpointError(f"{model_dir}: {len(extra)} actor files beyond the {len(actors)} of config.json: {extra}")
+    for module, name in (*zip(actors, names), (critic, "critic.safetensors")):
+        path = weights / name
+        _load_into(module, _load_tensors(path, meta["files"].get(name)), path)
+    return [a.eval() for a in actors], critic.eval(), meta
+
+
+def _primitive_networks(meta: dict, saved: EnvConfig, model_dir: Path) -> tuple[list[Actor], Critic]:
     try:
         layout = ObsLayout(**meta["layout"])
     except (TypeError, ValueError) as exc:
         raise CheckpointError(f"{model_dir}/config.json: bad observation layout ({exc})") from None
     size = saved.grid_size
-    weights = model_dir / meta.get("weights_dir", ".")
-    actors = []
-    for k in range(saved.num_agents):
-        path = weights / f"actor_{k}.safetensors"
-        actor = Actor(layout, size, size, hidden=meta["hidden"])
-        _load_into(actor, _load_tensors(path, meta["files"].get(path.name)), path)
-        actors.append(actor.eval())
-    extra = sorted(p.name for p in weights.glob("actor_*.safetensors")
-                   if p.name not in {f"actor_{k}.safetensors" for k in range(saved.num_agents)})
-    if extra:
-        raise CheckpointError(f"{model_dir}: {len(extra)} actor files beyond num_agents={saved.num_agents}: {extra}")
-    critic = Critic(critic_dim(saved.num_agents, layout.coarse), saved.num_agents, hidden=meta["hidden"])
-    path = weights / "critic.safetensors"
-    _load_into(critic, _load_tensors(path, meta["files"].get(path.name)), path)
-    return actors, critic.eval(), meta
+    actors = [Actor(layout, size, size, hidden=meta["hidden"]) for _ in range(saved.num_agents)]
+    return actors, Critic(critic_dim(saved.num_agents, layout.coarse), saved.num_agents, hidden=meta["hidden"])
 
 
-def load_frontier_model(model_dir: str | Path, env_cfg: EnvConfig | None = None):
-    """The shared actor, critic and config of a frontier-selection model folder (any team and map size; the
-    sensing and radio ranges must be the checkpoint's). Raises CheckpointError naming the problem."""
+def _frontier_networks(meta: dict, model_dir: Path) -> tuple[list[torch.nn.Module], torch.nn.Module]:
     from .frontier import CANDIDATE_FEATURES, MAX_CANDIDATES, FrontierActor, FrontierCritic
 
-    model_dir = Path(model_dir)
-    meta = read_config(model_dir)
-    check_env_fits(meta, env_cfg, model_dir, FRONTIER_FIT_FIELDS)
     layout = meta["layout"]
     if (layout.get("candidates"), layout.get("features")) != (MAX_CANDIDATES, CANDIDATE_FEATURES):
         raise CheckpointError(
             f"{model_dir}/config.json: trained on {layout.get('candidates')} candidates with "
             f"{layout.get('features', 10)} features each; this version offers {MAX_CANDIDATES} with "
             f"{CANDIDATE_FEATURES} (retrain with `dmarl train --action-space frontier`)")
-    weights = model_dir / meta.get("weights_dir", ".")
-    actor, critic = FrontierActor(meta["hidden"]), FrontierCritic(meta["hidden"])
-    for module, name in ((actor, "actor_0.safetensors"), (critic, "critic.safetensors")):
-        path = weights / name
-        tensors = _load_tensors(path, meta["files"].get(name))
-        _load_into(module, tensors, path)
-    return actor.eval(), critic.eval(), meta
+    return [FrontierActor(meta["hidden"])], FrontierCritic(meta["hidden"])
 
 
 # ----------------------------------------------------------------- training states for --resume

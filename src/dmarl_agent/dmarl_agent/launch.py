@@ -229,12 +229,9 @@ class Watcher:
     """The launcher's node: /exploration_status for progress and, with a recording, every topic of the run."""
 
     def __init__(self, context, num_agents: int, record: Path | None):
-        from geometry_msgs.msg import PoseStamped
-        from nav_msgs.msg import OccupancyGrid
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
-        from rosgraph_msgs.msg import Clock
-        from std_msgs.msg import Int32MultiArray, String
+        from std_msgs.msg import String
 
         self.node = Node("dmarl_launch", context=context)
         self.status: dict = {}
@@ -245,21 +242,12 @@ class Watcher:
             from dmarl_msgs_py.record import McapRecorder
 
             self.recorder = McapRecorder(record)
-            streams = [(topics.MAP, OccupancyGrid, qos.MAP), (topics.STATUS, String, qos.MAP),
-                       (topics.CLOCK, Clock, qos.CLOCK)]
-            for k in range(num_agents):
-                t = topics.agent_topics(k)
-                streams += [(t["local_map"], OccupancyGrid, qos.DEFAULT), (t["transmission_map"], OccupancyGrid,
-                            qos.DEFAULT), (t["pose"], PoseStamped, qos.DEFAULT),
-                            (t["action"], Int32MultiArray, qos.DEFAULT), (t["global_map"], OccupancyGrid, qos.DEFAULT),
-                            (t["comm_partners"], Int32MultiArray, qos.DEFAULT)]
-            for name, msg_type, offered in streams:
-                depth = qos.MAP if offered is qos.MAP else qos.RECORD
-                self.node.create_subscription(msg_type, name, lambda data, name=name: self._record(name, data),
+            for name, topic in topics.run_topics(num_agents):  # every topic of the run, from the one table
+                depth = qos.MAP if topic.qos is qos.MAP else qos.RECORD
+                self.node.create_subscription(topic.msg_type, name, lambda data, name=name: self._record(name, data),
                                               depth, raw=True)
                 own = [i for i in self.node.get_subscriptions_info_by_topic(name) if i.node_name == "dmarl_launch"]
-                ros_type = msg_type.__module__.split(".")[0] + "/msg/" + msg_type.__name__
-                self.recorder.add_channel(name, ros_type, offered, str(own[0].topic_type_hash) if own else "")
+                self.recorder.add_channel(name, topic.ros_type, topic.qos, str(own[0].topic_type_hash) if own else "")
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
 

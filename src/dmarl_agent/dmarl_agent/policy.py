@@ -8,16 +8,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import torch
 
+from dmarl_sim import seeds
 from dmarl_sim.actions import COMM
 from dmarl_sim.batch_env import BatchEnv, BatchObs
 from dmarl_sim.cells import UNKNOWN
 from dmarl_sim.config import EnvConfig
 
-from .checkpoint import load_frontier_model, load_model, read_config
+from .checkpoint import load_model
 from .features import ObsLayout, actor_features
 from .frontier import (
     COMM_CHOICE,
@@ -33,6 +35,50 @@ from .frontier import (
 from .networks import Actor
 
 EVAL_MODES = ("sample", "greedy")
+
+
+@runtime_checkable
+class DeployedPolicy(Protocol):
+    """A policy as evaluation runs it (`reset`, `act`, `observe` over a BatchEnv: `evaluation.Policy`) and as one
+    deployed agent runs it (`AgentBrain`): agent k of world b draws from `agent_rng(b, k)`, keeps the memory
+    `agent_memory` gives, is told where it stands (`moved`) and chooses one action (`decide_one`) from the same
+    features as in evaluation, so a deployed run equals `dmarl eval` step for step. `LearnedPolicy` (an actor per
+    agent, primitive actions) and `FrontierPolicy` (one shared actor over frontier targets) implement it."""
+
+    name: str
+    cfg: EnvConfig  # the world the policy acts in
+    mode: str  # one of EVAL_MODES
+
+    @property
+    def team_size(self) -> int: ...
+
+    def agent_rng(self, world: int, agent: int) -> np.random.Generator: ...
+
+    def reset(self, env: BatchEnv) -> None: ...
+
+    def act(self, obs: BatchObs) -> np.ndarray: ...
+
+    def observe(self, info: dict) -> None: ...
+
+    def agent_memory(self, height: int, width: int) -> Any: ...
+
+    def moved(self, memory: Any, position: np.ndarray) -> None: ...
+
+    def decide_one(self, k: int, memory: Any, local: np.ndarray, global_map: np.ndarray, trans: np.ndarray,
+                   position: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> int: ...
+
+
+class _PolicyBase:
+    """What both policy kinds share: name, world, mode (checked) and the per-agent random streams."""
+
+    def __init__(self, cfg: EnvConfig, name: str, mode: str, seed: int):
+        if mode not in EVAL_MODES:
+            raise ValueError(f"evaluation mode must be one of {EVAL_MODES}, got {mode!r}")
+        self.cfg, self.name, self.mode, self.seed = cfg, name, mode, seed
+
+    def agent_rng(self, world: int, agent: int) -> np.random.Generator:
+        """The sampling stream of one agent in one world (the deployed agent k uses world 0)."""
+        return seeds.agent_rng(self.seed, world, agent)
 
 
 def choose(probs: np.ndarray, uniforms: np.ndarray | None) -> np.ndarray:
@@ -78,19 +124,13 @@ def act(actor: Actor, layout: ObsLayout, maps: np.ndarray, position: np.ndarray,
     return Decision(actions, x, mask, log_prob)
 
 
-class LearnedPolicy:
-    """`reset(env)`, `act(obs)`, `observe(info)` over a BatchEnv, one actor per agent."""
+class LearnedPolicy(_PolicyBase):
+    """A DeployedPolicy with one actor per agent over the paper's primitive actions."""
 
     def __init__(self, actors: list[Actor], layout: ObsLayout, cfg: EnvConfig, name: str = "learned",
                  mode: str = "sample", seed: int = 0, use_masks: bool = True):
-        if mode not in EVAL_MODES:
-            raise ValueError(f"evaluation mode must be one of {EVAL_MODES}, got {mode!r}")
-        self.actors, self.layout, self.cfg, self.name = actors, layout, cfg, name
-        self.mode, self.seed, self.use_masks = mode, seed, use_masks
-
-    def agent_rng(self, world: int, agent: int) -> np.random.Generator:
-        """The sampling stream of one agent in one world (the deployed agent k uses world 0)."""
-        return np.random.default_rng([self.seed, world, agent])
+        super().__init__(cfg, name, mode, seed)
+        self.actors, self.layout, self.use_masks = actors, layout, use_masks
 
     def reset(self, env: BatchEnv) -> None:
         self.env = env
@@ -171,20 +211,26 @@ def act_frontier(actor: FrontierActor, memory: FrontierMemory, global_map: np.nd
     return FrontierDecision(actions, choices, cand, mask, log_prob)
 
 
-class FrontierPolicy:
-    """`reset(env)`, `act(obs)`, `observe(info)` over a BatchEnv: one shared actor for every agent of any team
-    and map size. Agent k of world b samples from its own stream [seed, b, k], two uniforms a step."""
+def act_frontier_batch(actor: FrontierActor, memory: FrontierMemory, obs: BatchObs, uniforms: np.ndarray | None,
+                       move_uniforms: np.ndarray, comm_cells: float, **options) -> FrontierDecision:
+    """`act_frontier` for every agent of every world of a BatchObs, agent rows world-major (row b * N + k);
+    `options` as act_frontier's (teacher, allow_comm, preference)."""
+    M = obs.position.shape[0] * obs.position.shape[1]
+    maps = obs.maps.reshape(M, 3, *obs.maps.shape[-2:])
+    return act_frontier(actor, memory, maps[:, 1], maps[:, 2], obs.position.reshape(M, 2),
+                        obs.action_mask.reshape(M, -1), uniforms, move_uniforms, comm_cells, **options)
+
+
+class FrontierPolicy(_PolicyBase):
+    """A DeployedPolicy with one shared actor over frontier targets, for every agent of any team and map size.
+    Agent k of world b draws two uniforms a step from its own stream (choice, planner)."""
 
     def __init__(self, actor: FrontierActor, cfg: EnvConfig, name: str = "frontier", mode: str = "sample",
                  seed: int = 0, teacher: bool = False, allow_comm: bool = True):
-        if mode not in EVAL_MODES:
-            raise ValueError(f"evaluation mode must be one of {EVAL_MODES}, got {mode!r}")
-        self.actor, self.cfg, self.name, self.mode, self.seed = actor, cfg, name, mode, seed
+        super().__init__(cfg, name, mode, seed)
+        self.actor = actor
         self.teacher = teacher  # act as the imitation teacher (MinPos over the candidates), not the actor
         self.allow_comm = allow_comm  # False: comm is never chosen (the ablation of docs/results_discussion.md)
-
-    def agent_rng(self, world: int, agent: int) -> np.random.Generator:
-        return np.random.default_rng([self.seed, world, agent])
 
     def reset(self, env: BatchEnv) -> None:
         self.env = env
@@ -195,10 +241,8 @@ class FrontierPolicy:
     def act(self, obs: BatchObs) -> np.ndarray:
         B, N = obs.position.shape[:2]
         u = np.array([r.random(2) for r in self.rngs])  # (B*N, 2): choice, planner
-        maps = obs.maps.reshape(B * N, 3, *obs.maps.shape[-2:])
-        d = act_frontier(self.actor, self.memory, maps[:, 1], maps[:, 2], obs.position.reshape(-1, 2),
-                         obs.action_mask.reshape(B * N, -1), None if self.mode == "greedy" else u[:, 0], u[:, 1],
-                         self.env.cfg.comm_cells, teacher=self.teacher, allow_comm=self.allow_comm)
+        d = act_frontier_batch(self.actor, self.memory, obs, None if self.mode == "greedy" else u[:, 0], u[:, 1],
+                               self.env.cfg.comm_cells, teacher=self.teacher, allow_comm=self.allow_comm)
         return d.actions.reshape(B, N)
 
     def observe(self, info: dict) -> None:
@@ -229,14 +273,18 @@ def load_policy(model_dir: str | Path, env_cfg: EnvConfig | None = None, seed: i
     that shapes observations or rewards must match the checkpoint's, else CheckpointError names it. The policy's
     `cfg` is the checkpoint's env config; the mode defaults to the one the model was evaluated with. A frontier
     model (one shared actor) runs in any team and map size: its `cfg` is `env_cfg` when given."""
-    if read_config(Path(model_dir)).get("action_space") == "frontier":
-        actor, _critic, meta = load_frontier_model(model_dir, env_cfg)
-        cfg = env_cfg or EnvConfig.from_dict(meta["env"])
-        return FrontierPolicy(actor, cfg, name=str(model_dir), mode=mode or meta.get("eval_mode", "greedy"), seed=seed)
     actors, _critic, meta = load_model(model_dir, env_cfg)
-    cfg = EnvConfig.from_dict(meta["env"])
-    return LearnedPolicy(actors, ObsLayout(**meta["layout"]), cfg, name=str(model_dir),
-                         mode=mode or meta.get("eval_mode", "sample"), seed=seed, use_masks=meta.get("masks", True))
+    policy: LearnedPolicy | FrontierPolicy
+    if meta.get("action_space") == "frontier":
+        cfg = env_cfg or EnvConfig.from_dict(meta["env"])
+        policy = FrontierPolicy(actors[0], cfg, name=str(model_dir), mode=mode or meta.get("eval_mode", "greedy"),
+                                seed=seed)
+    else:
+        policy = LearnedPolicy(actors, ObsLayout(**meta["layout"]), EnvConfig.from_dict(meta["env"]),
+                               name=str(model_dir), mode=mode or meta.get("eval_mode", "sample"), seed=seed,
+                               use_masks=meta.get("masks", True))
+    policy.meta = meta  # the checkpoint's config.json, for callers that report or check it
+    return policy
 
 
 def make_policy(name: str, seed: int = 0, tie_break: str = "random", env_cfg: EnvConfig | None = None):

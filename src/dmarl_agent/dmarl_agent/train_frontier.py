@@ -3,7 +3,7 @@
 One shared actor and one critic for teams of any size. One iteration: draw a team size and a map size
 (`team_sizes` x `grid_sizes`), reset B worlds on fresh training maps, roll them out for up to T = horizon steps
 (until every world has finished), compute per-agent GAE advantages with the critic, then the HAPPO sequential
-update (`train.happo_actor_updates`: a random agent order, the correction factor M carried from agent to agent)
+update (`happo.happo_actor_updates`: a random agent order, the correction factor M carried from agent to agent)
 and the critic. The actor is shared, so updating for agent k moves every agent's policy; M still carries the
 ratios of the agents updated before k, as in the heterogeneous case (docs/training.md).
 
@@ -19,7 +19,6 @@ kept for a whole episode (prefer the larger unknown area, every step) is credite
 from __future__ import annotations
 
 import math
-import sys
 import time
 from dataclasses import asdict, dataclass
 from functools import partial
@@ -29,16 +28,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from dmarl_sim.actions import COMM, NUM_MOVES, STAY
-from dmarl_sim.batch_env import BatchEnv
+from dmarl_sim import seeds
+from dmarl_sim.actions import COMM
+from dmarl_sim.batch_env import BatchEnv, BatchObs
 from dmarl_sim.evaluation import evaluate
+from dmarl_sim.rollout import Rollout
 
-from .checkpoint import (
-    CODE_VERSION,
-    save_training_state,
-    training_tensors,
-    write_model,
-)
+from .checkpoint import save_training_state, training_tensors, write_model
 from .frontier import (
     BLOCK,
     CANDIDATE_FEATURES,
@@ -49,15 +45,14 @@ from .frontier import (
     candidates,
     choice_mask,
 )
-from .policy import FrontierPolicy, act_frontier
-from .train import (
-    AgentSamples,
+from .happo import AgentSamples, ValueNorm, critic_update, gae, happo_actor_updates
+from .policy import FrontierPolicy, act_frontier_batch
+from .run import (
     MetricsLog,
-    ValueNorm,
-    critic_update,
-    gae,
-    happo_actor_updates,
-    seed_iteration,
+    agent_order,
+    iteration_generators,
+    model_meta,
+    progress,
     start_or_resume,
     training_maps,
     validation_maps,
@@ -67,6 +62,7 @@ from .train_config import TrainConfig
 IMITATION_SMOOTHING = 0.1  # keeps the warm-started policy stochastic enough for HAPPO to explore other choices
 IMITATION_LR = 1e-3  # the warm start's own Adam (supervised: a larger step than HAPPO's)
 IMITATION_EPOCHS = 8
+FRONTIER_LAYOUT = {"kind": "frontier", "block": BLOCK, "candidates": MAX_CANDIDATES, "features": CANDIDATE_FEATURES}
 
 
 @dataclass
@@ -91,37 +87,31 @@ class FrontierRollout:
 def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: torch.Generator,
             teacher: bool) -> FrontierRollout:
     B, N, T = env.num_worlds, env.num_agents, env.cfg.horizon
-    obs = env.reset(maps=[c.grid for c in cases], starts=[c.starts for c in cases])
+    env.reset(maps=[c.grid for c in cases], starts=[c.starts for c in cases])
     M = B * N
     memory = FrontierMemory(M, env.height, env.width)
     feats, context, masks, world = [], [], [], []
     choices, logp, rewards, alive, terminal = [], [], [], [], []
-    done = np.zeros(B, dtype=bool)
-    counts = np.zeros(3)
-    ep_reward = np.zeros(B)
-    for _ in range(T):
+
+    def decide(obs: BatchObs, _t: int) -> np.ndarray:
         u = torch.rand(M, 2, generator=gen, dtype=torch.float64).numpy()
-        maps = obs.maps.reshape(M, 3, env.height, env.width)
-        d = act_frontier(actor, memory, maps[:, 1], maps[:, 2], obs.position.reshape(M, 2),
-                         obs.action_mask.reshape(M, -1), u[:, 0], u[:, 1], env.cfg.comm_cells, teacher=teacher)
+        d = act_frontier_batch(actor, memory, obs, u[:, 0], u[:, 1], env.cfg.comm_cells, teacher=teacher)
         feats.append(d.candidates.features.view(B, N, MAX_CANDIDATES, -1))
         context.append(d.candidates.context.view(B, N, -1))
         masks.append(d.mask.view(B, N, -1))
         world.append(torch.from_numpy(np.stack([env.coverage, env.t / T], 1)).float())
         choices.append(torch.from_numpy(d.choices).view(B, N))
         logp.append(d.log_prob.view(B, N))
-        step_actions = d.actions.reshape(B, N)
-        live = ~done
-        la = step_actions[live]
-        counts += [(la < NUM_MOVES).sum(), (la == STAY).sum(), (la == COMM).sum()]
-        obs, rew, term, trunc, _ = env.step(np.where(done[:, None], STAY, step_actions))
-        alive.append(torch.from_numpy(live))
-        rewards.append(torch.from_numpy(rew * live[:, None]))
-        terminal.append(torch.from_numpy(term & live))
-        ep_reward += rew.mean(1) * live
-        done |= term | trunc
-        if done.all():
-            break
+        return d.actions.reshape(B, N)
+
+    ep_reward = np.zeros(B)
+    rollout = Rollout(env, decide)
+    for step in rollout:
+        alive.append(torch.from_numpy(step.live))
+        rewards.append(torch.from_numpy(step.rewards * step.live[:, None]))
+        terminal.append(torch.from_numpy(step.terminated & step.live))
+        ep_reward += step.rewards.mean(1) * step.live
+    obs = env.obs()
     maps = obs.maps.reshape(M, 3, env.height, env.width)
     position = obs.position.reshape(M, 2)
     comm_allowed = obs.action_mask.reshape(M, -1)[:, COMM].astype(bool)
@@ -130,14 +120,12 @@ def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: to
     context.append(last.context.view(B, N, -1))
     masks.append(choice_mask(last, comm_allowed).view(B, N, -1))
     world.append(torch.from_numpy(np.stack([env.coverage, env.t / T], 1)).float())
-    total = max(1, counts.sum())
     term_t = torch.stack(terminal)
     stats = {
         "charts/episode_reward": float(ep_reward.mean()),
         "charts/episode_steps": float(env.t.mean()),
         "charts/team_size": N, "charts/grid_size": env.height,
-        "charts/share_move": counts[0] / total, "charts/share_stay": counts[1] / total,
-        "charts/share_comm": counts[2] / total,
+        **{f"charts/share_{kind}": share for kind, share in rollout.shares.items()},
         "charts/collisions_per_episode": float(env.collisions.mean()),
         "charts/success_rate": float(term_t.any(0).float().mean()),
     }
@@ -161,26 +149,18 @@ def es_fitness(env: BatchEnv, actor: FrontierActor, preferences: torch.Tensor, c
     worlds (member-major), every member sees the same maps, starts and planner uniforms (common random numbers,
     so a pair's difference is its behaviour, not its luck). Returns, per member, the mean over worlds and agents
     of the discounted return of the reward case, and the mean steps to the coverage target (horizon if not)."""
-    P, B, N, T = len(preferences), len(cases), env.num_agents, env.cfg.horizon
-    obs = env.reset(maps=[c.grid for _ in range(P) for c in cases], starts=[c.starts for _ in range(P) for c in cases])
-    M = P * B * N
-    memory = FrontierMemory(M, env.height, env.width)
+    P, B, N = len(preferences), len(cases), env.num_agents
+    env.reset(maps=[c.grid for _ in range(P) for c in cases], starts=[c.starts for _ in range(P) for c in cases])
+    memory = FrontierMemory(P * B * N, env.height, env.width)
     rows = preferences.repeat_interleave(B * N, 0)  # world w = member * B + map, agent rows inside it
-    done = np.zeros(P * B, dtype=bool)
-    discounted = np.zeros((P * B, N))
-    steps = np.full(P * B, float(T))
-    for t in range(T):
+
+    def decide(obs: BatchObs, _t: int) -> np.ndarray:
         move_u = np.tile(torch.rand(B * N, generator=gen, dtype=torch.float64).numpy(), P)
-        maps = obs.maps.reshape(M, 3, env.height, env.width)
-        d = act_frontier(actor, memory, maps[:, 1], maps[:, 2], obs.position.reshape(M, 2),
-                         obs.action_mask.reshape(M, -1), None, move_u, env.cfg.comm_cells, preference=rows)
-        obs, rew, term, trunc, _ = env.step(np.where(done[:, None], STAY, d.actions.reshape(P * B, N)))
-        discounted += gamma**t * rew * ~done[:, None]
-        steps[~done & term] = t + 1
-        done |= term | trunc
-        if done.all():
-            break
-    return discounted.mean(1).reshape(P, B).mean(1), steps.reshape(P, B).mean(1)
+        d = act_frontier_batch(actor, memory, obs, None, move_u, env.cfg.comm_cells, preference=rows)
+        return d.actions.reshape(P * B, N)
+
+    rollout = Rollout(env, decide, gamma=gamma).run()
+    return rollout.discounted.mean(1).reshape(P, B).mean(1), rollout.steps_to_target().reshape(P, B).mean(1)
 
 
 def es_update(env: BatchEnv, actor: FrontierActor, optim, cases, gen: torch.Generator, tc: TrainConfig) -> dict:
@@ -253,21 +233,10 @@ def imitation_update(actor, optim, r: FrontierRollout, tc: TrainConfig) -> dict:
     return {"losses/imitation": float(np.mean(losses)), "losses/imitation_accuracy": float(np.mean(hits))}
 
 
-def model_meta(tc: TrainConfig, iteration: int, steps: int, wall: float, eval_mode: str) -> dict:
-    cfg = tc.env
-    return {
-        "action_space": "frontier", "env": cfg.to_dict(), "reward_case": cfg.reward_case,
-        "num_agents": cfg.num_agents, "layout": {"kind": "frontier", "block": BLOCK, "candidates": MAX_CANDIDATES,
-                                                 "features": CANDIDATE_FEATURES},
-        "hidden": tc.hidden, "eval_mode": eval_mode, "team_sizes": tc.sizes("team_sizes"),
-        "grid_sizes": tc.sizes("grid_sizes"), "code_version": CODE_VERSION,
-        "train": {**asdict(tc), "iterations": iteration, "env_steps": steps, "wall_clock_s": round(wall, 1)},
-        "seed": tc.seed,
-    }
-
-
 def train_frontier(tc: TrainConfig, log=print) -> Path:
     tc.validate()
+    if tc.action_space != "frontier":
+        raise ValueError(f"train_frontier trains --action-space frontier, got {tc.action_space!r}")
     torch.set_num_threads(tc.threads)
     torch.manual_seed(tc.seed)
     out = Path(tc.out)
@@ -291,7 +260,7 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
     env_steps = sum(iteration_env_steps(tc, i) for i in range(start_it))
     for it in range(start_it, iterations):
         t0 = time.perf_counter()
-        rng = np.random.default_rng([tc.seed, it, 4])
+        rng = seeds.iteration_rng(tc.seed, it, seeds.TRAIN_SETTING)
         n, g = settings[int(rng.integers(len(settings)))]
         imitating = it < tc.imitation_iterations
         es_step = is_es_iteration(tc, it)
@@ -299,7 +268,7 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
         if (n, g, worlds) not in envs:
             envs[(n, g, worlds)] = BatchEnv(cfg.replace(num_agents=n, grid_size=g), worlds, autoreset=False)
         env = envs[(n, g, worlds)]
-        gen = seed_iteration(tc.seed, it)
+        gen = iteration_generators(tc.seed, it)
         cases = training_maps(tc.seed, it, env.cfg, tc.num_worlds)
         env_steps += iteration_env_steps(tc, it)
         if es_step:
@@ -308,7 +277,7 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
             t2 = time.perf_counter()
             metrics.update({"charts/team_size": n, "charts/grid_size": g,
                             "charts/rollout_samples_per_s": samples / (t2 - t0)})
-            progress = f"es N={n} G={g} return {metrics['charts/es_return_mean']:.2f}"
+            kind = f"es N={n} G={g} return {metrics['charts/es_return_mean']:.2f}"
         else:
             rollout = collect(env, actor, tc, cases, gen, imitating)
             t1 = time.perf_counter()
@@ -316,11 +285,11 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
             with torch.no_grad():
                 values = vnorm.denormalize(critic(*rollout.critic_inputs(slice(0, T + 1))).unsqueeze(-1))[..., 0]
             values = values.view(T + 1, tc.num_worlds, n)
-            adv, returns = gae(rollout, values, tc.gamma, tc.gae_lambda)
+            adv, returns = gae(rollout.rewards, rollout.alive, rollout.terminal, values, tc.gamma, tc.gae_lambda)
             if imitating:
                 metrics = imitation_update(actor, imitation_optim, rollout, tc)
             else:
-                order = np.random.default_rng([tc.seed, it, 3]).permutation(n)
+                order = agent_order(tc.seed, it, n)
                 metrics = happo_actor_updates([actor] * n, [optim] * n, partial(agent_samples, rollout, adv), tc,
                                               order)
                 metrics["charts/agent_order"] = "".join(map(str, order))
@@ -333,7 +302,7 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
             metrics.update(rollout.stats)
             metrics.update({"charts/rollout_samples_per_s": samples / (t1 - t0),
                             "charts/update_samples_per_s": samples * tc.epochs / (t2 - t1)})
-            progress = (f"{'imitation' if imitating else 'happo'} N={n} G={g} "
+            kind = (f"{'imitation' if imitating else 'happo'} N={n} G={g} "
                         f"steps/ep {rollout.stats['charts/episode_steps']:.0f}")
         metrics.update({"charts/env_steps": env_steps, "charts/imitating": imitating})
         if (it + 1) % tc.eval_interval == 0 or it + 1 == iterations:
@@ -344,14 +313,13 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
             latest_eval = f"val steps {res['n_steps']['mean']:.1f} robust {res['robustness']:.2f}"
         wall = wall_before + time.perf_counter() - t_start
         logger.write(it, metrics)
-        sys.stderr.write(f"\rit {it + 1}/{iterations} {progress} {samples / (t2 - t0):.0f} samples/s | "
-                         f"{latest_eval}   ")
-        sys.stderr.flush()
+        progress(f"it {it + 1}/{iterations} {kind} {samples / (t2 - t0):.0f} samples/s | {latest_eval}")
         if (it + 1) % tc.checkpoint_interval == 0 or it + 1 == iterations:
-            meta = model_meta(tc, it + 1, env_steps, wall, "greedy")
+            meta = model_meta(tc, FRONTIER_LAYOUT, it + 1, env_steps, wall, "greedy", action_space="frontier",
+                              team_sizes=tc.sizes("team_sizes"), grid_sizes=tc.sizes("grid_sizes"))
             save_training_state(out, it, training_tensors([actor], critic, [learner_optim], critic_optim, vnorm),
                                 {"wall_clock_s": wall, "config": asdict(tc)})
             write_model(out, [actor], critic, meta)
-    sys.stderr.write("\n")
+    progress(None)
     logger.close()
     return out

@@ -8,11 +8,63 @@ labels (step, partners). (Standard types: a custom interface does not build from
 
 from __future__ import annotations
 
-from std_msgs.msg import Int32MultiArray, MultiArrayDimension
+from dataclasses import dataclass
+
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import OccupancyGrid
+from rclpy.qos import QoSProfile
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Int32MultiArray, MultiArrayDimension, String
+
+from . import qos
 
 MAP = "/map"  # ground truth, map QoS, for viewers
 STATUS = "/exploration_status"  # std_msgs/String JSON {step, coverage, done, absent, ...}, map QoS
 CLOCK = "/clock"  # rosgraph_msgs/Clock, simulation time
+SIMULATOR, AGENT = "simulator", "agent"  # who publishes a topic
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One topic of the deployment: name, message type, QoS, who publishes it. A per-agent topic's `name` is
+    relative to /agent_<k> (`full_name(k)`); `observation`: part of the simulator's per-step observation, which an
+    agent needs whole before it decides."""
+
+    name: str
+    msg_type: type
+    qos: QoSProfile
+    publisher: str
+    observation: bool = False
+
+    def full_name(self, k: int | None = None) -> str:
+        return self.name if k is None else f"{agent_ns(k)}/{self.name}"
+
+    @property
+    def ros_type(self) -> str:
+        """The ROS type name, e.g. nav_msgs/msg/OccupancyGrid."""
+        return self.msg_type.__module__.split(".")[0] + "/msg/" + self.msg_type.__name__
+
+
+WORLD_TOPICS = (  # the run's shared topics, all the simulator's
+    Topic(MAP, OccupancyGrid, qos.MAP, SIMULATOR),
+    Topic(STATUS, String, qos.MAP, SIMULATOR),
+    Topic(CLOCK, Clock, qos.CLOCK, SIMULATOR),
+)
+AGENT_TOPICS = {  # kind -> the topic of each agent, in /agent_<k>
+    "local_map": Topic("local_map", OccupancyGrid, qos.DEFAULT, SIMULATOR, observation=True),
+    "transmission_map": Topic("transmission_map", OccupancyGrid, qos.DEFAULT, SIMULATOR, observation=True),
+    "pose": Topic("pose", PoseStamped, qos.DEFAULT, SIMULATOR, observation=True),
+    "comm_partners": Topic("comm_partners", Int32MultiArray, qos.DEFAULT, SIMULATOR),
+    "action": Topic("action", Int32MultiArray, qos.DEFAULT, AGENT),
+    "global_map": Topic("global_map", OccupancyGrid, qos.DEFAULT, AGENT),
+}
+OBSERVATION = tuple(kind for kind, t in AGENT_TOPICS.items() if t.observation)  # what one step's observation is
+
+
+def run_topics(num_agents: int) -> list[tuple[str, Topic]]:
+    """(full name, topic) of every topic of a run of `num_agents` agents: what a recorder subscribes to."""
+    return [(t.full_name(), t) for t in WORLD_TOPICS] + [
+        (t.full_name(k), t) for k in range(num_agents) for t in AGENT_TOPICS.values()]
 READY_STEP = -1  # the step of an agent's start-up "ready"
 ACTION_FIELDS = ("step", "agent", "action")
 
@@ -22,33 +74,32 @@ def agent_ns(k: int) -> str:
 
 
 def local_map(k: int) -> str:
-    return f"{agent_ns(k)}/local_map"
+    return AGENT_TOPICS["local_map"].full_name(k)
 
 
 def transmission_map(k: int) -> str:
-    return f"{agent_ns(k)}/transmission_map"
+    return AGENT_TOPICS["transmission_map"].full_name(k)
 
 
 def pose(k: int) -> str:
-    return f"{agent_ns(k)}/pose"
+    return AGENT_TOPICS["pose"].full_name(k)
 
 
 def action(k: int) -> str:
-    return f"{agent_ns(k)}/action"
+    return AGENT_TOPICS["action"].full_name(k)
 
 
 def global_map(k: int) -> str:
-    return f"{agent_ns(k)}/global_map"
+    return AGENT_TOPICS["global_map"].full_name(k)
 
 
 def comm_partners(k: int) -> str:
-    return f"{agent_ns(k)}/comm_partners"
+    return AGENT_TOPICS["comm_partners"].full_name(k)
 
 
 def agent_topics(k: int) -> dict[str, str]:
     """Every per-agent topic name of agent k, by kind."""
-    return {"local_map": local_map(k), "transmission_map": transmission_map(k), "pose": pose(k),
-            "action": action(k), "global_map": global_map(k), "comm_partners": comm_partners(k)}
+    return {kind: t.full_name(k) for kind, t in AGENT_TOPICS.items()}
 
 
 def action_msg(step: int, agent: int, act: int) -> Int32MultiArray:

@@ -17,7 +17,7 @@ from .actions import ACTION_DELTAS, COMM, NUM_ACTIONS, NUM_MOVES, STAY, check_ac
 from .cells import AGENT_IN_RANGE, FREE, NO_AGENT, OCCUPIED, UNKNOWN
 from .config import EnvConfig
 from .maps import check_map, check_starts, generate_map, sample_starts
-from .metrics import jaccard_of_local_maps
+from .metrics import episode_record, jaccard_of_local_maps
 from .rewards import StepCounts, near_boundary, step_rewards
 
 LOCAL, GLOBAL, TRANS = 0, 1, 2
@@ -301,17 +301,13 @@ class BatchEnv:
         return self.obs(), rewards, terminated, truncated, info
 
     def episode_metrics(self, rows: np.ndarray, success: np.ndarray) -> dict[str, np.ndarray]:
-        """Metrics of the worlds `rows` as they stand (call before they are reset)."""
-        return {
-            "world": rows,
-            "n_steps": self.t[rows].copy(),
-            "success": np.asarray(success)[rows].copy(),
-            "jaccard": jaccard_of_local_maps(self.maps[rows, :, LOCAL]),
-            "ig": self.ig[rows].copy(),
-            "collisions": self.collisions[rows].copy(),
-            "comm_events": self.comm_events[rows].copy(),
-            "coverage": self.coverage[rows].copy(),
-        }
+        """Metrics of the worlds `rows` as they stand (call before they are reset): the per-map fields as arrays
+        over `rows`, and "world" (the rows)."""
+        return {"world": rows, **episode_record(
+            n_steps=self.t[rows].copy(), success=np.asarray(success)[rows].copy(),
+            jaccard=jaccard_of_local_maps(self.maps[rows, :, LOCAL]), ig=self.ig[rows].copy(),
+            collisions=self.collisions[rows].copy(), comm_events=self.comm_events[rows].copy(),
+            coverage=self.coverage[rows].copy())}
 
     def state(self) -> np.ndarray:
         """Centralised-critic state (B, 2, H, W) int8: team map (0/1/2) and agent ids + 1 at positions."""

@@ -34,7 +34,7 @@ from .cells import AGENT_IN_RANGE, FREE, UNKNOWN
 from .config import EnvConfig
 from .maps import check_map, check_starts, generate_map, sample_starts
 from .masks import action_mask
-from .metrics import jaccard_of_local_maps
+from .metrics import episode_record, jaccard_of_local_maps
 from .render import render_world
 from .rewards import StepCounts, near_boundary, step_rewards
 
@@ -296,15 +296,9 @@ class DMARLEnv(ParallelEnv):
         return obs, rewards, terms, truncs, info
 
     def episode_metrics(self, success: bool) -> dict[str, Any]:
-        return {
-            "n_steps": self.t,
-            "success": success,
-            "jaccard": float(jaccard_of_local_maps(np.stack(self.local))),
-            "ig": self.ig,
-            "collisions": self.collisions,
-            "comm_events": self.comm_events,
-            "coverage": self.coverage,
-        }
+        jaccard = float(jaccard_of_local_maps(np.stack(self.local)))
+        return episode_record(n_steps=self.t, success=success, jaccard=jaccard, ig=self.ig,
+                              collisions=self.collisions, comm_events=self.comm_events, coverage=self.coverage)
 
     def state(self) -> np.ndarray:
         """(2, H, W) int8: the team map (union of local maps, 0/1/2) and agent id + 1 at each position."""

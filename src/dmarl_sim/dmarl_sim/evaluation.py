@@ -9,15 +9,13 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from .actions import COMM, NUM_MOVES, STAY
 from .batch_env import BatchEnv, BatchObs
 from .config import EnvConfig
 from .metrics import summarize
+from .rollout import Rollout
 from .testmaps import MapCase
 
-EVAL_HORIZON = 1000
-PER_MAP_KEYS = ("n_steps", "success", "jaccard", "ig", "collisions", "comm_events", "coverage")
-_PER_MAP_TYPES = (int, bool, float, int, int, int, float)
+EVAL_HORIZON = 1000  # steps before an evaluation run counts as failed (DESIGN.md: 1000 is a sound default)
 
 
 class Policy(Protocol):
@@ -35,40 +33,22 @@ def evaluate(policy: Policy, cfg: EnvConfig, cases: list[MapCase], record: int |
     if not cases:
         raise ValueError("no maps to evaluate on")
     env = BatchEnv(cfg, len(cases), autoreset=False)
-    obs = env.reset(maps=[c.grid for c in cases], starts=[c.starts for c in cases])
+    env.reset(maps=[c.grid for c in cases], starts=[c.starts for c in cases])
     policy.reset(env)
-    B = len(cases)
-    done = np.zeros(B, dtype=bool)
-    per_map: list[dict[str, Any] | None] = [None] * B
-    coverage = [[float(env.coverage[b])] for b in range(B)]
-    action_counts = np.zeros(3, dtype=np.int64)  # moves, stay, comm
+    coverage = [[float(env.coverage[b])] for b in range(len(cases))]
     trajectory = [env.pos[record].copy()] if record is not None else None
-    while not done.all():
-        actions = policy.act(obs)
-        actions = np.where(done[:, None], STAY, actions)
-        live = actions[~done]
-        action_counts += [(live < NUM_MOVES).sum(), (live == STAY).sum(), (live == COMM).sum()]
-        obs, _, terminated, truncated, info = env.step(actions)
-        policy.observe(info)
-        for b in np.flatnonzero(~done):
+    record_state: dict[str, np.ndarray] = {}
+    rollout = Rollout(env, lambda obs, _t: policy.act(obs), names=[c.name for c in cases])
+    for step in rollout:
+        policy.observe(step.info)
+        for b in np.flatnonzero(step.live):
             coverage[b].append(float(env.coverage[b]))
-        if trajectory is not None and not done[record]:
+        if trajectory is not None and step.live[record]:
             trajectory.append(env.pos[record].copy())
-        if "final" in info:
-            final = info["final"]
-            for i, b in enumerate(final["world"]):
-                if done[b]:
-                    continue
-                per_map[b] = map_record(cases[b].name, final, i)
-                if b == record:
-                    record_state = {
-                        "global_maps": env.maps[b, :, 1].copy(),
-                        "local_maps": env.maps[b, :, 0].copy(),
-                        "team_map": env.state()[b, 0].copy(),
-                    }
-            done |= terminated | truncated
-    shares = dict(zip(("move", "stay", "comm"), (action_counts / max(1, action_counts.sum())).tolist()))
-    result = result_record(policy.name, cfg, per_map, coverage, shares)  # type: ignore[arg-type]
+            if rollout.done[record]:
+                record_state = {"global_maps": env.maps[record, :, 1].copy(),
+                                "local_maps": env.maps[record, :, 0].copy(), "team_map": env.state()[record, 0].copy()}
+    result = result_record(policy.name, cfg, rollout.per_map, coverage, rollout.shares)  # type: ignore[arg-type]
     if trajectory is not None:
         result["_recorded"] = {
             "map": cases[record].name,
@@ -77,11 +57,6 @@ def evaluate(policy: Policy, cfg: EnvConfig, cases: list[MapCase], record: int |
             **record_state,
         }
     return result
-
-
-def map_record(name: str, final: dict[str, np.ndarray], i: int) -> dict[str, Any]:
-    """One map's metrics from the `final` arrays of BatchEnv (entry i): the per_map schema of every result."""
-    return {"map": name, **{key: kind(final[key][i]) for key, kind in zip(PER_MAP_KEYS, _PER_MAP_TYPES)}}
 
 
 def result_record(policy_name: str, cfg: EnvConfig, per_map: list[dict[str, Any]], coverage_curves: list[list[float]],

@@ -10,6 +10,31 @@ import numpy as np
 
 from .cells import UNKNOWN
 
+# One map's record (an episode's end), the per_map schema of every result: field -> type. Both envs build it
+# with `episode_record`, evaluation reads it with `map_record`.
+PER_MAP_FIELDS: dict[str, type] = {
+    "n_steps": int,  # steps taken (to success, or to the horizon)
+    "success": bool,  # the team reached the coverage target
+    "jaccard": float,  # Eq. 16 over the agents' local maps at the end
+    "ig": int,  # cells added to members' global maps by merges, summed over the episode
+    "collisions": int,
+    "comm_events": int,  # steps at which at least one cluster formed
+    "coverage": float,  # share of free cells known to the team
+}
+
+
+def episode_record(**fields: Any) -> dict[str, Any]:
+    """The per-map fields of one episode or of several (arrays), checked against PER_MAP_FIELDS."""
+    if set(fields) != set(PER_MAP_FIELDS):
+        raise ValueError(f"an episode record has the fields {sorted(PER_MAP_FIELDS)}, got {sorted(fields)}")
+    return {key: fields[key] for key in PER_MAP_FIELDS}
+
+
+def map_record(name: str, final: dict[str, Any], i: int | None = None) -> dict[str, Any]:
+    """One map's JSON record {"map": name, field: value}: entry i of batched `final` arrays, or a single one."""
+    return {"map": name, **{key: kind(final[key] if i is None else final[key][i])
+                            for key, kind in PER_MAP_FIELDS.items()}}
+
 
 def jaccard_of_local_maps(local_maps: np.ndarray) -> np.ndarray:
     """Eq. 16: mean Jaccard index of the known-cell sets over all agent pairs.

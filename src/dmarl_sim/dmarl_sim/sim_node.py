@@ -19,25 +19,26 @@ import time
 from pathlib import Path
 
 import numpy as np
-from geometry_msgs.msg import PoseStamped
-from nav_msgs.msg import OccupancyGrid
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
-from std_msgs.msg import Int32MultiArray, String
+from std_msgs.msg import String
 
-from dmarl_msgs_py import qos, ros, topics
+from dmarl_msgs_py import ros, topics
 from dmarl_msgs_py.fileio import atomic_write_json
 from dmarl_msgs_py.grid import cell_to_pose, grid_to_msg, stamp_of, transmission_to_msg
 from dmarl_msgs_py.validate import Rejections
 
-from .actions import COMM, NUM_ACTIONS, NUM_MOVES, STAY
+from . import seeds
+from .actions import COMM, NUM_ACTIONS, STAY
 from .batch_env import BatchEnv
 from .config import EnvConfig
-from .evaluation import EVAL_HORIZON, map_record, result_record
+from .evaluation import EVAL_HORIZON, result_record
 from .maps import MapFileError, read_map_yaml, sample_starts
+from .metrics import map_record
 from .params import declare, declare_config
+from .rollout import action_counts, action_shares
 from .testmaps import MapCase, generated_case, load_testset
 
 STATUS_EVERY = 10  # steps between two /exploration_status messages (besides changes, the heartbeat and the end)
@@ -54,11 +55,11 @@ def choose_world(cfg: EnvConfig, test_map: int, map_file: str, map_seed: int, se
         if abs(loaded.resolution - cfg.cell_size) > 1e-9:
             raise MapFileError(f"{map_file}: resolution {loaded.resolution} m per cell, but the world (and its "
                                f"policy) uses cell_size {cfg.cell_size} m; resample the map or change cell_size")
-        rng = np.random.default_rng(np.random.SeedSequence([seed, 0]))
-        starts = sample_starts(rng, loaded.grid, cfg.num_agents, cfg.start_placement, cfg.comm_cells)
+        starts = sample_starts(seeds.map_file_starts_rng(seed, 0), loaded.grid, cfg.num_agents, cfg.start_placement,
+                               cfg.comm_cells)
         return MapCase(Path(map_file).stem, loaded.grid, starts), (loaded.origin[0], loaded.origin[1])
     if map_seed >= 0:
-        return generated_case(np.random.default_rng(map_seed), cfg, f"seed_{map_seed}"), (0.0, 0.0)
+        return generated_case(seeds.generated_map_rng(map_seed), cfg, f"seed_{map_seed}"), (0.0, 0.0)
     cases = load_testset()
     if not 0 <= test_map < len(cases):
         raise ValueError(f"test_map must be in 0..{len(cases) - 1}, got {test_map}")
@@ -91,24 +92,22 @@ class SimNode(Node):
         self.env = BatchEnv(self.cfg, 1, autoreset=False)
         self.env.reset(maps=[self.case.grid], starts=[self.case.starts])
         self.rejections = Rejections(self.get_logger())
-        self.map_pub = self.create_publisher(OccupancyGrid, topics.MAP, qos.MAP)
+        world = {t.name: t for t in topics.WORLD_TOPICS}
+        self.map_pub, self.status_pub, self.clock_pub = (
+            self.create_publisher(world[name].msg_type, name, world[name].qos)
+            for name in (topics.MAP, topics.STATUS, topics.CLOCK))
         self.map_pub.publish(grid_to_msg(self.case.grid, self.cfg.cell_size, origin_xy=self.origin))  # latched
-        self.status_pub = self.create_publisher(String, topics.STATUS, qos.MAP)
-        self.clock_pub = self.create_publisher(ClockMsg, topics.CLOCK, qos.CLOCK)
-        self.local_pubs = [self.create_publisher(OccupancyGrid, topics.local_map(k), qos.DEFAULT)
-                           for k in range(self.N)]
-        self.trans_pubs = [self.create_publisher(OccupancyGrid, topics.transmission_map(k), qos.DEFAULT)
-                           for k in range(self.N)]
-        self.pose_pubs = [self.create_publisher(PoseStamped, topics.pose(k), qos.DEFAULT) for k in range(self.N)]
-        self.partner_pubs = [self.create_publisher(Int32MultiArray, topics.comm_partners(k), qos.DEFAULT)
-                             for k in range(self.N)]
+        # every per-agent topic the simulator publishes, from the one topic table: kind -> [publisher of agent k]
+        self.agent_pubs = {kind: [self.create_publisher(t.msg_type, t.full_name(k), t.qos) for k in range(self.N)]
+                           for kind, t in topics.AGENT_TOPICS.items() if t.publisher == topics.SIMULATOR}
         self.actions: dict[int, dict[int, int]] = {}  # step -> agent -> action
         self.ready: set[int] = set()
         self.stale = 0
+        action = topics.AGENT_TOPICS["action"]
         for k in range(self.N):
-            self.create_subscription(Int32MultiArray, topics.action(k),
-                                     self.rejections.guard(topics.action(k), lambda m, k=k: self._on_action(k, m)),
-                                     qos.DEFAULT)
+            self.create_subscription(action.msg_type, action.full_name(k),
+                                     self.rejections.guard(action.full_name(k), lambda m, k=k: self._on_action(k, m)),
+                                     action.qos)
         self.missing: list[dict] = []  # {"agent", "step"} for actions that did not come in time
         self.absent: set[int] = set()
         self.announced_absent: set[int] = set()  # the absent set the last status carried
@@ -146,7 +145,7 @@ class SimNode(Node):
 
     def wait_for_agents(self) -> None:
         extra = self.listeners
-        per_agent = [*self.local_pubs, *self.trans_pubs, *self.pose_pubs, *self.partner_pubs]
+        per_agent = [p for pubs in self.agent_pubs.values() for p in pubs]
 
         def all_ready() -> bool:
             return (len(self.ready) == self.N and not self.crowded_topics()
@@ -191,11 +190,12 @@ class SimNode(Node):
         self.clock_pub.publish(clock)
         cell = self.cfg.cell_size
         for k in range(self.N):
-            self.local_pubs[k].publish(grid_to_msg(self.env.maps[0, k, 0], cell, stamp, origin_xy=self.origin))
-            self.trans_pubs[k].publish(transmission_to_msg(self.env.maps[0, k, 2], self.env.radio_range(0, k), cell,
-                                                           stamp, origin_xy=self.origin))
+            pubs = {kind: self.agent_pubs[kind][k] for kind in topics.OBSERVATION}
+            pubs["local_map"].publish(grid_to_msg(self.env.maps[0, k, 0], cell, stamp, origin_xy=self.origin))
+            pubs["transmission_map"].publish(transmission_to_msg(self.env.maps[0, k, 2], self.env.radio_range(0, k),
+                                                                 cell, stamp, origin_xy=self.origin))
             y, x = self.env.pos[0, k]
-            self.pose_pubs[k].publish(cell_to_pose(int(y), int(x), cell, stamp, origin_xy=self.origin))
+            pubs["pose"].publish(cell_to_pose(int(y), int(x), cell, stamp, origin_xy=self.origin))
 
     def publish_partners(self, t: int, acts: np.ndarray) -> None:
         """To each agent that chose comm at t: the agents within r_c of it at t that chose comm too (the direct
@@ -204,7 +204,7 @@ class SimNode(Node):
         within = self.env.within[0]  # (N, N) direct links at the positions of step t
         for k in np.flatnonzero(comm):
             partners = [int(j) for j in np.flatnonzero(comm & within[k]) if j != k]
-            self.partner_pubs[k].publish(topics.partners_msg(t, partners))
+            self.agent_pubs["comm_partners"][k].publish(topics.partners_msg(t, partners))
 
     def publish_status(self, done: bool, **extra) -> None:
         self.announced_absent = set(self.absent)
@@ -234,7 +234,7 @@ class SimNode(Node):
                         self.get_logger().warning(f"no action from agent {k} for step {t} within "
                                                   f"{self.action_timeout} s: it stays until it answers again")
             self.publish_partners(t, acts[0])
-            self.action_counts += [(acts < NUM_MOVES).sum(), (acts == STAY).sum(), (acts == COMM).sum()]
+            self.action_counts += action_counts(acts)
             _, _, term, trunc, info = self.env.step(acts)
             self.trajectory.append(self.env.pos[0].copy())
             self.coverage.append(float(self.env.coverage[0]))
@@ -259,7 +259,7 @@ class SimNode(Node):
         def rate(mask: np.ndarray) -> float | None:
             return float(mask.sum() / steps[mask].sum()) if mask.any() else None
 
-        shares = dict(zip(("move", "stay", "comm"), (self.action_counts / max(1, self.action_counts.sum())).tolist()))
+        shares = action_shares(self.action_counts)
         return {
             **result_record(self.policy_name, self.cfg, [per_map], [self.coverage], shares),
             "deployed": {

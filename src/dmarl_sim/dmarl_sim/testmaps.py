@@ -17,12 +17,12 @@ import numpy as np
 
 from dmarl_msgs_py.fileio import atomic_write_json
 
+from . import seeds
 from .config import EnvConfig
 from .maps import MapFileError, check_starts, generate_map, read_map_yaml, sample_starts, write_map_yaml
 
 TESTSET_VERSION = "v1"
 TESTSET_SIZE = 25
-TEST_SEED_NAMESPACE = 0x7E57_0001  # first word of every test map's SeedSequence entropy
 
 
 @dataclass(frozen=True)
@@ -38,32 +38,28 @@ def generated_case(rng: np.random.Generator, cfg: EnvConfig, name: str) -> MapCa
     return MapCase(name, grid, sample_starts(rng, grid, cfg.num_agents, cfg.start_placement, cfg.comm_cells))
 
 
-FAMILIES = {  # name: (EnvConfig overrides, description); generated maps, never the 25 test maps
+EVAL_SETS = {  # name: (EnvConfig overrides, description); generated maps, never the 25 test maps
     "dense": ({"obstacle_density": 0.35}, "35 % rectangles, uniform starts"),
     "clustered": ({"start_placement": "clustered"}, "20 % rectangles, all agents start within r_c/2 of one cell"),
     "rooms": ({"map_family": "rooms"}, "rooms with doors + 20 % obstacles, uniform starts"),
     "rect": ({}, "20 % rectangles, uniform starts (the test maps' generator, other seeds)"),
 }
-FAMILY_NAMESPACE = 0xFA11_0001  # first word of every family map's SeedSequence entropy
+"""Evaluation sets: a map generator (`EnvConfig.map_family`) and the world settings around it. Not to be confused
+with the generators themselves (`config.MAP_FAMILIES`); `dmarl eval --family` names a set."""
+STUDY_SETS = tuple(name for name in EVAL_SETS if name != "rect")  # what docs/results.md reports beside the test maps
 
 
-def family_maps(name: str, count: int = TESTSET_SIZE, base: EnvConfig | None = None) -> list[MapCase]:
-    """`count` maps of a family, with the starts of `base`'s team (default EnvConfig()) on `base`'s map size.
-    Map i is drawn from SeedSequence([FAMILY_NAMESPACE, family index, i])."""
-    if name not in FAMILIES:
-        raise ValueError(f"unknown map family {name!r}; known: {', '.join(FAMILIES)}")
-    cfg = (base or EnvConfig()).replace(**FAMILIES[name][0])
-    idx = list(FAMILIES).index(name)
-    return [generated_case(np.random.default_rng(np.random.SeedSequence([FAMILY_NAMESPACE, idx, i])), cfg,
-                           f"{name}_{i:02d}") for i in range(count)]
+def eval_set_maps(name: str, count: int = TESTSET_SIZE, base: EnvConfig | None = None) -> list[MapCase]:
+    """`count` maps of an evaluation set, with the starts of `base`'s team (default EnvConfig()) on `base`'s map
+    size. Map i is drawn from the set's own stream (`seeds.eval_set_rng`)."""
+    if name not in EVAL_SETS:
+        raise ValueError(f"unknown evaluation set {name!r}; known: {', '.join(EVAL_SETS)}")
+    cfg = (base or EnvConfig()).replace(**EVAL_SETS[name][0])
+    return [generated_case(seeds.eval_set_rng(name, i), cfg, f"{name}_{i:02d}") for i in range(count)]
 
 
 def testset_dir(version: str = TESTSET_VERSION) -> Path:
     return Path(str(resources.files("dmarl_sim") / "testmaps" / version))
-
-
-def heldout_map_rng(index: int) -> np.random.Generator:
-    return np.random.default_rng(np.random.SeedSequence([TEST_SEED_NAMESPACE, index]))
 
 
 def make_testset(out_dir: str | Path, cfg: EnvConfig, count: int = TESTSET_SIZE) -> Path:
@@ -71,14 +67,14 @@ def make_testset(out_dir: str | Path, cfg: EnvConfig, count: int = TESTSET_SIZE)
     out = Path(out_dir)
     entries = []
     for i in range(count):
-        case = generated_case(heldout_map_rng(i), cfg, f"map_{i:02d}")
+        case = generated_case(seeds.heldout_map_rng(i), cfg, f"map_{i:02d}")
         name, starts = case.name, case.starts
         write_map_yaml(out / f"{name}.yaml", case.grid, cfg.cell_size)
         entries.append(
             {
                 "name": name,
                 "yaml": f"{name}.yaml",
-                "seed_entropy": [TEST_SEED_NAMESPACE, i],
+                "seed_entropy": [seeds.TEST_MAPS, i],
                 "starts_yx": starts.tolist(),
                 "sha256_pgm": hashlib.sha256((out / f"{name}.pgm").read_bytes()).hexdigest(),
             }
@@ -140,7 +136,7 @@ def load_map_dir(directory: str | Path, num_agents: int, cfg: EnvConfig, seed: i
     cases = []
     for i, path in enumerate(yamls):
         grid = read_map_yaml(path).grid
-        rng = np.random.default_rng(np.random.SeedSequence([seed, i]))
+        rng = seeds.map_file_starts_rng(seed, i)
         try:
             starts = sample_starts(rng, grid, num_agents, cfg.start_placement, cfg.comm_cells)
         except ValueError as exc:

@@ -84,15 +84,15 @@ def bench_train(iterations: int = 3, num_worlds: int = 16, horizon: int = 200) -
     all epochs), measured over a few real training iterations in one process."""
     import tempfile
 
-    from dmarl_agent.train import train
     from dmarl_agent.train_config import TrainConfig
+    from dmarl_agent.train_primitive import train_primitive
 
     with tempfile.TemporaryDirectory() as tmp:
         tc = TrainConfig(env=EnvConfig(horizon=horizon), total_steps=iterations * num_worlds * horizon,
                          num_worlds=num_worlds, out=tmp, eval_interval=10**6, checkpoint_interval=10**6,
                          log_tensorboard=False)
         start = time.perf_counter()
-        train(tc, log=lambda *_: None)
+        train_primitive(tc, log=lambda *_: None)
         wall = time.perf_counter() - start
         import csv
 

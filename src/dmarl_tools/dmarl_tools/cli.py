@@ -13,7 +13,7 @@ from dmarl_sim.baselines import BASELINES
 from dmarl_sim.config import ConfigError, EnvConfig
 from dmarl_sim.evaluation import EVAL_HORIZON, evaluate, public, table
 from dmarl_sim.maps import MapFileError
-from dmarl_sim.testmaps import FAMILIES, TESTSET_SIZE, family_maps, load_map_dir, load_testset, make_testset
+from dmarl_sim.testmaps import EVAL_SETS, TESTSET_SIZE, eval_set_maps, load_map_dir, load_testset, make_testset
 
 from .config_args import add_config_arguments, config_from_args
 
@@ -40,8 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--policy", required=True, help=f"a baseline ({', '.join(BASELINES)}) or models/NAME")
     ev.add_argument("--maps", type=_positive_int, default=TESTSET_SIZE, help="use the first N test maps")
     ev.add_argument("--maps-dir", type=Path, default=None, help="evaluate on every map_server YAML in DIR")
-    ev.add_argument("--family", choices=tuple(FAMILIES), default=None,
-                    help="generated maps of this family instead of the 25 test maps (default with --agents or "
+    ev.add_argument("--family", "--eval-set", dest="family", choices=tuple(EVAL_SETS), default=None,
+                    help="generated maps of this evaluation set instead of the 25 test maps (default with --agents or "
                     "--grid-size: rect)")
     ev.add_argument("--agents", type=_positive_int, default=None, help="team size (generated maps; default 4)")
     ev.add_argument("--grid-size", type=_positive_int, default=None, help="map side in cells (generated maps)")
@@ -147,7 +147,7 @@ def _eval_cases(args: argparse.Namespace, cfg: EnvConfig):
     if args.maps_dir is not None:
         return load_map_dir(args.maps_dir, cfg.num_agents, cfg, seed=args.seed)[: args.maps]
     if args.family is not None or args.agents is not None or args.grid_size is not None:
-        return family_maps(args.family or "rect", args.maps, cfg)
+        return eval_set_maps(args.family or "rect", args.maps, cfg)
     return load_testset(limit=args.maps)
 
 
@@ -157,7 +157,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.maps_dir is not None and (args.family or args.grid_size):
         raise CliError("--maps-dir brings its own maps: it cannot be combined with --family or --grid-size")
     policy, cfg = make_policy(args.policy, args.seed, args.tie_break)
-    overrides = {**(FAMILIES[args.family][0] if args.family else {}),
+    overrides = {**(EVAL_SETS[args.family][0] if args.family else {}),
                  **({"num_agents": args.agents} if args.agents else {}),
                  **({"grid_size": args.grid_size} if args.grid_size else {})}
     if overrides:  # the world to run in; a model that cannot run there says which field it was trained with
@@ -212,8 +212,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_maps(args: argparse.Namespace) -> int:
-    import numpy as np
-
+    from dmarl_sim import seeds
     from dmarl_sim.maps import generate_map, write_map_yaml
 
     if args.what == "make-testset":
@@ -221,19 +220,29 @@ def cmd_maps(args: argparse.Namespace) -> int:
         print(f"wrote {out}")
     else:
         cfg = EnvConfig(grid_size=args.size, obstacle_density=args.density, map_family=args.family)
-        grid = generate_map(np.random.default_rng(args.seed), cfg.grid_size, cfg.obstacle_density, cfg.map_family)
+        grid = generate_map(seeds.generated_map_rng(args.seed), cfg.grid_size, cfg.obstacle_density, cfg.map_family)
         print(f"wrote {write_map_yaml(args.out, grid, cfg.cell_size)}")
     return 0
 
 
+def trainer_for(tc: TrainConfig):
+    """The trainer of the config's action space (each imports the shared HAPPO parts, never the other)."""
+    if tc.action_space == "frontier":
+        from dmarl_agent.train_frontier import train_frontier
+
+        return train_frontier
+    from dmarl_agent.train_primitive import train_primitive
+
+    return train_primitive
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from dmarl_agent.policy import load_policy
-    from dmarl_agent.train import train
 
     tc = config_from_args(TrainConfig, args)
     if not tc.command:
         tc.command = "dmarl " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("dmarl") else ""
-    out = train(tc)
+    out = trainer_for(tc)(tc)
     print(f"wrote {out}")
     if tc.eval_at_end:
         policy = load_policy(out)

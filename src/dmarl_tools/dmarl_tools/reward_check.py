@@ -6,14 +6,13 @@ less return, no amount of training on that case will prefer it (docs/training.md
 
 from __future__ import annotations
 
-import numpy as np
-
 from dmarl_agent.frontier import FrontierActor
 from dmarl_agent.policy import FrontierPolicy
-from dmarl_agent.train import training_maps
+from dmarl_agent.run import training_maps
 from dmarl_sim.baselines import Baseline
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.config import EnvConfig
+from dmarl_sim.rollout import Rollout
 
 POLICIES = ("minpos", "minpos-gain", "frontier-teacher")
 MAP_SEED = 123  # a namespace of training_maps no shipped run used for iteration 0 (their seeds are 0-2)
@@ -30,21 +29,13 @@ def returns_and_steps(name: str, cfg: EnvConfig, worlds: int, gamma: float) -> t
     not reached), of policy `name` in `cfg` on `worlds` training maps."""
     cases = training_maps(MAP_SEED, 0, cfg, worlds)
     env = BatchEnv(cfg, worlds, autoreset=False)
-    obs = env.reset(maps=[c.grid for c in cases], starts=[c.starts for c in cases])
+    env.reset(maps=[c.grid for c in cases], starts=[c.starts for c in cases])
     policy = _policy(name, cfg)
     policy.reset(env)
-    done = np.zeros(worlds, dtype=bool)
-    discounted = np.zeros((worlds, cfg.num_agents))
-    steps = np.full(worlds, float(cfg.horizon))
-    for t in range(cfg.horizon):
-        obs, reward, terminated, truncated, info = env.step(policy.act(obs))
-        policy.observe(info)
-        discounted += gamma**t * reward * ~done[:, None]
-        steps[~done & terminated] = t + 1
-        done |= terminated | truncated
-        if done.all():
-            break
-    return float(discounted.mean()), float(steps.mean())
+    rollout = Rollout(env, lambda obs, _t: policy.act(obs), gamma=gamma)
+    for step in rollout:
+        policy.observe(step.info)
+    return rollout.mean_return(), float(rollout.steps_to_target().mean())
 
 
 def reward_check(team_sizes=(2, 4, 8), worlds: int = 16, horizon: int = 400, gamma: float = 0.99,

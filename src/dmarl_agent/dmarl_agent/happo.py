@@ -1,0 +1,138 @@
+"""The HAPPO pieces both trainers share (Zhong et al., JMLR 2024; Eqs. 2-4 of the paper): per-agent GAE, the
+sequential actor update with its correction factor, the critic update and the value normaliser.
+
+`happo_actor_updates` is the one place that holds HAPPO's agent order and correction factor: agents are updated one
+after another in a random permutation, and agent i_{k+1} optimises its clipped objective on M^{i_1:k} * A, where M
+is the product of the ratios pi_new / pi_old of the agents updated before it (Eq. 3).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from .train_config import TrainConfig
+
+
+class ValueNorm:
+    """Running mean/std of the value targets, per agent (PopArt-style normalisation without the rescale)."""
+
+    def __init__(self, n: int, beta: float = 0.999):
+        self.beta = beta
+        self.mean = torch.zeros(n, dtype=torch.float64)
+        self.sq = torch.zeros(n, dtype=torch.float64)
+        self.debias = torch.zeros(1, dtype=torch.float64)
+
+    def update(self, x: torch.Tensor) -> None:  # x: (S, N)
+        x = x.double()
+        self.mean = self.beta * self.mean + (1 - self.beta) * x.mean(0)
+        self.sq = self.beta * self.sq + (1 - self.beta) * (x**2).mean(0)
+        self.debias = self.beta * self.debias + (1 - self.beta)
+
+    def stats(self) -> tuple[torch.Tensor, torch.Tensor]:
+        mean = self.mean / self.debias.clamp(min=1e-5)
+        var = (self.sq / self.debias.clamp(min=1e-5) - mean**2).clamp(min=1e-2)
+        return mean.float(), var.sqrt().float()
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        mean, std = self.stats()
+        return (x - mean) / std
+
+    def denormalize(self, x: torch.Tensor) -> torch.Tensor:
+        mean, std = self.stats()
+        return x * std + mean
+
+
+def gae(rewards: torch.Tensor, alive: torch.Tensor, terminal: torch.Tensor, values: torch.Tensor, gamma: float,
+        lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-agent advantages and returns of a rollout of T steps in B worlds. rewards: (T, B, N); alive, terminal:
+    (T, B) bool (the world had not finished before step t; it reached the target at step t); values: (T+1, B, N)
+    denormalised. A terminated world's next value is 0; the last step bootstraps from V(s_T) (truncation)."""
+    T = rewards.shape[0]
+    adv = torch.zeros_like(rewards)
+    last = torch.zeros_like(rewards[0])
+    for t in reversed(range(T)):
+        nonterminal = (~terminal[t]).float()[:, None]
+        next_alive = alive[t + 1].float()[:, None] if t + 1 < T else torch.ones_like(nonterminal)
+        delta = rewards[t] + gamma * values[t + 1] * nonterminal - values[t]
+        last = delta + gamma * lam * nonterminal * next_alive * last
+        adv[t] = last
+    return adv, adv + values[:-1]
+
+
+FACTOR_CLAMP = 10.0  # bounds M so one agent's large ratio cannot swamp the next agents' objectives
+
+
+def correction_factor(factor: torch.Tensor, new_logp: torch.Tensor, old_logp: torch.Tensor) -> torch.Tensor:
+    """Eq. 3: M^{i_1:k+1} = (pi_new^{i_k} / pi_old^{i_k}) M^{i_1:k}, per sample, clamped to [0, FACTOR_CLAMP]."""
+    return factor * torch.exp(new_logp - old_logp).clamp(0.0, FACTOR_CLAMP)
+
+
+@dataclass
+class AgentSamples:
+    """Agent k's alive samples of one rollout, as the actor update needs them."""
+
+    inputs: tuple[torch.Tensor, ...]  # actor inputs, each (S, ...)
+    mask: torch.Tensor | None  # (S, A) bool, or None when masks are off
+    actions: torch.Tensor  # (S,) chosen action (or choice) index
+    old_logp: torch.Tensor  # (S,) log pi_old
+    adv: torch.Tensor  # (S,) advantages (normalised here)
+
+
+def happo_actor_updates(actors, optims, samples_of, tc: TrainConfig, order: np.ndarray) -> dict:
+    """Sequential HAPPO update. The agent order is a random permutation each iteration; the correction factor
+    M (Eq. 3) starts at 1 and is multiplied by each updated agent's ratio pi_new/pi_old before the next agent
+    optimises its clipped objective (Eq. 2) on M * A. `samples_of(k)` gives agent k's AgentSamples; `actors[k]`
+    may be one shared network for every k (the frontier policy), updated k after k in the same order."""
+    factor: torch.Tensor | None = None
+    losses, entropies, clipfracs = [], [], []
+    for k in order:
+        s = samples_of(k)
+        S = len(s.actions)
+        factor = torch.ones(S) if factor is None else factor
+        A = (s.adv - s.adv.mean()) / (s.adv.std() + 1e-8)
+        for _ in range(tc.epochs):
+            perm = torch.randperm(S)
+            for mb in perm.chunk(tc.minibatches):
+                logits = actors[k](*(x[mb] for x in s.inputs), None if s.mask is None else s.mask[mb])
+                logp_all = torch.log_softmax(logits, -1)
+                new = logp_all.gather(1, s.actions[mb, None]).squeeze(1)
+                ratio = torch.exp(new - s.old_logp[mb])
+                surr = torch.min(ratio * A[mb], torch.clamp(ratio, 1 - tc.clip, 1 + tc.clip) * A[mb])
+                entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
+                loss = -(factor[mb] * surr).mean() - tc.ent_coef * entropy
+                optims[k].zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(actors[k].parameters(), tc.max_grad_norm)
+                optims[k].step()
+                losses.append(loss.item())
+                entropies.append(entropy.item())
+                clipfracs.append(((ratio - 1).abs() > tc.clip).float().mean().item())
+        with torch.no_grad():
+            logits = actors[k](*s.inputs, s.mask)
+            new_all = torch.log_softmax(logits, -1).gather(1, s.actions[:, None]).squeeze(1)
+            factor = correction_factor(factor, new_all, s.old_logp)
+    return {"losses/policy": float(np.mean(losses)), "losses/entropy": float(np.mean(entropies)),
+            "losses/clipfrac": float(np.mean(clipfracs)), "losses/factor_std": float(factor.std())}
+
+
+def critic_update(critic, optim, vnorm: ValueNorm, inputs: tuple[torch.Tensor, ...], target: torch.Tensor,
+                  tc: TrainConfig) -> dict:
+    """Eq. 4 on normalised returns. inputs: the critic's inputs, each (S, ...); target: (S, N) returns."""
+    vnorm.update(target.reshape(-1, vnorm.mean.shape[0]))
+    target_n = vnorm.normalize(target)
+    vl = []
+    for _ in range(tc.epochs):
+        for mb in torch.randperm(len(target)).chunk(tc.minibatches):
+            loss = ((critic(*(x[mb] for x in inputs)) - target_n[mb]) ** 2).mean()
+            optim.zero_grad()
+            loss.backward()
+            nn.utils.clip_grad_norm_(critic.parameters(), tc.max_grad_norm)
+            optim.step()
+            vl.append(loss.item())
+    return {"losses/value": float(np.mean(vl))}
+
+

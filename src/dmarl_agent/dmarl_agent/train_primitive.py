@@ -1,0 +1,193 @@
+"""HAPPO on the paper's primitive actions (one actor per agent, a shared critic), readable top to bottom.
+
+One iteration: reset B worlds on fresh training maps, roll every world out for T = horizon steps with the
+current actors (sampled actions), compute per-agent GAE advantages with the shared critic (one value head
+per agent, as the rewards are per agent), then update the actors one after another in a random order,
+carrying the correction factor M from agent to agent (`happo.happo_actor_updates`, Eqs. 2-3), and finally the
+critic (Eq. 4). Checkpoints are written atomically and `--resume` continues the same run.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dmarl_sim.actions import NUM_ACTIONS
+from dmarl_sim.batch_env import BatchEnv, BatchObs
+from dmarl_sim.evaluation import evaluate
+from dmarl_sim.rollout import Rollout
+from dmarl_sim.testmaps import MapCase
+
+from .checkpoint import save_training_state, training_tensors, write_model
+from .features import ObsLayout, critic_dim, critic_features
+from .happo import AgentSamples, ValueNorm, critic_update, gae, happo_actor_updates
+from .networks import Actor, Critic
+from .policy import AgentMemory, LearnedPolicy, act
+from .run import (
+    MetricsLog,
+    agent_order,
+    iteration_generators,
+    model_meta,
+    progress,
+    start_or_resume,
+    training_maps,
+    validation_maps,
+)
+from .train_config import TrainConfig
+
+
+@dataclass
+class PrimitiveRollout:
+    feats: torch.Tensor  # (T, B, N, D) actor inputs
+    masks: torch.Tensor  # (T, B, N, NUM_ACTIONS) bool
+    actions: torch.Tensor  # (T, B, N)
+    logp: torch.Tensor  # (T, B, N) log pi_old(a|o)
+    rewards: torch.Tensor  # (T, B, N)
+    states: torch.Tensor  # (T+1, B, Ds) critic inputs
+    alive: torch.Tensor  # (T, B) the world had not finished before step t
+    terminal: torch.Tensor  # (T, B) the world terminated (coverage reached) at step t
+    stats: dict
+
+
+def collect(env: BatchEnv, actors: list[Actor], layout: ObsLayout, tc: TrainConfig, cases: list[MapCase],
+            gen: torch.Generator) -> PrimitiveRollout:
+    B, N, T = env.num_worlds, env.num_agents, tc.env.horizon
+    env.reset(maps=[c.grid for c in cases], starts=[c.starts for c in cases])
+    H, W = env.height, env.width
+    D = layout.actor_dim(H, W)
+    feats = torch.zeros(T, B, N, D)
+    masks = torch.ones(T, B, N, NUM_ACTIONS, dtype=torch.bool)
+    actions = torch.zeros(T, B, N, dtype=torch.long)
+    logp = torch.zeros(T, B, N)
+    rewards = torch.zeros(T, B, N)
+    states = torch.zeros(T + 1, B, critic_dim(N, layout.coarse))
+    alive = torch.zeros(T, B, dtype=torch.bool)
+    terminal = torch.zeros(T, B, dtype=torch.bool)
+    memory = [AgentMemory(B, H, W) for _ in range(N)]
+    for k in range(N):
+        memory[k].visit(env.pos[:, k])
+
+    def critic_state() -> torch.Tensor:
+        return torch.from_numpy(critic_features(env.state()[:, 0], env.pos, env.unknown_in_global, env.t, T,
+                                                layout.coarse))
+
+    def decide(obs: BatchObs, t: int) -> np.ndarray:
+        states[t] = critic_state()
+        step_actions = np.zeros((B, N), dtype=np.int64)
+        for k, actor in enumerate(actors):
+            u = torch.rand(B, generator=gen, dtype=torch.float64).numpy()
+            d = act(actor, layout, obs.maps[:, k], obs.position[:, k], memory[k], obs.action_mask[:, k], u,
+                    tc.masks, N)
+            feats[t, :, k], masks[t, :, k] = d.features, d.mask
+            actions[t, :, k] = torch.from_numpy(d.actions)
+            logp[t, :, k] = d.log_prob
+            step_actions[:, k] = d.actions
+        return step_actions
+
+    coverage_at_end = np.zeros(B)
+    ep_reward = np.zeros(B)
+    rollout = Rollout(env, decide, max_steps=T)
+    for step in rollout:
+        t, live = step.t, step.live
+        for k in range(N):
+            memory[k].visit(env.pos[:, k])
+        alive[t] = torch.from_numpy(live)
+        rewards[t] = torch.from_numpy(step.rewards * live[:, None])
+        ep_reward += step.rewards.mean(1) * live
+        terminal[t] = torch.from_numpy(step.terminated & live)
+        if t == T - 1 or (step.terminated & live).any():
+            coverage_at_end = np.where(live, env.coverage, coverage_at_end)
+    states[rollout.steps] = critic_state()  # V(s_T) of a world cut at the horizon (the rest terminated)
+    stats = {
+        "charts/episode_reward": float(ep_reward.mean()),
+        "charts/coverage_at_horizon": float(coverage_at_end.mean()),
+        **{f"charts/share_{kind}": share for kind, share in rollout.shares.items()},
+        "charts/collisions_per_episode": float(env.collisions.mean()),
+        "charts/success_rate": float(terminal.any(0).float().mean()),
+    }
+    return PrimitiveRollout(feats, masks, actions, logp, rewards, states, alive, terminal, stats)
+
+
+def agent_samples(rollout: PrimitiveRollout, adv: torch.Tensor, k: int, use_masks: bool) -> AgentSamples:
+    """Agent k's alive samples of a primitive-action rollout."""
+    alive = rollout.alive.reshape(-1)
+    return AgentSamples((rollout.feats[:, :, k].reshape(-1, rollout.feats.shape[-1])[alive],),
+                        rollout.masks[:, :, k].reshape(-1, NUM_ACTIONS)[alive] if use_masks else None,
+                        rollout.actions[:, :, k].reshape(-1)[alive], rollout.logp[:, :, k].reshape(-1)[alive],
+                        adv[:, :, k].reshape(-1)[alive])
+
+
+def train_primitive(tc: TrainConfig, log=print) -> Path:
+    tc.validate()
+    if tc.action_space != "primitive":
+        raise ValueError(f"train_primitive trains --action-space primitive, got {tc.action_space!r}")
+    torch.set_num_threads(tc.threads)
+    torch.manual_seed(tc.seed)
+    out = Path(tc.out)
+    cfg = tc.env
+    layout = ObsLayout(kind=tc.layout, memory=tc.memory)
+    N, size = cfg.num_agents, cfg.grid_size
+    actors = [Actor(layout, size, size, tc.hidden) for _ in range(N)]
+    critic = Critic(critic_dim(N, layout.coarse), N, tc.hidden)
+    optims = [torch.optim.Adam(a.parameters(), lr=tc.lr, eps=1e-5) for a in actors]
+    critic_optim = torch.optim.Adam(critic.parameters(), lr=tc.critic_lr, eps=1e-5)
+    vnorm = ValueNorm(N)
+    start_it, wall_before = start_or_resume(tc, out, actors, critic, optims, critic_optim, vnorm, log)
+    iterations = math.ceil(tc.total_steps / (tc.num_worlds * cfg.horizon))
+    env = BatchEnv(cfg, tc.num_worlds, autoreset=False)
+    val_cases = validation_maps(cfg, tc.eval_maps)
+    logger = MetricsLog(out / "logs", tc.log_tensorboard, resume_from=start_it)
+    t_start = time.perf_counter()
+    latest_eval = "-"
+    for it in range(start_it, iterations):
+        t0 = time.perf_counter()
+        gen = iteration_generators(tc.seed, it)
+        rollout = collect(env, actors, layout, tc, training_maps(tc.seed, it, cfg, tc.num_worlds), gen)
+        t1 = time.perf_counter()
+        with torch.no_grad():
+            values = vnorm.denormalize(critic(rollout.states))
+        adv, returns = gae(rollout.rewards, rollout.alive, rollout.terminal, values, tc.gamma, tc.gae_lambda)
+        order = agent_order(tc.seed, it, N)
+        samples_of = partial(agent_samples, rollout, adv, use_masks=tc.masks)
+        metrics = happo_actor_updates(actors, optims, samples_of, tc, order)
+        alive = rollout.alive.reshape(-1)
+        states = rollout.states[:-1].reshape(-1, rollout.states.shape[-1])[alive]
+        metrics.update(critic_update(critic, critic_optim, vnorm, (states,), returns.reshape(-1, N)[alive], tc))
+        t2 = time.perf_counter()
+        steps = (it + 1) * tc.num_worlds * cfg.horizon
+        samples = int(rollout.alive.sum()) * N
+        metrics.update(rollout.stats)
+        metrics.update({"charts/env_steps": steps, "charts/rollout_samples_per_s": samples / (t1 - t0),
+                        "charts/update_samples_per_s": samples * tc.epochs / (t2 - t1),
+                        "charts/agent_order": "".join(map(str, order))})
+        if (it + 1) % tc.eval_interval == 0 or it + 1 == iterations:
+            policy = LearnedPolicy(actors, layout, cfg, mode="sample", seed=0, use_masks=tc.masks)
+            res = evaluate(policy, cfg.replace(horizon=tc.eval_horizon), val_cases, record=None)
+            at_t = [c[min(cfg.horizon, len(c) - 1)] for c in res["coverage_curves"]]
+            metrics.update({"eval/robustness": res["robustness"], "eval/mean_steps": res["n_steps"]["mean"],
+                            "eval/coverage_at_train_horizon": float(np.mean(at_t)),
+                            "eval/share_comm": res["action_shares"]["comm"]})
+            latest_eval = f"val steps {res['n_steps']['mean']:.0f} robust {res['robustness']:.2f}"
+        wall = wall_before + time.perf_counter() - t_start
+        logger.write(it, metrics)
+        filled = int(24 * (it + 1) / iterations)
+        progress(f"[{'#' * filled}{'.' * (24 - filled)}] it {it + 1}/{iterations} steps {steps} "
+                 f"{tc.num_worlds * cfg.horizon / (t2 - t0):.0f} steps/s "
+                 f"cov@T {metrics['charts/coverage_at_horizon']:.2f} comm {metrics['charts/share_comm']:.2f} | "
+                 f"{latest_eval}")
+        if (it + 1) % tc.checkpoint_interval == 0 or it + 1 == iterations:
+            meta = model_meta(tc, layout.to_dict(), it + 1, steps, wall, "sample", masks=tc.masks)
+            save_training_state(out, it, training_tensors(actors, critic, optims, critic_optim, vnorm),
+                                {"wall_clock_s": wall, "config": asdict(tc)})
+            write_model(out, actors, critic, meta)
+    progress(None)
+    logger.close()
+    return out
+
+
