@@ -1,13 +1,15 @@
-"""ROS domain ids for tests: every call gives an id no other test of this process has used, so tests never
-cross-talk (a second pytest process on the machine starts from another base)."""
+"""ROS domain ids for tests: each call claims a free id with the same lock files `dmarl launch` uses
+(`ros.claim_run_domain`), held until the test process ends, so tests never cross-talk with each other, with a
+second pytest process or with a launch running on the machine."""
 
-import itertools
-import os
+from dmarl_msgs_py import ros
 
-_ids = itertools.count()
-_BASE = (os.getpid() * 7) % 120
+TEST_DOMAINS = range(1, 233)  # ROS 2 allows 0..232; 0 stays the user's default
+_held: list[ros.DomainClaim] = []
 
 
 def fresh_domain() -> int:
-    """A domain id in 1..230 not yet handed out in this process (ROS 2 allows 0..232)."""
-    return 1 + (_BASE + next(_ids)) % 230
+    """A domain id in 1..232 that no other process of the project holds, and not handed out before here."""
+    claim = ros.claim_run_domain(TEST_DOMAINS)
+    _held.append(claim)
+    return claim.domain

@@ -24,6 +24,8 @@ from dmarl_sim.evaluation import evaluate
 from dmarl_sim.maps import MapFileError, read_map_yaml, write_map_yaml
 from dmarl_sim.testmaps import load_testset
 
+pytestmark = pytest.mark.ros  # real DDS processes (or a colcon build): `pytest -m "not ros"` skips them
+
 PEER = Path(__file__).with_name("ros_peer.py")
 DMARL = [sys.executable, "-m", "dmarl_tools.cli"]
 

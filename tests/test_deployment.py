@@ -16,6 +16,8 @@ from dmarl_msgs_py import ros
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import load_testset
 
+pytestmark = pytest.mark.ros  # real DDS processes (or a colcon build): `pytest -m "not ros"` skips them
+
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "models" / "case4"
 HORIZON = 200

@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 import rclpy
 from rclpy.node import Node
 from ros_domains import fresh_domain
@@ -15,6 +16,8 @@ from std_msgs.msg import String
 
 from dmarl_agent.launch import node_parameters, params_yaml
 from dmarl_msgs_py import qos, ros, topics
+
+pytestmark = pytest.mark.ros  # real DDS processes (or a colcon build): `pytest -m "not ros"` skips them
 
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "models" / "case4"

@@ -68,6 +68,7 @@ MESSAGES = st.lists(st.one_of(
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(msgs=MESSAGES)
+@pytest.mark.ros
 def test_no_message_on_any_topic_crashes_an_agent_or_corrupts_its_map(agent, msgs):
     types = {OccupancyGrid: OccupancyGrid, PoseStamped: PoseStamped, Int32MultiArray: Int32MultiArray,
              String: String}

@@ -20,6 +20,8 @@ from dmarl_msgs_py import qos, ros
 from dmarl_msgs_py.grid import grid_from_msg
 from dmarl_msgs_py.validate import Rejections, finite_pose
 
+pytestmark = pytest.mark.ros  # real DDS processes (or a colcon build): `pytest -m "not ros"` skips them
+
 ROOT = Path(__file__).resolve().parents[1]
 PEER = Path(__file__).with_name("ros_peer.py")
 

@@ -235,6 +235,7 @@ def test_minpos_gain_leaves_a_small_pocket_for_a_large_unknown_area():
         assert moves[f"frontier, teacher={teacher}"] == expected, moves
 
 
+@pytest.mark.ros
 def test_lossy_radio_drops_the_stated_share_of_received_maps():
     from ros_agents import agent_node, close
 
@@ -255,3 +256,17 @@ def test_lossy_radio_drops_the_stated_share_of_received_maps():
     r = subprocess.run([sys.executable, "-m", "dmarl_tools.cli", "launch", "--policy", str(MODEL), "--drop-rate", "2"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 1 and "--drop-rate must be in [0, 1), got 2.0" in r.stderr
+
+
+def test_committed_launch_files_are_what_launch_files_writes(tmp_path, monkeypatch):
+    """src/dmarl_agent/launch/ holds generated files: regenerating them with the command their header names gives
+    the same bytes (a parameter added to a node shows here until the files are regenerated)."""
+    from dmarl_tools.cli import main
+
+    committed = ROOT / "src" / "dmarl_agent" / "launch"
+    names = sorted(p.name for p in committed.iterdir() if p.suffix in (".yaml", ".py"))
+    assert names == ["case4.launch.py", "case4.params.yaml"]
+    monkeypatch.chdir(ROOT)  # the committed files name the model by its path from the repository root
+    assert main(["launch-files", "--policy", "models/case4", "--out", str(tmp_path)]) == 0
+    for name in names:
+        assert (tmp_path / name).read_text() == (committed / name).read_text(), f"{name} is stale: regenerate it"

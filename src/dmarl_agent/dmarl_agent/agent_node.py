@@ -24,11 +24,10 @@ import numpy as np
 import torch
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from std_msgs.msg import Int32MultiArray, String
 
-from dmarl_msgs_py import ros, topics
+from dmarl_msgs_py import ros, timing, topics
 from dmarl_msgs_py.fileio import atomic_write_json
 from dmarl_msgs_py.grid import (
     STEP_PERIOD,
@@ -94,9 +93,12 @@ class AgentNode(Node):
         env_cfg = declare_config(self, EnvConfig, EnvConfig(horizon=EVAL_HORIZON))
         seed = declare(self, "seed", 0, "seed of the action sampling (the eval seed)")
         mode = declare(self, "mode", "", f"action choice {EVAL_MODES}; empty: the model's eval mode")
-        self.exchange_timeout = declare(self, "exchange_timeout", 0.5, "seconds to wait for a partner's map")
-        self.sim_timeout = declare(self, "sim_timeout", 3.0, "exit when the simulator is silent this long")
-        self.startup_timeout = declare(self, "startup_timeout", 60.0, "seconds to wait for simulator and peers")
+        self.exchange_timeout = declare(self, "exchange_timeout", timing.EXCHANGE_TIMEOUT_S,
+                                        "seconds to wait for a partner's map")
+        self.sim_timeout = declare(self, "sim_timeout", timing.SIM_TIMEOUT_S,
+                                   "exit when the simulator is silent this long")
+        self.startup_timeout = declare(self, "startup_timeout", timing.STARTUP_TIMEOUT_S,
+                                       "seconds to wait for simulator and peers")
         self.out = declare(self, "out", "", "write this agent's final global map and counters (JSON) here")
         self.drop_rate = declare(self, "drop_rate", 0.0, "share of received maps lost (a lossy radio)")
         self.listeners = declare(self, "listeners", 0, "subscribers beyond the team (a recorder) that this agent's "
@@ -142,8 +144,7 @@ class AgentNode(Node):
         for j in range(self.N):
             if j != k:
                 self._subscribe(own["global_map"], j, lambda m, j=j: self._on_map(j, m))
-        self.executor_ = SingleThreadedExecutor(context=context)
-        self.executor_.add_node(self)
+        self.executor_ = ros.executor_for(self)
         self.last_heard = time.monotonic()
 
     def _subscribe(self, topic: topics.Topic, k: int | None, handler) -> None:

@@ -176,6 +176,27 @@ def load_model(model_dir: str | Path, env_cfg: EnvConfig | None = None) -> tuple
     return [a.eval() for a in actors], critic.eval(), meta
 
 
+def verify_model(model_dir: str | Path) -> dict[str, Any]:
+    """The config of a model folder after checking, without building its networks, that every weights file it
+    names is there and has the sha256 config.json records (what a launcher checks before it starts processes
+    that each load the model). Raises CheckpointError naming the problem."""
+    model_dir = Path(model_dir)
+    meta = read_config(model_dir)
+    check_env_fits(meta, None, model_dir)
+    if meta.get("action_space") == "frontier":
+        _frontier_networks(meta, model_dir)  # the layout of this version
+    weights = model_dir / meta.get("weights_dir", ".")
+    needed = ["actor_0.safetensors", "critic.safetensors"] if meta.get("action_space") == "frontier" else [
+        *(f"actor_{k}.safetensors" for k in range(meta["num_agents"])), "critic.safetensors"]
+    for name in needed:
+        path = weights / name
+        if not path.exists():
+            raise CheckpointError(f"{path}: missing")
+        if name not in meta["files"] or _sha256(path) != meta["files"][name]:
+            raise CheckpointError(f"{path}: contents differ from the sha256 in config.json (truncated or replaced)")
+    return meta
+
+
 def _primitive_networks(meta: dict, saved: EnvConfig, model_dir: Path) -> tuple[list[Actor], Critic]:
     try:
         layout = ObsLayout(**meta["layout"])

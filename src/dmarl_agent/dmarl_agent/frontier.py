@@ -27,12 +27,19 @@ from torch import nn
 from dmarl_sim.actions import ACTION_DELTAS, COMM, NUM_MOVES, STAY
 from dmarl_sim.baselines import GAIN_WEIGHT, unknown_in_window
 from dmarl_sim.cells import AGENT_IN_RANGE, FREE, UNKNOWN
+from dmarl_sim.config import EnvConfig
 
-BLOCK = 5  # tile side in cells: one candidate per tile (the sensing window of the paper's 5 x 5 view)
+from .networks import MASKED_LOGIT
+
+# The features assume the world of the paper's sensor (EnvConfig's defaults): a model is only loaded into a world
+# with the same detection_range and cell_size (checkpoint.FRONTIER_FIT_FIELDS), so these follow from them.
+SENSE_RADIUS = EnvConfig().sense_pad  # cells; the sensing window a target's unknown count is taken over
+SENSE_SIDE = 2 * SENSE_RADIUS + 1  # 5: the paper's 5 x 5 view
+WIDE_RADIUS = 3 * SENSE_SIDE // 2  # 7: the 15 x 15 neighbourhood of a target (three sensing windows across)
+BLOCK = SENSE_SIDE  # tile side in cells: one candidate per tile, a tile the size of the sensing window
 TILE_CANDIDATES = 16  # the nearest tiles offered per step
 MAX_CANDIDATES = TILE_CANDIDATES + 1  # K: frontier targets offered per step (the last: the utility pick)
 UTILITY_SLOT = TILE_CANDIDATES
-SENSE_RADIUS = 2  # cells; the 5 x 5 sensing window a target's unknown count is taken over
 DIST_SCALE = 50.0  # cells; distances enter features divided by this (a fixed scale, not the map size)
 SIGHT_DECAY = 30.0  # steps; a teammate seen `age` steps ago weighs exp(-age / SIGHT_DECAY)
 COMM_PHASES = 10  # the shared clock modulo this (agents that both choose comm must do so in the same step)
@@ -171,7 +178,7 @@ def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, 
     cells = np.zeros((M, MAX_CANDIDATES, 2), dtype=np.int64)
     cells[:, :k, 0] = (tile // wb) * BLOCK + inner_k // BLOCK
     cells[:, :k, 1] = (tile % wb) * BLOCK + inner_k % BLOCK
-    window = unknown_in_window(unknown, 2 * SENSE_RADIUS + 1)  # (M, H, W) what each cell would reveal
+    window = unknown_in_window(unknown, SENSE_SIDE)  # (M, H, W) what each cell would reveal
     pick, has_pick = utility_pick(reach, dist, window, mates, mates_valid)
     cells[:, UTILITY_SLOT] = pick
     cand_d[:, UTILITY_SLOT] = np.where(has_pick, dist[rows, pick[:, 0], pick[:, 1]], none)
@@ -181,8 +188,8 @@ def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, 
     is_pick = valid & (cells == pick[:, None]).all(-1) & has_pick[:, None]
 
     # what a target would reveal: unknown cells in the sensing window and in a wider one around it
-    g5 = window[rows[:, None], cells[..., 0], cells[..., 1]] / 25.0
-    g15 = box_sum_at(unknown, cells, 7) / 225.0
+    g5 = window[rows[:, None], cells[..., 0], cells[..., 1]] / SENSE_SIDE**2
+    g15 = box_sum_at(unknown, cells, WIDE_RADIUS) / (2 * WIDE_RADIUS + 1) ** 2
 
     # teammates in range now: straight-line (Chebyshev) distance to each target, and how many are closer than me
     cheb = np.maximum(np.abs(cells[:, :, None, 0] - mates[:, None, :, 0]),
@@ -377,7 +384,7 @@ class FrontierActor(nn.Module):
         weights = PREFERENCE_GAIN * pref[:, :CANDIDATE_FEATURES]
         point = self.point(e)[..., 0] + torch.einsum("mkf,mf->mk", feats, weights)
         logits = torch.cat([point, self.fixed(agent) + pref[:, CANDIDATE_FEATURES:]], -1)
-        return torch.where(mask, logits, torch.full_like(logits, -1e8))
+        return torch.where(mask, logits, torch.full_like(logits, MASKED_LOGIT))
 
 
 class FrontierCritic(nn.Module):

@@ -22,11 +22,12 @@ from typing import Any
 
 import yaml
 
-from dmarl_msgs_py import qos, ros, topics
+from dmarl_msgs_py import qos, ros, timing, topics
 from dmarl_msgs_py.validate import parse_status
 from dmarl_sim.config import EnvConfig, config_leaves
+from dmarl_sim.evaluation import EVAL_HORIZON
 
-from .checkpoint import read_config
+from .checkpoint import verify_model
 
 
 class LaunchError(RuntimeError):
@@ -34,7 +35,8 @@ class LaunchError(RuntimeError):
 
 
 def node_parameters(meta: dict, horizon: int, where: dict[str, Any], out: Path, seed: int = 0,
-                    drop_rate: float = 0.0, action_timeout: float = 5.0, exchange_timeout: float = 0.5,
+                    drop_rate: float = 0.0, action_timeout: float = timing.ACTION_TIMEOUT_S,
+                    exchange_timeout: float = timing.EXCHANGE_TIMEOUT_S,
                     policy: str = "", listeners: int = 0) -> dict[str, dict]:
     """{node full name: parameters} of one deployment: the simulator and each agent, with the checkpoint's world."""
     cfg = EnvConfig.from_dict(meta["env"]).replace(horizon=horizon)
@@ -116,10 +118,7 @@ def check_launch_values(policy: Path, out: Path, agents: int | None, test_map: i
         domain_id = ros.domain_id(domain) if domain is not None or os.environ.get("ROS_DOMAIN_ID") else None
     except ValueError as exc:
         raise LaunchError(str(exc)) from None
-    meta = read_config(policy)
-    from .policy import load_policy
-
-    load_policy(policy)  # the weights load and fit their config (raises CheckpointError naming the problem)
+    meta = verify_model(policy)  # every weights file whole (raises CheckpointError naming the problem)
     n = meta["num_agents"]
     if meta.get("action_space") == "frontier":  # one shared actor: any team size
         if agents is not None:
@@ -131,9 +130,10 @@ def check_launch_values(policy: Path, out: Path, agents: int | None, test_map: i
 
 
 def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0, map_file: Path | None = None,
-           map_seed: int | None = None, record: Path | None = None, domain: int | None = None, horizon: int = 1000,
-           seed: int = 0, progress: bool = True, action_timeout: float = 5.0, drop_rate: float = 0.0,
-           exchange_timeout: float = 0.5) -> dict:
+           map_seed: int | None = None, record: Path | None = None, domain: int | None = None,
+           horizon: int = EVAL_HORIZON, seed: int = 0, progress: bool = True,
+           action_timeout: float = timing.ACTION_TIMEOUT_S, drop_rate: float = 0.0,
+           exchange_timeout: float = timing.EXCHANGE_TIMEOUT_S) -> dict:
     policy, out = Path(policy), Path(out)
     meta, domain = check_launch_values(policy, out, agents, test_map, map_file, map_seed, record, domain, horizon,
                                        seed, drop_rate)
@@ -229,7 +229,6 @@ class Watcher:
     """The launcher's node: /exploration_status for progress and, with a recording, every topic of the run."""
 
     def __init__(self, context, num_agents: int, record: Path | None):
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
         from std_msgs.msg import String
 
@@ -248,8 +247,7 @@ class Watcher:
                                               depth, raw=True)
                 own = [i for i in self.node.get_subscriptions_info_by_topic(name) if i.node_name == "dmarl_launch"]
                 self.recorder.add_channel(name, topic.ros_type, topic.qos, str(own[0].topic_type_hash) if own else "")
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
+        self.executor = ros.executor_for(self.node)
 
     def get_logger(self):
         return self.node.get_logger()

@@ -19,7 +19,7 @@ from dmarl_sim.batch_env import BatchEnv, BatchObs
 from dmarl_sim.cells import UNKNOWN
 from dmarl_sim.config import EnvConfig
 
-from .checkpoint import load_model
+from .checkpoint import load_model, read_config
 from .features import ObsLayout, actor_features
 from .frontier import (
     COMM_CHOICE,
@@ -285,6 +285,15 @@ def load_policy(model_dir: str | Path, env_cfg: EnvConfig | None = None, seed: i
                                use_masks=meta.get("masks", True))
     policy.meta = meta  # the checkpoint's config.json, for callers that report or check it
     return policy
+
+
+def native_config(name: str) -> EnvConfig:
+    """The world a baseline (the paper's) or a model folder (its checkpoint's) runs in, without loading weights."""
+    from dmarl_sim.baselines import BASELINES
+
+    if name in BASELINES or not Path(name).is_dir():
+        return EnvConfig()
+    return EnvConfig.from_dict(read_config(Path(name))["env"])
 
 
 def make_policy(name: str, seed: int = 0, tie_break: str = "random", env_cfg: EnvConfig | None = None):

@@ -24,6 +24,7 @@
     action_timeout: 5.0
     policy_name: models/case4
     out: out/launch/metrics.json
+    listeners: 0
 /agent_0/agent:
   ros__parameters:
     use_sim_time: true
@@ -51,6 +52,7 @@
     drop_rate: 0.0
     exchange_timeout: 0.5
     out: out/launch/agent_0.json
+    listeners: 0
 /agent_1/agent:
   ros__parameters:
     use_sim_time: true
@@ -78,6 +80,7 @@
     drop_rate: 0.0
     exchange_timeout: 0.5
     out: out/launch/agent_1.json
+    listeners: 0
 /agent_2/agent:
   ros__parameters:
     use_sim_time: true
@@ -105,6 +108,7 @@
     drop_rate: 0.0
     exchange_timeout: 0.5
     out: out/launch/agent_2.json
+    listeners: 0
 /agent_3/agent:
   ros__parameters:
     use_sim_time: true
@@ -132,3 +136,4 @@
     drop_rate: 0.0
     exchange_timeout: 0.5
     out: out/launch/agent_3.json
+    listeners: 0

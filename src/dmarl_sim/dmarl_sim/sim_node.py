@@ -20,12 +20,11 @@ from pathlib import Path
 
 import numpy as np
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import String
 
-from dmarl_msgs_py import ros, topics
+from dmarl_msgs_py import ros, timing, topics
 from dmarl_msgs_py.fileio import atomic_write_json
 from dmarl_msgs_py.grid import cell_to_pose, grid_to_msg, stamp_of, transmission_to_msg
 from dmarl_msgs_py.validate import Rejections
@@ -78,9 +77,10 @@ class SimNode(Node):
         map_file = declare(self, "map", "", "a map_server YAML (its resolution must equal cell_size)")
         map_seed = declare(self, "map_seed", -1, "generate the map from this seed (>= 0)")
         seed = declare(self, "seed", 0, "seed of the start cells on a map file")
-        self.action_timeout = declare(self, "action_timeout", 5.0, "seconds to wait for an agent's action before "
-                                      "it counts as absent (it stays)")
-        self.startup_timeout = declare(self, "startup_timeout", 60.0, "seconds to wait for every agent to be ready")
+        self.action_timeout = declare(self, "action_timeout", timing.ACTION_TIMEOUT_S,
+                                      "seconds to wait for an agent's action before it counts as absent (it stays)")
+        self.startup_timeout = declare(self, "startup_timeout", timing.STARTUP_TIMEOUT_S,
+                                       "seconds to wait for every agent to be ready")
         self.policy_name = declare(self, "policy_name", "deployed", "label of the run in the metrics")
         self.out = declare(self, "out", "", "write the metrics JSON here")
         self.listeners = declare(self, "listeners", 0, "subscribers beyond the team (a recorder) that every "
@@ -119,8 +119,7 @@ class SimNode(Node):
         self.step_times: list[float] = []
         self.step_had_absent: list[bool] = []  # an agent was absent (not waited for) at that step
         self.action_counts = np.zeros(3, dtype=np.int64)  # moves, stay, comm (a missing action counts as stay)
-        self.executor_ = SingleThreadedExecutor(context=context)
-        self.executor_.add_node(self)
+        self.executor_ = ros.executor_for(self)
 
     def _on_action(self, k: int, msg) -> None:
         step, agent, action = topics.parse_action(msg)

@@ -12,7 +12,6 @@ end marker (frame_id 'end') and prints the count and its receiving rate as JSON.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import time
@@ -90,11 +89,14 @@ def throughput(size: int, seconds: float, domain: int) -> dict:
     return result
 
 
-def bench_ros(seconds: float = 2.0, domain: int | None = None) -> dict:
-    domain = 200 + os.getpid() % 30 if domain is None else domain
+def bench_ros(seconds: float = 2.0) -> dict:
     c50, c200 = conversion_figures(50), conversion_figures(200)
-    t50 = throughput(50, seconds, domain)
-    t200 = throughput(200, seconds, domain + 1)
+    claim = ros.claim_run_domain()  # a domain no running launch holds, held while the benchmark runs
+    try:
+        t50 = throughput(50, seconds, claim.domain)
+        t200 = throughput(200, seconds, claim.domain)
+    finally:
+        claim.release()
     return {
         "to_msg_us": {"50x50": round(c50["to_msg_us"], 2), "200x200": round(c200["to_msg_us"], 2)},
         "from_msg_us": {"50x50": round(c50["from_msg_us"], 2), "200x200": round(c200["from_msg_us"], 2)},

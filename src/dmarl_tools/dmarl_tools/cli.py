@@ -152,16 +152,17 @@ def _eval_cases(args: argparse.Namespace, cfg: EnvConfig):
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from dmarl_agent.policy import make_policy
+    from dmarl_agent.policy import make_policy, native_config
 
     if args.maps_dir is not None and (args.family or args.grid_size):
         raise CliError("--maps-dir brings its own maps: it cannot be combined with --family or --grid-size")
-    policy, cfg = make_policy(args.policy, args.seed, args.tie_break)
     overrides = {**(EVAL_SETS[args.family][0] if args.family else {}),
                  **({"num_agents": args.agents} if args.agents else {}),
                  **({"grid_size": args.grid_size} if args.grid_size else {})}
-    if overrides:  # the world to run in; a model that cannot run there says which field it was trained with
-        policy, cfg = make_policy(args.policy, args.seed, args.tie_break, cfg.replace(**overrides))
+    # the world to run in (the model's own, or the paper's, with the overrides); a model that cannot run there
+    # says which field it was trained with
+    world = native_config(args.policy).replace(**overrides) if overrides else None
+    policy, cfg = make_policy(args.policy, args.seed, args.tie_break, world)
     cfg = cfg.replace(horizon=args.horizon)
     cases = _eval_cases(args, cfg)
     result = evaluate(policy, cfg, cases)

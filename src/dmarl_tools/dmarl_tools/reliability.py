@@ -5,15 +5,14 @@ each map received in an exchange is lost with that probability. The page lists e
 tried, what happens, and the test that shows it.
 """
 
-import os
 import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 from dmarl_agent.launch import launch
 from dmarl_msgs_py.fileio import atomic_write, atomic_write_json
+from dmarl_sim.evaluation import EVAL_HORIZON
+from dmarl_sim.metrics import summarize
 
 FAULTS = [  # (fault or attack, behaviour, what is kept, shown by)
     ("agent process killed (SIGKILL) mid-run", "waited for once (`action_timeout`), then absent: it stays and is not "
@@ -98,23 +97,22 @@ docs/deployment.md.
 """
 
 
-def degradation(policy: Path, rates: list[float], maps: int, horizon: int = 1000) -> list[dict]:
+def degradation(policy: Path, rates: list[float], maps: int, horizon: int = EVAL_HORIZON) -> list[dict]:
+    """Deployed runs on test maps 0..maps-1 at each drop rate; each launch holds a free domain id of its own
+    (`ros.claim_run_domain`), so none lands on another run's."""
     rows = []
-    base_domain = 120 + os.getpid() % 40
-    for i, rate in enumerate(rates):
-        steps, lost, received, ok = [], 0, 0, 0
+    for rate in rates:
+        per_map, lost, received = [], 0, 0
         for m in range(maps):
             with tempfile.TemporaryDirectory() as tmp:
-                metrics = launch(policy, Path(tmp), test_map=m, domain=base_domain + i, horizon=horizon,
-                                 progress=False, drop_rate=rate)
-            pm = metrics["per_map"][0]
-            steps.append(pm["n_steps"] if pm["success"] else horizon)
-            ok += pm["success"]
+                metrics = launch(policy, Path(tmp), test_map=m, horizon=horizon, progress=False, drop_rate=rate)
+            per_map.append(metrics["per_map"][0])
             lost += metrics["exchanges"]["lost"]
             received += metrics["exchanges"]["received"]
-        rows.append({"drop_rate": rate, "maps": maps, "n_steps_mean": float(np.mean(steps)),
-                     "n_steps_std": float(np.std(steps, ddof=1)) if maps > 1 else 0.0, "per_map": steps,
-                     "robustness": ok / maps, "maps_lost": lost, "maps_received": received})
+        summary = summarize(per_map, horizon)
+        rows.append({"drop_rate": rate, "maps": maps, "n_steps_mean": summary["n_steps"]["mean"],
+                     "n_steps_std": summary["n_steps"]["std"], "per_map": summary["n_steps"]["per_map"],
+                     "robustness": summary["robustness"], "maps_lost": lost, "maps_received": received})
     return rows
 
 
@@ -129,7 +127,7 @@ def make_reliability(policy: Path, rates: list[float], maps: int, docs: Path = P
     lines += ["", "## Lossy radio: steps to 90 % against the drop rate", "",
               f"`.venv/bin/dmarl reliability --policy {policy} --maps {maps} --rates "
               f"{','.join(str(r) for r in rates)}` (deployed: simulator + 4 agent processes per run; test maps "
-              f"0–{maps - 1}; failures count 1000; took {time.perf_counter() - start:.0f} s):", "",
+              f"0–{maps - 1}; failures count {EVAL_HORIZON}; took {time.perf_counter() - start:.0f} s):", "",
               "| drop rate | n_steps mean | std | robustness | maps lost | maps received |",
               "| --- | --- | --- | --- | --- | --- |"]
     for r in rows:
