@@ -6,6 +6,7 @@ import pytest
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.config import EnvConfig
 from dmarl_sim.env import parallel_env
+from dmarl_sim.metrics import PER_MAP_FIELDS, map_record
 
 
 @pytest.mark.parametrize(
@@ -26,7 +27,7 @@ def test_batch_matches_reference_step_by_step(overrides):
     envs = [parallel_env(config=cfg) for _ in seeds]
     [e.reset(seed=s)[0] for e, s in zip(envs, seeds)]
     rng = np.random.default_rng(sum(seeds) + cfg.reward_case)
-    merges = 0
+    merges = finals = 0
     for t in range(cfg.horizon):
         # comm-heavy random play so that clusters form often
         actions = np.where(rng.random((len(seeds), cfg.num_agents)) < 0.4, 9,
@@ -43,15 +44,21 @@ def test_batch_matches_reference_step_by_step(overrides):
                 assert r[a] == pytest.approx(float(brew[b, k]), abs=1e-6), (t, b, a)
                 assert term[a] == bool(bterm[b]) and trunc[a] == bool(btrunc[b])
                 merges += info[a]["comm_gain"] > 0
+                # the per-step trace: what each agent found, received and bumped into, and the team's coverage
+                assert info[a]["explore_gain"] == binfo["explore_gain"][b, k], (t, b, a)
+                assert info[a]["comm_gain"] == binfo["comm_gain"][b, k], (t, b, a)
+                assert info[a]["collided"] == bool(binfo["collided"][b, k]), (t, b, a)
+                assert info[a]["coverage"] == pytest.approx(float(binfo["coverage"][b]), abs=1e-12)
             np.testing.assert_array_equal(env.state(), batch.state()[b])
             if term["agent_0"] or trunc["agent_0"]:
-                ref = env.final_metrics
                 i = list(binfo["final"]["world"]).index(b)
-                assert ref["n_steps"] == binfo["final"]["n_steps"][i]
-                assert ref["ig"] == binfo["final"]["ig"][i]
-                assert ref["jaccard"] == pytest.approx(binfo["final"]["jaccard"][i])
-                assert ref["collisions"] == binfo["final"]["collisions"][i]
+                ref, got = map_record("m", env.final_metrics), map_record("m", binfo["final"], i)
+                assert set(ref) == {"map", *PER_MAP_FIELDS}  # every field of the per-map record, both envs
+                for key, kind in PER_MAP_FIELDS.items():  # floats to float32 precision (Jaccard's matmul)
+                    assert ref[key] == (pytest.approx(got[key], rel=1e-6) if kind is float else got[key]), key
+                finals += 1
     assert merges > 0, "the scenario never exercised a merge"
+    assert finals == len(seeds)
 
 
 def test_autoreset_draws_the_same_next_world_as_reset_without_seed():

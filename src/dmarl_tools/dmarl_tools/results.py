@@ -19,7 +19,7 @@ from dmarl_sim.baselines import COMPARABLE_BASELINES, REFERENCE_BASELINES, Basel
 from dmarl_sim.cells import FREE, UNKNOWN
 from dmarl_sim.config import EnvConfig
 from dmarl_sim.evaluation import EVAL_HORIZON, evaluate, public, table
-from dmarl_sim.testmaps import EVAL_SETS, STUDY_SETS, MapCase, eval_set_maps, load_testset
+from dmarl_sim.testmaps import EVAL_SETS, STUDY_SETS, TESTSET_SIZE, MapCase, eval_set_maps, load_testset
 
 PAPER_TABLE_I = {  # Table I of the paper: n_steps mean/std, J mean/std, IG mean/std, robustness
     1: (588.75, 189.79, 0.26, 0.10, 365.50, 61.87, 0.48),
@@ -38,13 +38,14 @@ def _policies(models: Path) -> dict[str, Path]:
     return out
 
 
-def evaluate_all(models: Path, cases: list[MapCase], cfg_overrides: dict, record: int | None = 0) -> dict[str, dict]:
+def evaluate_all(models: Path, cases: list[MapCase], cfg_overrides: dict, record: int | None = 0,
+                 baselines: tuple[str, ...] = COMPARABLE_BASELINES) -> dict[str, dict]:
     results = {}
     for name, path in _policies(models).items():
         policy = load_policy(path)
         results[name] = evaluate(policy, policy.cfg.replace(horizon=EVAL_HORIZON, **cfg_overrides), cases,
                                  record=record)
-    for name in COMPARABLE_BASELINES:
+    for name in baselines:
         results[name] = evaluate(Baseline(name), EnvConfig(horizon=EVAL_HORIZON, **cfg_overrides), cases,
                                  record=record)
     return results
@@ -136,13 +137,16 @@ def baseline_report(out: Path, maps: int, log=print) -> str:
     return text
 
 
-def make_results(models: Path = Path("models"), docs: Path = Path("docs")) -> Path:
+def make_results(models: Path = Path("models"), docs: Path = Path("docs"), maps: int = TESTSET_SIZE,
+                 baselines: tuple[str, ...] = COMPARABLE_BASELINES) -> Path:
+    """docs/results.md (all but the frontier section, which is kept), results.json and the figures, from the
+    models of `models` and `baselines` on the first `maps` test maps and maps of each evaluation set."""
     start = time.perf_counter()
     fig_dir = docs / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
-    test = evaluate_all(models, load_testset(), {})
-    families = {name: evaluate_all(models, eval_set_maps(name), EVAL_SETS[name][0], record=None)
-                for name in STUDY_SETS}
+    test = evaluate_all(models, load_testset(limit=maps), {}, baselines=baselines)
+    families = {name: evaluate_all(models, eval_set_maps(name, maps), EVAL_SETS[name][0], record=None,
+                                   baselines=baselines) for name in STUDY_SETS}
     fig4a(models, fig_dir / "fig4a_training_reward.png")
     fig4b(test, fig_dir / "fig4b_steps_boxplot.png")
     fig5(test, fig_dir / "fig5_case_runs_map00.png")
@@ -155,14 +159,14 @@ def make_results(models: Path = Path("models"), docs: Path = Path("docs")) -> Pa
              f"(this run took {time.perf_counter() - start:.0f} s). Evaluation: sampled actions, seed 0 (the "
              f"deployed agents' mode), horizon {EVAL_HORIZON}, a map not explored to 90 % counts {EVAL_HORIZON} in the "
              "mean.", "",
-             "## Table I on our 25 test maps", ""]
+             f"## Table I on our {maps} test maps", ""]
     ours = table(list(test.values()), [f"ours, {n}" if n.startswith("case") else f"baseline, {n}" for n in test],
                  markdown=True).split("\n")
     paper = [f"| paper, study case {k} | {p[0]} | {p[1]} | {p[2]} | {p[3]} | {p[4]} | "
              f"{'–' if p[5] is None else p[5]} | {p[6]} |" for k, p in PAPER_TABLE_I.items()]
     lines += ours[:2] + paper + ours[2:]
     for fam in STUDY_SETS:
-        lines += ["", f"## Map family `{fam}`: {EVAL_SETS[fam][1]} (25 generated maps, none used in training)", "",
+        lines += ["", f"## Map family `{fam}`: {EVAL_SETS[fam][1]} ({maps} generated maps, none used in training)", "",
                   table(list(families[fam].values()), list(families[fam]), markdown=True)]
     lines += ["", "## Figures", "", "![Fig. 4a](figures/fig4a_training_reward.png)", "",
               "![Fig. 4b](figures/fig4b_steps_boxplot.png)", "",
