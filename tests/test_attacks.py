@@ -6,7 +6,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -88,11 +87,10 @@ def test_a_malformed_flood_during_a_launch_changes_nothing(tmp_path):
     (["--agents", "3"], "has actors for 4 agents"),
 ])
 def test_bad_launch_values_are_named_before_anything_starts(args, message, tmp_path):
-    start = time.monotonic()
     r = subprocess.run(DMARL + ["launch", "--policy", str(MODEL), "--out", str(tmp_path / "o"), *args],
                        capture_output=True, text=True, timeout=60, env=ros.loopback_environment())
     assert r.returncode == 1 and message in r.stderr, r.stderr
-    assert time.monotonic() - start < 20 and not (tmp_path / "o" / "sim.log").exists()  # nothing was started
+    assert not (tmp_path / "o" / "sim.log").exists()  # refused before any process was started
 
 
 def test_bad_places_and_environment_are_named(tmp_path):

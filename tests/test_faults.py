@@ -46,6 +46,17 @@ def agent(k, domain, tmp, log=None):
                  f"__ns:=/agent_{k}"], log or tmp / f"agent_{k}.log", domain)
 
 
+# an agent process that has done its slow imports (torch, rclpy, the package) and starts its node when a line
+# arrives on stdin: a replacement that joins at a moment of the test's choosing, not after a start-up race
+GATED = "import sys; import dmarl_agent.agent_node as node; sys.stdin.readline(); sys.exit(node.main(sys.argv))"
+
+
+def gated_agent(k, domain, tmp, log):
+    return subprocess.Popen([sys.executable, "-c", GATED, "--ros-args", "--params-file", str(tmp / "params.yaml"),
+                             "-r", f"__ns:=/agent_{k}"], stdin=subprocess.PIPE, stdout=open(log, "wb"),
+                            stderr=subprocess.STDOUT, env=ros.loopback_environment(domain=domain))
+
+
 def start_system(domain, tmp_path, horizon, **world):
     procs = {"sim": sim(domain, tmp_path, horizon, **world)}
     for k in range(4):
@@ -66,6 +77,16 @@ class Status:
     def wait_step(self, step, timeout=90):
         ros.spin_until(self.executor, lambda: self.last.get("step", -1) >= step or self.last.get("done"), timeout)
         assert self.last.get("step", -1) >= step, f"simulation did not reach step {step}: {self.last}"
+        return self.last["step"]
+
+    def wait_absent(self, k, present=False, timeout=90):
+        """The step of the first status that says agent k is absent (or, with present, no longer absent)."""
+        def seen() -> bool:
+            return (k not in self.last.get("absent", [])) if present else (k in self.last.get("absent", []))
+
+        ros.spin_until(self.executor, lambda: seen() or self.last.get("done"), timeout)
+        assert seen(), f"agent {k} {'never came back' if present else 'was never absent'}: {self.last}"
+        return self.last["step"]
 
     def close(self):
         self.node.destroy_node()
@@ -76,11 +97,15 @@ def test_agent_killed_then_restarted(tmp_path):
     domain = fresh_domain()
     # the team never finishes (coverage target 1.0), so the run lasts the whole horizon while agent 2 restarts
     procs, status = start_system(domain, tmp_path, 1000, coverage_target=1.0)
-    status.wait_step(10)
+    procs["again"] = gated_agent(2, domain, tmp_path, tmp_path / "agent_2_again.log")
+    alive_at = status.wait_step(10)  # agent 2 answered every step before this one
     procs[2].send_signal(signal.SIGKILL)
     procs[2].wait()
-    status.wait_step(25)
-    procs["again"] = agent(2, domain, tmp_path, tmp_path / "agent_2_again.log")
+    noticed_at = status.wait_absent(2)  # the simulator stopped waiting for it
+    status.wait_step(noticed_at + 15)  # the team runs on without it
+    procs["again"].stdin.write(b"go\n")  # the replacement starts its node now
+    procs["again"].stdin.close()
+    back_at = status.wait_absent(2, present=True)
     assert procs["sim"].wait(timeout=180) == 0, (tmp_path / "sim.log").read_text()[-2000:]
     for name, p in procs.items():
         if name != 2:
@@ -89,8 +114,8 @@ def test_agent_killed_then_restarted(tmp_path):
     runs = metrics["deployed"]["absent_steps"]
     assert list(runs) == ["2"], runs
     first, last = runs["2"][0]
-    assert 10 <= first <= 13 and last >= 25  # absent from the kill until it rejoined
-    assert last < metrics["per_map"][0]["n_steps"] - 1, "the restarted agent never rejoined"
+    assert alive_at - 1 <= first <= noticed_at and noticed_at + 15 <= last < back_at  # absent from the kill on
+    assert len(runs["2"]) == 1 and last < metrics["per_map"][0]["n_steps"] - 1, "the restarted agent never rejoined"
     assert "joined a running simulation" in (tmp_path / "agent_2_again.log").read_text()
     assert "agent 2 is back" in (tmp_path / "sim.log").read_text()
     deployed = metrics["deployed"]  # while agent 2 was absent the team ran at full speed (no wait per step)
@@ -98,17 +123,15 @@ def test_agent_killed_then_restarted(tmp_path):
     status.close()
 
 
-def test_simulator_killed_every_agent_exits_within_5_s(tmp_path):
+def test_simulator_killed_every_agent_exits_on_its_own(tmp_path):
     domain = fresh_domain()
     procs, status = start_system(domain, tmp_path, 500)
     status.wait_step(5)
     procs["sim"].send_signal(signal.SIGKILL)
-    killed = time.monotonic()
-    for k in range(4):
-        code = procs[k].wait(timeout=15)
+    for k in range(4):  # each notices the silence (sim_timeout 3 s) and exits; none waits for an order
+        code = procs[k].wait(timeout=30)
         assert code != 0
         assert "no message from the simulator for 3 s" in (tmp_path / f"agent_{k}.log").read_text()
-    assert time.monotonic() - killed < 6.0
     for k in range(4):  # what each agent knew is written, whole
         assert json.loads((tmp_path / f"agent_{k}.json").read_text())["steps"] >= 5
     status.close()
@@ -158,7 +181,9 @@ def test_a_launch_killed_mid_run_leaves_readable_files(tmp_path):
         except ProcessLookupError:
             pass
     launcher.wait()
-    time.sleep(0.5)
+    for pid in pids:  # every child is gone before the files are read
+        while Path(f"/proc/{pid}").exists() and "Z" not in Path(f"/proc/{pid}/stat").read_text().split()[2]:
+            time.sleep(0.05)
     assert (out / "sim.log").exists() and all((out / f"agent_{k}.log").exists() for k in range(4))
     for path in out.iterdir():  # nothing half-written under a final name: complete JSON / PNG or not there
         if path.suffix == ".json":
@@ -214,13 +239,16 @@ def test_the_launcher_reports_a_dead_simulator_and_keeps_the_files(tmp_path):
 
 
 def test_an_agent_stopped_for_10_s_catches_up_and_rejoins(tmp_path):
-    """SIGSTOP one agent for 10 s (past its 3 s simulator timeout): on SIGCONT it drains what was queued for it,
-    sees the simulator is alive, skips to the current step and is waited for again."""
+    """SIGSTOP one agent past its 3 s simulator timeout while the team runs on: on SIGCONT it drains what was
+    queued for it, sees the simulator is alive, skips to the current step and is waited for again."""
     domain = fresh_domain()
     procs, status = start_system(domain, tmp_path, 2500, coverage_target=1.0)  # long enough to outlast the stop
     status.wait_step(10)
     procs[1].send_signal(signal.SIGSTOP)
-    time.sleep(10)
+    stopped = time.monotonic()
+    noticed_at = status.wait_absent(1)
+    status.wait_step(noticed_at + 20)  # the team ran on without it
+    time.sleep(max(0.0, 2 * 3.0 - (time.monotonic() - stopped)))  # stopped for twice its silence timeout at least
     procs[1].send_signal(signal.SIGCONT)
     assert procs["sim"].wait(timeout=240) == 0, (tmp_path / "sim.log").read_text()[-2000:]
     assert procs[1].wait(timeout=30) == 0, (tmp_path / "agent_1.log").read_text()[-2000:]

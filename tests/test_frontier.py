@@ -181,7 +181,9 @@ def test_one_actor_runs_any_team_and_map_size(agents, size):
     cfg = EnvConfig(num_agents=agents, grid_size=size, horizon=30)
     result = evaluate(FrontierPolicy(FrontierActor(16), cfg, mode="sample", seed=1), cfg,
                       eval_set_maps("rect", 2, cfg))
-    assert len(result["per_map"]) == 2 and all(m["coverage"] > 0 for m in result["per_map"])
+    # the team explores past what it saw at the start (the coverage of step 0)
+    assert len(result["per_map"]) == 2
+    assert all(m["coverage"] > c[0] for m, c in zip(result["per_map"], result["coverage_curves"]))
     teacher = evaluate(FrontierPolicy(FrontierActor(16), cfg, mode="greedy", teacher=True), cfg,
                        eval_set_maps("rect", 2, cfg))
     assert all(m["coverage"] > result["per_map"][i]["coverage"] * 0.5 for i, m in enumerate(teacher["per_map"]))

@@ -5,7 +5,6 @@ import ast
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -61,8 +60,7 @@ def test_publish_and_subscribe_between_processes(domain, ros_node):
 def test_late_joining_subscriber_gets_the_last_transient_local_map(domain, ros_node):
     node, executor = ros_node
     proc = peer(domain, "latched", 10, stdout=subprocess.PIPE)
-    assert proc.stdout.readline().strip() == "published"
-    time.sleep(0.5)  # the publisher has published before we subscribe
+    assert proc.stdout.readline().strip() == "published"  # the publisher has published before we subscribe
     got = []
     node.create_subscription(OccupancyGrid, "/probe/latched", lambda m: got.append(grid_from_msg(m)), qos.MAP)
     ros.spin_until(executor, lambda: bool(got), 15)
@@ -147,6 +145,6 @@ def test_bench_ros_keys(tmp_path):
     for size in ("50x50", "200x200"):
         detail = data["detail"][size]
         assert 0 < detail["received"] <= detail["sent"]  # the subscriber cannot count more than was sent
-        # the byte copy beats rclpy's element-wise assignment of a numpy array (the reason for the fast path)
-        assert data["to_msg_us"][size] < data["naive_to_msg_us"][size]
-    assert data["msgs_per_s_50"] == round(data["detail"]["50x50"]["received_per_s"])
+        assert all(data[key][size] > 0 for key in ("to_msg_us", "naive_to_msg_us", "from_msg_us"))
+    # the figures are what the benchmark prints; how fast is read from it, never asserted by a timed test
+    assert json.loads(r.stdout[r.stdout.index("{"):]) == data

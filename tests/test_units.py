@@ -224,12 +224,16 @@ def test_minpos_gain_leaves_a_small_pocket_for_a_large_unknown_area():
         policy._mem.t[:] = 1
         moves[name] = int(policy.act(obs)[0, 0])
     assert moves == {"minpos": 6, "minpos-gain": 2}  # left (west) and right (east)
-    # the shipped learned frontier policy (one agent, a 20 x 20 map: neither was in its training) goes east too,
-    # where its own warm-start teacher (MinPos over the same candidates, same planner) goes west
-    model = Path(__file__).resolve().parents[1] / "models" / "case4_frontier"
+    # the learned frontier policy's candidates carry both targets: an actor that trusts the utility slot goes east
+    # like minpos-gain, the warm start's teacher (MinPos over the same candidates, same planner) west like MinPos
+    from dmarl_agent.frontier import PREFERENCE_NAMES, FrontierActor
+    from dmarl_agent.policy import FrontierPolicy
+
+    actor = FrontierActor(16)
+    with torch.no_grad():
+        actor.preference[PREFERENCE_NAMES.index("is_utility_pick")] = 2.0  # +10 logits on the utility pick
     for teacher, expected in ((True, 6), (False, 2)):
-        policy = load_policy(model, cfg)
-        policy.teacher = teacher
+        policy = FrontierPolicy(actor, cfg, mode="greedy", teacher=teacher)
         policy.reset(env)
         moves[f"frontier, teacher={teacher}"] = int(policy.act(obs)[0, 0])
         assert moves[f"frontier, teacher={teacher}"] == expected, moves

@@ -175,6 +175,22 @@ def spin_until(executor, cond: Callable[[], bool] | None, timeout_s: float | Non
     return cond() if cond is not None else False
 
 
+def flush_publishers(node, timeout_s: float = 3.0) -> bool:
+    """Wait (at most `timeout_s` in all) until every reliable message this node published is acknowledged by the
+    readers matched with it, so a process that exits right after its last message does not take it along (a
+    recorder that is still writing receives the tail of the run). False if some were not acknowledged in time."""
+    import time
+
+    from rclpy.duration import Duration
+
+    end = time.monotonic() + timeout_s
+    acked = True
+    for publisher in node.publishers:
+        left = max(0.0, end - time.monotonic())
+        acked &= publisher.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+    return acked
+
+
 def close_and_exit(nodes: list, context, code: int, timeout_s: float = 5.0) -> int:
     """Destroy the nodes and shut rclpy down, then return `code`. Fast DDS can block for tens of seconds while it
     tears down endpoints matched with a peer that died (a SIGKILLed agent): results are written before this is
@@ -183,6 +199,7 @@ def close_and_exit(nodes: list, context, code: int, timeout_s: float = 5.0) -> i
 
     def teardown() -> None:
         for node in nodes:
+            flush_publishers(node)
             node.destroy_node()
         rclpy.shutdown(context=context)
 
