@@ -238,7 +238,7 @@ def test_the_launcher_reports_a_dead_simulator_and_keeps_the_files(tmp_path):
     status.close()
 
 
-def test_an_agent_stopped_for_10_s_catches_up_and_rejoins(tmp_path):
+def test_an_agent_stopped_catches_up_and_rejoins(tmp_path):
     """SIGSTOP one agent past its 3 s simulator timeout while the team runs on: on SIGCONT it drains what was
     queued for it, sees the simulator is alive, skips to the current step and is waited for again."""
     domain = fresh_domain()

@@ -133,11 +133,14 @@ def test_changed_test_map_is_detected(tmp_path):
         load_testset(tmp_path)
 
 
-def test_cli_reports_bad_values_and_exits_nonzero():
-    run = [sys.executable, "-m", "dmarl_tools.cli"]
+def test_cli_reports_bad_values_and_exits_nonzero(capsys):
+    from dmarl_tools.cli import main
+
+    run = [sys.executable, "-m", "dmarl_tools.cli"]  # once through the real process: its exit code and stderr
     r = subprocess.run(run + ["train", "--case", "7", "--total-steps", "1"], capture_output=True, text=True)
     assert r.returncode == 2 and "reward_case must be one of (1, 2, 3, 4), got 7" in r.stderr
-    r = subprocess.run(run + ["eval", "--policy", "nonesuch"], capture_output=True, text=True)
-    assert r.returncode == 2 and "'nonesuch' is neither a baseline" in r.stderr
-    r = subprocess.run(run + ["eval", "--policy", "frontier", "--maps", "0"], capture_output=True, text=True)
-    assert r.returncode == 2 and "must be >= 1, got 0" in r.stderr
+    assert main(["eval", "--policy", "nonesuch"]) == 2
+    assert "'nonesuch' is neither a baseline" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:  # argparse's own refusal
+        main(["eval", "--policy", "frontier", "--maps", "0"])
+    assert exit_.value.code == 2 and "must be >= 1, got 0" in capsys.readouterr().err

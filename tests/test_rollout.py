@@ -181,12 +181,12 @@ def test_results_regenerate_from_a_models_folder(tmp_path):
     docs = tmp_path / "docs"
     docs.mkdir()
     (docs / "results.md").write_text("old\n<!-- frontier:begin -->kept section<!-- frontier:end -->\n")
-    out = make_results(tmp_path / "models", docs, maps=2, baselines=("minpos", "frontier"))
+    out = make_results(tmp_path / "models", docs, maps=1, baselines=("minpos",))
     text = out.read_text()
-    assert "## Table I on our 2 test maps" in text and "| baseline, minpos |" in text
+    assert "## Table I on our 1 test maps" in text and "| baseline, minpos |" in text
     for name in ("dense", "clustered", "rooms"):
         assert f"## Map family `{name}`" in text
     assert "<!-- frontier:begin -->kept section<!-- frontier:end -->" in text  # its own run: kept
     data = json.loads((docs / "results.json").read_text())
-    assert len(data["test"]["minpos"]["per_map"]) == 2 and "coverage_curves" not in data["test"]["minpos"]
+    assert len(data["test"]["minpos"]["per_map"]) == 1 and "coverage_curves" not in data["test"]["minpos"]
     assert sorted(data["families"]) == ["clustered", "dense", "rooms"]

@@ -21,12 +21,13 @@ FAULTS = [  # (fault or attack, behaviour, what is kept, shown by)
      "tests/test_faults.py::test_agent_killed_then_restarted"),
     ("agent restarted mid-run", "handshakes, joins at the current step, rebuilds its map from sensing; the "
      "simulator waits for it again", "the run", "tests/test_faults.py::test_agent_killed_then_restarted"),
-    ("agent stopped (SIGSTOP) 10 s, then continued", "drains what was queued before judging the simulator silent, "
+    ("agent stopped (SIGSTOP) past its 3 s simulator timeout, then continued",
+     "drains what was queued before judging the simulator silent, "
      "skips to the newest step, is waited for again", "the agent and the run",
-     "tests/test_faults.py::test_an_agent_stopped_for_10_s_catches_up_and_rejoins"),
-    ("simulator killed", "every agent exits within 5 s (code 4) after writing its final map; the launcher reports "
-     "the simulator's exit code and its last log lines", "agent_k.json, every log",
-     "tests/test_faults.py::test_simulator_killed_every_agent_exits_within_5_s, "
+     "tests/test_faults.py::test_an_agent_stopped_catches_up_and_rejoins"),
+    ("simulator killed", "every agent exits on its own (code 4) after 3 s of silence, writing its final map; "
+     "the launcher reports the simulator's exit code and its last log lines", "agent_k.json, every log",
+     "tests/test_faults.py::test_simulator_killed_every_agent_exits_on_its_own, "
      "test_the_launcher_reports_a_dead_simulator_and_keeps_the_files"),
     ("Ctrl-C / SIGTERM of the launcher", "every process is stopped; agents stopped while waiting write their results",
      "agent_k.json, logs", "tests/test_faults.py::test_ctrl_c_on_the_launcher_stops_every_process"),
