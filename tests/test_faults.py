@@ -272,3 +272,18 @@ def test_an_agent_that_never_starts_is_named(tmp_path):
     for k in (0, 2, 3):
         procs[k].terminate()
         procs[k].wait(timeout=30)
+
+
+def test_the_lossy_radio_curve_summarises_deployed_runs_as_eval_does():
+    """`dmarl reliability`'s rows: one deployed run per map and drop rate, summarised by `metrics.summarize`
+    (failures at the horizon); nothing is lost at rate 0."""
+    from dmarl_tools.reliability import degradation
+
+    rows = degradation(MODEL, [0.0, 0.6], maps=1, horizon=60)
+    assert [r["drop_rate"] for r in rows] == [0.0, 0.6]
+    for r in rows:
+        assert r["maps"] == 1 and len(r["per_map"]) == 1 and r["n_steps_std"] == 0.0
+        assert r["n_steps_mean"] == r["per_map"][0] <= 60 and r["robustness"] in (0.0, 1.0)
+        assert r["per_map"][0] == 60 or r["robustness"] == 1.0  # a map not explored counts the horizon
+    assert rows[0]["maps_lost"] == 0 and rows[0]["maps_received"] > 0  # the team exchanged maps within 60 steps
+    assert rows[1]["maps_lost"] + rows[1]["maps_received"] > 0
