@@ -274,3 +274,25 @@ def test_committed_launch_files_are_what_launch_files_writes(tmp_path, monkeypat
     assert main(["launch-files", "--policy", "models/case4", "--out", str(tmp_path)]) == 0
     for name in names:
         assert (tmp_path / name).read_text() == (committed / name).read_text(), f"{name} is stale: regenerate it"
+
+
+def test_both_policy_kinds_state_the_deployed_interface():
+    from dmarl_agent.agent_node import AgentBrain
+    from dmarl_agent.frontier import FrontierActor
+    from dmarl_agent.policy import DeployedPolicy, FrontierPolicy
+
+    learned = load_policy(MODEL)
+    frontier = FrontierPolicy(FrontierActor(16), EnvConfig(num_agents=3))
+    for policy, team in ((learned, 4), (frontier, 3)):
+        assert isinstance(policy, DeployedPolicy) and policy.team_size == team
+        brain = AgentBrain(policy, team - 1)  # what the agent node runs
+        local = np.full((50, 50), UNKNOWN, np.int8)
+        local[20:25, 20:25] = FREE
+        trans = np.zeros((50, 50), np.int8)
+        trans[22, 22] = AGENT_IN_RANGE
+        brain.observe(local, trans, (22, 22))
+        brain.note_position()
+        assert 0 <= brain.decide() < NUM_ACTIONS
+    assert learned.meta["num_agents"] == 4  # the checkpoint's config travels with the loaded policy
+    with pytest.raises(ValueError, match="agent id must be in 0..3"):
+        AgentBrain(learned, 4)

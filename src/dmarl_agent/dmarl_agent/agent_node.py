@@ -40,13 +40,14 @@ from dmarl_msgs_py.grid import (
     transmission_from_msg,
 )
 from dmarl_msgs_py.validate import Rejections, finite_pose, parse_status
+from dmarl_sim import seeds
 from dmarl_sim.actions import COMM
 from dmarl_sim.config import EnvConfig
 from dmarl_sim.evaluation import EVAL_HORIZON
 from dmarl_sim.masks import action_mask
 from dmarl_sim.params import declare, declare_config
 
-from .policy import EVAL_MODES, FrontierPolicy, LearnedPolicy, load_policy
+from .policy import EVAL_MODES, DeployedPolicy, load_policy
 
 STEP_NS = int(round(STEP_PERIOD * 1e9))
 STEP_WINDOW = 2  # observations may run this many steps ahead of the agent (it is still exchanging for t)
@@ -56,7 +57,7 @@ class AgentBrain:
     """Agent k's decision making without DDS: global map, memory, the policy's per-agent inference (actor k, or
     the shared frontier actor), random stream [seed, 0, k] (world 0 of evaluation)."""
 
-    def __init__(self, policy: LearnedPolicy | FrontierPolicy, agent_id: int):
+    def __init__(self, policy: DeployedPolicy, agent_id: int):
         if not 0 <= agent_id < policy.team_size:
             raise ValueError(f"agent id must be in 0..{policy.team_size - 1}, got {agent_id}")
         self.policy, self.cfg, self.k = policy, policy.cfg, agent_id
@@ -126,7 +127,7 @@ class AgentNode(Node):
         self.step = 0
         self.sim_step = -1  # newest step the simulator announced (status)
         self.exchanges = {"sent": 0, "received": 0, "out_of_range": 0, "timeouts": 0, "lost": 0}
-        self.drop_rng = np.random.default_rng([seed, 7, k])  # a lossy radio: each received map lost with drop_rate
+        self.drop_rng = seeds.radio_drop_rng(seed, k)  # a lossy radio: each received map lost with drop_rate
         self.rejections = Rejections(self.get_logger())
         # every topic from the one topic table: this agent publishes its own, hears the simulator's to it and the
         # other agents' global maps

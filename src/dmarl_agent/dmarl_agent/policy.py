@@ -75,6 +75,7 @@ class _PolicyBase:
         if mode not in EVAL_MODES:
             raise ValueError(f"evaluation mode must be one of {EVAL_MODES}, got {mode!r}")
         self.cfg, self.name, self.mode, self.seed = cfg, name, mode, seed
+        self.meta: dict = {}  # the checkpoint's config.json when loaded from a model folder
 
     def agent_rng(self, world: int, agent: int) -> np.random.Generator:
         """The sampling stream of one agent in one world (the deployed agent k uses world 0)."""
