@@ -190,3 +190,29 @@ def test_results_regenerate_from_a_models_folder(tmp_path):
     data = json.loads((docs / "results.json").read_text())
     assert len(data["test"]["minpos"]["per_map"]) == 1 and "coverage_curves" not in data["test"]["minpos"]
     assert sorted(data["families"]) == ["clustered", "dense", "rooms"]
+
+
+def test_the_frontier_section_regenerates_in_place_from_a_frontier_model(tmp_path):
+    from dmarl_tools.results import FRONTIER_BEGIN, FRONTIER_END, frontier_report
+
+    from dmarl_agent.train_config import TrainConfig
+    from dmarl_agent.train_frontier import train_frontier
+
+    models, docs = tmp_path / "models", tmp_path / "docs"
+    tc = TrainConfig(env=EnvConfig(grid_size=16, horizon=20), action_space="frontier", imitation_iterations=1,
+                     total_steps=2 * 2 * 20, num_worlds=2, hidden=16, epochs=1, eval_interval=10, eval_maps=1,
+                     eval_horizon=20, checkpoint_interval=10, out=str(models / "case4_frontier"),
+                     log_tensorboard=False, threads=1)
+    train_frontier(tc, log=lambda *_: None)
+    docs.mkdir()
+    (docs / "results.md").write_text(f"# Results\n\nthe study\n\n{FRONTIER_BEGIN}\nold\n{FRONTIER_END}\n\ntail\n")
+    out = frontier_report(models, docs, maps=1, transfer_settings=((2, 24, 30, 1),), horizon=30)
+    text = out.read_text()
+    assert text.startswith("# Results\n\nthe study\n\n") and text.endswith("\n\ntail\n")  # the rest is kept
+    section = text.split(FRONTIER_BEGIN, 1)[1].split(FRONTIER_END, 1)[0]
+    assert "old" not in section and "### The 1 test maps (4 agents, 50 x 50, horizon 30)" in section
+    assert "### 2 agents, 24 x 24, horizon 30, 1 maps" in section and "| `case4_frontier` |" in section
+    data = json.loads((docs / "results_frontier.json").read_text())
+    assert {"case4_frontier", "minpos", "minpos-gain", "frontier"} <= set(data["test"])
+    assert sorted(data["families"]) == ["clustered", "dense", "rooms"]
+    assert data["test_comm_masked"]["case4_frontier"]["action_shares"]["comm"] == 0  # the ablation masks comm

@@ -192,15 +192,18 @@ FRONTIER_BEGIN, FRONTIER_END = "<!-- frontier:begin -->", "<!-- frontier:end -->
 TRANSFER_SETTINGS = ((8, 100, 2000, 10), (2, 50, 1000, 25))  # (agents, grid size, horizon, maps)
 
 
-def frontier_report(models: Path = Path("models"), docs: Path = Path("docs")) -> Path:
-    """Learned frontier selection against MinPos and nearest frontier, each comparison in this one run: the 25
-    test maps, each family, other teams and map sizes (same checkpoint), and comm masked out. Writes
-    docs/results_frontier.json and the section between FRONTIER_BEGIN and FRONTIER_END of docs/results.md."""
+def frontier_report(models: Path = Path("models"), docs: Path = Path("docs"), maps: int = TESTSET_SIZE,
+                    transfer_settings: tuple[tuple[int, int, int, int], ...] = TRANSFER_SETTINGS,
+                    horizon: int = EVAL_HORIZON) -> Path:
+    """Learned frontier selection against MinPos and nearest frontier, each comparison in this one run: the first
+    `maps` test maps, as many maps of each evaluation set, other teams and map sizes (same checkpoint;
+    `transfer_settings`), and comm masked out. Writes docs/results_frontier.json and the section between
+    FRONTIER_BEGIN and FRONTIER_END of docs/results.md (the rest of the page is kept)."""
     start = time.perf_counter()
     seeds = [m for m in FRONTIER_SEEDS if (models / m / "config.json").exists()]
     if not seeds:
         raise FileNotFoundError(f"no frontier model in {models} (expected {', '.join(FRONTIER_SEEDS)})")
-    base = EnvConfig(horizon=EVAL_HORIZON)
+    base = EnvConfig(horizon=horizon)
 
     def run_all(cases, cfg: EnvConfig, names: list[str], baselines=("minpos", "minpos-gain", "frontier")
                 ) -> dict[str, dict]:
@@ -208,23 +211,23 @@ def frontier_report(models: Path = Path("models"), docs: Path = Path("docs")) ->
         out.update({b: evaluate(Baseline(b), cfg, cases, record=None) for b in baselines})
         return out
 
-    test_cases = load_testset()
+    test_cases = load_testset(limit=maps)
     test = run_all(test_cases, base, seeds, ("minpos", "minpos-gain", "frontier", "minpos-oracle"))
     teacher = load_policy(models / seeds[0], base)
     teacher.teacher = True  # the warm start's teacher: MinPos over the same candidates, through the same planner
     test["teacher (MinPos over the candidates)"] = evaluate(teacher, base, test_cases, record=None)
     if (models / "case4" / "config.json").exists():
-        test["case4"] = evaluate(load_policy(models / "case4"), load_policy(models / "case4").cfg.replace(
-            horizon=EVAL_HORIZON), test_cases, record=None)
+        case4 = load_policy(models / "case4")
+        test["case4"] = evaluate(case4, case4.cfg.replace(horizon=horizon), test_cases, record=None)
     no_comm = {}
     for n in seeds:
         policy = load_policy(models / n, base)
         policy.allow_comm = False
         no_comm[n] = evaluate(policy, base, test_cases, record=None)
-    families = {f: run_all(eval_set_maps(f, 25, base), base.replace(**EVAL_SETS[f][0]), seeds)
+    families = {f: run_all(eval_set_maps(f, maps, base), base.replace(**EVAL_SETS[f][0]), seeds)
                 for f in STUDY_SETS}
     transfer = {}
-    for agents, size, horizon, count in TRANSFER_SETTINGS:
+    for agents, size, horizon, count in transfer_settings:
         cfg = base.replace(num_agents=agents, grid_size=size, horizon=horizon)
         transfer[f"{agents} agents, {size} x {size}, horizon {horizon}, {count} maps"] = run_all(
             eval_set_maps("rect", count, cfg), cfg, seeds[:1])
@@ -243,14 +246,14 @@ def frontier_report(models: Path = Path("models"), docs: Path = Path("docs")) ->
              "Training (docs/training.md): " + "; ".join(
                  f"`{n}` seed {w['seed']}, {w['iterations']} iterations, {w['wall_clock_s'] / 60:.1f} min"
                  for n, w in walls.items()) + ".", "",
-             f"### The 25 test maps (4 agents, 50 x 50, horizon {EVAL_HORIZON})", "",
+             f"### The {maps} test maps (4 agents, 50 x 50, horizon {horizon})", "",
              table(list(test.values()), list(test), markdown=True), "",
              f"MinPos needs {minpos:.1f} steps; 0.9 x MinPos = {0.9 * minpos:.1f}. " + " ".join(
                  f"`{n}`: {test[n]['n_steps']['mean']:.1f} ({test[n]['n_steps']['mean'] / minpos:.2f} x MinPos, "
                  f"robustness {test[n]['robustness']:.2f})." for n in seeds),
              f"The best classic heuristic here, minpos-gain, needs {test['minpos-gain']['n_steps']['mean']:.1f}.", ""]
     for f, r in families.items():
-        lines += [f"### Family `{f}`: {EVAL_SETS[f][1]} (25 generated maps)", "",
+        lines += [f"### Family `{f}`: {EVAL_SETS[f][1]} ({maps} generated maps)", "",
                   table(list(r.values()), list(r), markdown=True), ""]
     for s, r in transfer.items():
         lines += [f"### {s} (generated `rect` maps; the seed-0 checkpoint)", "",
