@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import numpy as np
+from dmarl_tools.cli import main
 
 from dmarl_sim.baselines import Baseline
 from dmarl_sim.config import EnvConfig
@@ -33,9 +34,7 @@ def test_eval_on_a_folder_of_map_server_files(tmp_path):
     for i in range(2):
         write_map_yaml(tmp_path / "maps" / f"m{i}.yaml", generate_map(np.random.default_rng(i), 30, 0.2), 0.5)
     out = tmp_path / "r.json"
-    r = subprocess.run(DMARL + ["eval", "--policy", "minpos", "--maps-dir", str(tmp_path / "maps"), "--out", str(out)],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
+    assert main(["eval", "--policy", "minpos", "--maps-dir", str(tmp_path / "maps"), "--out", str(out)]) == 0
     assert json.loads(out.read_text())["maps"] == ["m0", "m1"]
 
 
@@ -49,30 +48,27 @@ def test_frontier_explores_and_random_walk_does_not_beat_it():
     assert frontier["ig"]["mean"] > 0  # the frontier baseline communicates through comm
 
 
-def test_bench_env_keys(tmp_path):
+def test_bench_env_keys(tmp_path, capsys):
     out = tmp_path / "b.json"
-    r = subprocess.run(DMARL + ["bench", "env", "--seconds", "0.3", "--worlds", "16", "--out", str(out)],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
+    assert main(["bench", "env", "--seconds", "0.3", "--worlds", "16", "--out", str(out)]) == 0
+    stdout = capsys.readouterr().out
     data = json.loads(out.read_text())
     assert {"batch_agent_steps_per_s", "pettingzoo_agent_steps_per_s", "ratio"} <= set(data)
     assert data["batch_agent_steps_per_s"] > 0 and data["pettingzoo_agent_steps_per_s"] > 0
     # the figures are what the benchmark prints (speed targets are read from it, not asserted by a timed test)
-    assert json.loads(r.stdout[r.stdout.index("{"):]) == data
+    assert json.loads(stdout[stdout.index("{"):]) == data
 
 
-def test_reward_check_writes_each_case_and_policy_and_matches_a_direct_run(tmp_path):
+def test_reward_check_writes_each_case_and_policy_and_ranks_by_the_reward_case(tmp_path, capsys):
     from dmarl_tools.reward_check import POLICIES
 
     out = tmp_path / "rc.json"
-    r = subprocess.run(DMARL + ["reward-check", "--team-sizes", "2", "--worlds", "1", "--horizon", "30", "--out",
-                                str(out)], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
+    assert main(["reward-check", "--team-sizes", "2", "--worlds", "1", "--horizon", "30", "--out", str(out)]) == 0
     data = json.loads(out.read_text())
     assert sorted(data) == ["1", "2", "3", "4"] and all(sorted(data[c]["2"]) == sorted(POLICIES) for c in data)
     # a fixed behaviour explores the same whatever it is paid: the steps agree across the cases, the returns do not
     for policy in POLICIES:
         assert len({data[case]["2"][policy]["steps"] for case in data}) == 1, policy
     assert data["4"]["2"]["minpos"]["return"] != data["1"]["2"]["minpos"]["return"]
-    bad = subprocess.run(DMARL + ["reward-check", "--team-sizes", "0"], capture_output=True, text=True, timeout=60)
-    assert bad.returncode == 2 and "--team-sizes must be >= 1" in bad.stderr
+    assert main(["reward-check", "--team-sizes", "0"]) == 2
+    assert "--team-sizes must be >= 1" in capsys.readouterr().err
