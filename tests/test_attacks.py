@@ -163,6 +163,23 @@ def test_a_forged_status_is_data_not_an_order(tmp_path):
     close(node)
 
 
+def test_a_second_world_is_rejected_and_counted_never_adopted():
+    node = agent_node(0, world=None)
+    world = _subscription(node, "/map")
+    world.callback(grid_to_msg(np.zeros((50, 50), np.int8), 0.5, origin_xy=(1.0, 2.0)))
+    assert node.world == (50, 50) and node.origin == (1.0, 2.0)
+    world.callback(grid_to_msg(np.zeros((50, 50), np.int8), 0.5, origin_xy=(101.0, 2.0)))  # moved 100 m
+    world.callback(grid_to_msg(np.zeros((60, 60), np.int8), 0.5, origin_xy=(1.0, 2.0)))  # another size
+    world.callback(grid_to_msg(np.ones((50, 50), np.int8), 0.5, origin_xy=(1.0, 2.0)))  # the same world again
+    assert node.world == (50, 50) and node.origin == (1.0, 2.0)
+    kinds = {kind: n for (_, kind), n in node.rejections.counts.items()}
+    assert kinds == {"world changed": 2}, kinds
+    # a pose on the real world is still on the map
+    _subscription(node, "/agent_0/pose").callback(cell_to_pose(3, 4, 0.5, stamp_of(0), origin_xy=(1.0, 2.0)))
+    assert node.obs[0]["pose"] == (3, 4)
+    close(node)
+
+
 def test_a_forged_ready_does_not_start_the_simulator(tmp_path):
     """An outsider says "ready" for all four agents: the simulator does not start without agents that read it."""
     domain = fresh_domain()

@@ -188,15 +188,23 @@ class AgentNode(Node):
     # ------------------------------------------------------------------ callbacks
 
     def _on_world(self, msg: OccupancyGrid) -> None:
+        """The world is fixed by the first /map that fits this agent's parameters (its resolution is the policy's
+        cell size); a /map that differs later (shape, origin) is rejected and counted, never adopted."""
         grid = grid_from_msg(msg, expected_resolution=self.res)
-        if self.world is not None and grid.shape != self.world:
-            raise ValueError(f"world changed: /map is {grid.shape}, it was {self.world}")
-        if self.world is None and grid.shape != (self.brain.cfg.grid_size,) * 2:
+        origin = (float(msg.info.origin.position.x), float(msg.info.origin.position.y))
+        if not all(np.isfinite(origin)):
+            raise ValueError(f"bad map origin: {origin}")
+        if self.world is not None:
+            if (grid.shape, origin) != (self.world, self.origin):
+                raise ValueError(f"world changed: /map is {grid.shape} at origin {origin}, this run's world is "
+                                 f"{self.world} at {self.origin}")
+            return  # the same world again (a late-joining reader's latched copy)
+        if grid.shape != (self.brain.cfg.grid_size,) * 2:
             n = self.brain.cfg.grid_size
             self.get_logger().warning(f"the world is {grid.shape[0]} x {grid.shape[1]} cells; this policy was trained "
                                       f"on {n} x {n} maps and may explore worse here")
         self.world = grid.shape
-        self.origin = (float(msg.info.origin.position.x), float(msg.info.origin.position.y))
+        self.origin = origin
 
     def _on_obs(self, kind: str, msg: OccupancyGrid, agents: bool = False) -> None:
         t = step_of(msg.header.stamp)

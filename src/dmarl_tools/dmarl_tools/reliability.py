@@ -42,6 +42,9 @@ FAULTS = [  # (fault or attack, behaviour, what is kept, shown by)
      "test_malformed_messages_change_no_state_of_an_agent"),
     ("forged `done` status", "data to check: accepted only for this run's step and with success or at the horizon",
      "the run", "tests/test_attacks.py::test_a_forged_status_is_data_not_an_order"),
+    ("a second, different `/map` (origin moved 100 m, another size)", "the world is fixed by the first `/map` that "
+     "fits the agent's parameters; a different one is rejected and counted (`world changed`), never adopted",
+     "the run", "tests/test_attacks.py::test_a_second_world_is_rejected_and_counted_never_adopted"),
     ("two launches at the same time", "each holds a domain id of its own (lock file) unless the user picks one",
      "both runs, each equal to its in-process run", "tests/test_attacks.py::test_two_launches_at_once_never_meet"),
     ("random messages on every topic an agent subscribes to", "no exception escapes a callback; maps stay 50 × 50 "
