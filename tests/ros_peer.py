@@ -59,7 +59,7 @@ def observe(node: Node, names: list[str], topic_list: list[str], seconds: float)
 def main() -> None:
     role = sys.argv[1]
     context = ros.init(None)
-    node = Node(f"peer_{role}", context=context)
+    node = Node(f"peer_{role.replace('-', '_')}", context=context)  # a node name takes no "-"
     if role == "maps":  # publish N maps whose cell (0, 0) carries the index mod 3
         count = int(sys.argv[2])
         pub = node.create_publisher(OccupancyGrid, "/probe/map", qos.DEFAULT)
@@ -133,6 +133,20 @@ def main() -> None:
             for k, pub in enumerate(pubs):
                 pub.publish(topics.action_msg(topics.READY_STEP, k, 0))
             time.sleep(0.1)
+    elif role == "forge-done":  # SECONDS: well-formed "the run is over" statuses, latched like the simulator's
+        from std_msgs.msg import String
+
+        from dmarl_msgs_py import topics
+
+        status = node.create_publisher(String, topics.STATUS, qos.MAP)
+        print("forging", flush=True)
+        end = time.monotonic() + float(sys.argv[2])
+        step = 0
+        while time.monotonic() < end:
+            status.publish(String(data=json.dumps({"step": 1000, "done": True})))
+            status.publish(String(data=json.dumps({"step": step, "done": True, "success": True, "coverage": 0.95})))
+            step += 1
+            time.sleep(0.01)
     elif role == "spin":  # spin until SIGTERM, then leave cleanly
         stopper = ros.Stopper().install()
         executor = ros.executor_for(node)

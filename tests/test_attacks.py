@@ -18,7 +18,7 @@ from dmarl_agent.checkpoint import CheckpointError, read_config
 from dmarl_agent.launch import launch
 from dmarl_agent.policy import load_policy
 from dmarl_msgs_py import ros
-from dmarl_msgs_py.grid import cell_to_pose, grid_to_msg, stamp_of
+from dmarl_msgs_py.grid import cell_to_pose, grid_to_msg, stamp_of, transmission_to_msg
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.maps import MapFileError, read_map_yaml, write_map_yaml
 from dmarl_sim.testmaps import load_testset
@@ -47,7 +47,7 @@ def test_malformed_messages_change_no_state_of_an_agent():
     _subscription(node, "/agent_0/pose").callback(cell_to_pose(10**9, 10**9, 0.5, stamp_of(3)))
     _subscription(node, "/agent_1/global_map").callback(grid_to_msg(np.zeros((10, 10), np.int8), stamp=stamp_of(3)))
     _subscription(node, "/exploration_status").callback(String(data='{"step": 50.0, "done": true}'))
-    assert node.obs == {} and node.partners == {} and node.inbox == {} and not node.done and node.step == 0
+    assert node.obs == {} and node.partners == {} and node.inbox == {} and not node.run_ended() and node.step == 0
     kinds = {kind for (_, kind) in node.rejections.counts}
     assert {"empty map", "wrong size", "step out of window", "pose off the map", "bad status"} <= kinds, kinds
     assert not any(k.startswith("handler error") for k in kinds)
@@ -151,16 +151,48 @@ def test_two_launches_at_once_never_meet(tmp_path):
 
 
 def test_a_forged_status_is_data_not_an_order(tmp_path):
+    """A status is only ever a report: an agent whose observations go on keeps acting whatever a status says."""
     node = agent_node(0)
     status = _subscription(node, "/exploration_status")
     node.step = 20
-    status.callback(String(data='{"step": 3, "done": true}'))  # an old step: not this run's end
-    assert not node.done
-    status.callback(String(data='{"step": 20, "done": true, "coverage": 0.1}'))  # neither success nor horizon
-    assert not node.done
-    status.callback(String(data='{"step": 20, "done": true, "success": true, "coverage": 0.91}'))
-    assert node.done  # the end of a run that reached its target
+    status.callback(String(data='{"step": 3, "done": true}'))  # an old step: not even a report of this run
+    assert not node.run_ended()
+    for forged in ('{"step": 1000, "done": true}', '{"step": 20, "done": true, "success": true, "coverage": 0.91}'):
+        status.callback(String(data=forged))
+        assert node.run_ended()  # reported: silence from now on would be the end, not a lost simulator
+    # ... but the observations of step 20 still come, and the agent decides on them
+    local = _subscription(node, "/agent_0/local_map")
+    trans = _subscription(node, "/agent_0/transmission_map")
+    grid = np.full((50, 50), 2, np.int8)
+    grid[10:15, 10:15] = 0
+    local.callback(grid_to_msg(grid, stamp=stamp_of(20)))
+    trans.callback(transmission_to_msg(np.where(np.arange(2500).reshape(50, 50) == 612, 1, 0).astype(np.int8),
+                                       np.ones((50, 50), bool), 0.5, stamp_of(20)))
+    _subscription(node, "/agent_0/pose").callback(cell_to_pose(12, 12, 0.5, stamp_of(20)))
+    assert node._complete_steps() == [20]
     close(node)
+
+
+def test_forged_ends_of_the_run_during_a_launch_change_nothing(tmp_path):
+    """An outsider says, again and again, that the run is over (at the horizon, and with success at every step):
+    the agents live by their observations, so the run is the in-process run and every agent exits 0."""
+    domain = fresh_domain()
+    forger = subprocess.Popen([sys.executable, str(PEER), "forge-done", "60"], env=ros.loopback_environment(
+        domain=domain), stdout=subprocess.PIPE, text=True)
+    assert forger.stdout.readline().strip() == "forging"
+    try:
+        metrics = launch(MODEL, tmp_path / "run", test_map=0, domain=domain, horizon=80, progress=False,
+                         exchange_timeout=3.0)
+    finally:
+        forger.kill()
+    policy = load_policy(MODEL)
+    ref = evaluate(policy, policy.cfg.replace(horizon=80), load_testset(limit=1))
+    assert metrics["per_map"][0] == ref["per_map"][0]
+    np.testing.assert_array_equal(np.array(metrics["trajectories_yx"]), ref["_recorded"]["trajectories"])
+    assert metrics["deployed"]["missing_actions"] == []
+    assert all(code == 0 for code in metrics["launch"]["agent_exit_codes"].values())
+    for k in range(4):
+        assert json.loads((tmp_path / "run" / f"agent_{k}.json").read_text())["steps"] == 80
 
 
 def test_a_second_world_is_rejected_and_counted_never_adopted():

@@ -123,7 +123,7 @@ class AgentNode(Node):
         self.obs: dict[int, dict] = {}  # step -> {kind of topics.OBSERVATION: its message, decoded}
         self.partners: dict[int, list[int]] = {}  # step -> comm partners the simulator announced
         self.inbox: dict[tuple[int, int], dict[int, np.ndarray | None]] = {}  # (step, round) -> sender -> map
-        self.done = False
+        self.ended_at: int | None = None  # the step at which the simulator's status reported the end (a report)
         self.step = 0
         self.sim_step = -1  # newest step the simulator announced (status)
         self.exchanges = {"sent": 0, "received": 0, "out_of_range": 0, "timeouts": 0, "lost": 0}
@@ -246,11 +246,14 @@ class AgentNode(Node):
             return  # stale
         self.last_heard = time.monotonic()  # the simulator's heartbeat
         self.sim_step = max(self.sim_step, step)
-        # the end of the run, checked: this run's step, and either success or the horizon (an interrupted
-        # simulator says so too); otherwise it is noise, not an order
-        ended = status.get("success") is True or step >= self.horizon or status.get("interrupted") is True
-        if status.get("done") is True and step >= self.step - 1 and ended:
-            self.done = True
+        if status.get("done") is True and step >= self.step - 1:
+            # only ever a report: the agent's life follows its observations (it ends at its horizon, or when they
+            # stop); this says whether silence after them is the end of the run (exit 0) or a lost simulator
+            self.ended_at = step
+
+    def run_ended(self) -> bool:
+        """The simulator reported the end of the run at the newest step this agent has taken or after it."""
+        return self.ended_at is not None and self.ended_at >= self.step - 1
 
     # ------------------------------------------------------------------ protocol
 
@@ -288,43 +291,47 @@ class AgentNode(Node):
         return sorted(t for t, o in self.obs.items() if set(topics.OBSERVATION) <= set(o))
 
     def _wait_for_sim(self, cond, silence: float) -> bool:
-        """Spin until cond() or done; False once the simulator has been silent (no observation, pose or status)
-        for `silence` seconds, judged only after draining what is queued (a stopped process catches up first)."""
-        while not (cond() or self.done or self.stopping):
+        """Spin until cond(); False once the simulator has been silent (no observation, pose or status) for
+        `silence` seconds, judged only after draining what is queued (a stopped process catches up first)."""
+        while not (cond() or self.stopping):
             if time.monotonic() - self.last_heard > silence:
                 self.spin_until(None, 0.3)  # drain the queue first
-                if cond() or self.done or time.monotonic() - self.last_heard > silence:
-                    return cond() or self.done
+                if cond() or time.monotonic() - self.last_heard > silence:
+                    return cond()
             self.executor_.spin_once(timeout_sec=0.1)
         return True
 
     def run(self, first_timeout: float = 60.0) -> int:
+        """The step loop. It ends at the horizon this agent was given (after folding in the final observation), or
+        when the simulator's observations stop: exit 0 if the simulator reported the end, else 4. No message is
+        an order to stop."""
         self.last_heard = time.monotonic()
         if not self._wait_for_sim(lambda: bool(self._complete_steps()), first_timeout):
             self.get_logger().error(f"no observation from the simulator within {first_timeout:.0f} s: exiting")
             return 4
         if self.stopping:
             return 130
-        if not self.done:
-            self.step = self._complete_steps()[0]
-            if self.step > 0:
-                self.get_logger().info(f"joined a running simulation at step {self.step}; the map is rebuilt "
-                                       "from sensing")
-        while not self.done and not self.stopping:
+        self.step = self._complete_steps()[0]
+        if self.step > 0:
+            self.get_logger().info(f"joined a running simulation at step {self.step}; the map is rebuilt from sensing")
+        while not self.stopping:
             if not self._wait_for_sim(lambda: any(s >= self.step for s in self._complete_steps()), self.sim_timeout):
+                if self.run_ended():
+                    self.get_logger().info(f"the run ended at step {self.ended_at}; done")
+                    return 0
                 self.get_logger().error(f"no message from the simulator for {self.sim_timeout:.0f} s at step "
                                         f"{self.step}: it is gone; exiting")
                 return 4
             if self.stopping:
-                return 130
-            if self.done:
-                self._final_observation(self.step)
                 break
             t = self._complete_steps()[-1]  # normally self.step; later only if this agent fell behind
             if t > self.step:
                 self.get_logger().warning(f"fell behind: skipping from step {self.step} to {t}")
             o = self.obs.pop(t)
             self.brain.observe(o["local_map"], o["transmission_map"], o["pose"])
+            if t >= self.horizon:  # the final observation of a run cut at its horizon: nothing is left to decide
+                self.step = t
+                return 0
             self.brain.note_position()
             action = self.brain.decide()
             self.action_pub.publish(topics.action_msg(t, self.k, action))
@@ -336,19 +343,13 @@ class AgentNode(Node):
                     del table[old]
             for key in [key for key in self.inbox if key[0] <= t]:
                 del self.inbox[key]
-        return 130 if self.stopping else 0
-
-    def _final_observation(self, t: int) -> None:
-        """After the last step the simulator publishes the final observations: fold them in."""
-        self.spin_until(lambda: set(topics.OBSERVATION) <= set(self.obs.get(t, {})), 1.0)
-        o = self.obs.get(t, {})
-        if set(topics.OBSERVATION) <= set(o) and self.brain.global_map is not None:
-            self.brain.observe(o["local_map"], o["transmission_map"], o["pose"])
+        return 130
 
     def exchange(self, t: int) -> None:
         """Relay rounds 0..N-2 with the in-range agents that chose comm at t."""
-        # the simulator names the partners once it has every present agent's action for t
-        if not self.spin_until(lambda: t in self.partners, self.sim_timeout):
+        # the simulator names the partners once it has every present agent's action for t (after the run's final
+        # observation it names none: the run is over, which is no timeout)
+        if not self.spin_until(lambda: t in self.partners, self.sim_timeout) and not self.run_ended():
             self.exchanges["timeouts"] += 1
         partners = self.partners.get(t, [])
         if not partners:
