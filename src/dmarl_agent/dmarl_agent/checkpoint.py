@@ -52,9 +52,10 @@ def write_model(out: Path, actors: list[Actor], critic: Critic, meta: dict[str, 
     name = f"weights_{meta.get('train', {}).get('iterations', 0):06d}"
     if name == previous:
         name += "b"
+    for stale in out.glob("weights_*"):  # folders of exports killed before their switch: at most one is left
+        if stale.is_dir() and stale.name != previous:
+            shutil.rmtree(stale, ignore_errors=True)
     folder = out / name
-    if folder.exists():
-        shutil.rmtree(folder)
     folder.mkdir()
     hashes = {}
     for k, actor in enumerate(actors):
