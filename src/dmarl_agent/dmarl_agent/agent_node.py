@@ -7,8 +7,10 @@ evaluation) and publishes it. When it chooses `comm` it exchanges global maps on
 its partners, the agents within r_c at t that chose comm too, as the simulator names them on
 /agent_<k>/comm_partners, in N-1 relay rounds (round r stamped r ms into step t), so a multi-hop cluster ends
 with the union of Eq. 1.
-Every incoming message is checked against the world (/map gives its shape, resolution and origin) and the
-current step before any state changes; a rejected one is counted and logged once per kind.
+Every incoming message is checked against the world (the first /map gives its shape, resolution and origin; a
+different one later is rejected) and the current step before any state changes; a rejected one is counted and
+logged once per kind. The agent lives by the simulator's observations: it ends at the horizon it was given, or
+when they stop (exit 0 if the simulator's status reported the end, else 4); no message is an order to stop.
 
 Parameters: `agent_id`, `policy` (model folder), every EnvConfig field (the deployed world, checked against the
 checkpoint's), `seed`, `mode`, `exchange_timeout`, `sim_timeout`, `startup_timeout`, `out`, `drop_rate`.

@@ -40,8 +40,10 @@ FAULTS = [  # (fault or attack, behaviour, what is kept, shown by)
      "step window before any state changes; rejected, counted per (topic, kind), logged once",
      "the run, step for step", "tests/test_attacks.py::test_a_malformed_flood_during_a_launch_changes_nothing, "
      "test_malformed_messages_change_no_state_of_an_agent"),
-    ("forged `done` status", "data to check: accepted only for this run's step and with success or at the horizon",
-     "the run", "tests/test_attacks.py::test_a_forged_status_is_data_not_an_order"),
+    ("forged `done` status (at the horizon, or with success at every step), again and again during a launch",
+     "only a report: an agent ends at its horizon or when the observations stop, never on a status",
+     "the run, step for step; every agent exits 0", "tests/test_attacks.py::test_forged_ends_of_the_run_during_a_"
+     "launch_change_nothing, test_a_forged_status_is_data_not_an_order"),
     ("a second, different `/map` (origin moved 100 m, another size)", "the world is fixed by the first `/map` that "
      "fits the agent's parameters; a different one is rejected and counted (`world changed`), never adopted",
      "the run", "tests/test_attacks.py::test_a_second_world_is_rejected_and_counted_never_adopted"),
