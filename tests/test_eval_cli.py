@@ -1,8 +1,6 @@
 """`dmarl eval` and `dmarl bench env` write the documented JSON."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 from dmarl_tools.cli import main
@@ -13,21 +11,18 @@ from dmarl_sim.evaluation import evaluate
 from dmarl_sim.maps import generate_map, write_map_yaml
 from dmarl_sim.testmaps import load_testset
 
-DMARL = [sys.executable, "-m", "dmarl_tools.cli"]
 
-
-def test_eval_json_keys_and_picture(tmp_path):
+def test_eval_json_keys_and_picture(tmp_path, capsys):
     out, png = tmp_path / "r.json", tmp_path / "r.png"
-    r = subprocess.run(DMARL + ["eval", "--policy", "frontier", "--maps", "3", "--out", str(out), "--png", str(png)],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
+    assert main(["eval", "--policy", "frontier", "--maps", "3", "--out", str(out), "--png", str(png)]) == 0
+    stdout = capsys.readouterr().out
     data = json.loads(out.read_text())
     for key in ("policy", "maps", "n_steps", "jaccard", "ig", "robustness"):
         assert key in data
     assert set(data["n_steps"]) >= {"mean", "std", "per_map"} and len(data["n_steps"]["per_map"]) == 3
     assert data["maps"] == ["map_00", "map_01", "map_02"]
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "frontier" in r.stdout and "robust" in r.stdout
+    assert "frontier" in stdout and "robust" in stdout
 
 
 def test_eval_on_a_folder_of_map_server_files(tmp_path):

@@ -23,6 +23,20 @@ SMALL = TrainConfig(env=EnvConfig(reward_case=4, horizon=40, grid_size=16), tota
                     threads=1, log_tensorboard=False)
 
 
+@pytest.fixture(scope="module")
+def trained_small(tmp_path_factory) -> Path:
+    """One real SMALL training run for the tests that only need a model to load, break or export again."""
+    return train(replace(SMALL, out=str(tmp_path_factory.mktemp("small") / "m")), log=lambda *_: None)
+
+
+@pytest.fixture
+def small_model(trained_small, tmp_path) -> Path:
+    """This test's own copy of the SMALL model (it may change or break it)."""
+    import shutil
+
+    return Path(shutil.copytree(trained_small, tmp_path / "m", symlinks=True))
+
+
 def weights(folder: Path) -> Path:
     """The folder holding the model's weights files (config.json names it)."""
     return folder / json.loads((folder / "config.json").read_text()).get("weights_dir", ".")
@@ -73,8 +87,8 @@ def test_same_seed_same_weights_and_resume_ends_where_an_uninterrupted_run_ends(
     assert [r.split(",")[0] for r in rows[1:]] == ["0", "1", "2", "3"]
 
 
-def test_checkpoint_that_does_not_fit_is_named(tmp_path):
-    out = train(replace(SMALL, out=str(tmp_path / "m")), log=lambda *_: None)
+def test_checkpoint_that_does_not_fit_is_named(tmp_path, small_model):
+    out = small_model
     with pytest.raises(CheckpointError, match="trained with reward_case=4, the environment has 2"):
         load_model(out, EnvConfig(grid_size=16, reward_case=2))
     with pytest.raises(CheckpointError, match="trained with num_agents=4, the environment has 3"):
@@ -90,8 +104,8 @@ def test_checkpoint_that_does_not_fit_is_named(tmp_path):
         load_model(tmp_path / "absent")
 
 
-def test_loading_never_unpickles(tmp_path):
-    out = train(replace(SMALL, out=str(tmp_path / "m")), log=lambda *_: None)
+def test_loading_never_unpickles(tmp_path, small_model):
+    out = small_model
     marker = tmp_path / "pwned"
 
     class Evil:
@@ -112,12 +126,12 @@ def test_loading_never_unpickles(tmp_path):
     assert not [p for p in src.rglob("*.py") if "torch.load(" in p.read_text() or "pickle.load" in p.read_text()]
 
 
-def test_wrong_shapes_layout_and_missing_files_are_named(tmp_path):
+def test_wrong_shapes_layout_and_missing_files_are_named(tmp_path, small_model):
     import json
 
     from safetensors.torch import load_file, save_file
 
-    out = train(replace(SMALL, out=str(tmp_path / "m")), log=lambda *_: None)
+    out = small_model
     meta = json.loads((out / "config.json").read_text())
 
     def rewrite(mutate):
@@ -179,14 +193,14 @@ def test_threads_beyond_the_cores_are_refused():
         replace(SMALL, threads=(os.cpu_count() or 1) + 1).validate()
 
 
-def test_an_export_killed_at_any_moment_leaves_a_loadable_model(tmp_path):
+def test_an_export_killed_at_any_moment_leaves_a_loadable_model(tmp_path, small_model):
     """SIGKILL a process that exports the model over and over: the folder always loads (all-or-nothing)."""
     import signal
     import subprocess
     import sys
     import time
 
-    out = train(replace(SMALL, out=str(tmp_path / "m")), log=lambda *_: None)
+    out = small_model
     script = (
         "import json, sys\nfrom pathlib import Path\nfrom dmarl_agent.checkpoint import load_model, write_model\n"
         "out = Path(sys.argv[1]); actors, critic, meta = load_model(out)\nprint('ready', flush=True)\n"

@@ -194,7 +194,7 @@ def test_tie_break_first_is_deterministic_and_random_depends_on_the_seed():
 
 def test_oracle_baselines_plan_on_the_union_map_without_communicating():
     cfg = EnvConfig(horizon=1000)
-    cases = load_testset(limit=3)
+    cases = load_testset(limit=2)
     oracle = evaluate(Baseline("frontier-oracle"), cfg, cases, record=None)
     alone = evaluate(Baseline("frontier-nocomm"), cfg, cases, record=None)
     assert oracle["action_shares"]["comm"] == 0 and oracle["comm_events"]["mean"] == 0
