@@ -4,12 +4,12 @@ second pytest process or with a launch running on the machine."""
 
 from dmarl_msgs_py import ros
 
-TEST_DOMAINS = range(1, 233)  # ROS 2 allows 0..232; 0 stays the user's default
+TEST_DOMAINS = ros.RUN_DOMAINS  # the ids whose ports stay below the ephemeral range (dmarl_msgs_py.ros)
 _held: list[ros.DomainClaim] = []
 
 
 def fresh_domain() -> int:
-    """A domain id in 1..232 that no other process of the project holds, and not handed out before here."""
+    """A domain id of RUN_DOMAINS that no other process of the project holds, and not handed out before here."""
     claim = ros.claim_run_domain(TEST_DOMAINS)
     _held.append(claim)
     return claim.domain

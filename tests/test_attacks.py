@@ -141,7 +141,8 @@ def test_two_launches_at_once_never_meet(tmp_path):
     errors = [p.communicate(timeout=240)[1] for p in procs]
     assert [p.returncode for p in procs] == [0, 0], errors
     metrics = [json.loads((tmp_path / f"run{i}" / "metrics.json").read_text()) for i in (0, 1)]
-    assert metrics[0]["launch"]["domain"] != metrics[1]["launch"]["domain"]
+    domains = [m["launch"]["domain"] for m in metrics]
+    assert domains[0] != domains[1] and all(d in ros.RUN_DOMAINS for d in domains)  # ports below the ephemeral range
     policy = load_policy(MODEL)
     for i in (0, 1):
         ref = evaluate(policy, policy.cfg.replace(horizon=60), load_testset(limit=2)[i:i + 1])

@@ -296,3 +296,15 @@ def test_both_policy_kinds_state_the_deployed_interface():
     assert learned.meta["num_agents"] == 4  # the checkpoint's config travels with the loaded policy
     with pytest.raises(ValueError, match="agent id must be in 0..3"):
         AgentBrain(learned, 4)
+
+
+def test_run_domains_keep_every_dds_port_below_the_ephemeral_range():
+    """RTPS ports (the spec's defaults, as Fast DDS uses them): 7400 + 250 x domain + offsets up to 11 + 2 x the
+    participant index. For every id the launcher claims, 50 participants on one host (a team of 48 robots, the
+    simulator and the launcher) stay below 32768."""
+    from dmarl_msgs_py import ros
+
+    ephemeral_start = int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    assert ephemeral_start >= 32768  # the machine's own range agrees with the one the ids were chosen for
+    highest = max(7400 + 250 * d + 11 + 2 * 49 for d in ros.RUN_DOMAINS)
+    assert highest < 32768 and 0 not in ros.RUN_DOMAINS

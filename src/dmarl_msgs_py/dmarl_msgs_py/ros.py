@@ -33,7 +33,11 @@ def domain_id(value: int | str | None = None) -> int:
     return number
 
 
-RUN_DOMAINS = range(101, 201)  # where `claim_run_domain` looks for a free domain id
+# where `claim_run_domain` looks for a free domain id: 1..101, the ids whose DDS ports (7400 + 250 x id + 11 + 2 x
+# participant, for up to 50 participants on a host) all lie below Linux's ephemeral range (32768-60999), so no
+# outgoing connection of another process can take a port a participant needs (ROS 2's guidance for Linux: 0-101
+# are safe); 0 stays the user's default
+RUN_DOMAINS = range(1, 102)
 
 
 class DomainClaim:

@@ -73,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--horizon", type=_positive_int, default=EVAL_HORIZON)
     la.add_argument("--seed", type=int, default=0, help="action-sampling seed (the eval seed)")
     la.add_argument("--domain", type=int, default=None,
-                    help="ROS domain id (default: ROS_DOMAIN_ID if set, else a free one in 101..200 held for this run)")
+                    help="ROS domain id (default: ROS_DOMAIN_ID if set, else a free one in 1..101 held for this run)")
     la.add_argument("--drop-rate", type=float, default=0.0, help="lossy radio: share of exchanged maps lost")
 
     lf = sub.add_parser("launch-files", help="write the params YAML and a ROS 2 launch file of a deployment")
