@@ -76,6 +76,7 @@ def test_a_malformed_flood_during_a_launch_changes_nothing(tmp_path):
     assert all(code == 0 for code in metrics["launch"]["agent_exit_codes"].values())
     rejected = json.loads((tmp_path / "run" / "agent_0.json").read_text())["rejected"]
     assert any("empty map" in k for k in rejected) and any("pose off the map" in k for k in rejected), rejected
+    assert metrics["disturbed"]["agents_rejected"]["0"] == rejected  # reported as disturbed, never as clean
 
 
 @pytest.mark.parametrize("args,message", [

@@ -59,6 +59,7 @@ def test_deployed_run_reproduces_the_in_process_env_step_for_step(deployed):
     np.testing.assert_array_equal(np.array(metrics["trajectories_yx"]), ref["_recorded"]["trajectories"])
     assert metrics["per_map"][0] == ref["per_map"][0]  # n_steps, coverage, Jaccard, IG, collisions
     assert metrics["deployed"]["missing_actions"] == [] and metrics["launch"]["died"] == {}
+    assert metrics["disturbed"] == {}  # nothing rejected, late, absent, crowded or dead: a clean run
     assert metrics["exchanges"]["timeouts"] == 0
     sim_globals = np.array(metrics["global_maps"])
     np.testing.assert_array_equal(sim_globals, ref["_recorded"]["global_maps"])
@@ -148,3 +149,4 @@ def test_a_frontier_model_deploys_for_another_team_size_and_equals_eval(tmp_path
     np.testing.assert_array_equal(np.array(metrics["trajectories_yx"]), ref["_recorded"]["trajectories"])
     assert metrics["per_map"][0] == ref["per_map"][0]
     assert metrics["deployed"]["missing_actions"] == [] and metrics["launch"]["died"] == {}
+    assert metrics["disturbed"] == {}  # nothing rejected, late, absent, crowded or dead: a clean run

@@ -308,3 +308,17 @@ def test_run_domains_keep_every_dds_port_below_the_ephemeral_range():
     assert ephemeral_start >= 32768  # the machine's own range agrees with the one the ids were chosen for
     highest = max(7400 + 250 * d + 11 + 2 * 49 for d in ros.RUN_DOMAINS)
     assert highest < 32768 and 0 not in ros.RUN_DOMAINS
+
+
+def test_a_run_is_disturbed_by_anything_it_rejected_missed_or_lost():
+    from dmarl_agent.launch import disturbances
+
+    clean = {"deployed": {"rejected": {}, "missing_actions": [], "absent_steps": {}, "stale_actions": 0,
+                          "crowded_action_topics": {}}, "launch": {"died": {}}}
+    agents = {k: {"agent": k, "rejected": {}} for k in range(4)}
+    assert disturbances(clean, agents) == {}
+    late = {**clean, "deployed": {**clean["deployed"], "missing_actions": [{"agent": 2, "step": 9}],
+                                  "absent_steps": {"2": [[9, 9]]}}}
+    assert disturbances(late, agents) == {"missing_actions": 1, "absent_steps": {"2": [[9, 9]]}}
+    agents[1]["rejected"] = {"/agent_1/local_map: wrong size": 3}
+    assert disturbances(clean, agents) == {"agents_rejected": {"1": {"/agent_1/local_map: wrong size": 3}}}

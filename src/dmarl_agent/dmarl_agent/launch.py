@@ -206,6 +206,7 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
                          "domain": domain, "params": str(params),
                          "agent_exit_codes": {k: p.returncode for k, p in procs.items() if k != "sim"},
                          "recorded_messages": watcher.recorded}
+    metrics["disturbed"] = disturbances(metrics, {a["agent"]: a for a in agents_out})
     from dmarl_msgs_py.fileio import atomic_write_json
 
     atomic_write_json(out / "metrics.json", metrics)  # with the exchanges and the launch record
@@ -215,6 +216,24 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
         raise LaunchError(f"the run finished but agents failed (exit codes {failed}, missing {missing}); "
                           f"metrics are in {out / 'metrics.json'}")
     return metrics
+
+
+def disturbances(metrics: dict, agents: dict[int, dict]) -> dict[str, Any]:
+    """What disturbed a finished run, by kind ({} for a clean run): messages the simulator or an agent rejected,
+    actions that came late or not at all, agents absent for a while, a second publisher on an action topic, a
+    process that died before the end. A disturbed run is reported as such (`dmarl launch` exits 3), never as a
+    clean one."""
+    deployed = metrics["deployed"]
+    found: dict[str, Any] = {
+        "simulator_rejected": deployed["rejected"],
+        "agents_rejected": {str(k): a["rejected"] for k, a in sorted(agents.items()) if a.get("rejected")},
+        "missing_actions": len(deployed["missing_actions"]),
+        "absent_steps": deployed["absent_steps"],
+        "stale_actions": deployed["stale_actions"],
+        "crowded_action_topics": deployed["crowded_action_topics"],
+        "died": metrics["launch"]["died"],
+    }
+    return {kind: value for kind, value in found.items() if value}
 
 
 def _tail(log: Path, lines: int = 3) -> str:

@@ -254,6 +254,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+LAUNCH_DISTURBED = 3  # `dmarl launch`: 0 a clean run, 1 no run (refused, interrupted, failed), 3 finished but disturbed
+
+
 def cmd_launch(args: argparse.Namespace) -> int:
     from dmarl_agent.checkpoint import CheckpointError
     from dmarl_agent.launch import LaunchError, launch
@@ -274,6 +277,10 @@ def cmd_launch(args: argparse.Namespace) -> int:
     if args.record:
         print(f"wrote {args.record} ({metrics['launch']['recorded_messages']} messages)")
     print(f"wrote {args.out}/metrics.json, final.png, agent_*.json, *.log")
+    if metrics["disturbed"]:  # finished, but not the clean run it would be alone (metrics.json: "disturbed")
+        print(f"dmarl launch: the run finished but was disturbed: {json.dumps(metrics['disturbed'])}",
+              file=sys.stderr)
+        return LAUNCH_DISTURBED
     return 0
 
 
