@@ -27,6 +27,7 @@ from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from . import seeds
 from .actions import ACTION_DELTAS, COMM, NUM_MOVES, STAY
 from .batch_env import BatchEnv, BatchObs
 from .cells import FREE, UNKNOWN
@@ -101,7 +102,7 @@ class Baseline:
         self.name = name
         self.tie_break = tie_break  # among equally good frontier cells: a random one, or the lowest index
         self.comm_period = comm_period
-        self.rng = np.random.default_rng(seed)
+        self.rng = seeds.baseline_rng(seed)
         self._graph: GridGraph | None = None
         self._mem: _Memory | None = None
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import seeds
 from .actions import ACTION_DELTAS, COMM, NUM_ACTIONS, NUM_MOVES, STAY, check_actions, window_offsets
 from .cells import AGENT_IN_RANGE, FREE, NO_AGENT, OCCUPIED, UNKNOWN
 from .config import EnvConfig
@@ -45,7 +46,7 @@ class BatchEnv:
         self.num_agents = N = cfg.num_agents
         self.autoreset = autoreset
         self._shape(cfg.grid_size, cfg.grid_size)
-        self.rngs = [np.random.default_rng(b) for b in range(B)]
+        self.rngs = seeds.world_rngs(list(range(B)), B)  # until a reset names seeds
         self._window = window_offsets(cfg.sense_pad)  # (K, 2)
         self._eye = np.eye(N, dtype=bool)
         self._world_ix = np.arange(B)
@@ -94,13 +95,9 @@ class BatchEnv:
         `maps`/`starts`: fixed worlds (e.g. the test maps); all maps must share one shape."""
         B = self.num_worlds
         if seed is not None:
-            if np.ndim(seed) == 0:
-                children = np.random.SeedSequence(int(seed)).spawn(B)
-                self.rngs = [np.random.default_rng(c) for c in children]
-            else:
-                if len(seed) != B:
-                    raise ValueError(f"got {len(seed)} seeds for {B} worlds")
-                self.rngs = [np.random.default_rng(int(s)) for s in seed]
+            if np.ndim(seed) != 0 and len(seed) != B:
+                raise ValueError(f"got {len(seed)} seeds for {B} worlds")
+            self.rngs = seeds.world_rngs(seed, B)
         if maps is not None:
             if len(maps) != B:
                 raise ValueError(f"got {len(maps)} maps for {B} worlds")

@@ -19,6 +19,8 @@ drawn from them, so changing one changes a published figure. A new stream gets a
 | an iteration's team and map size | [seed, iteration, 4] | the frontier trainer |
 | agent k's choices in world b | [seed, b, k] | every policy; the deployed agent k is world 0 |
 | agent k's lossy radio | [seed, 7, k] | the agent node's `drop_rate` |
+| a BatchEnv world drawn without a map | seed b (one per world), or SeedSequence(seed).spawn(B)[b] | `BatchEnv.reset` |
+| a baseline's tie-breaks and random moves | seed | `baselines.Baseline` |
 """
 
 from __future__ import annotations
@@ -80,6 +82,18 @@ def iteration_seed(seed: int, iteration: int, stream: int) -> int:
 def iteration_rng(seed: int, iteration: int, stream: int) -> np.random.Generator:
     """A per-iteration numpy stream (AGENT_ORDER, TRAIN_SETTING)."""
     return np.random.default_rng([seed, iteration, stream])
+
+
+def world_rngs(seed: int | list[int], count: int) -> list[np.random.Generator]:
+    """The streams of `count` BatchEnv worlds: one per seed of a list, or `count` children of one seed (the
+    PettingZoo env's world under `reset(seed=s)` is `world_rngs([s], 1)[0]`)."""
+    if np.ndim(seed) == 0:
+        return [np.random.default_rng(c) for c in np.random.SeedSequence(int(seed)).spawn(count)]
+    return [np.random.default_rng(int(s)) for s in seed]
+
+
+def baseline_rng(seed: int) -> np.random.Generator:
+    return np.random.default_rng(seed)
 
 
 def agent_rng(seed: int, world: int, agent: int) -> np.random.Generator:
