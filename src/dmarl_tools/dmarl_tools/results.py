@@ -71,7 +71,8 @@ def fig4a(models: Path, path: Path) -> None:
     ax.set_xlabel("environment steps")
     ax.set_ylabel("episode reward (mean over agents, 10-it. mean)")
     ax.set_title("Fig. 4a: training reward")
-    ax.legend()
+    if ax.lines:  # no curve without a model's training log
+        ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
