@@ -139,7 +139,7 @@ def main() -> None:
         from dmarl_msgs_py import topics
 
         status = node.create_publisher(String, topics.STATUS, qos.MAP)
-        print("forging", flush=True)
+        print("attacking", flush=True)
         end = time.monotonic() + float(sys.argv[2])
         step = 0
         while time.monotonic() < end:

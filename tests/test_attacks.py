@@ -57,23 +57,30 @@ def test_malformed_messages_change_no_state_of_an_agent():
     close(node)
 
 
-def test_a_malformed_flood_during_a_launch_changes_nothing(tmp_path):
-    """A process on the same domain floods every agent topic with 0x0, 10x10, 1x1 maps, maps stamped step 10^6,
-    poses at cell 10^9 and a status {"step": 50.0, "done": true}: the run is the in-process run, step for step."""
+def launch_beside(role: str, seconds: int, tmp_path: Path, horizon: int) -> dict:
+    """A launch on test map 0 while an outsider process plays `role` (ros_peer.py) on the run's domain; asserts
+    that the run is the in-process run, step for step, and that every agent exited 0. Returns its metrics."""
     domain = fresh_domain()
-    attacker = subprocess.Popen([sys.executable, str(PEER), "malformed", "40"], env=ros.loopback_environment(
+    outsider = subprocess.Popen([sys.executable, str(PEER), role, str(seconds)], env=ros.loopback_environment(
         domain=domain), stdout=subprocess.PIPE, text=True)
-    assert attacker.stdout.readline().strip() == "attacking"
+    assert outsider.stdout.readline().strip() == "attacking"
     try:
-        metrics = launch(MODEL, tmp_path / "run", test_map=0, domain=domain, horizon=60, progress=False,
+        metrics = launch(MODEL, tmp_path / "run", test_map=0, domain=domain, horizon=horizon, progress=False,
                          exchange_timeout=3.0)
     finally:
-        attacker.kill()
+        outsider.kill()
     policy = load_policy(MODEL)
-    ref = evaluate(policy, policy.cfg.replace(horizon=60), load_testset(limit=1))
+    ref = evaluate(policy, policy.cfg.replace(horizon=horizon), load_testset(limit=1))
     assert metrics["per_map"][0] == ref["per_map"][0]
     np.testing.assert_array_equal(np.array(metrics["trajectories_yx"]), ref["_recorded"]["trajectories"])
     assert all(code == 0 for code in metrics["launch"]["agent_exit_codes"].values())
+    return metrics
+
+
+def test_a_malformed_flood_during_a_launch_changes_nothing(tmp_path):
+    """A process on the same domain floods every agent topic with 0x0, 10x10, 1x1 maps, maps stamped step 10^6,
+    poses at cell 10^9 and a status {"step": 50.0, "done": true}: the run is the in-process run, step for step."""
+    metrics = launch_beside("malformed", 40, tmp_path, horizon=60)
     rejected = json.loads((tmp_path / "run" / "agent_0.json").read_text())["rejected"]
     assert any("empty map" in k for k in rejected) and any("pose off the map" in k for k in rejected), rejected
     assert metrics["disturbed"]["agents_rejected"]["0"] == rejected  # reported as disturbed, never as clean
@@ -178,21 +185,8 @@ def test_a_forged_status_is_data_not_an_order(tmp_path):
 def test_forged_ends_of_the_run_during_a_launch_change_nothing(tmp_path):
     """An outsider says, again and again, that the run is over (at the horizon, and with success at every step):
     the agents live by their observations, so the run is the in-process run and every agent exits 0."""
-    domain = fresh_domain()
-    forger = subprocess.Popen([sys.executable, str(PEER), "forge-done", "60"], env=ros.loopback_environment(
-        domain=domain), stdout=subprocess.PIPE, text=True)
-    assert forger.stdout.readline().strip() == "forging"
-    try:
-        metrics = launch(MODEL, tmp_path / "run", test_map=0, domain=domain, horizon=80, progress=False,
-                         exchange_timeout=3.0)
-    finally:
-        forger.kill()
-    policy = load_policy(MODEL)
-    ref = evaluate(policy, policy.cfg.replace(horizon=80), load_testset(limit=1))
-    assert metrics["per_map"][0] == ref["per_map"][0]
-    np.testing.assert_array_equal(np.array(metrics["trajectories_yx"]), ref["_recorded"]["trajectories"])
+    metrics = launch_beside("forge-done", 60, tmp_path, horizon=80)
     assert metrics["deployed"]["missing_actions"] == []
-    assert all(code == 0 for code in metrics["launch"]["agent_exit_codes"].values())
     for k in range(4):
         assert json.loads((tmp_path / "run" / f"agent_{k}.json").read_text())["steps"] == 80
 
