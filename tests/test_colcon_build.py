@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from ros_domains import fresh_domain
 
 pytestmark = pytest.mark.ros  # real DDS processes (or a colcon build): `pytest -m "not ros"` skips them
 
@@ -42,12 +43,19 @@ def test_colcon_build_and_run_installed_script(tmp_path):
     # the installed node executables take ROS arguments as `ros2 run` passes them: -p and a params file
     params = tmp_path / "p.yaml"
     params.write_text("/dmarl_sim:\n  ros__parameters:\n    test_map: 99\n")
-    node_env = dict(env, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID="231")
+    node_env = dict(env, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(fresh_domain()))
     for exe, args, expected in (
         (install / "dmarl_sim" / "lib" / "dmarl_sim" / "dmarl_sim", ["--params-file", str(params)],
          "test_map must be in 0..24, got 99"),
         (install / "dmarl_sim" / "lib" / "dmarl_sim" / "dmarl_sim", ["-p", "action_timeout:=-1.0"],
-         "action_timeout and startup_timeout must be positive"),
+         "parameter action_timeout must be > 0, got -1.0"),
+        (install / "dmarl_sim" / "lib" / "dmarl_sim" / "dmarl_sim", ["-p", "action_timeout:=.nan"],
+         "parameter action_timeout must be a finite number, got nan"),
+        (install / "dmarl_agent" / "lib" / "dmarl_agent" / "dmarl_agent",
+         ["-p", "agent_id:=zero", "-p", f"policy:={tmp_path / 'nowhere'}"], "parameter agent_id must be an integer"),
+        (install / "dmarl_agent" / "lib" / "dmarl_agent" / "dmarl_agent",
+         ["-p", "agent_id:=0", "-p", "sim_timeout:=-5.0", "-p", f"policy:={tmp_path / 'nowhere'}"],
+         "parameter sim_timeout must be > 0, got -5.0"),
         (install / "dmarl_agent" / "lib" / "dmarl_agent" / "dmarl_agent",
          ["-p", "agent_id:=0", "-p", f"policy:={tmp_path / 'nowhere'}"], "no such model folder"),
     ):

@@ -322,3 +322,11 @@ def test_a_run_is_disturbed_by_anything_it_rejected_missed_or_lost():
     assert disturbances(late, agents) == {"missing_actions": 1, "absent_steps": {"2": [[9, 9]]}}
     agents[1]["rejected"] = {"/agent_1/local_map: wrong size": 3}
     assert disturbances(clean, agents) == {"agents_rejected": {"1": {"/agent_1/local_map: wrong size": 3}}}
+
+
+def test_a_world_too_large_for_memory_is_refused_before_anything_is_allocated():
+    from dmarl_sim.config import ConfigError
+
+    EnvConfig(grid_size=1000)  # the largest world: 10^6 cells
+    with pytest.raises(ConfigError, match="grid_size must be at most 1000 .*got 100000"):
+        EnvConfig(grid_size=100000)  # 10^10 cells: numpy would ask for 112 GiB for the observation buffer

@@ -97,11 +97,11 @@ class AgentNode(Node):
         seed = declare(self, "seed", 0, "seed of the action sampling (the eval seed)")
         mode = declare(self, "mode", "", f"action choice {EVAL_MODES}; empty: the model's eval mode")
         self.exchange_timeout = declare(self, "exchange_timeout", timing.EXCHANGE_TIMEOUT_S,
-                                        "seconds to wait for a partner's map")
+                                        "seconds to wait for a partner's map", positive=True)
         self.sim_timeout = declare(self, "sim_timeout", timing.SIM_TIMEOUT_S,
-                                   "exit when the simulator is silent this long")
+                                   "exit when the simulator is silent this long", positive=True)
         self.startup_timeout = declare(self, "startup_timeout", timing.STARTUP_TIMEOUT_S,
-                                       "seconds to wait for simulator and peers")
+                                       "seconds to wait for simulator and peers", positive=True)
         self.out = declare(self, "out", "", "write this agent's final global map and counters (JSON) here")
         self.drop_rate = declare(self, "drop_rate", 0.0, "share of received maps lost (a lossy radio)")
         self.listeners = declare(self, "listeners", 0, "subscribers beyond the team (a recorder) that this agent's "

@@ -14,6 +14,7 @@ from functools import cache
 from typing import Any
 
 MAP_FAMILIES = ("rect", "rooms")
+MAX_MAP_CELLS = 1000 * 1000  # a larger map would need hours per run and gigabytes of metrics
 START_PLACEMENTS = ("uniform", "clustered")
 REWARD_CASES = (1, 2, 3, 4)
 
@@ -71,6 +72,9 @@ class EnvConfig:
 
     def __post_init__(self) -> None:
         _check_int("grid_size", self.grid_size, low=5)
+        if self.grid_size**2 > MAX_MAP_CELLS:  # checked before any array of that size is allocated
+            raise ConfigError(f"grid_size must be at most {math.isqrt(MAX_MAP_CELLS)} (a map of at most "
+                              f"{MAX_MAP_CELLS} cells), got {self.grid_size}")
         _check_positive("cell_size", self.cell_size)
         _check_positive("detection_range", self.detection_range)
         _check_positive("comm_range", self.comm_range)

@@ -16,7 +16,7 @@ from scipy import ndimage
 from dmarl_msgs_py.fileio import atomic_write
 
 from .cells import FREE, OCCUPIED
-from .config import MAP_FAMILIES, START_PLACEMENTS
+from .config import MAP_FAMILIES, MAX_MAP_CELLS, START_PLACEMENTS
 
 EIGHT_CONNECTED = np.ones((3, 3), dtype=bool)
 
@@ -252,7 +252,6 @@ def _threshold(meta: dict, key: str, default: float, path: Path) -> float:
     return float(value)
 
 
-MAX_MAP_CELLS = 1000 * 1000  # a larger map would need hours per run and gigabytes of metrics
 MAX_IMAGE_BYTES = 64 + 2 * 4 * MAX_MAP_CELLS  # a PGM of that many cells, P2 text included
 
 

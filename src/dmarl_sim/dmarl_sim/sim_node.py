@@ -78,15 +78,14 @@ class SimNode(Node):
         map_seed = declare(self, "map_seed", -1, "generate the map from this seed (>= 0)")
         seed = declare(self, "seed", 0, "seed of the start cells on a map file")
         self.action_timeout = declare(self, "action_timeout", timing.ACTION_TIMEOUT_S,
-                                      "seconds to wait for an agent's action before it counts as absent (it stays)")
+                                      "seconds to wait for an agent's action before it counts as absent (it stays)",
+                                      positive=True)
         self.startup_timeout = declare(self, "startup_timeout", timing.STARTUP_TIMEOUT_S,
-                                       "seconds to wait for every agent to be ready")
+                                       "seconds to wait for every agent to be ready", positive=True)
         self.policy_name = declare(self, "policy_name", "deployed", "label of the run in the metrics")
         self.out = declare(self, "out", "", "write the metrics JSON here")
         self.listeners = declare(self, "listeners", 0, "subscribers beyond the team (a recorder) that every "
                                  "topic must reach before step 0")
-        if self.action_timeout <= 0 or self.startup_timeout <= 0:
-            raise ValueError("action_timeout and startup_timeout must be positive")
         self.case, self.origin = choose_world(self.cfg, test_map, map_file, map_seed, seed)
         self.N = self.cfg.num_agents
         self.env = BatchEnv(self.cfg, 1, autoreset=False)
