@@ -47,6 +47,11 @@ FAULTS = [  # (fault or attack, behaviour, what is kept, shown by)
     ("a second, different `/map` (origin moved 100 m, another size)", "the world is fixed by the first `/map` that "
      "fits the agent's parameters; a different one is rejected and counted (`world changed`), never adopted",
      "the run", "tests/test_attacks.py::test_a_second_world_is_rejected_and_counted_never_adopted"),
+    ("bad node parameters as `ros2 run` passes them: `agent_id:=zero`, `action_timeout:=.nan`, `sim_timeout:=-5.0`, "
+     "`grid_size:=100000`", "refused at start (exit 2) with a message naming the parameter; the world's size is "
+     "bounded before anything is allocated", "everything",
+     "tests/test_colcon_build.py, tests/test_units.py::test_a_world_too_large_for_memory_is_refused_before_anything_"
+     "is_allocated"),
     ("two launches at the same time", "each holds a domain id of its own (lock file) unless the user picks one",
      "both runs, each equal to its in-process run", "tests/test_attacks.py::test_two_launches_at_once_never_meet"),
     ("random messages on every topic an agent subscribes to", "no exception escapes a callback; maps stay 50 × 50 "
