@@ -124,6 +124,12 @@ def test_hostile_map_files_are_refused_with_a_message(tmp_path):
         with pytest.raises(MapFileError, match=message) as info:
             read_map_yaml(bad)
         assert "root:" not in str(info.value)  # never quotes the file it refused
+    # the YAML itself: a device, a FIFO or a folder is never read, nor a file far larger than a map_server YAML
+    (tmp_path / "huge.yaml").write_text(text + "#" * 100_000 + "\n")
+    for yaml_path, message in (("/dev/zero", "not a regular file"), (tmp_path / "fifo", "not a regular file"),
+                               (tmp_path, "not a regular file"), (tmp_path / "huge.yaml", "more than a map_server")):
+        with pytest.raises(MapFileError, match=message):
+            read_map_yaml(yaml_path)
     for line, message in (("free_thresh: [1]", "free_thresh must be a number in"),
                           ("negate: yes please", "negate must be 0 or 1")):
         bad = tmp_path / "bad2.yaml"

@@ -215,3 +215,44 @@ def test_an_export_killed_at_any_moment_leaves_a_loadable_model(tmp_path, small_
         proc.wait()
         load_model(out)  # raises CheckpointError if the kill left a mixed or half-written set
         assert len([p for p in out.glob("weights_*") if p.is_dir()]) <= 2
+
+
+def test_hostile_model_folders_are_named_before_anything_is_read(tmp_path, small_model):
+    """Weights that are a device, a link out of the model folder, a huge config.json, NaN weights with their
+    sha256 updated: each refused with a CheckpointError naming the file, before any unbounded read."""
+    import shutil
+
+    from safetensors.torch import load_file, save_file
+
+    actor = weights(small_model) / "actor_1.safetensors"
+    good = actor.read_bytes()
+    for target, message in ((Path("/dev/zero"), "points outside the model folder"),
+                            (tmp_path / "elsewhere.safetensors", "points outside the model folder")):
+        (tmp_path / "elsewhere.safetensors").write_bytes(good)
+        actor.unlink()
+        actor.symlink_to(target)
+        with pytest.raises(CheckpointError, match=message):
+            load_model(small_model)
+    actor.unlink()
+    actor.write_bytes(good)
+    load_model(small_model)  # whole again
+    config = small_model / "config.json"
+    backup = config.read_text()
+    config.write_text(backup[:-1] + " " * (5 << 20) + "}")
+    with pytest.raises(CheckpointError, match="config.json: .* bytes, more than"):
+        load_model(small_model)
+    config.write_text(backup)
+    tensors = load_file(str(actor))
+    tensors["head.weight"][0, 0] = float("nan")
+    save_file(tensors, str(actor))
+    meta = json.loads(backup)
+    meta["files"]["actor_1.safetensors"] = hashlib.sha256(actor.read_bytes()).hexdigest()
+    config.write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match=r"actor_1.safetensors: non-finite values .*head.weight"):
+        load_model(small_model)
+    outside = tmp_path / "outside"
+    shutil.copytree(weights(small_model), outside)
+    shutil.rmtree(weights(small_model))
+    weights(small_model).symlink_to(outside)  # the whole weights folder elsewhere
+    with pytest.raises(CheckpointError, match="points outside the model folder"):
+        load_model(small_model)

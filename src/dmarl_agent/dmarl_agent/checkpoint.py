@@ -82,12 +82,31 @@ def _weights_dir_name(model_dir: Path) -> str | None:
     return meta.get("weights_dir", ".") if isinstance(meta, dict) else None
 
 
+MAX_CONFIG_BYTES = 4 << 20  # a config.json is a few kilobytes
+MAX_WEIGHTS_BYTES = 1 << 30  # one weights file of a model this project trains is a few megabytes
+
+
+def _regular_file(path: Path, root: Path, limit: int) -> Path:
+    """`path` if it is a regular file inside `root` (symlinks resolved) of at most `limit` bytes, else
+    CheckpointError: never a device, a FIFO, a folder or a file elsewhere on the machine is read."""
+    if not path.exists():
+        raise CheckpointError(f"{path}: missing")
+    real = path.resolve()
+    if not real.is_relative_to(root.resolve()):
+        raise CheckpointError(f"{path}: points outside the model folder {root}")
+    if not real.is_file():
+        raise CheckpointError(f"{path}: not a regular file")
+    if real.stat().st_size > limit:
+        raise CheckpointError(f"{path}: {real.stat().st_size} bytes, more than the {limit} such a file may have")
+    return real
+
+
 def read_config(model_dir: Path) -> dict[str, Any]:
     path = model_dir / "config.json"
     if not model_dir.is_dir():
         raise CheckpointError(f"{model_dir}: no such model folder")
     try:
-        meta = json.loads(path.read_text())
+        meta = json.loads(_regular_file(path, model_dir, MAX_CONFIG_BYTES).read_text())
     except FileNotFoundError:
         raise CheckpointError(f"{path}: missing") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
@@ -108,15 +127,19 @@ def read_config(model_dir: Path) -> dict[str, Any]:
     return meta
 
 
-def _load_tensors(path: Path, expected_sha: str | None) -> dict[str, torch.Tensor]:
-    if not path.exists():
-        raise CheckpointError(f"{path}: missing")
-    if expected_sha is not None and _sha256(path) != expected_sha:
+def _load_tensors(path: Path, expected_sha: str | None, root: Path) -> dict[str, torch.Tensor]:
+    """The tensors of a weights file inside `root`, checked: its sha256 (when given), then every value finite."""
+    real = _regular_file(path, root, MAX_WEIGHTS_BYTES)
+    if expected_sha is not None and _sha256(real) != expected_sha:
         raise CheckpointError(f"{path}: contents differ from the sha256 in config.json (truncated or replaced)")
     try:
-        return load_file(str(path))  # safetensors: tensors only, no code is ever executed
+        tensors = load_file(str(real))  # safetensors: tensors only, no code is ever executed
     except (SafetensorError, OSError, ValueError) as exc:
         raise CheckpointError(f"{path}: not a readable safetensors file ({exc})") from None
+    bad = sorted(name for name, t in tensors.items() if t.is_floating_point() and not bool(torch.isfinite(t).all()))
+    if bad:
+        raise CheckpointError(f"{path}: non-finite values (NaN or inf) in {bad[:3]}")
+    return tensors
 
 
 def _load_into(module: torch.nn.Module, tensors: dict[str, torch.Tensor], path: Path) -> None:
@@ -173,7 +196,7 @@ def load_model(model_dir: str | Path, env_cfg: EnvConfig | None = None) -> tuple
         raise CheckpointError(f"{model_dir}: {len(extra)} actor files beyond the {len(actors)} of config.json: {extra}")
     for module, name in (*zip(actors, names), (critic, "critic.safetensors")):
         path = weights / name
-        _load_into(module, _load_tensors(path, meta["files"].get(name)), path)
+        _load_into(module, _load_tensors(path, meta["files"].get(name), model_dir), path)
     return [a.eval() for a in actors], critic.eval(), meta
 
 
@@ -191,9 +214,8 @@ def verify_model(model_dir: str | Path) -> dict[str, Any]:
         *(f"actor_{k}.safetensors" for k in range(meta["num_agents"])), "critic.safetensors"]
     for name in needed:
         path = weights / name
-        if not path.exists():
-            raise CheckpointError(f"{path}: missing")
-        if name not in meta["files"] or _sha256(path) != meta["files"][name]:
+        real = _regular_file(path, model_dir, MAX_WEIGHTS_BYTES)
+        if name not in meta["files"] or _sha256(real) != meta["files"][name]:
             raise CheckpointError(f"{path}: contents differ from the sha256 in config.json (truncated or replaced)")
     return meta
 
@@ -256,7 +278,7 @@ def load_training_state(out: Path) -> tuple[dict[str, torch.Tensor], dict[str, A
         state = json.loads((folder / "state.json").read_text())
     except (FileNotFoundError, json.JSONDecodeError) as exc:
         raise CheckpointError(f"{folder}: unreadable training state ({exc})") from None
-    tensors = _load_tensors(folder / "state.safetensors", state.get("sha256"))
+    tensors = _load_tensors(folder / "state.safetensors", state.get("sha256"), out)
     return tensors, state
 
 

@@ -209,6 +209,13 @@ def read_map_yaml(path: str | os.PathLike) -> MapFile:
     Raises MapFileError naming the file and the problem; free space must be connected.
     """
     path = Path(path)
+    if not path.exists():
+        raise MapFileError(f"{path}: no such map file")
+    if not path.is_file():  # /dev/zero, a FIFO or a folder would be read without end (or not at all)
+        raise MapFileError(f"{path}: not a regular file")
+    if path.stat().st_size > MAX_YAML_BYTES:
+        raise MapFileError(f"{path}: {path.stat().st_size} bytes is more than a map_server YAML has "
+                           f"(at most {MAX_YAML_BYTES})")
     try:
         meta = yaml.safe_load(path.read_text())
     except FileNotFoundError:
@@ -253,6 +260,7 @@ def _threshold(meta: dict, key: str, default: float, path: Path) -> float:
 
 
 MAX_IMAGE_BYTES = 64 + 2 * 4 * MAX_MAP_CELLS  # a PGM of that many cells, P2 text included
+MAX_YAML_BYTES = 64 * 1024  # a map_server YAML is a few lines
 
 
 def _image_path(yaml_path: Path, image) -> Path:

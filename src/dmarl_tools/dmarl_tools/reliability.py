@@ -52,6 +52,11 @@ FAULTS = [  # (fault or attack, behaviour, what is kept, shown by)
      "bounded before anything is allocated", "everything",
      "tests/test_colcon_build.py, tests/test_units.py::test_a_world_too_large_for_memory_is_refused_before_anything_"
      "is_allocated"),
+    ("hostile model folders: weights linked to /dev/zero or out of the folder, a weights folder elsewhere, a 5 MB "
+     "config.json, NaN weights with their sha256 updated; a map YAML that is /dev/zero, a FIFO, a folder or 100 kB",
+     "refused with a message naming the file before any unbounded read (regular files inside the folder, sizes "
+     "bounded, weights finite)", "everything", "tests/test_train.py::test_hostile_model_folders_are_named_before_"
+     "anything_is_read, tests/test_attacks.py::test_hostile_map_files_are_refused_with_a_message"),
     ("two launches at the same time", "each holds a domain id of its own (lock file) unless the user picks one",
      "both runs, each equal to its in-process run", "tests/test_attacks.py::test_two_launches_at_once_never_meet"),
     ("random messages on every topic an agent subscribes to", "no exception escapes a callback; maps stay 50 × 50 "
