@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -144,3 +145,26 @@ def test_cli_reports_bad_values_and_exits_nonzero(capsys):
     with pytest.raises(SystemExit) as exit_:  # argparse's own refusal
         main(["eval", "--policy", "frontier", "--maps", "0"])
     assert exit_.value.code == 2 and "must be >= 1, got 0" in capsys.readouterr().err
+
+
+def test_a_place_that_cannot_be_written_is_named_before_any_work(tmp_path, capsys):
+    from dmarl_tools.cli import main
+
+    from dmarl_agent.launch import LaunchError, check_launch_values
+
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    assert main(["eval", "--policy", "frontier", "--maps", "1", "--out", str(blocker / "r.json")]) == 2
+    assert "--out" in (err := capsys.readouterr().err) and "a part of the path is a file, not a folder" in err
+    assert main(["train", "--total-steps", "1", "--out", str(blocker / "model")]) == 2
+    assert "cannot write there" in capsys.readouterr().err
+    model = Path(__file__).resolve().parents[1] / "models" / "case4"
+    with pytest.raises(LaunchError, match="--record .*cannot write there"):
+        check_launch_values(model, tmp_path / "out", None, 0, None, None, blocker / "run.mcap", None, 10, 0, 0.0)
+
+
+def test_a_map_file_with_a_nan_origin_is_named(tmp_path):
+    path = write_map_yaml(tmp_path / "m.yaml", np.zeros((8, 8), np.int8), 0.5)
+    path.write_text(path.read_text().replace("origin:\n- 0.0\n", "origin:\n- .nan\n"))
+    with pytest.raises(MapFileError, match="origin must be finite numbers"):
+        read_map_yaml(path)

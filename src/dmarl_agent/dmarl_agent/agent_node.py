@@ -30,7 +30,7 @@ from rclpy.node import Node
 from std_msgs.msg import Int32MultiArray, String
 
 from dmarl_msgs_py import ros, timing, topics
-from dmarl_msgs_py.fileio import atomic_write_json
+from dmarl_msgs_py.fileio import atomic_write_json, check_writable
 from dmarl_msgs_py.grid import (
     STEP_PERIOD,
     grid_from_msg,
@@ -103,6 +103,8 @@ class AgentNode(Node):
         self.startup_timeout = declare(self, "startup_timeout", timing.STARTUP_TIMEOUT_S,
                                        "seconds to wait for simulator and peers", positive=True)
         self.out = declare(self, "out", "", "write this agent's final global map and counters (JSON) here")
+        if self.out:
+            check_writable(self.out, "parameter out")  # named at start, not after the whole run
         self.drop_rate = declare(self, "drop_rate", 0.0, "share of received maps lost (a lossy radio)")
         self.listeners = declare(self, "listeners", 0, "subscribers beyond the team (a recorder) that this agent's "
                                  "topics must reach before it reports ready")

@@ -23,6 +23,7 @@ from typing import Any
 import yaml
 
 from dmarl_msgs_py import qos, ros, timing, topics
+from dmarl_msgs_py.fileio import check_writable
 from dmarl_msgs_py.validate import parse_status
 from dmarl_sim.config import EnvConfig, config_leaves
 from dmarl_sim.evaluation import EVAL_HORIZON
@@ -114,6 +115,12 @@ def check_launch_values(policy: Path, out: Path, agents: int | None, test_map: i
         raise LaunchError(f"--out {out} is a file; name a folder")
     if record is not None and record.is_dir():
         raise LaunchError(f"--record {record} is a folder; name the .mcap file to write")
+    try:  # a place that cannot be written is named now, not after the run
+        check_writable(out / "metrics.json", "--out")
+        if record is not None:
+            check_writable(record, "--record")
+    except OSError as exc:
+        raise LaunchError(str(exc)) from None
     try:
         domain_id = ros.domain_id(domain) if domain is not None or os.environ.get("ROS_DOMAIN_ID") else None
     except ValueError as exc:

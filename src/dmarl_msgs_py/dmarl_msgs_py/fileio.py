@@ -17,6 +17,23 @@ def _readable_mode() -> int:
     return 0o666 & ~umask  # mkstemp makes 0600; results should read like any file the user writes
 
 
+def check_writable(path: str | os.PathLike, what: str) -> Path:
+    """Name a place that cannot be written before any work starts: `path` is a file to be written (its folder is
+    made if missing). Tries a temporary file beside it; raises OSError('<what> <path>: cannot write there
+    (<reason>)')."""
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".probe")
+        os.close(fd)
+        os.unlink(probe)
+    except (FileExistsError, NotADirectoryError):
+        raise OSError(f"{what} {path}: cannot write there (a part of the path is a file, not a folder)") from None
+    except OSError as exc:
+        raise OSError(f"{what} {path}: cannot write there ({exc.strerror or exc})") from None
+    return path
+
+
 class AtomicFile:
     """`with AtomicFile(path) as fh: fh.write(...)`: the data appears at `path` only when the block ends
     without an error; on an error the temporary file is removed and an old `path` is kept. `temp_name` names

@@ -236,6 +236,8 @@ def read_map_yaml(path: str | os.PathLike) -> MapFile:
     origin = meta["origin"]
     if not (isinstance(origin, list) and len(origin) == 3 and all(isinstance(v, (int, float)) for v in origin)):
         raise MapFileError(f"{path}: origin must be [x, y, yaw], got {origin!r}")
+    if not all(np.isfinite(float(v)) for v in origin):  # a NaN origin would put every pose nowhere
+        raise MapFileError(f"{path}: origin must be finite numbers, got {origin!r}")
     negate = meta.get("negate", 0)
     if negate not in (0, 1) or isinstance(negate, float):
         raise MapFileError(f"{path}: negate must be 0 or 1, got {negate!r}")

@@ -25,7 +25,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import String
 
 from dmarl_msgs_py import ros, timing, topics
-from dmarl_msgs_py.fileio import atomic_write_json
+from dmarl_msgs_py.fileio import atomic_write_json, check_writable
 from dmarl_msgs_py.grid import cell_to_pose, grid_to_msg, stamp_of, transmission_to_msg
 from dmarl_msgs_py.validate import Rejections
 
@@ -84,6 +84,8 @@ class SimNode(Node):
                                        "seconds to wait for every agent to be ready", positive=True)
         self.policy_name = declare(self, "policy_name", "deployed", "label of the run in the metrics")
         self.out = declare(self, "out", "", "write the metrics JSON here")
+        if self.out:
+            check_writable(self.out, "parameter out")  # named at start, not after the whole run
         self.listeners = declare(self, "listeners", 0, "subscribers beyond the team (a recorder) that every "
                                  "topic must reach before step 0")
         self.case, self.origin = choose_world(self.cfg, test_map, map_file, map_seed, seed)

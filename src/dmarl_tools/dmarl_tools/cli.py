@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from dmarl_agent.train_config import TrainConfig
-from dmarl_msgs_py.fileio import atomic_write, atomic_write_json
+from dmarl_msgs_py.fileio import atomic_write, atomic_write_json, check_writable
 from dmarl_sim.baselines import BASELINES
 from dmarl_sim.config import ConfigError, EnvConfig
 from dmarl_sim.evaluation import EVAL_HORIZON, evaluate, public, table
@@ -161,6 +161,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
                  **({"grid_size": args.grid_size} if args.grid_size else {})}
     # the world to run in (the model's own, or the paper's, with the overrides); a model that cannot run there
     # says which field it was trained with
+    for place, flag in ((args.out, "--out"), (args.png, "--png")):  # named now, not after the evaluation
+        if place is not None:
+            check_writable(place, flag)
     world = native_config(args.policy).replace(**overrides) if overrides else None
     policy, cfg = make_policy(args.policy, args.seed, args.tie_break, world)
     cfg = cfg.replace(horizon=args.horizon)
@@ -241,6 +244,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from dmarl_agent.policy import load_policy
 
     tc = config_from_args(TrainConfig, args)
+    check_writable(Path(tc.out) / "config.json", "--out")  # named now, not after the training run
     if not tc.command:
         tc.command = "dmarl " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("dmarl") else ""
     out = trainer_for(tc)(tc)
@@ -360,7 +364,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return COMMANDS[args.command](args)
-    except (CliError, ConfigError, MapFileError, ValueError, FileNotFoundError) as exc:
+    except (CliError, ConfigError, MapFileError, ValueError, OSError) as exc:
         print(f"dmarl {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -57,6 +57,10 @@ FAULTS = [  # (fault or attack, behaviour, what is kept, shown by)
      "refused with a message naming the file before any unbounded read (regular files inside the folder, sizes "
      "bounded, weights finite)", "everything", "tests/test_train.py::test_hostile_model_folders_are_named_before_"
      "anything_is_read, tests/test_attacks.py::test_hostile_map_files_are_refused_with_a_message"),
+    ("a place that cannot be written (`--out` or `--record` under a file, a read-only folder) for launch, eval, "
+     "train or a node's `out`; a map YAML with a NaN origin", "named before any work starts", "the run not yet "
+     "made", "tests/test_maps_and_bad_input.py::test_a_place_that_cannot_be_written_is_named_before_any_work, "
+     "test_a_map_file_with_a_nan_origin_is_named"),
     ("two launches at the same time", "each holds a domain id of its own (lock file) unless the user picks one",
      "both runs, each equal to its in-process run", "tests/test_attacks.py::test_two_launches_at_once_never_meet"),
     ("random messages on every topic an agent subscribes to", "no exception escapes a callback; maps stay 50 × 50 "
