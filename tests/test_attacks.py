@@ -17,7 +17,7 @@ from std_msgs.msg import String
 from dmarl_agent.checkpoint import CheckpointError, read_config
 from dmarl_agent.launch import launch
 from dmarl_agent.policy import load_policy
-from dmarl_msgs_py import ros
+from dmarl_msgs_py import ros, topics
 from dmarl_msgs_py.grid import cell_to_pose, grid_to_msg, stamp_of, transmission_to_msg
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.maps import MapFileError, read_map_yaml, write_map_yaml
@@ -225,3 +225,40 @@ def test_a_forged_ready_does_not_start_the_simulator(tmp_path):
     forger.kill()
     assert sim.returncode == 3 and "running" not in sim.stderr, sim.stderr
     assert not (tmp_path / "metrics.json").exists()
+
+
+def test_two_different_messages_for_one_role_and_step_are_reported_the_first_kept():
+    """Without authentication an outsider's well-formed observation can still arrive; it never replaces the one
+    already taken for that step, and the agent reports the conflict (the launcher then marks the run disturbed)."""
+    node = agent_node(0)
+    node.sim_step = 2
+    pose = _subscription(node, "/agent_0/pose")
+    pose.callback(cell_to_pose(5, 6, 0.5, stamp_of(2)))
+    pose.callback(cell_to_pose(5, 6, 0.5, stamp_of(2)))  # the same message again: no conflict
+    pose.callback(cell_to_pose(40, 40, 0.5, stamp_of(2)))  # another pose for step 2
+    local = _subscription(node, "/agent_0/local_map")
+    local.callback(grid_to_msg(np.full((50, 50), 2, np.int8), stamp=stamp_of(2)))
+    local.callback(grid_to_msg(np.zeros((50, 50), np.int8), stamp=stamp_of(2)))
+    assert node.obs[2]["pose"] == (5, 6) and (node.obs[2]["local_map"] == 2).all()
+    assert node.conflicting == {"pose": 1, "local_map": 1}
+    close(node)
+
+
+def test_a_second_different_action_for_an_agent_and_step_is_counted_and_the_first_kept():
+    from dmarl_sim.sim_node import SimNode
+
+    context = ros.init(None, fresh_domain())
+    sim = SimNode(context, ros.Stopper())
+    try:
+        sim._on_action(1, topics.action_msg(0, 1, 3))
+        sim._on_action(1, topics.action_msg(0, 1, 3))  # the same again: no conflict
+        sim._on_action(1, topics.action_msg(0, 1, 8))  # someone else speaks for agent 1
+        assert sim.actions[0] == {1: 3} and sim.conflicting == {1: 1}
+        per_map = {"map": "m", "n_steps": 0, "success": False, "jaccard": 1.0, "ig": 0, "collisions": 0,
+                   "comm_events": 0, "coverage": 0.0}
+        assert sim.metrics(per_map)["deployed"]["conflicting_actions"] == {"1": 1}
+    finally:
+        sim.destroy_node()
+        import rclpy
+
+        rclpy.shutdown(context=context)

@@ -322,6 +322,9 @@ def test_a_run_is_disturbed_by_anything_it_rejected_missed_or_lost():
     assert disturbances(late, agents) == {"missing_actions": 1, "absent_steps": {"2": [[9, 9]]}}
     agents[1]["rejected"] = {"/agent_1/local_map: wrong size": 3}
     assert disturbances(clean, agents) == {"agents_rejected": {"1": {"/agent_1/local_map: wrong size": 3}}}
+    agents[1]["rejected"], agents[2]["conflicting"] = {}, {"pose": 2}
+    steered = {**clean, "deployed": {**clean["deployed"], "conflicting_actions": {"0": 1}}}
+    assert disturbances(steered, agents) == {"conflicting_actions": {"0": 1}, "agents_conflicting": {"2": {"pose": 2}}}
 
 
 def test_a_world_too_large_for_memory_is_refused_before_anything_is_allocated():

@@ -127,6 +127,7 @@ class AgentNode(Node):
         self.obs: dict[int, dict] = {}  # step -> {kind of topics.OBSERVATION: its message, decoded}
         self.partners: dict[int, list[int]] = {}  # step -> comm partners the simulator announced
         self.inbox: dict[tuple[int, int], dict[int, np.ndarray | None]] = {}  # (step, round) -> sender -> map
+        self.conflicting: dict[str, int] = {}  # observation kind -> steps with two different messages of it
         self.ended_at: int | None = None  # the step at which the simulator's status reported the end (a report)
         self.step = 0
         self.sim_step = -1  # newest step the simulator announced (status)
@@ -215,14 +216,23 @@ class AgentNode(Node):
         grid = self._grid(msg, agents)
         if self._step_ok(t):
             self.last_heard = time.monotonic()
-            self.obs.setdefault(t, {})[kind] = grid
+            self._keep_first(t, kind, grid)
+
+    def _keep_first(self, t: int, kind: str, value) -> None:
+        """One observation of each kind per step: a second, different one means someone else speaks for the
+        simulator; the first is kept and the conflict counted (reported in this agent's result)."""
+        step = self.obs.setdefault(t, {})
+        if kind not in step:
+            step[kind] = value
+        elif not np.array_equal(step[kind], value):
+            self.conflicting[kind] = self.conflicting.get(kind, 0) + 1
 
     def _on_pose(self, msg: PoseStamped) -> None:
         t = step_of(msg.header.stamp)
         cell = self._cell(msg)
         if self._step_ok(t):
             self.last_heard = time.monotonic()
-            self.obs.setdefault(t, {})["pose"] = cell
+            self._keep_first(t, "pose", cell)
 
     def _on_partners(self, msg: Int32MultiArray) -> None:
         step, partners = topics.parse_partners(msg, self.N)
@@ -380,7 +390,7 @@ class AgentNode(Node):
         if self.out and self.brain.global_map is not None:
             atomic_write_json(self.out, {"agent": self.k, "steps": self.step,
                                          "global_map": self.brain.global_map.tolist(), "exchanges": self.exchanges,
-                                         "rejected": self.rejections.as_dict()})
+                                         "rejected": self.rejections.as_dict(), "conflicting": self.conflicting})
 
 
 def main(args: list[str] | None = None) -> int:

@@ -104,6 +104,7 @@ class SimNode(Node):
         self.actions: dict[int, dict[int, int]] = {}  # step -> agent -> action
         self.ready: set[int] = set()
         self.stale = 0
+        self.conflicting: dict[int, int] = {}  # agent -> steps with two different actions for it
         action = topics.AGENT_TOPICS["action"]
         for k in range(self.N):
             self.create_subscription(action.msg_type, action.full_name(k),
@@ -138,7 +139,12 @@ class SimNode(Node):
         if step != t:
             self.stale += 1  # an action for another step: too late or from the future
             return
-        self.actions.setdefault(step, {})[k] = action
+        taken = self.actions.setdefault(step, {})
+        if k in taken:  # a second action for one agent and step: someone else speaks for it; the first counts
+            if taken[k] != action:
+                self.conflicting[k] = self.conflicting.get(k, 0) + 1
+            return
+        taken[k] = action
 
     def spin_until(self, cond, timeout_s: float) -> bool:
         return ros.spin_until(self.executor_, cond, timeout_s, stop=lambda: self.stopper.stopping)
@@ -266,6 +272,7 @@ class SimNode(Node):
                 "missing_actions": self.missing,
                 "absent_steps": absent_ranges(self.missing),
                 "stale_actions": self.stale,
+                "conflicting_actions": {str(k): n for k, n in sorted(self.conflicting.items())},
                 "rejected": self.rejections.as_dict(),
                 "crowded_action_topics": self.crowded,
                 "steps_per_s": float(len(steps) / steps.sum()) if steps.size else None,

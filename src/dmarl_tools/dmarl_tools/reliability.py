@@ -61,6 +61,11 @@ FAULTS = [  # (fault or attack, behaviour, what is kept, shown by)
      "train or a node's `out`; a map YAML with a NaN origin", "named before any work starts", "the run not yet "
      "made", "tests/test_maps_and_bad_input.py::test_a_place_that_cannot_be_written_is_named_before_any_work, "
      "test_a_map_file_with_a_nan_origin_is_named"),
+    ("a well-formed second message for one role and step (another action for agent k, another pose or map for "
+     "step t)", "the first is kept; the simulator (`conflicting_actions`) and the agent (`conflicting`) count it; "
+     "the run is marked disturbed", "the run's record", "tests/test_attacks.py::test_two_different_messages_for_"
+     "one_role_and_step_are_reported_the_first_kept, test_a_second_different_action_for_an_agent_and_step_is_"
+     "counted_and_the_first_kept"),
     ("two launches at the same time", "each holds a domain id of its own (lock file) unless the user picks one",
      "both runs, each equal to its in-process run", "tests/test_attacks.py::test_two_launches_at_once_never_meet"),
     ("random messages on every topic an agent subscribes to", "no exception escapes a callback; maps stay 50 × 50 "
