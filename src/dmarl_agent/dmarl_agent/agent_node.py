@@ -140,9 +140,8 @@ class AgentNode(Node):
         self.action_pub = self.create_publisher(own["action"].msg_type, own["action"].full_name(k), own["action"].qos)
         self.map_pub = self.create_publisher(own["global_map"].msg_type, own["global_map"].full_name(k),
                                              own["global_map"].qos)
-        world = {t.name: t for t in topics.WORLD_TOPICS}
-        self._subscribe(world[topics.MAP], None, self._on_world)
-        self._subscribe(world[topics.STATUS], None, self._on_status)
+        self._subscribe(topics.WORLD_TOPICS[topics.MAP], None, self._on_world)
+        self._subscribe(topics.WORLD_TOPICS[topics.STATUS], None, self._on_status)
         self._subscribe(own["local_map"], k, lambda m: self._on_obs("local_map", m))
         self._subscribe(own["transmission_map"], k, lambda m: self._on_obs("transmission_map", m, True))
         self._subscribe(own["pose"], k, self._on_pose)

@@ -45,11 +45,11 @@ class Topic:
         return self.msg_type.__module__.split(".")[0] + "/msg/" + self.msg_type.__name__
 
 
-WORLD_TOPICS = (  # the run's shared topics, all the simulator's
-    Topic(MAP, OccupancyGrid, qos.MAP, SIMULATOR),
-    Topic(STATUS, String, qos.MAP, SIMULATOR),
-    Topic(CLOCK, Clock, qos.CLOCK, SIMULATOR),
-)
+WORLD_TOPICS = {  # the run's shared topics, all the simulator's, by name
+    MAP: Topic(MAP, OccupancyGrid, qos.MAP, SIMULATOR),
+    STATUS: Topic(STATUS, String, qos.MAP, SIMULATOR),
+    CLOCK: Topic(CLOCK, Clock, qos.CLOCK, SIMULATOR),
+}
 AGENT_TOPICS = {  # kind -> the topic of each agent, in /agent_<k>
     "local_map": Topic("local_map", OccupancyGrid, qos.DEFAULT, SIMULATOR, observation=True),
     "transmission_map": Topic("transmission_map", OccupancyGrid, qos.DEFAULT, SIMULATOR, observation=True),
@@ -63,7 +63,7 @@ OBSERVATION = tuple(kind for kind, t in AGENT_TOPICS.items() if t.observation)  
 
 def run_topics(num_agents: int) -> list[tuple[str, Topic]]:
     """(full name, topic) of every topic of a run of `num_agents` agents: what a recorder subscribes to."""
-    return [(t.full_name(), t) for t in WORLD_TOPICS] + [
+    return [(t.full_name(), t) for t in WORLD_TOPICS.values()] + [
         (t.full_name(k), t) for k in range(num_agents) for t in AGENT_TOPICS.values()]
 READY_STEP = -1  # the step of an agent's start-up "ready"
 ACTION_FIELDS = ("step", "agent", "action")

@@ -93,7 +93,7 @@ class SimNode(Node):
         self.env = BatchEnv(self.cfg, 1, autoreset=False)
         self.env.reset(maps=[self.case.grid], starts=[self.case.starts])
         self.rejections = Rejections(self.get_logger())
-        world = {t.name: t for t in topics.WORLD_TOPICS}
+        world = topics.WORLD_TOPICS
         self.map_pub, self.status_pub, self.clock_pub = (
             self.create_publisher(world[name].msg_type, name, world[name].qos)
             for name in (topics.MAP, topics.STATUS, topics.CLOCK))
