@@ -19,8 +19,25 @@ def agent_node(agent_id: int = 0, world: tuple[int, int] | None = (50, 50), **pa
     overrides += [Parameter(k, value=v) for k, v in params.items()]
     node = AgentNode(context, parameter_overrides=overrides)
     if world is not None:
-        node.world = world
+        node.fix_world(world)
     return node
+
+
+def deliver(sub, msg) -> None:
+    """Hand `msg` to a subscription's callback as DDS would: serialized when the subscription takes raw bytes."""
+    from rclpy.serialization import serialize_message
+
+    sub.callback(serialize_message(msg) if sub.raw else msg)
+
+
+class Feed:
+    """One subscription of a node, fed by the test: `feed.callback(msg)` delivers `msg` (see `deliver`)."""
+
+    def __init__(self, sub) -> None:
+        self.sub = sub
+
+    def callback(self, msg) -> None:
+        deliver(self.sub, msg)
 
 
 def close(node: AgentNode) -> None:

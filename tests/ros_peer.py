@@ -93,35 +93,6 @@ def main() -> None:
         grids.publish(grid_to_msg(np.zeros((3, 4), np.int8)))
         poses.publish(cell_to_pose(0, 1, 1.0))  # x = 1.5
         time.sleep(1.0)
-    elif role == "malformed":  # SECONDS: well-typed but malformed messages on every topic agents read
-        from std_msgs.msg import String
-
-        from dmarl_msgs_py import topics
-
-        pubs = {}
-        for k in range(4):
-            for name in ("local_map", "transmission_map", "global_map"):
-                pubs[f"/agent_{k}/{name}"] = node.create_publisher(OccupancyGrid, f"/agent_{k}/{name}", qos.DEFAULT)
-            pubs[f"/agent_{k}/pose"] = node.create_publisher(PoseStamped, f"/agent_{k}/pose", qos.DEFAULT)
-        status = node.create_publisher(String, topics.STATUS, qos.DEFAULT)
-        empty = grid_to_msg(np.zeros((1, 1), np.int8))
-        empty.info.width = empty.info.height = 0
-        empty.data = []
-        small = grid_to_msg(np.zeros((10, 10), np.int8))
-        tiny = grid_to_msg(np.zeros((1, 1), np.int8))
-        future = grid_to_msg(np.zeros((50, 50), np.int8), stamp=stamp_of(10**6))
-        far = cell_to_pose(10**9, 10**9, 0.5)
-        print("attacking", flush=True)
-        end = time.monotonic() + float(sys.argv[2])
-        while time.monotonic() < end:
-            for topic, pub in pubs.items():
-                if topic.endswith("/pose"):
-                    pub.publish(far)
-                else:
-                    for msg in (empty, small, tiny, future):
-                        pub.publish(msg)
-            status.publish(String(data='{"step": 50.0, "done": true}'))
-            time.sleep(0.02)
     elif role == "forge-ready":  # SECONDS: a "ready" for every agent, again and again
         from std_msgs.msg import Int32MultiArray
 

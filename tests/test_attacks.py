@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from ros_agents import MODEL, agent_node, close
+from ros_agents import MODEL, Feed, agent_node, close
 from ros_domains import fresh_domain
 from std_msgs.msg import String
 
@@ -29,8 +29,8 @@ PEER = Path(__file__).with_name("ros_peer.py")
 DMARL = [sys.executable, "-m", "dmarl_tools.cli"]
 
 
-def _subscription(node, topic):
-    return next(s for s in node.subscriptions if s.topic_name == topic)
+def _subscription(node, topic) -> Feed:
+    return Feed(next(s for s in node.subscriptions if s.topic_name == topic))
 
 
 def test_malformed_messages_change_no_state_of_an_agent():
@@ -49,7 +49,7 @@ def test_malformed_messages_change_no_state_of_an_agent():
     _subscription(node, "/exploration_status").callback(String(data='{"step": 50.0, "done": true}'))
     assert node.obs == {} and node.partners == {} and node.inbox == {} and not node.run_ended() and node.step == 0
     kinds = {kind for (_, kind) in node.rejections.counts}
-    assert {"empty map", "wrong size", "step out of window", "pose off the map", "bad status"} <= kinds, kinds
+    assert {"wrong size", "step out of window", "pose off the map", "bad status"} <= kinds, kinds
     assert not any(k.startswith("handler error") for k in kinds)
     # the right messages still go through
     local.callback(grid_to_msg(np.full((50, 50), 2, np.int8), stamp=stamp_of(3)))
@@ -57,12 +57,12 @@ def test_malformed_messages_change_no_state_of_an_agent():
     close(node)
 
 
-def launch_beside(role: str, seconds: int, tmp_path: Path, horizon: int) -> dict:
-    """A launch on test map 0 while an outsider process plays `role` (ros_peer.py) on the run's domain; asserts
+def launch_beside(outsider_args: list[str], tmp_path: Path, horizon: int) -> dict:
+    """A launch on test map 0 while an outsider process (`python OUTSIDER_ARGS`) acts on the run's domain; asserts
     that the run is the in-process run, step for step, and that every agent exited 0. Returns its metrics."""
     domain = fresh_domain()
-    outsider = subprocess.Popen([sys.executable, str(PEER), role, str(seconds)], env=ros.loopback_environment(
-        domain=domain), stdout=subprocess.PIPE, text=True)
+    outsider = subprocess.Popen([sys.executable, *outsider_args], env=ros.loopback_environment(domain=domain),
+                                stdout=subprocess.PIPE, text=True)
     assert outsider.stdout.readline().strip() == "attacking"
     try:
         metrics = launch(MODEL, tmp_path / "run", test_map=0, domain=domain, horizon=horizon, progress=False,
@@ -78,11 +78,13 @@ def launch_beside(role: str, seconds: int, tmp_path: Path, horizon: int) -> dict
 
 
 def test_a_malformed_flood_during_a_launch_changes_nothing(tmp_path):
-    """A process on the same domain floods every agent topic with 0x0, 10x10, 1x1 maps, maps stamped step 10^6,
-    poses at cell 10^9 and a status {"step": 50.0, "done": true}: the run is the in-process run, step for step."""
-    metrics = launch_beside("malformed", 40, tmp_path, horizon=60)
+    """An outsider on the run's own topics and QoS floods every topic an agent reads, 50 rounds a second, with
+    0x0, 10x10, 1x1 maps, maps stamped step 10^6, poses at cell 10^9 and a status {"step": 50.0, "done": true}:
+    the run is the in-process run, step for step (the full-rate floods are measured by `dmarl bench flood`)."""
+    metrics = launch_beside(["-m", "dmarl_tools.flood", "malformed", "60", "4", "50"], tmp_path, horizon=150)
     rejected = json.loads((tmp_path / "run" / "agent_0.json").read_text())["rejected"]
-    assert any("empty map" in k for k in rejected) and any("pose off the map" in k for k in rejected), rejected
+    # refused by length, by stamp; a pose stamped at an old step is dropped unread, as any stale message
+    assert any("wrong size" in k for k in rejected) and any("step out of window" in k for k in rejected), rejected
     assert metrics["disturbed"]["agents_rejected"]["0"] == rejected  # reported as disturbed, never as clean
 
 
@@ -191,7 +193,7 @@ def test_a_forged_status_is_data_not_an_order(tmp_path):
 def test_forged_ends_of_the_run_during_a_launch_change_nothing(tmp_path):
     """An outsider says, again and again, that the run is over (at the horizon, and with success at every step):
     the agents live by their observations, so the run is the in-process run and every agent exits 0."""
-    metrics = launch_beside("forge-done", 60, tmp_path, horizon=80)
+    metrics = launch_beside([str(PEER), "forge-done", "60"], tmp_path, horizon=80)
     assert metrics["deployed"]["missing_actions"] == []
     for k in range(4):
         assert json.loads((tmp_path / "run" / f"agent_{k}.json").read_text())["steps"] == 80

@@ -8,7 +8,7 @@ from geometry_msgs.msg import PoseStamped
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from nav_msgs.msg import OccupancyGrid
-from ros_agents import agent_node, close
+from ros_agents import agent_node, close, deliver
 from std_msgs.msg import Int32MultiArray, String
 
 from dmarl_msgs_py import topics
@@ -75,7 +75,7 @@ def test_no_message_on_any_topic_crashes_an_agent_or_corrupts_its_map(agent, msg
     for sub in agent.subscriptions:
         for msg in msgs:
             if isinstance(msg, types[sub.msg_type]):
-                sub.callback(msg)
+                deliver(sub, msg)
     handler_errors = [kind for (_, kind) in agent.rejections.counts if kind.startswith("handler error")]
     assert handler_errors == [], "a handler raised: bad input must be rejected by validation, not by accident"
     assert agent.world == (50, 50)
@@ -88,3 +88,27 @@ def test_no_message_on_any_topic_crashes_an_agent_or_corrupts_its_map(agent, msg
         if "pose" in obs:
             assert 0 <= obs["pose"][0] < 50 and 0 <= obs["pose"][1] < 50
     assert all(t <= max(agent.step, agent.sim_step) + 2 for t in agent.obs)  # nothing far in the future
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(body=st.binary(max_size=3000), exact=st.booleans(), little=st.booleans(), step=st.integers(0, 4))
+@pytest.mark.ros
+def test_arbitrary_bytes_on_the_raw_subscriptions_are_rejected_or_decoded(agent, body, exact, little, step):
+    """The maps and statuses are taken as serialized bytes: any bytes (a CDR header and a stamp of a near step,
+    then noise, cut to a map's length or not) are refused with a named problem or decode to a valid map."""
+    import struct
+
+    header = (b"\x00\x01" if little else b"\x00\x00") + b"\x00\x00"
+    stamp = struct.pack("<iI" if little else ">iI", 0, step * 100_000_000)
+    data = header + stamp + body
+    if exact:
+        data = (data + bytes(agent.grid_bytes))[:agent.grid_bytes]
+    for sub in agent.subscriptions:
+        if sub.raw:
+            sub.callback(data)
+    handler_errors = [kind for (_, kind) in agent.rejections.counts if kind.startswith("handler error")]
+    assert handler_errors == [], handler_errors
+    for obs in agent.obs.values():
+        for kind in ("local_map", "transmission_map"):
+            if kind in obs:
+                assert obs[kind].shape == (50, 50) and set(np.unique(obs[kind])) <= {0, 1, 2}

@@ -241,6 +241,7 @@ def test_minpos_gain_leaves_a_small_pocket_for_a_large_unknown_area():
 
 @pytest.mark.ros
 def test_lossy_radio_drops_the_stated_share_of_received_maps():
+    from rclpy.serialization import serialize_message
     from ros_agents import agent_node, close
 
     from dmarl_msgs_py.grid import grid_to_msg, stamp_of
@@ -251,7 +252,7 @@ def test_lossy_radio_drops_the_stated_share_of_received_maps():
     node.sim_step = 5  # the simulator is at step 5 (its status said so)
     lost = 0
     for rnd in range(3):  # the relay rounds of one step; each map arrives from 400 "senders"
-        msg = grid_to_msg(np.zeros((50, 50), np.int8), 0.5, stamp_of(5, rnd))
+        msg = serialize_message(grid_to_msg(np.zeros((50, 50), np.int8), 0.5, stamp_of(5, rnd)))
         for sender in range(400):
             node._on_map(sender, msg)
         lost += sum(grid is None for grid in node.inbox[(5, rnd)].values())
@@ -325,6 +326,9 @@ def test_a_run_is_disturbed_by_anything_it_rejected_missed_or_lost():
     agents[1]["rejected"], agents[2]["conflicting"] = {}, {"pose": 2}
     steered = {**clean, "deployed": {**clean["deployed"], "conflicting_actions": {"0": 1}}}
     assert disturbances(steered, agents) == {"conflicting_actions": {"0": 1}, "agents_conflicting": {"2": {"pose": 2}}}
+    slow_radio = {**clean, "exchanges": {"timeouts": 2}}
+    agents[2]["conflicting"] = {}
+    assert disturbances(slow_radio, agents) == {"exchange_timeouts": 2}  # partners' maps merged late or never
 
 
 def test_a_world_too_large_for_memory_is_refused_before_anything_is_allocated():

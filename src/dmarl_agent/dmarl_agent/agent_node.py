@@ -32,14 +32,18 @@ from std_msgs.msg import Int32MultiArray, String
 from dmarl_msgs_py import ros, timing, topics
 from dmarl_msgs_py.fileio import atomic_write_json, check_writable
 from dmarl_msgs_py.grid import (
+    FRAME_ID,
     STEP_PERIOD,
+    from_wire,
     grid_from_msg,
     grid_to_msg,
+    grid_wire_size,
     pose_to_cell,
+    pose_wire_size,
     stamp_of,
-    step_and_round,
-    step_of,
+    step_and_round_ns,
     transmission_from_msg,
+    wire_stamp_ns,
 )
 from dmarl_msgs_py.validate import Rejections, finite_pose, parse_status
 from dmarl_sim import seeds
@@ -53,6 +57,7 @@ from .policy import EVAL_MODES, DeployedPolicy, load_policy
 
 STEP_NS = int(round(STEP_PERIOD * 1e9))
 STEP_WINDOW = 2  # observations may run this many steps ahead of the agent (it is still exchanging for t)
+MAX_STATUS_BYTES = 65_536  # a status is a short JSON line; a longer one is refused before it is parsed
 
 
 class AgentBrain:
@@ -124,6 +129,8 @@ class AgentNode(Node):
         self.res = policy.cfg.cell_size
         self.world: tuple[int, int] | None = None  # (H, W) from /map
         self.origin = (0.0, 0.0)
+        self.grid_bytes = 0  # the serialized length of every map of this world (refuses others unconverted)
+        self.pose_bytes = pose_wire_size()
         self.obs: dict[int, dict] = {}  # step -> {kind of topics.OBSERVATION: its message, decoded}
         self.partners: dict[int, list[int]] = {}  # step -> comm partners the simulator announced
         self.inbox: dict[tuple[int, int], dict[int, np.ndarray | None]] = {}  # (step, round) -> sender -> map
@@ -140,25 +147,45 @@ class AgentNode(Node):
         self.action_pub = self.create_publisher(own["action"].msg_type, own["action"].full_name(k), own["action"].qos)
         self.map_pub = self.create_publisher(own["global_map"].msg_type, own["global_map"].full_name(k),
                                              own["global_map"].qos)
-        self._subscribe(topics.WORLD_TOPICS[topics.MAP], None, self._on_world)
-        self._subscribe(topics.WORLD_TOPICS[topics.STATUS], None, self._on_status)
-        self._subscribe(own["local_map"], k, lambda m: self._on_obs("local_map", m))
-        self._subscribe(own["transmission_map"], k, lambda m: self._on_obs("transmission_map", m, True))
-        self._subscribe(own["pose"], k, self._on_pose)
+        # maps and statuses arrive serialized (raw): refused by length and stamp before anything is converted
+        self._subscribe(topics.WORLD_TOPICS[topics.MAP], None, self._on_world, raw=True)
+        self._subscribe(topics.WORLD_TOPICS[topics.STATUS], None, self._on_status, raw=True)
+        self._subscribe(own["local_map"], k, lambda m: self._on_obs("local_map", m), raw=True)
+        self._subscribe(own["transmission_map"], k, lambda m: self._on_obs("transmission_map", m, True), raw=True)
+        self._subscribe(own["pose"], k, self._on_pose, raw=True)
         self._subscribe(own["comm_partners"], k, self._on_partners)
         for j in range(self.N):
             if j != k:
-                self._subscribe(own["global_map"], j, lambda m, j=j: self._on_map(j, m))
+                self._subscribe(own["global_map"], j, lambda m, j=j: self._on_map(j, m), raw=True)
         self.executor_ = ros.executor_for(self)
         self.last_heard = time.monotonic()
 
-    def _subscribe(self, topic: topics.Topic, k: int | None, handler) -> None:
+    def _subscribe(self, topic: topics.Topic, k: int | None, handler, raw: bool = False) -> None:
         """Subscribe to `topic` (of agent k, or a world topic when None) with its type and QoS from the table;
-        every message passes the rejection guard."""
+        every message passes the rejection guard. `raw`: the handler gets the serialized bytes."""
         name = topic.full_name(k)
-        self.create_subscription(topic.msg_type, name, self.rejections.guard(name, handler), topic.qos)
+        self.create_subscription(topic.msg_type, name, self.rejections.guard(name, handler), topic.reader_qos,
+                                 raw=raw)
+
+    def fix_world(self, shape: tuple[int, int], origin: tuple[float, float] = (0.0, 0.0)) -> None:
+        """The world this agent lives in, for the rest of its life: the grid shape and the map origin."""
+        self.world, self.origin = (int(shape[0]), int(shape[1])), (float(origin[0]), float(origin[1]))
+        self.grid_bytes = grid_wire_size(self.world)
 
     # ------------------------------------------------------------------ checks against the world
+
+    def _admit(self, data: bytes) -> tuple[int, int, OccupancyGrid] | None:
+        """A serialized map for this world and a step this agent may use: (step, relay round, message), None for a
+        stale one. Its length and stamp are checked before it is converted, so a flood costs a compare each."""
+        if self.world is None:
+            raise ValueError("no world yet: a map before /map arrived")
+        if len(data) != self.grid_bytes:
+            raise ValueError(f"wrong size: {len(data)} bytes; a map of this {self.world[0]} x {self.world[1]} world "
+                             f"in frame {FRAME_ID!r} is {self.grid_bytes}")
+        t, rnd = step_and_round_ns(wire_stamp_ns(data))
+        if not self._step_ok(t):
+            return None
+        return t, rnd, from_wire(data, OccupancyGrid)
 
     def _grid(self, msg: OccupancyGrid, agents: bool = False) -> np.ndarray:
         """A map of this world (an occupancy grid of agents when `agents`: the transmission map)."""
@@ -191,9 +218,12 @@ class AgentNode(Node):
 
     # ------------------------------------------------------------------ callbacks
 
-    def _on_world(self, msg: OccupancyGrid) -> None:
+    def _on_world(self, data: bytes) -> None:
         """The world is fixed by the first /map that fits this agent's parameters (its resolution is the policy's
         cell size); a /map that differs later (shape, origin) is rejected and counted, never adopted."""
+        if self.world is not None and len(data) != self.grid_bytes:
+            raise ValueError(f"world changed: a /map of {len(data)} bytes, this run's world is {self.world}")
+        msg = from_wire(data, OccupancyGrid)
         grid = grid_from_msg(msg, expected_resolution=self.res)
         origin = (float(msg.info.origin.position.x), float(msg.info.origin.position.y))
         if not all(np.isfinite(origin)):
@@ -207,13 +237,13 @@ class AgentNode(Node):
             n = self.brain.cfg.grid_size
             self.get_logger().warning(f"the world is {grid.shape[0]} x {grid.shape[1]} cells; this policy was trained "
                                       f"on {n} x {n} maps and may explore worse here")
-        self.world = grid.shape
-        self.origin = origin
+        self.fix_world(grid.shape, origin)
 
-    def _on_obs(self, kind: str, msg: OccupancyGrid, agents: bool = False) -> None:
-        t = step_of(msg.header.stamp)
-        grid = self._grid(msg, agents)
-        if self._step_ok(t):
+    def _on_obs(self, kind: str, data: bytes, agents: bool = False) -> None:
+        admitted = self._admit(data)
+        if admitted is not None:
+            t, _, msg = admitted
+            grid = self._grid(msg, agents)
             self.last_heard = time.monotonic()
             self._keep_first(t, kind, grid)
 
@@ -226,10 +256,12 @@ class AgentNode(Node):
         elif not np.array_equal(step[kind], value):
             self.conflicting[kind] = self.conflicting.get(kind, 0) + 1
 
-    def _on_pose(self, msg: PoseStamped) -> None:
-        t = step_of(msg.header.stamp)
-        cell = self._cell(msg)
+    def _on_pose(self, data: bytes) -> None:
+        if len(data) != self.pose_bytes:
+            raise ValueError(f"wrong size: a pose of {len(data)} bytes, one in frame {FRAME_ID!r} is {self.pose_bytes}")
+        t = step_and_round_ns(wire_stamp_ns(data))[0]
         if self._step_ok(t):
+            cell = self._cell(from_wire(data, PoseStamped))
             self.last_heard = time.monotonic()
             self._keep_first(t, "pose", cell)
 
@@ -240,17 +272,21 @@ class AgentNode(Node):
         if self._step_ok(step):
             self.partners[step] = partners
 
-    def _on_map(self, j: int, msg: OccupancyGrid) -> None:
-        t, rnd = step_and_round(msg.header.stamp)
-        grid = self._grid(msg)
+    def _on_map(self, j: int, data: bytes) -> None:
+        admitted = self._admit(data)
+        if admitted is None:  # a later step's map may arrive while this agent is still finishing step t
+            return
+        t, rnd, msg = admitted
         if not 0 <= rnd < max(1, self.N - 1):
             raise ValueError(f"relay round out of range: {rnd}")
-        if not self._step_ok(t):  # a later step's map may arrive while this agent is still finishing step t
-            return
+        grid = self._grid(msg)
         lost = self.drop_rate > 0 and self.drop_rng.random() < self.drop_rate
         self.inbox.setdefault((t, rnd), {})[j] = None if lost else grid
 
-    def _on_status(self, msg: String) -> None:
+    def _on_status(self, data: bytes) -> None:
+        if len(data) > MAX_STATUS_BYTES:
+            raise ValueError(f"bad status: {len(data)} bytes, a status is at most {MAX_STATUS_BYTES}")
+        msg = from_wire(data, String)
         status = parse_status(msg.data)
         step = status.get("step")
         if not (isinstance(step, int) and not isinstance(step, bool) and step >= 0):
@@ -288,16 +324,20 @@ class AgentNode(Node):
             if self.map_pub.get_subscription_count() < self.N - 1 + self.listeners:
                 return False
             own = [topics.local_map(k), topics.transmission_map(k), topics.MAP]
-            return (all(self.count_publishers(t) == 1 for t in own)  # the simulator's alone
+            # the simulator is there; another publisher beside it (an outsider on the domain) does not hold the
+            # run back: what it sends is checked, and a second message for a step is counted as a conflict
+            return (all(self.count_publishers(t) >= 1 for t in own)
                     and all(self.count_publishers(topics.global_map(j)) > 0 for j in range(self.N) if j != k))
 
         if not self.spin_until(matched, timeout):
             if self.stopping:
                 raise KeyboardInterrupt
-            crowded = [t for t in (topics.local_map(k), topics.transmission_map(k), topics.MAP)
-                       if self.count_publishers(t) > 1]
-            raise TimeoutError(f"agent {k}: simulator or peers not matched within {timeout:.0f} s"
-                               + (f"; more than one publisher on {crowded}" if crowded else ""))
+            raise TimeoutError(f"agent {k}: simulator or peers not matched within {timeout:.0f} s")
+        crowded = [t for t in (topics.local_map(k), topics.transmission_map(k), topics.MAP)
+                   if self.count_publishers(t) > 1]
+        if crowded:
+            self.get_logger().warning(f"more than one publisher on {crowded}: someone beside the simulator speaks "
+                                      "there; its messages are checked and any second one for a step is reported")
         self.action_pub.publish(topics.action_msg(topics.READY_STEP, k, 0))
 
     def _complete_steps(self) -> list[int]:
@@ -389,7 +429,8 @@ class AgentNode(Node):
         if self.out and self.brain.global_map is not None:
             atomic_write_json(self.out, {"agent": self.k, "steps": self.step,
                                          "global_map": self.brain.global_map.tolist(), "exchanges": self.exchanges,
-                                         "rejected": self.rejections.as_dict(), "conflicting": self.conflicting})
+                                         "rejected": self.rejections.as_dict(), "conflicting": self.conflicting,
+                                         "max_rss_mib": ros.max_rss_mib(), "cpu_s": ros.cpu_seconds()})
 
 
 def main(args: list[str] | None = None) -> int:

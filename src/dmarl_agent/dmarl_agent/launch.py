@@ -228,7 +228,8 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
 def disturbances(metrics: dict, agents: dict[int, dict]) -> dict[str, Any]:
     """What disturbed a finished run, by kind ({} for a clean run): messages the simulator or an agent rejected,
     two different messages for one role and step (an action, an observation), actions that came late or not at
-    all, agents absent for a while, a second publisher on an action topic, a process that died before the end.
+    all, partners' maps that did not come in time, agents absent for a while, a second publisher on an action
+    topic, a process that died before the end.
     A disturbed run is reported as such (`dmarl launch` exits 3), never as a clean one."""
     deployed = metrics["deployed"]
     found: dict[str, Any] = {
@@ -237,6 +238,7 @@ def disturbances(metrics: dict, agents: dict[int, dict]) -> dict[str, Any]:
         "conflicting_actions": deployed.get("conflicting_actions", {}),
         "agents_conflicting": {str(k): a["conflicting"] for k, a in sorted(agents.items()) if a.get("conflicting")},
         "missing_actions": len(deployed["missing_actions"]),
+        "exchange_timeouts": metrics.get("exchanges", {}).get("timeouts", 0),
         "absent_steps": deployed["absent_steps"],
         "stale_actions": deployed["stale_actions"],
         "crowded_action_topics": deployed["crowded_action_topics"],

@@ -9,6 +9,7 @@ The cells travel as `array('b', bytes)`: assigning a numpy array to `OccupancyGr
 
 from __future__ import annotations
 
+import functools
 import math
 from array import array
 
@@ -40,9 +41,7 @@ def stamp_of(step: int, round_: int = 0) -> Time:
 
 def step_and_round(stamp: Time) -> tuple[int, int]:
     """(step, relay round) of a stamp made by `stamp_of`."""
-    total_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-    step, rest = divmod(total_ns, _STEP_NS)
-    return int(step), int(round(rest / ROUND_PERIOD_NS))
+    return step_and_round_ns(int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec))
 
 
 def step_of(stamp: Time) -> int:
@@ -170,3 +169,58 @@ def pose_to_cell(msg: PoseStamped, resolution: float, origin_xy: tuple[float, fl
     """[y, x] cell of a PoseStamped."""
     return (int(math.floor((msg.pose.position.y - origin_xy[1]) / resolution)),
             int(math.floor((msg.pose.position.x - origin_xy[0]) / resolution)))
+
+
+# ---------------------------------------------------------------------------------------------- serialized form
+# A subscription that takes the serialized bytes (rclpy's raw=True) can refuse a message by its length and stamp
+# before converting anything: a flood of wrong-sized or out-of-window maps then costs a length compare each.
+
+_CDR_HEADERS = {b"\x00\x00": ">", b"\x00\x01": "<"}  # CDR big / little endian encapsulation
+
+
+def wire_stamp_ns(data: bytes) -> int:
+    """The header stamp (ns) of a serialized message that starts with std_msgs/Header (OccupancyGrid,
+    PoseStamped), read from the bytes; GridError if they are not CDR."""
+    import struct
+
+    order = _CDR_HEADERS.get(bytes(data[:2]))
+    if order is None or len(data) < 12:
+        raise GridError("bad encoding: not a CDR message")
+    sec, nanosec = struct.unpack_from(order + "iI", data, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+def step_and_round_ns(total_ns: int) -> tuple[int, int]:
+    """(step, relay round) of a stamp in nanoseconds (see `step_and_round`)."""
+    step, rest = divmod(total_ns, _STEP_NS)
+    return int(step), int(round(rest / ROUND_PERIOD_NS))
+
+
+def grid_wire_size(shape: tuple[int, int]) -> int:
+    """Bytes of a serialized OccupancyGrid of `shape` in frame `map`: every map of a world has this length."""
+    return _wire_size(int(shape[0]), int(shape[1]))
+
+
+@functools.cache
+def pose_wire_size() -> int:
+    """Bytes of a serialized PoseStamped in frame `map` (every pose has this length)."""
+    from rclpy.serialization import serialize_message
+
+    return len(serialize_message(cell_to_pose(0, 0, 1.0)))
+
+
+@functools.lru_cache(maxsize=16)
+def _wire_size(height: int, width: int) -> int:
+    from rclpy.serialization import serialize_message
+
+    return len(serialize_message(grid_to_msg(np.zeros((height, width), np.int8))))
+
+
+def from_wire(data: bytes, msg_type: type):
+    """A serialized message -> `msg_type`; GridError('bad encoding: ...') for bytes that do not decode as one."""
+    from rclpy.serialization import deserialize_message
+
+    try:
+        return deserialize_message(data, msg_type)
+    except RuntimeError as exc:  # rclpy's RMWError: the CDR does not fit the type
+        raise GridError(f"bad encoding: {str(exc).splitlines()[0][:120]}") from None

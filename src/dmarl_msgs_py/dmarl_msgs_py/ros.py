@@ -141,15 +141,17 @@ def executor_for(node):
 
 
 def take_all(executor) -> int:
-    """Hand every message already queued on the executor's subscriptions to its callback, without building a
+    """Hand the messages already queued on the executor's subscriptions to their callbacks, without building a
     wait set per message (the executor's spin_once costs about 0.2 ms each; a lockstep step carries a dozen
-    messages per node). Returns how many were handled."""
+    messages per node). One pass takes at most a queue's depth from each subscription, in turn, so a topic that
+    is flooded faster than its messages are handled never starves the others, nor the caller's loop. Returns how
+    many were handled."""
     from rclpy.subscription import Subscription
 
     handled = 0
     for node in executor.get_nodes():
         for sub in node.subscriptions:
-            while True:
+            for _ in range(max(1, sub.qos_profile.depth)):
                 with sub.handle:
                     taken = sub.handle.take_message(sub.msg_type, sub.raw)
                 if taken is None:
@@ -193,6 +195,21 @@ def flush_publishers(node, timeout_s: float = 3.0) -> bool:
         left = max(0.0, end - time.monotonic())
         acked &= publisher.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
     return acked
+
+
+def max_rss_mib() -> float:
+    """This process's peak resident memory (MiB), as a node reports it in its result."""
+    import resource
+
+    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)  # Linux reports KiB
+
+
+def cpu_seconds() -> float:
+    """CPU time (user + system, all threads) this process has used so far."""
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return round(usage.ru_utime + usage.ru_stime, 2)
 
 
 def close_and_exit(nodes: list, context, code: int, timeout_s: float = 5.0) -> int:

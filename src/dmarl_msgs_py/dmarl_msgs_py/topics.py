@@ -35,6 +35,15 @@ class Topic:
     qos: QoSProfile
     publisher: str
     observation: bool = False
+    reader_depth: int | None = None  # a reader's queue, where it must be deeper than the writer's
+
+    @property
+    def reader_qos(self) -> QoSProfile:
+        """The QoS a subscriber of this topic uses: the topic's, with `reader_depth` where one is set."""
+        if self.reader_depth is None:
+            return self.qos
+        return QoSProfile(depth=self.reader_depth, reliability=self.qos.reliability,
+                          durability=self.qos.durability, history=self.qos.history)
 
     def full_name(self, k: int | None = None) -> str:
         return self.name if k is None else f"{agent_ns(k)}/{self.name}"
@@ -47,16 +56,18 @@ class Topic:
 
 WORLD_TOPICS = {  # the run's shared topics, all the simulator's, by name
     MAP: Topic(MAP, OccupancyGrid, qos.MAP, SIMULATOR),
-    STATUS: Topic(STATUS, String, qos.MAP, SIMULATOR),
+    # latched for late joiners (depth 1 at the writer); a reader keeps a few, so that an outsider's status does
+    # not push the simulator's heartbeat out at once (bounded: a String has no size limit)
+    STATUS: Topic(STATUS, String, qos.MAP, SIMULATOR, reader_depth=qos.STEP_DATA.depth),
     CLOCK: Topic(CLOCK, Clock, qos.CLOCK, SIMULATOR),
 }
 AGENT_TOPICS = {  # kind -> the topic of each agent, in /agent_<k>
-    "local_map": Topic("local_map", OccupancyGrid, qos.DEFAULT, SIMULATOR, observation=True),
-    "transmission_map": Topic("transmission_map", OccupancyGrid, qos.DEFAULT, SIMULATOR, observation=True),
-    "pose": Topic("pose", PoseStamped, qos.DEFAULT, SIMULATOR, observation=True),
+    "local_map": Topic("local_map", OccupancyGrid, qos.STEP_DATA, SIMULATOR, observation=True),
+    "transmission_map": Topic("transmission_map", OccupancyGrid, qos.STEP_DATA, SIMULATOR, observation=True),
+    "pose": Topic("pose", PoseStamped, qos.STEP_DATA, SIMULATOR, observation=True),
     "comm_partners": Topic("comm_partners", Int32MultiArray, qos.DEFAULT, SIMULATOR),
     "action": Topic("action", Int32MultiArray, qos.DEFAULT, AGENT),
-    "global_map": Topic("global_map", OccupancyGrid, qos.DEFAULT, AGENT),
+    "global_map": Topic("global_map", OccupancyGrid, qos.STEP_DATA, AGENT),
 }
 OBSERVATION = tuple(kind for kind, t in AGENT_TOPICS.items() if t.observation)  # what one step's observation is
 

@@ -200,3 +200,79 @@ def bench_launch(policy, steps: int = 300) -> dict[str, Any]:
         "note": "deployed: without recording; bytes and messages: payload of every topic but /map (CDR), from the "
         "MCAP recording of the recorded run",
     }
+
+
+FLOODS = {  # name -> (kind, rounds per second; 0: as fast as the outsider's rclpy publishes)
+    "malformed_full_rate": ("malformed", 0.0),
+    "malformed_50_rounds_per_s": ("malformed", 50.0),
+    "huge_full_rate": ("huge", 0.0),
+}
+
+
+def bench_flood(policy, test_map: int = 0, flood_seconds: float = 120.0) -> dict[str, Any]:
+    """The deployed run alone, then the same run while an outsider floods its topics (`dmarl_tools.flood`:
+    malformed messages on every topic an agent reads, at full rate and at 50 rounds a second; 10^7-cell grids on
+    every /agent_k/global_map at full rate), all in one run. Per flood: steps/s and its ratio to the run alone,
+    the agents' peak memory and its ratio, and whether the run is the run alone step for step (per-map record and
+    trajectories)."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    from dmarl_agent.launch import LaunchError, launch
+    from dmarl_msgs_py import ros
+
+    def run(out: Path, domain: int | None = None) -> dict:
+        try:
+            metrics, failed = launch(Path(policy), out, test_map=test_map, domain=domain, progress=False), ""
+        except LaunchError as exc:  # a run that finished with agents that failed still has its files
+            if not (out / "metrics.json").exists():
+                raise
+            metrics, failed = json.loads((out / "metrics.json").read_text()), str(exc)
+        agents = [json.loads(p.read_text()) for p in sorted(out.glob("agent_*.json"))]
+        return {"metrics": metrics, "failed": failed, "agent_rss_mib": max(a["max_rss_mib"] for a in agents),
+                "agent_cpu_s": round(sum(a["cpu_s"] for a in agents), 1)}
+
+    result: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        alone = run(Path(tmp) / "alone")
+        base = alone["metrics"]
+        result["alone"] = {"steps_per_s": round(base["deployed"]["steps_per_s"], 1),
+                           "agent_rss_mib": alone["agent_rss_mib"], "agent_cpu_s": alone["agent_cpu_s"],
+                           "steps": base["per_map"][0]["n_steps"], "wall_s": base["launch"]["wall_s"]}
+        for name, (kind, rate) in FLOODS.items():
+            claim = ros.claim_run_domain()
+            try:
+                flood = subprocess.Popen([sys.executable, "-m", "dmarl_tools.flood", kind, str(flood_seconds),
+                                          str(len(base["global_maps"])), str(rate)], stdout=subprocess.PIPE,
+                                         text=True, env=ros.loopback_environment(domain=claim.domain))
+                assert flood.stdout.readline().strip() == "attacking"
+                try:
+                    flooded = run(Path(tmp) / name, claim.domain)
+                finally:
+                    flood.terminate()  # it reports how many messages it sent
+                    sent = flood.communicate(timeout=30)[0].split()[-1]
+            finally:
+                claim.release()
+            m = flooded["metrics"]
+            same = (m["per_map"][0] == base["per_map"][0] and m["trajectories_yx"] == base["trajectories_yx"])
+            rejected = sum(n for per_agent in m["disturbed"].get("agents_rejected", {}).values()
+                           for n in per_agent.values())
+            result[name] = {
+                "flood_messages_per_s": round(int(sent) / m["launch"]["wall_s"]),
+                "steps_per_s": round(m["deployed"]["steps_per_s"], 1),
+                "steps_per_s_ratio": round(m["deployed"]["steps_per_s"] / base["deployed"]["steps_per_s"], 2),
+                "agent_rss_mib": flooded["agent_rss_mib"],
+                "agent_rss_ratio": round(flooded["agent_rss_mib"] / alone["agent_rss_mib"], 2),
+                "agent_cpu_s": flooded["agent_cpu_s"],
+                "same_run_step_for_step": same, "steps": m["per_map"][0]["n_steps"],
+                "agents_rejected_messages": rejected, "wall_s": m["launch"]["wall_s"],
+                "missing_actions": m["disturbed"].get("missing_actions", 0),
+                "exchange_timeouts": m["disturbed"].get("exchange_timeouts", 0),
+                "agents_failed": flooded["failed"],
+            }
+    result["note"] = ("targets (issue 22): steps_per_s_ratio >= 0.5, agent_rss_ratio <= 1.5, the same run step for "
+                      "step; the flood publishes as fast as rclpy lets one process")
+    return result

@@ -123,6 +123,11 @@ def build_parser() -> argparse.ArgumentParser:
     bl2.add_argument("--policy", type=Path, default=Path("models/case4"))
     bl2.add_argument("--steps", type=_positive_int, default=300)
 
+    bf = bsub.add_parser("flood", help="deployed run alone vs flooded by an outsider: steps/s, agent memory, parity")
+    bf.add_argument("--out", type=Path, default=None)
+    bf.add_argument("--policy", type=Path, default=Path("models/case4"))
+    bf.add_argument("--test-map", type=int, default=0)
+
     rc = sub.add_parser("reward-check", help="per-agent discounted return of each reward case for fixed behaviours "
                                              "(MinPos, minpos-gain, the frontier teacher) beside their steps")
     rc.add_argument("--team-sizes", default="2,4,8", help="comma-separated team sizes")
@@ -202,6 +207,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from .bench import bench_launch
 
         result = bench_launch(args.policy, steps=args.steps)
+    elif args.what == "flood":
+        from .bench import bench_flood
+
+        result = bench_flood(args.policy, test_map=args.test_map)
     elif args.what == "train":
         from .bench import bench_frontier, bench_train
 

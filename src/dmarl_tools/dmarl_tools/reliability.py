@@ -36,10 +36,15 @@ FAULTS = [  # (fault or attack, behaviour, what is kept, shown by)
      "finished chunks in `run.mcap.part`, which `dmarl recording finish` rewrites as a complete MCAP",
      "tests/test_faults.py::test_a_launch_killed_mid_run_leaves_readable_files"),
     ("malformed but well-typed messages: 0×0, 10×10 or 1×1 maps, a pose at cell 10⁹, steps stamped 10⁶, a status "
-     "with `\"step\": 50.0`", "checked against the world (/map shape, resolution, origin), the map bounds and the "
-     "step window before any state changes; rejected, counted per (topic, kind), logged once",
-     "the run, step for step", "tests/test_attacks.py::test_a_malformed_flood_during_a_launch_changes_nothing, "
-     "test_malformed_messages_change_no_state_of_an_agent"),
+     "with `\"step\": 50.0`, from an outsider on the run's own topics and QoS, 50 rounds a second",
+     "maps, poses and statuses are taken as serialized bytes and refused by their length and stamp before anything "
+     "is converted (3–11 µs each); the rest is checked against the world (/map shape, resolution, origin), the map "
+     "bounds and the step window before any state changes; rejected, counted per (topic, kind), logged once; an "
+     "extra publisher on an observation topic does not hold the start back; one pass of the step loop takes at most "
+     "a queue's depth from each topic, so no flooded topic starves the others",
+     "the run, step for step (0.84× its speed in `dmarl bench flood`); marked disturbed",
+     "tests/test_attacks.py::test_a_malformed_flood_during_a_launch_changes_nothing, "
+     "test_malformed_messages_change_no_state_of_an_agent, tests/test_fuzz.py; floods at full rate: below"),
     ("forged `done` status (at the horizon, or with success at every step), again and again during a launch",
      "only a report: an agent ends at its horizon or when the observations stop, never on a status",
      "the run, step for step; every agent exits 0", "tests/test_attacks.py::test_forged_ends_of_the_run_during_a_"
@@ -122,6 +127,57 @@ docs/deployment.md.
 """
 
 
+FLOOD_BENCH = Path("docs/flood_bench.json")  # `dmarl bench flood --out docs/flood_bench.json`
+FLOOD_NAMES = {"malformed_50_rounds_per_s": "malformed, 50 rounds a second",
+               "malformed_full_rate": "malformed, full rate",
+               "huge_full_rate": "10⁷-cell grids on every `/agent_k/global_map`, full rate"}
+FLOOD_TEXT = """The targets of issue 22 (≥ 0.5× the steps/s, ≤ 1.5× the memory, the run step for step under both
+full-rate floods) are **not** met, and this is why, from measurements:
+
+- **A flood costs the receiver in DDS before any of our code runs.** One subscriber process with the agent's
+  seven subscriptions, not taking anything, spends 0.21 of a core under the full-rate malformed flood (Fast DDS
+  receiving and queueing); taking and refusing every message costs another 0.15 (18,500 messages/s; our
+  callback is 3–11 µs of it). Each message the outsider publishes reaches one to three agents, so the four
+  agents need more CPU than the outsider spends, and on two cores shared with it they cannot keep up.
+- **DDS keeps the last samples of a topic from all its writers together** (keep-last counts per instance, and
+  these topics have one), so a flood faster than the agent takes pushes the simulator's sample out of the
+  queue; the agent then waits for an observation that will not come, the simulator waits `action_timeout` and
+  goes on without it. A deeper queue survives a faster flood (at depth 3 the 50-rounds flood already broke the
+  run; at 10 it does not), but
+- **the queue's depth is also what bounds an agent's memory**: the DDS history holds each sample whole and the
+  Fast DDS of these wheels has no per-sample size limit (its `PREALLOCATED` history takes the type's bound, 27
+  bytes for these unbounded types, and then refuses every message), so an agent holds up to depth × the
+  outsider's sample size per topic: with 10 MB grids, 456 MiB at depth 3, 714 MiB at 10, 3.2 GiB at 100 (the
+  same benchmark with `qos.STEP_DATA` at those depths). Depth 10 is the trade-off we chose: the moderate flood
+  leaves the run intact, and memory stays bounded by the depth.
+
+What would remove both limits is refusing the outsider's *writer* rather than its messages: DDS-Security access
+control (only the simulator may write `/agent_k/local_map`), or content-filtered subscriptions evaluated in C++
+before the history. Neither exists in these wheels (no security plugins, see above; this rclpy has no
+content-filter options on `create_subscription`)."""
+
+
+def flood_section(bench: dict) -> list[str]:
+    """docs/reliability.md's flood table, from a `dmarl bench flood` result."""
+    alone = bench["alone"]
+    lines = ["## Floods: what holds, and what only authentication would give", "",
+             "`.venv/bin/dmarl bench flood --policy models/case4 --out docs/flood_bench.json` (test map 0, 4 agents; "
+             "the run alone, then the same run while `python -m dmarl_tools.flood KIND SECONDS AGENTS RATE` publishes "
+             "on the run's own topics with their own QoS, as an informed outsider would; all in one run on this "
+             "2-core machine):", "",
+             "| flood | outsider's messages/s | steps/s (ratio to alone) | agent peak memory (ratio) | step for step | "
+             "actions missing, exchange rounds timed out |", "| --- | --- | --- | --- | --- | --- |",
+             f"| none (the run alone) | – | {alone['steps_per_s']} | {alone['agent_rss_mib']:.0f} MiB | – | – |"]
+    for key, name in FLOOD_NAMES.items():
+        r = bench[key]
+        speed = (f"{r['steps_per_s']} ({r['steps_per_s_ratio']})" if r["missing_actions"] < r["steps"]
+                 else "– (the simulator ran with the agents absent)")
+        lines.append(f"| {name} | {r['flood_messages_per_s']:,} | {speed} | {r['agent_rss_mib']:.0f} MiB "
+                     f"({r['agent_rss_ratio']:.2f}) | {'yes' if r['same_run_step_for_step'] else 'no'} | "
+                     f"{r['missing_actions']}, {r['exchange_timeouts']} |")
+    return lines + ["", FLOOD_TEXT]
+
+
 def degradation(policy: Path, rates: list[float], maps: int, horizon: int = EVAL_HORIZON) -> list[dict]:
     """Deployed runs on test maps 0..maps-1 at each drop rate; each launch holds a free domain id of its own
     (`ros.claim_run_domain`), so none lands on another run's."""
@@ -145,14 +201,25 @@ def make_reliability(policy: Path, rates: list[float], maps: int, docs: Path = P
     start = time.perf_counter()
     rows = degradation(policy, rates, maps)
     atomic_write_json(docs / "reliability_curve.json", {"policy": str(policy), "rows": rows})
+    return write_page(policy, rows, rates, maps, time.perf_counter() - start, docs)
+
+
+def write_page(policy: Path, rows: list[dict], rates: list[float], maps: int, seconds: float,
+               docs: Path = Path("docs")) -> Path:
+    """docs/reliability.md from the fault table, the flood benchmark's figures and the degradation curve."""
+    import json
+
     lines = ["# Reliability: faults, attacks and bad input", "",
              "| fault or attack | behaviour | what is kept | shown by |", "| --- | --- | --- | --- |"]
     lines += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in FAULTS]
     lines += ["", SECURITY]
+    bench = docs / FLOOD_BENCH.name
+    if bench.exists():
+        lines += flood_section(json.loads(bench.read_text())) + [""]
     lines += ["", "## Lossy radio: steps to 90 % against the drop rate", "",
               f"`.venv/bin/dmarl reliability --policy {policy} --maps {maps} --rates "
               f"{','.join(str(r) for r in rates)}` (deployed: simulator + 4 agent processes per run; test maps "
-              f"0–{maps - 1}; failures count {EVAL_HORIZON}; took {time.perf_counter() - start:.0f} s):", "",
+              f"0–{maps - 1}; failures count {EVAL_HORIZON}; took {seconds:.0f} s):", "",
               "| drop rate | n_steps mean | std | robustness | maps lost | maps received |",
               "| --- | --- | --- | --- | --- | --- |"]
     for r in rows:
