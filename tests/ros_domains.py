@@ -1,5 +1,5 @@
-"""ROS domain ids for tests: each call claims a free id with the same lock files `dmarl launch` uses
-(`ros.claim_run_domain`), held until the test process ends, so tests never cross-talk with each other, with a
+"""ROS domain ids for tests: each call claims a free id the way `dmarl launch` does (`ros.claim_run_domain`,
+through ROS 2's domain_coordinator), held until the test process ends, so tests never cross-talk with each other, with a
 second pytest process or with a launch running on the machine."""
 
 from dmarl_msgs_py import ros

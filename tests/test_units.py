@@ -311,6 +311,32 @@ def test_run_domains_keep_every_dds_port_below_the_ephemeral_range():
     assert highest < 32768 and 0 not in ros.RUN_DOMAINS
 
 
+def test_a_domain_held_by_another_ros_tool_is_never_handed_out():
+    """A process that holds an id with ROS 2's domain_coordinator, as launch_testing does: our claims skip it."""
+    from dmarl_msgs_py import ros
+
+    holder = subprocess.Popen([sys.executable, "-c", "import sys\nfrom domain_coordinator import domain_id\n"
+                               "with domain_id() as d:\n    print(d, flush=True)\n    sys.stdin.read()"],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        held = int(holder.stdout.readline())
+        claims = []
+        try:
+            while True:
+                claims.append(ros.claim_run_domain(range(held, 101)))
+        except RuntimeError as exc:
+            assert "is held by a running launch or test" in str(exc)
+        assert held not in [c.domain for c in claims]
+        assert claims or held == 100  # every id above the held one could be claimed by this process
+        for c in claims:
+            c.release()
+    finally:
+        holder.stdin.close()
+        holder.wait(timeout=10)
+    with pytest.raises(ValueError, match="outside 1..100"):
+        ros.claim_run_domain(range(150, 160))
+
+
 def test_a_run_is_disturbed_by_anything_it_rejected_missed_or_lost():
     from dmarl_agent.launch import disturbances
 

@@ -12,6 +12,7 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>domain_coordinator</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <!-- pip-only (no rosdep key; requirements.txt pins them, README "Dependencies"): mcap==1.6.0 (recording); rosbags==0.11.9 (message definitions for recordings) -->
   <test_depend>python3-pytest</test_depend>

@@ -33,42 +33,44 @@ def domain_id(value: int | str | None = None) -> int:
     return number
 
 
-# where `claim_run_domain` looks for a free domain id: 1..101, the ids whose DDS ports (7400 + 250 x id + 11 + 2 x
-# participant, for up to 50 participants on a host) all lie below Linux's ephemeral range (32768-60999), so no
-# outgoing connection of another process can take a port a participant needs (ROS 2's guidance for Linux: 0-101
-# are safe); 0 stays the user's default
-RUN_DOMAINS = range(1, 102)
+# the ids a run may hold: 1..100, what ROS 2's own `domain_coordinator` hands out (so our runs and a user's ROS tests
+# on the same machine never share an id). Their DDS ports (7400 + 250 x id + 11 + 2 x participant, for up to 50
+# participants on a host) all lie below Linux's ephemeral range (32768-60999), so no outgoing connection of
+# another process can take a port a participant needs (ROS 2's guidance for Linux: 0-101 are safe); 0 stays the
+# user's default
+RUN_DOMAINS = range(1, 101)
 
 
 class DomainClaim:
-    """A domain id held for one run: an exclusive lock file in the temp folder, released when the run ends (or
-    the process dies), so two runs started on one machine never share a domain."""
+    """A domain id held for one run, released when the run ends (or the process dies): two runs started on one
+    machine never share a domain. Held by `domain_coordinator` (a socket bound to port 32768 + id)."""
 
-    def __init__(self, domain: int, handle) -> None:
-        self.domain, self._handle = domain, handle
+    def __init__(self, domain: int, holder) -> None:
+        self.domain, self._holder = domain, holder
 
     def release(self) -> None:
-        if self._handle is not None:
-            self._handle.close()
-            self._handle = None
+        if self._holder is not None:
+            # no exception is ever thrown into the coordinator's generator: it would catch an OSError of ours
+            # and try to hand out a second id
+            self._holder.__exit__(None, None, None)
+            self._holder = None
 
 
 def claim_run_domain(candidates: range = RUN_DOMAINS) -> DomainClaim:
-    """The first free domain id of `candidates`, locked for this process."""
-    import fcntl
-    import tempfile
+    """A free domain id of `candidates` (a part of 1..100), held for this process through ROS 2's
+    `domain_coordinator`: the same ids, held the same way, as launch_testing and ament's isolated tests use."""
+    from domain_coordinator import domain_id
 
-    folder = os.path.join(tempfile.gettempdir(), "dmarl-domains")
-    os.makedirs(folder, exist_ok=True)
-    for domain in candidates:
-        handle = open(os.path.join(folder, f"{domain}.lock"), "w")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            handle.close()
-            continue
-        return DomainClaim(domain, handle)
-    raise RuntimeError(f"every domain id in {candidates.start}..{candidates.stop - 1} is held by a running launch")
+    wanted = [d for d in candidates if d in RUN_DOMAINS]
+    if not wanted:
+        raise ValueError(f"domain ids {candidates.start}..{candidates.stop - 1} are outside 1..100")
+    order = iter(wanted)
+    holder = domain_id(selector=lambda: next(order, wanted[-1]))
+    try:
+        return DomainClaim(holder.__enter__(), holder)
+    except RuntimeError:
+        raise RuntimeError(f"every domain id in {wanted[0]}..{wanted[-1]} is held by a running launch or "
+                           "test") from None
 
 
 def loopback_environment(base: Mapping[str, str] | None = None, domain: int | None = None) -> dict[str, str]:

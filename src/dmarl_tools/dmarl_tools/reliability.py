@@ -71,8 +71,10 @@ FAULTS = [  # (fault or attack, behaviour, what is kept, shown by)
      "the run is marked disturbed", "the run's record", "tests/test_attacks.py::test_two_different_messages_for_"
      "one_role_and_step_are_reported_the_first_kept, test_a_second_different_action_for_an_agent_and_step_is_"
      "counted_and_the_first_kept"),
-    ("two launches at the same time", "each holds a domain id of its own (lock file) unless the user picks one",
-     "both runs, each equal to its in-process run", "tests/test_attacks.py::test_two_launches_at_once_never_meet"),
+    ("two launches at the same time", "each holds a domain id of its own (ROS 2's `domain_coordinator`) unless "
+     "the user picks one; an id a user's launch_testing run holds is skipped",
+     "both runs, each equal to its in-process run", "tests/test_attacks.py::test_two_launches_at_once_never_meet, "
+     "tests/test_units.py::test_a_domain_held_by_another_ros_tool_is_never_handed_out"),
     ("random messages on every topic an agent subscribes to", "no exception escapes a callback; maps stay 50 × 50 "
      "with values 0/1/2", "the node", "tests/test_fuzz.py (hypothesis)"),
     ("a map from an agent out of range", "never merged; counted as `exchanges.out_of_range`", "Eq. 1",
