@@ -287,3 +287,72 @@ def test_the_lossy_radio_curve_summarises_deployed_runs_as_eval_does():
         assert r["per_map"][0] == 60 or r["robustness"] == 1.0  # a map not explored counts the horizon
     assert rows[0]["maps_lost"] == 0 and rows[0]["maps_received"] > 0  # the team exchanged maps within 60 steps
     assert rows[1]["maps_lost"] + rows[1]["maps_received"] > 0
+
+
+DISK_FILLS_UP = """set -u
+mount -t tmpfs -o size=4m dmarl-full "$DISK"
+"$PYTHON" -m dmarl_tools.cli launch --policy "$MODEL" --out "$DISK/run" --horizon 400 --domain "$DOMAIN" \\
+    --record "$DISK/run/run.mcap" >"$HOST/launch.out" 2>"$HOST/launch.err" &
+pid=$!
+for _ in $(seq 1 900); do grep -q running "$DISK/run/sim.log" 2>/dev/null && break; sleep 0.1; done
+dd if=/dev/zero of="$DISK/filler" bs=64k 2>/dev/null  # the disk is full from here on
+wait $pid
+echo $? >"$HOST/rc"
+rm "$DISK/filler"
+cp -a "$DISK/run" "$HOST/run"
+"""
+
+
+def test_a_disk_that_fills_up_mid_run_keeps_what_was_written_and_names_what_was_lost(tmp_path):
+    """`--out` on a disk that fills up while the run goes on (a 4 MB tmpfs in a mount namespace of the test's own,
+    filled once the simulator runs): the run finishes, every process exits on its own, the launcher names what
+    could not be written and what was kept, and gives the outcome from the simulator's final status; nothing
+    half-written lies under a final name, and the recording keeps its finished chunks."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    env = {**ros.loopback_environment(), "DISK": str(disk), "HOST": str(tmp_path), "PYTHON": sys.executable,
+           "MODEL": str(MODEL), "DOMAIN": str(fresh_domain())}
+    subprocess.run(["unshare", "--mount", "sh", "-c", DISK_FILLS_UP], env=env, cwd=ROOT, timeout=180, check=True)
+    err = (tmp_path / "launch.err").read_text()
+    assert (tmp_path / "rc").read_text().strip() == "1", err
+    assert "could not write" in err and "lost metrics.json" in err, err
+    assert "kept" in err and "params.yaml" in err and "sim.log" in err and "step " in err, err
+    run = tmp_path / "run"
+    assert not (run / "metrics.json").exists()
+    for result in run.glob("*.json"):
+        json.loads(result.read_text())  # whatever was written is whole
+    assert not [p.name for p in run.iterdir() if p.name.startswith(".")]  # no temporary file left behind
+    assert "could not write" in (run / "sim.log").read_text() or "No space" in err
+    assert (run / "run.mcap.part").exists() and "the recording was cut" in err, err
+
+
+CHECKPOINT_ON_FULL_DISK = """set -eu
+mount -t tmpfs -o size=1m dmarl-full "$DISK"
+"$PYTHON" - <<'PY'
+import os
+from pathlib import Path
+import torch
+from dmarl_agent.checkpoint import load_training_state, save_training_state
+out = Path(os.environ["DISK"]) / "train"
+save_training_state(out, 1, {"w": torch.zeros(1000)}, {"step": 1})
+try:
+    save_training_state(out, 2, {"w": torch.zeros(400_000)}, {"step": 2})  # 1.6 MB: more than the disk holds
+except OSError as exc:
+    print("error:", exc)
+tensors, state = load_training_state(out)
+print("resumes from", state["iteration"], sorted(p.name for p in (out / "checkpoints").iterdir()))
+PY
+"""
+
+
+def test_a_checkpoint_that_does_not_fit_on_the_disk_keeps_the_one_before(tmp_path):
+    """A training state written to a disk that is full (a 1 MB tmpfs in the test's own mount namespace): the
+    error says which iteration is lost and which checkpoint --resume continues from; that one still loads."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    r = subprocess.run(["unshare", "--mount", "sh", "-c", CHECKPOINT_ON_FULL_DISK], capture_output=True, text=True,
+                       env={**os.environ, "DISK": str(disk), "PYTHON": sys.executable}, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "could not write the training state of iteration 2" in r.stdout and "No space left" in r.stdout, r.stdout
+    assert "it_000001 is kept and --resume continues from it" in r.stdout, r.stdout
+    assert "resumes from 1 ['LATEST', 'it_000001']" in r.stdout, r.stdout

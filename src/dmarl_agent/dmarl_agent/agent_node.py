@@ -30,7 +30,7 @@ from rclpy.node import Node
 from std_msgs.msg import Int32MultiArray, String
 
 from dmarl_msgs_py import ros, timing, topics
-from dmarl_msgs_py.fileio import atomic_write_json, check_writable
+from dmarl_msgs_py.fileio import RESULT_NOT_WRITTEN, check_writable, write_result
 from dmarl_msgs_py.grid import (
     FRAME_ID,
     STEP_PERIOD,
@@ -425,12 +425,15 @@ class AgentNode(Node):
                     self.brain.merge(grid)
                     self.exchanges["received"] += 1
 
-    def write_result(self) -> None:
+    def write_result(self) -> bool:
+        """agent_k.json (`out`): False if it could not be written (what was lost is logged)."""
         if self.out and self.brain.global_map is not None:
-            atomic_write_json(self.out, {"agent": self.k, "steps": self.step,
+            return write_result(self.out, {"agent": self.k, "steps": self.step,
                                          "global_map": self.brain.global_map.tolist(), "exchanges": self.exchanges,
                                          "rejected": self.rejections.as_dict(), "conflicting": self.conflicting,
-                                         "max_rss_mib": ros.max_rss_mib(), "cpu_s": ros.cpu_seconds()})
+                                         "max_rss_mib": ros.max_rss_mib(), "cpu_s": ros.cpu_seconds()},
+                                self.get_logger().error, f"agent {self.k}'s final map and counters")
+        return True
 
 
 def main(args: list[str] | None = None) -> int:
@@ -449,7 +452,8 @@ def main(args: list[str] | None = None) -> int:
         code = 3
     except KeyboardInterrupt:
         code = 130
-    agent.write_result()
+    if not agent.write_result() and code == 0:
+        code = RESULT_NOT_WRITTEN
     return ros.close_and_exit([agent], context, code)
 
 

@@ -254,9 +254,17 @@ def save_training_state(out: Path, iteration: int, tensors: dict[str, torch.Tens
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
-    _save_tensors(tmp / "state.safetensors", tensors)
-    atomic_write_json(tmp / "state.json", {**state, "iteration": iteration,
-                                           "sha256": _sha256(tmp / "state.safetensors")})
+    try:
+        _save_tensors(tmp / "state.safetensors", tensors)
+        atomic_write_json(tmp / "state.json", {**state, "iteration": iteration,
+                                               "sha256": _sha256(tmp / "state.safetensors")})
+    except OSError as exc:  # a full disk: this iteration's state is lost, the complete ones before it are not
+        shutil.rmtree(tmp, ignore_errors=True)
+        latest = root / "LATEST"
+        before = (f"{root / latest.read_text().strip()} is kept and --resume continues from it" if latest.exists()
+                  else "no earlier checkpoint exists")
+        raise OSError(f"could not write the training state of iteration {iteration} in {root} "
+                      f"({exc.strerror or exc}): it is lost; {before}") from None
     final = root / name
     if final.exists():
         shutil.rmtree(final)

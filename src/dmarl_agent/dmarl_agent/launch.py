@@ -23,7 +23,7 @@ from typing import Any
 import yaml
 
 from dmarl_msgs_py import qos, ros, timing, topics
-from dmarl_msgs_py.fileio import check_writable
+from dmarl_msgs_py.fileio import RESULT_NOT_WRITTEN, check_writable
 from dmarl_msgs_py.validate import parse_status
 from dmarl_sim.config import EnvConfig, config_leaves
 from dmarl_sim.evaluation import EVAL_HORIZON
@@ -202,6 +202,8 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
         sys.stderr.write("\n")
     if stopper.stopping:
         raise LaunchError("interrupted; every process was stopped")
+    if procs["sim"].returncode == RESULT_NOT_WRITTEN:
+        raise LaunchError(_results_lost(out, n, procs, watcher.status))
     if procs["sim"].returncode != 0:
         raise LaunchError(f"the simulator exited with code {procs['sim'].returncode}: {_tail(out / 'sim.log')}")
     metrics = json.loads((out / "metrics.json").read_text())
@@ -214,15 +216,38 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
                          "agent_exit_codes": {k: p.returncode for k, p in procs.items() if k != "sim"},
                          "recorded_messages": watcher.recorded}
     metrics["disturbed"] = disturbances(metrics, {a["agent"]: a for a in agents_out})
+    if watcher.recording_cut:
+        metrics["launch"]["recording_cut"] = watcher.recording_cut
     from dmarl_msgs_py.fileio import atomic_write_json
 
-    atomic_write_json(out / "metrics.json", metrics)  # with the exchanges and the launch record
+    try:
+        atomic_write_json(out / "metrics.json", metrics)  # with the exchanges and the launch record
+    except OSError as exc:
+        raise LaunchError(f"could not add the launch record to {out / 'metrics.json'} ({exc.strerror or exc}): the "
+                          "simulator's metrics.json is kept; lost: the exchange counts, the exit codes and what "
+                          f"disturbed the run ({sorted(metrics['disturbed']) or 'nothing'})") from None
+    if any(c == RESULT_NOT_WRITTEN for c in metrics["launch"]["agent_exit_codes"].values()):
+        raise LaunchError(_results_lost(out, n, procs, watcher.status))
     failed = {k: c for k, c in metrics["launch"]["agent_exit_codes"].items() if c != 0}
     missing = [f"agent_{k}.json" for k in range(n) if not (out / f"agent_{k}.json").exists()]
     if failed or missing:
         raise LaunchError(f"the run finished but agents failed (exit codes {failed}, missing {missing}); "
                           f"metrics are in {out / 'metrics.json'}")
     return metrics
+
+
+def _results_lost(out: Path, n: int, procs: dict[str, subprocess.Popen], status: dict) -> str:
+    """What a run whose result files could not all be written (a full disk) kept and lost, with the outcome from
+    the simulator's final status, which no disk could take away."""
+    wanted = ["metrics.json", "final.png", *(f"agent_{k}.json" for k in range(n))]
+    lost = [name for name in wanted if not (out / name).exists()]
+    kept = sorted(p.name for p in out.iterdir() if p.is_file() and not p.name.startswith("."))
+    writers = [name for name, p in procs.items() if p.returncode == RESULT_NOT_WRITTEN]
+    shown = {**status, "coverage": round(float(status.get("coverage", 0.0)), 3)}
+    outcome = ", ".join(f"{key} {shown[key]}" for key in ("step", "coverage", "success") if key in status)
+    return (f"the run finished ({outcome or 'no final status'}) but {', '.join(writers)} could not write "
+            f"{'its' if len(writers) == 1 else 'their'} results in {out} (see the logs; a full disk?): lost "
+            f"{', '.join(lost) or 'nothing else'}; kept {', '.join(kept) or 'nothing'}")
 
 
 def disturbances(metrics: dict, agents: dict[int, dict]) -> dict[str, Any]:
@@ -287,13 +312,20 @@ class Watcher:
         if isinstance(status.get("step"), int):
             self.status = status
 
+    @property
+    def recording_cut(self) -> str:
+        """Why the recording stopped before the end ('' if it did not)."""
+        return self.recorder.cut if self.recorder is not None else ""
+
     def _record(self, topic: str, data: bytes) -> None:
-        self.recorder.write(topic, data, time.time_ns())
-        self.recorded += 1
+        if self.recorder.write(topic, data, time.time_ns()):
+            self.recorded += 1
 
     def close(self) -> None:
         if self.recorder is not None:
             self.recorder.close()
+            if self.recorder.cut:
+                self.get_logger().error(self.recorder.cut)
         self.node.destroy_node()
 
 

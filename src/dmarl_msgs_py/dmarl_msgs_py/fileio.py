@@ -43,6 +43,7 @@ class AtomicFile:
     def __init__(self, path: str | os.PathLike, temp_name: str | None = None):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.named_temp = temp_name is not None
         if temp_name is None:
             fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp")
             self.temp = Path(tmp)
@@ -56,16 +57,27 @@ class AtomicFile:
         return self.fh
 
     def commit(self) -> Path:
-        self.fh.flush()
-        os.fsync(self.fh.fileno())
-        self.fh.close()
-        os.replace(self.temp, self.path)
+        """Move the data to `path`; on a failure (a full disk) an old `path` is kept, the temporary file removed (a
+        named one kept: it is a readable prefix), and the OSError raised."""
+        try:
+            self.fh.flush()
+            os.fsync(self.fh.fileno())
+            self.fh.close()
+            os.replace(self.temp, self.path)
+        except OSError:
+            self.abort(keep_temp=self.named_temp)  # a named temporary file is a readable prefix: kept
+            raise
         fsync_dir(self.path.parent)
         return self.path
 
-    def abort(self) -> None:
-        self.fh.close()
-        self.temp.unlink(missing_ok=True)
+    def abort(self, keep_temp: bool = False) -> None:
+        """Give up: close the file (what cannot be flushed is dropped) and remove it unless `keep_temp`."""
+        try:
+            self.fh.close()
+        except OSError:
+            pass  # the buffer could not be written (a full disk): nothing more to keep
+        if not keep_temp:
+            self.temp.unlink(missing_ok=True)
 
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is None:
@@ -92,3 +104,18 @@ def atomic_write(path: str | os.PathLike, data: bytes) -> Path:
 
 def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:
     return atomic_write(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
+
+
+RESULT_NOT_WRITTEN = 5  # exit code of a node whose run finished but whose result file could not be written
+
+
+def write_result(path: str | os.PathLike, obj: Any, log_error, what: str) -> bool:
+    """Write a node's result file at the end of a run; if the write fails late (a full disk, a folder gone
+    read-only) say what was lost through `log_error` and return False: the run's other files and an older `path`
+    are kept, and the node goes on to exit with RESULT_NOT_WRITTEN instead of a traceback."""
+    try:
+        atomic_write_json(path, obj)
+    except OSError as exc:
+        log_error(f"could not write {path} ({exc.strerror or exc}): {what} is lost; an older file there is kept")
+        return False
+    return True

@@ -40,6 +40,7 @@ class McapRecorder:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self.count = 0
+        self.cut = ""  # why the recording stopped early, if it did
 
     def add_channel(self, topic: str, ros_type: str, qos: QoSProfile, type_hash: str) -> int:
         """Register a topic once (schema shared by type)."""
@@ -52,16 +53,36 @@ class McapRecorder:
                 metadata={"offered_qos_profiles": rosbag2_yaml(qos), "topic_type_hash": type_hash})
         return self._channels[topic]
 
-    def write(self, topic: str, data: bytes, log_time_ns: int) -> None:
-        self._writer.add_message(self._channels[topic], log_time=log_time_ns, data=bytes(data),
-                                 publish_time=log_time_ns, sequence=self.count)
-        self.count += 1
-        if self.count % 64 == 0:
-            self._fh.flush()
+    def write(self, topic: str, data: bytes, log_time_ns: int) -> bool:
+        """Add one message; False once the recording is cut (a write failed: a full disk), after which the
+        messages are dropped and the run goes on."""
+        if self.cut:
+            return False
+        try:
+            self._writer.add_message(self._channels[topic], log_time=log_time_ns, data=bytes(data),
+                                     publish_time=log_time_ns, sequence=self.count)
+            self.count += 1
+            if self.count % 64 == 0:
+                self._fh.flush()
+        except OSError as exc:
+            self._cut(exc)
+            return False
+        return True
 
-    def close(self) -> Path:
-        self._writer.finish()
-        return self._file.commit()
+    def _cut(self, exc: OSError) -> None:
+        self.cut = (f"the recording was cut after {self.count} messages ({exc.strerror or exc}): {self.partial} "
+                    f"keeps its finished chunks; `dmarl recording finish {self.partial}` makes it a complete MCAP")
+        self._file.abort(keep_temp=True)
+
+    def close(self) -> Path | None:
+        """Finish the file: the complete MCAP's path, or None if the recording was cut (see `cut`)."""
+        if not self.cut:
+            try:
+                self._writer.finish()
+                return self._file.commit()
+            except OSError as exc:
+                self._cut(exc)
+        return None
 
 
 def finish_partial(partial: str | os.PathLike, out: str | os.PathLike | None = None) -> tuple[Path, int]:

@@ -25,7 +25,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import String
 
 from dmarl_msgs_py import ros, timing, topics
-from dmarl_msgs_py.fileio import atomic_write_json, check_writable
+from dmarl_msgs_py.fileio import RESULT_NOT_WRITTEN, check_writable, write_result
 from dmarl_msgs_py.grid import cell_to_pose, grid_to_msg, stamp_of, transmission_to_msg
 from dmarl_msgs_py.validate import Rejections
 
@@ -317,12 +317,19 @@ def main(args: list[str] | None = None) -> int:
         sim.wait_for_agents()
         log.info(f"{sim.N} agents ready on {sim.case.name}; running")
         result = sim.run()
-        if sim.out:
-            metrics = sim.metrics(result)
-            atomic_write_json(sim.out, metrics)
-            write_picture(Path(sim.out).with_name("final.png"), metrics)
         log.info(f"done: n_steps {result['n_steps']}, success {result['success']}, "
                  f"{len(sim.missing)} missing actions")
+        if sim.out:
+            metrics = sim.metrics(result)
+            if not write_result(sim.out, metrics, log.error, "the run's metrics"):
+                code = RESULT_NOT_WRITTEN
+            else:
+                try:
+                    write_picture(Path(sim.out).with_name("final.png"), metrics)
+                except OSError as exc:
+                    log.error(f"could not write final.png ({exc.strerror or exc}): the picture is lost; "
+                              f"{sim.out} holds everything it shows")
+                    code = RESULT_NOT_WRITTEN
         sim.spin_until(None, 0.3)  # let the final status reach the agents
     except TimeoutError as exc:
         log.error(str(exc))

@@ -66,6 +66,14 @@ FAULTS = [  # (fault or attack, behaviour, what is kept, shown by)
      "train or a node's `out`; a map YAML with a NaN origin", "named before any work starts", "the run not yet "
      "made", "tests/test_maps_and_bad_input.py::test_a_place_that_cannot_be_written_is_named_before_any_work, "
      "test_a_map_file_with_a_nan_origin_is_named"),
+    ("`--out` on a disk that fills up mid-run (with `--record`); a training checkpoint that does not fit",
+     "the run goes on and finishes; a node that cannot write its result logs what is lost and exits 5; the "
+     "launcher exits 1 naming every file lost and every file kept, with the outcome from the simulator's final "
+     "status; the recording stops and keeps its finished chunks; a checkpoint that does not fit names the "
+     "iteration lost and the one `--resume` continues from",
+     "every file written before; an older file under a final name; `run.mcap.part`; the last complete checkpoint",
+     "tests/test_faults.py::test_a_disk_that_fills_up_mid_run_keeps_what_was_written_and_names_what_was_lost, "
+     "test_a_checkpoint_that_does_not_fit_on_the_disk_keeps_the_one_before"),
     ("a well-formed second message for one role and step (another action for agent k, another pose or map for "
      "step t)", "the first is kept; the simulator (`conflicting_actions`) and the agent (`conflicting`) count it; "
      "the run is marked disturbed", "the run's record", "tests/test_attacks.py::test_two_different_messages_for_"
