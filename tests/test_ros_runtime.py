@@ -148,3 +148,25 @@ def test_bench_ros_keys(tmp_path):
         assert all(data[key][size] > 0 for key in ("to_msg_us", "naive_to_msg_us", "from_msg_us"))
     # the figures are what the benchmark prints; how fast is read from it, never asserted by a timed test
     assert json.loads(r.stdout[r.stdout.index("{"):]) == data
+
+
+def test_start_up_parameters_are_read_only_and_the_run_time_ones_act():
+    """`set_parameters` on a running agent: the world's and the policy's parameters are refused (read-only
+    descriptors), a timeout may change and the node then uses the new value; a bad new value is refused."""
+    from rclpy.parameter import Parameter
+    from ros_agents import agent_node, close
+
+    node = agent_node(0)
+    try:
+        for name, value in (("grid_size", 7), ("comm_range", 99.0), ("policy", "elsewhere"), ("seed", 3)):
+            result = node.set_parameters([Parameter(name, value=value)])[0]
+            assert not result.successful and "read-only" in result.reason, (name, result.reason)
+            descriptor = node.describe_parameter(name)
+            assert descriptor.read_only and "(read-only)" in descriptor.description
+        assert node.get_parameter("grid_size").value == 50 and node.brain.cfg.grid_size == 50
+        assert node.set_parameters([Parameter("exchange_timeout", value=2.5)])[0].successful
+        assert node.exchange_timeout == 2.5 and not node.describe_parameter("exchange_timeout").read_only
+        bad = node.set_parameters([Parameter("sim_timeout", value=-1.0)])[0]
+        assert not bad.successful and "must be > 0" in bad.reason and node.sim_timeout > 0
+    finally:
+        close(node)

@@ -263,18 +263,23 @@ def test_lossy_radio_drops_the_stated_share_of_received_maps():
     assert r.returncode == 1 and "--drop-rate must be in [0, 1), got 2.0" in r.stderr
 
 
-def test_committed_launch_files_are_what_launch_files_writes(tmp_path, monkeypatch):
-    """src/dmarl_agent/launch/ holds generated files: regenerating them with the command their header names gives
-    the same bytes (a parameter added to a node shows here until the files are regenerated)."""
+def test_committed_launch_files_are_what_launch_files_writes(tmp_path):
+    """src/dmarl_agent/launch/ holds generated files, a launch file and a params file for every shipped model:
+    regenerating them with the command their header names gives the same bytes (a parameter added to a node shows
+    here until the files are regenerated). They name each model by its name and write below a relative folder,
+    so they work from wherever they are installed and started."""
     from dmarl_tools.cli import main
 
     committed = ROOT / "src" / "dmarl_agent" / "launch"
+    models = sorted(p.name for p in (ROOT / "models").iterdir() if (p / "config.json").is_file())
     names = sorted(p.name for p in committed.iterdir() if p.suffix in (".yaml", ".py"))
-    assert names == ["case4.launch.py", "case4.params.yaml"]
-    monkeypatch.chdir(ROOT)  # the committed files name the model by its path from the repository root
-    assert main(["launch-files", "--policy", "models/case4", "--out", str(tmp_path)]) == 0
+    assert names == sorted([f"{m}.launch.py" for m in models] + [f"{m}.params.yaml" for m in models])
+    assert main(["launch-files", "--all", "--out", str(tmp_path)]) == 0
     for name in names:
         assert (tmp_path / name).read_text() == (committed / name).read_text(), f"{name} is stale: regenerate it"
+    params = (committed / "case4_frontier.params.yaml").read_text()
+    assert "policy: case4_frontier\n" in params and "out: dmarl_run/case4_frontier/agent_0.json" in params
+    assert str(ROOT) not in params
 
 
 def test_both_policy_kinds_state_the_deployed_interface():

@@ -14,6 +14,8 @@
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <!-- pip-only (no rosdep key; requirements.txt pins them, README "Dependencies"): torch==2.13.0 (CPU build); safetensors==0.8.0; tensorboard==2.22.0 (training logs, optional) -->
   <test_depend>python3-pytest</test_depend>

@@ -101,10 +101,13 @@ class AgentNode(Node):
         env_cfg = declare_config(self, EnvConfig, EnvConfig(horizon=EVAL_HORIZON))
         seed = declare(self, "seed", 0, "seed of the action sampling (the eval seed)")
         mode = declare(self, "mode", "", f"action choice {EVAL_MODES}; empty: the model's eval mode")
+        # the two timeouts may change while the node runs (a slower radio, a loaded machine); all else is read-only
         self.exchange_timeout = declare(self, "exchange_timeout", timing.EXCHANGE_TIMEOUT_S,
-                                        "seconds to wait for a partner's map", positive=True)
+                                        "seconds to wait for a partner's map; may change while the node runs",
+                                        positive=True, on_change=lambda v: setattr(self, "exchange_timeout", v))
         self.sim_timeout = declare(self, "sim_timeout", timing.SIM_TIMEOUT_S,
-                                   "exit when the simulator is silent this long", positive=True)
+                                   "exit when the simulator is silent this long; may change while the node runs",
+                                   positive=True, on_change=lambda v: setattr(self, "sim_timeout", v))
         self.startup_timeout = declare(self, "startup_timeout", timing.STARTUP_TIMEOUT_S,
                                        "seconds to wait for simulator and peers", positive=True)
         self.out = declare(self, "out", "", "write this agent's final global map and counters (JSON) here")

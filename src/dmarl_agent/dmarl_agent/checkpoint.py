@@ -101,6 +101,36 @@ def _regular_file(path: Path, root: Path, limit: int) -> Path:
     return real
 
 
+PACKAGE = "dmarl_agent"  # the shipped models are installed in its share folder: share/dmarl_agent/models/<name>
+SOURCE_MODELS = Path(__file__).resolve().parents[3] / "models"  # the same models in a source checkout
+
+
+def model_roots() -> list[Path]:
+    """Where a model named without a path is looked up: the installed package's share folder (as colcon
+    installs it, found through the ament index), then the source tree's models/ (a checkout used in place)."""
+    roots = []
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        roots.append(Path(get_package_share_directory(PACKAGE)) / "models")
+    except (ImportError, LookupError, OSError):
+        pass  # not installed in an ament prefix (no AMENT_PREFIX_PATH, or the package is not in it)
+    return [*roots, SOURCE_MODELS]
+
+
+def resolve_model(spec: str | Path) -> Path:
+    """The model folder a user names: a path to a folder (absolute, or relative to the working folder), or the
+    name of a shipped model (`case4_frontier`), found in `model_roots()`. CheckpointError says where it looked."""
+    path = Path(spec)
+    if path.is_dir() or len(path.parts) != 1 or not str(spec):
+        return path  # a path: read_config names it if it is not a model folder
+    for root in model_roots():
+        if (root / path / "config.json").is_file():
+            return root / path
+    raise CheckpointError(f"{spec}: no such model folder, nor a shipped model of that name (looked in "
+                          f"{', '.join(str(r) for r in model_roots())})")
+
+
 def read_config(model_dir: Path) -> dict[str, Any]:
     path = model_dir / "config.json"
     if not model_dir.is_dir():
@@ -183,8 +213,8 @@ def load_model(model_dir: str | Path, env_cfg: EnvConfig | None = None) -> tuple
     """Actors, critic and config of a model folder, verified; raises CheckpointError naming the problem.
     A primitive-action model has one actor per agent and must fit `env_cfg` in every field of FIT_FIELDS; a
     frontier-selection model (`action_space: frontier`) has one shared actor (the list holds it once) for any team
-    and map size, and must fit it in FRONTIER_FIT_FIELDS."""
-    model_dir = Path(model_dir)
+    and map size, and must fit it in FRONTIER_FIT_FIELDS. `model_dir` may be a shipped model's name."""
+    model_dir = resolve_model(model_dir)
     meta = read_config(model_dir)
     frontier = meta.get("action_space") == "frontier"
     saved = check_env_fits(meta, env_cfg, model_dir, FRONTIER_FIT_FIELDS if frontier else FIT_FIELDS)
@@ -203,8 +233,9 @@ def load_model(model_dir: str | Path, env_cfg: EnvConfig | None = None) -> tuple
 def verify_model(model_dir: str | Path) -> dict[str, Any]:
     """The config of a model folder after checking, without building its networks, that every weights file it
     names is there and has the sha256 config.json records (what a launcher checks before it starts processes
-    that each load the model). Raises CheckpointError naming the problem."""
-    model_dir = Path(model_dir)
+    that each load the model). Raises CheckpointError naming the problem. `model_dir` may be a shipped model's
+    name."""
+    model_dir = resolve_model(model_dir)
     meta = read_config(model_dir)
     check_env_fits(meta, None, model_dir)
     if meta.get("action_space") == "frontier":

@@ -28,7 +28,7 @@ from dmarl_msgs_py.validate import parse_status
 from dmarl_sim.config import EnvConfig, config_leaves
 from dmarl_sim.evaluation import EVAL_HORIZON
 
-from .checkpoint import verify_model
+from .checkpoint import resolve_model, verify_model
 
 
 class LaunchError(RuntimeError):
@@ -141,7 +141,7 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
            horizon: int = EVAL_HORIZON, seed: int = 0, progress: bool = True,
            action_timeout: float = timing.ACTION_TIMEOUT_S, drop_rate: float = 0.0,
            exchange_timeout: float = timing.EXCHANGE_TIMEOUT_S) -> dict:
-    policy, out = Path(policy), Path(out)
+    policy, out = resolve_model(policy).resolve(), Path(out).resolve()  # paths a node started anywhere can use
     meta, domain = check_launch_values(policy, out, agents, test_map, map_file, map_seed, record, domain, horizon,
                                        seed, drop_rate)
     n = meta["num_agents"]

@@ -78,8 +78,9 @@ class SimNode(Node):
         map_seed = declare(self, "map_seed", -1, "generate the map from this seed (>= 0)")
         seed = declare(self, "seed", 0, "seed of the start cells on a map file")
         self.action_timeout = declare(self, "action_timeout", timing.ACTION_TIMEOUT_S,
-                                      "seconds to wait for an agent's action before it counts as absent (it stays)",
-                                      positive=True)
+                                      "seconds to wait for an agent's action before it counts as absent (it stays); "
+                                      "may change while the node runs", positive=True,
+                                      on_change=lambda v: setattr(self, "action_timeout", v))
         self.startup_timeout = declare(self, "startup_timeout", timing.STARTUP_TIMEOUT_S,
                                        "seconds to wait for every agent to be ready", positive=True)
         self.policy_name = declare(self, "policy_name", "deployed", "label of the run in the metrics")
