@@ -160,6 +160,12 @@ def test_ctrl_c_on_the_launcher_stops_every_process(tmp_path):
     assert (tmp_path / "out" / "sim.log").exists()
     for k in range(4):  # each agent, stopped while it waited, wrote what it knew
         assert json.loads((tmp_path / "out" / f"agent_{k}.json").read_text())["steps"] >= 5
+    # ... and so did the simulator: the run up to the step it was stopped at, and its picture
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    at = metrics["interrupted"]["at_step"]
+    assert at >= 5 and metrics["per_map"][0]["n_steps"] == at and not metrics["per_map"][0]["success"]
+    assert len(metrics["trajectories_yx"][0]) == at + 1 and (tmp_path / "out" / "final.png").stat().st_size > 0
+    assert f"the run up to step {at} is in" in err
     status.close()
 
 

@@ -201,7 +201,10 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
     if progress:
         sys.stderr.write("\n")
     if stopper.stopping:
-        raise LaunchError("interrupted; every process was stopped")
+        kept = out / "metrics.json"
+        at = json.loads(kept.read_text()).get("interrupted", {}).get("at_step") if kept.exists() else None
+        raise LaunchError("interrupted; every process was stopped" + (
+            f"; the run up to step {at} is in {kept} and final.png" if at is not None else ""))
     if procs["sim"].returncode == RESULT_NOT_WRITTEN:
         raise LaunchError(_results_lost(out, n, procs, watcher.status))
     if procs["sim"].returncode != 0:

@@ -112,6 +112,7 @@ class SimNode(Node):
                                      self.rejections.guard(action.full_name(k), lambda m, k=k: self._on_action(k, m)),
                                      action.qos)
         self.missing: list[dict] = []  # {"agent", "step"} for actions that did not come in time
+        self.interrupted_at: int | None = None  # the step a signal stopped the run at
         self.absent: set[int] = set()
         self.announced_absent: set[int] = set()  # the absent set the last status carried
         self.crowded: dict[str, int] = {}  # action topic -> status periods with more than one publisher
@@ -220,10 +221,14 @@ class SimNode(Node):
         self.status_pub.publish(String(data=json.dumps(status)))
 
     def run(self) -> dict:
+        """The lockstep loop to the end of the run; stopped by a signal, the record of the steps taken so far
+        (not a success; `interrupted_at` says where)."""
         result = None
         while result is None:
             if self.stopper.stopping:
-                raise KeyboardInterrupt
+                self.interrupted_at = int(self.env.t[0])
+                final = self.env.episode_metrics(np.array([0]), np.array([False]))
+                return {**map_record(self.case.name, final, 0), "success": False}
             t = int(self.env.t[0])
             start = time.monotonic()
             self.publish_observations()
@@ -318,10 +323,17 @@ def main(args: list[str] | None = None) -> int:
         sim.wait_for_agents()
         log.info(f"{sim.N} agents ready on {sim.case.name}; running")
         result = sim.run()
-        log.info(f"done: n_steps {result['n_steps']}, success {result['success']}, "
-                 f"{len(sim.missing)} missing actions")
+        if sim.interrupted_at is not None:  # stopped mid-run: the steps taken so far are still written
+            log.info(f"interrupted ({stopper.signal_name or 'stop'}) at step {sim.interrupted_at}")
+            sim.publish_status(True, interrupted=True)
+            code = 130
+        else:
+            log.info(f"done: n_steps {result['n_steps']}, success {result['success']}, "
+                     f"{len(sim.missing)} missing actions")
         if sim.out:
             metrics = sim.metrics(result)
+            if sim.interrupted_at is not None:
+                metrics["interrupted"] = {"at_step": sim.interrupted_at, "signal": stopper.signal_name or "stop"}
             if not write_result(sim.out, metrics, log.error, "the run's metrics"):
                 code = RESULT_NOT_WRITTEN
             else:

@@ -29,8 +29,10 @@ FAULTS = [  # (fault or attack, behaviour, what is kept, shown by)
      "the launcher reports the simulator's exit code and its last log lines", "agent_k.json, every log",
      "tests/test_faults.py::test_simulator_killed_every_agent_exits_on_its_own, "
      "test_the_launcher_reports_a_dead_simulator_and_keeps_the_files"),
-    ("Ctrl-C / SIGTERM of the launcher", "every process is stopped; agents stopped while waiting write their results",
-     "agent_k.json, logs", "tests/test_faults.py::test_ctrl_c_on_the_launcher_stops_every_process"),
+    ("Ctrl-C / SIGTERM of the launcher (e.g. `timeout`)", "every process is stopped; agents stopped while waiting "
+     "write their results, the simulator the run up to the step it was stopped at (`interrupted.at_step`)",
+     "metrics.json, final.png, agent_k.json, logs",
+     "tests/test_faults.py::test_ctrl_c_on_the_launcher_stops_every_process"),
     ("launcher (and children) SIGKILLed", "nothing half-written under a final name; the nodes write their own "
      "results (a launcher killed alone leaves them running to the end)", "whole JSON/PNG files; the recording's "
      "finished chunks in `run.mcap.part`, which `dmarl recording finish` rewrites as a complete MCAP",
