@@ -106,7 +106,8 @@ def test_bad_launch_values_are_named_before_anything_starts(args, message, tmp_p
 def test_bad_places_and_environment_are_named(tmp_path):
     (tmp_path / "file").write_text("x")
     cases = [(["--out", str(tmp_path / "file")], {}, "is a file; name a folder"),
-             (["--record", str(tmp_path)], {}, "is a folder; name the .mcap file"),
+             (["--record", str(tmp_path)], {}, "the folder exists and is not empty; name a new bag"),
+             (["--record", str(tmp_path / "run.mcap")], {}, "name a bag folder (as `ros2 bag record -o` does)"),
              ([], {"ROS_DOMAIN_ID": "abc"}, "ROS_DOMAIN_ID must be an integer")]
     for args, env, message in cases:
         r = subprocess.run(DMARL + ["launch", "--policy", str(MODEL), *args], capture_output=True, text=True,

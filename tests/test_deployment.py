@@ -34,7 +34,7 @@ def deployed(tmp_path_factory):
     observer = subprocess.Popen(  # an independent rclpy process, started before the launch
         [sys.executable, str(Path(__file__).with_name("ros_peer.py")), "observe", ",".join(NODES), ",".join(WATCHED),
          "60"], env=ros.loopback_environment(domain=domain), stdout=subprocess.PIPE, text=True)
-    metrics = launch(MODEL, out / "run", test_map=0, record=out / "run.mcap", domain=domain,
+    metrics = launch(MODEL, out / "run", test_map=0, record=out / "bag", domain=domain,
                      horizon=HORIZON, progress=False, exchange_timeout=3.0)  # no faults here: never time out
     seen = json.loads(observer.communicate(timeout=90)[0].strip().splitlines()[-1])
     return out, metrics, seen
@@ -80,7 +80,7 @@ def test_recording_decodes_with_mcap_ros2(deployed):
     out, metrics, _ = deployed
     seen: dict[str, int] = {}
     metadata: dict[str, dict] = {}
-    with open(out / "run.mcap", "rb") as fh:
+    with open(out / "bag" / "bag_0.mcap", "rb") as fh:
         reader = make_reader(fh, decoder_factories=[DecoderFactory()])
         assert reader.get_header().profile == "ros2"
         for schema, channel, _message, msg in reader.iter_decoded_messages():
@@ -105,6 +105,38 @@ def test_recording_decodes_with_mcap_ros2(deployed):
         "RIHS01_8d348150c12913a31ee0ec170fbf25089e4745d17035792a1ba94d6f0bc0cfc7")  # ../shared/ros2-wire.md
     assert metadata["/agent_0/pose"]["topic_type_hash"] == (
         "RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8")
+
+
+def test_the_recording_is_a_rosbag2_bag_folder_with_the_logs(deployed):
+    """`--record BAG` writes what `ros2 bag record -s mcap -o BAG` would: metadata.yaml (version 9: topics, types,
+    QoS, counts, duration) beside BAG_0.mcap, which holds the same text as its `rosbag2` record; rosbags' Reader
+    opens the folder, and /rosout carries the nodes' log lines."""
+    import yaml
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    out, metrics, _ = deployed
+    info = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["version"] == 9 and info["storage_identifier"] == "mcap"
+    assert info["relative_file_paths"] == ["bag_0.mcap"]
+    with open(out / "bag" / "bag_0.mcap", "rb") as fh:
+        reader = make_reader(fh)
+        records = {m.name: m.metadata for m in reader.iter_metadata()}
+        counts = reader.get_summary().statistics.channel_message_counts
+    assert yaml.safe_load(records["rosbag2"]["serialized_metadata"]) == info
+    assert info["message_count"] == sum(counts.values()) == metrics["launch"]["recorded_messages"]
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    logs = []
+    with Reader(out / "bag") as bag:
+        assert bag.message_count == info["message_count"] and bag.duration > 0
+        assert bag.topics["/map"].msgtype == "nav_msgs/msg/OccupancyGrid"
+        by_topic = {t["topic_metadata"]["name"]: t for t in info["topics_with_message_count"]}
+        assert by_topic["/map"]["topic_metadata"]["offered_qos_profiles"][0]["durability"] == "transient_local"
+        rosout = [c for c in bag.connections if c.topic == "/rosout"]
+        for connection, _t, raw in bag.messages(connections=rosout):
+            logs.append(typestore.deserialize_cdr(raw, connection.msgtype))
+    assert any(log.name == "dmarl_sim" and "agents ready" in log.msg for log in logs), [log.msg for log in logs][:5]
 
 
 def test_a_map_from_an_agent_out_of_range_never_enters(tmp_path):

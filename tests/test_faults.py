@@ -174,7 +174,7 @@ def test_a_launch_killed_mid_run_leaves_readable_files(tmp_path):
     domain = fresh_domain()
     out = tmp_path / "out"
     launcher = subprocess.Popen([sys.executable, "-m", "dmarl_tools.cli", "launch", "--policy", str(MODEL),
-                                 "--out", str(out), "--domain", str(domain), "--record", str(tmp_path / "r.mcap")],
+                                 "--out", str(out), "--domain", str(domain), "--record", str(tmp_path / "r")],
                                 env=ros.loopback_environment(),
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     status = Status(domain)
@@ -201,8 +201,8 @@ def test_a_launch_killed_mid_run_leaves_readable_files(tmp_path):
     from mcap.exceptions import McapError
     from mcap.reader import NonSeekingReader
 
-    part = tmp_path / "r.mcap.part"
-    assert part.exists() and not (tmp_path / "r.mcap").exists()
+    part = tmp_path / "r" / "r_0.mcap.part"
+    assert part.exists() and not (tmp_path / "r" / "r_0.mcap").exists()
     n = 0
     with open(part, "rb") as fh:  # a cut recording yields the messages of its finished chunks, then ends short
         try:
@@ -217,9 +217,13 @@ def test_a_launch_killed_mid_run_leaves_readable_files(tmp_path):
     assert r.returncode == 0 and f"({n} messages)" in r.stdout, r.stdout + r.stderr
     from mcap.reader import make_reader
 
-    with open(tmp_path / "r.mcap", "rb") as fh:
+    with open(tmp_path / "r" / "r_0.mcap", "rb") as fh:
         summary = make_reader(fh).get_summary()
     assert summary is not None and sum(summary.statistics.channel_message_counts.values()) == n
+    from rosbags.rosbag2 import Reader  # ... and a complete bag folder again, as rosbag2 reads it
+
+    with Reader(tmp_path / "r") as bag:
+        assert bag.message_count == n and "/agent_0/pose" in bag.topics
     status.close()
 
 
@@ -298,7 +302,7 @@ def test_the_lossy_radio_curve_summarises_deployed_runs_as_eval_does():
 DISK_FILLS_UP = """set -u
 mount -t tmpfs -o size=4m dmarl-full "$DISK"
 "$PYTHON" -m dmarl_tools.cli launch --policy "$MODEL" --out "$DISK/run" --horizon 400 --domain "$DOMAIN" \\
-    --record "$DISK/run/run.mcap" >"$HOST/launch.out" 2>"$HOST/launch.err" &
+    --record "$DISK/run/bag" >"$HOST/launch.out" 2>"$HOST/launch.err" &
 pid=$!
 for _ in $(seq 1 900); do grep -q running "$DISK/run/sim.log" 2>/dev/null && break; sleep 0.1; done
 dd if=/dev/zero of="$DISK/filler" bs=64k 2>/dev/null  # the disk is full from here on
@@ -329,7 +333,7 @@ def test_a_disk_that_fills_up_mid_run_keeps_what_was_written_and_names_what_was_
         json.loads(result.read_text())  # whatever was written is whole
     assert not [p.name for p in run.iterdir() if p.name.startswith(".")]  # no temporary file left behind
     assert "could not write" in (run / "sim.log").read_text() or "No space" in err
-    assert (run / "run.mcap.part").exists() and "the recording was cut" in err, err
+    assert (run / "bag" / "bag_0.mcap.part").exists() and "the recording was cut" in err, err
 
 
 CHECKPOINT_ON_FULL_DISK = """set -eu

@@ -160,7 +160,7 @@ def test_a_place_that_cannot_be_written_is_named_before_any_work(tmp_path, capsy
     assert "cannot write there" in capsys.readouterr().err
     model = Path(__file__).resolve().parents[1] / "models" / "case4"
     with pytest.raises(LaunchError, match="--record .*cannot write there"):
-        check_launch_values(model, tmp_path / "out", None, 0, None, None, blocker / "run.mcap", None, 10, 0, 0.0)
+        check_launch_values(model, tmp_path / "out", None, 0, None, None, blocker / "bag", None, 10, 0, 0.0)
 
 
 def test_a_map_file_with_a_nan_origin_is_named(tmp_path):

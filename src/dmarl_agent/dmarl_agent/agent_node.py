@@ -351,11 +351,18 @@ class AgentNode(Node):
         `silence` seconds, judged only after draining what is queued (a stopped process catches up first)."""
         while not (cond() or self.stopping):
             if time.monotonic() - self.last_heard > silence:
-                self.spin_until(None, 0.3)  # drain the queue first
+                self._drain()  # what is queued first: a process that was stopped catches up before it judges
                 if cond() or time.monotonic() - self.last_heard > silence:
                     return cond()
             self.executor_.spin_once(timeout_sec=0.1)
         return True
+
+    def _drain(self, limit_s: float = 2.0) -> None:
+        """Take every message queued (at most `limit_s`: a flood never empties), then wait briefly for more."""
+        end = time.monotonic() + limit_s
+        while ros.take_all(self.executor_) and time.monotonic() < end:
+            pass
+        self.spin_until(None, 0.3)
 
     def run(self, first_timeout: float = 60.0) -> int:
         """The step loop. It ends at the horizon this agent was given (after folding in the final observation), or

@@ -113,12 +113,14 @@ def check_launch_values(policy: Path, out: Path, agents: int | None, test_map: i
         raise LaunchError(f"--map {map_file}: not a file")
     if out.exists() and not out.is_dir():
         raise LaunchError(f"--out {out} is a file; name a folder")
-    if record is not None and record.is_dir():
-        raise LaunchError(f"--record {record} is a folder; name the .mcap file to write")
+    if record is not None and (record.suffix == ".mcap" or record.is_file()):
+        raise LaunchError(f"--record {record}: name a bag folder (as `ros2 bag record -o` does), not a file")
+    if record is not None and record.is_dir() and any(record.iterdir()):
+        raise LaunchError(f"--record {record}: the folder exists and is not empty; name a new bag")
     try:  # a place that cannot be written is named now, not after the run
         check_writable(out / "metrics.json", "--out")
         if record is not None:
-            check_writable(record, "--record")
+            check_writable(record / "metadata.yaml", "--record")
     except OSError as exc:
         raise LaunchError(str(exc)) from None
     try:
@@ -296,11 +298,12 @@ class Watcher:
         self.recorder = None
         self.node.create_subscription(String, topics.STATUS, self._on_status, qos.MAP)
         if record is not None:
-            from dmarl_msgs_py.record import McapRecorder
+            from dmarl_msgs_py.record import BagRecorder
 
-            self.recorder = McapRecorder(record)
-            for name, topic in topics.run_topics(num_agents):  # every topic of the run, from the one table
-                depth = qos.MAP if topic.qos is qos.MAP else qos.RECORD
+            self.recorder = BagRecorder(record)
+            # every topic of the run, from the one table, and every node's log lines
+            for name, topic in [*topics.run_topics(num_agents), (topics.ROSOUT.name, topics.ROSOUT)]:
+                depth = topic.qos if topic.qos in (qos.MAP, qos.ROSOUT) else qos.RECORD
                 self.node.create_subscription(topic.msg_type, name, lambda data, name=name: self._record(name, data),
                                               depth, raw=True)
                 own = [i for i in self.node.get_subscriptions_info_by_topic(name) if i.node_name == "dmarl_launch"]

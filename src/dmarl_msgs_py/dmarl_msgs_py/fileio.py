@@ -37,7 +37,7 @@ def check_writable(path: str | os.PathLike, what: str) -> Path:
 class AtomicFile:
     """`with AtomicFile(path) as fh: fh.write(...)`: the data appears at `path` only when the block ends
     without an error; on an error the temporary file is removed and an old `path` is kept. `temp_name` names
-    the temporary file (a recorder uses `run.mcap.part`, so a crash leaves a readable prefix under that name);
+    the temporary file (a recorder uses `BAG_0.mcap.part`, so a crash leaves a readable prefix under that name);
     by default it is a hidden unique name."""
 
     def __init__(self, path: str | os.PathLike, temp_name: str | None = None):

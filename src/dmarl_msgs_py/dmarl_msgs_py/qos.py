@@ -27,7 +27,20 @@ CLOCK = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=D
                    history=HistoryPolicy.KEEP_LAST)
 """/clock: keep-last 1 (rclpy's time source subscribes best-effort, which a reliable writer serves)"""
 
+ROSOUT = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                    history=HistoryPolicy.KEEP_LAST)
+"""/rosout as rclpy's loggers publish it (reliable, transient-local, keep-last 1000): a recorder hears the log lines
+written before it joined"""
+
 _INFINITE = {"sec": 2147483647, "nsec": 4294967295}
+
+
+def rosbag2_dict(profile: QoSProfile) -> dict:
+    """One offered QoS profile as a version-9 rosbag2 metadata.yaml lists it (names, not numbers)."""
+    return {"history": profile.history.name.lower(), "depth": profile.depth,
+            "reliability": profile.reliability.name.lower(), "durability": profile.durability.name.lower(),
+            "deadline": dict(_INFINITE), "lifespan": dict(_INFINITE), "liveliness": "automatic",
+            "liveliness_lease_duration": dict(_INFINITE), "avoid_ros_namespace_conventions": False}
 
 
 def rosbag2_yaml(profile: QoSProfile) -> str:

@@ -1,21 +1,27 @@
-"""Record topics to an MCAP file as rosbag2's MCAP storage does: `ros2msg` schemas, `cdr` channels whose metadata
-carries `offered_qos_profiles` (so a replayed /map is latched again) and `topic_type_hash`, messages as the CDR
-bytes rclpy received (raw subscriptions) or `rclpy.serialization` produced.
+"""Record topics as `ros2 bag record -s mcap -o BAG` does: a bag folder BAG/ with BAG_0.mcap and metadata.yaml
+(rosbag2's version 9: topics, types, QoS, counts, start and duration; the same text in the MCAP's `rosbag2`
+metadata record). The MCAP has `ros2msg` schemas, `cdr` channels whose metadata carries `offered_qos_profiles`
+(so a replayed /map is latched again) and `topic_type_hash`, messages as the CDR bytes rclpy received (raw
+subscriptions) or `rclpy.serialization` produced.
 
-The file is written under `<name>.part` and renamed when closed (dmarl_msgs_py.fileio.AtomicFile), so a reader
-never sees half of it; a recording cut by a crash stays readable up to its last chunk under `.part`."""
+The MCAP is written under `<name>.part` and renamed when closed (dmarl_msgs_py.fileio.AtomicFile), so a reader
+never sees half of it; a recording cut by a crash stays readable up to its last chunk under `.part`, and
+`finish_partial` makes it a complete bag again."""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
+import yaml
 from mcap.writer import CompressionType, Writer
 from rclpy.qos import QoSProfile
 
-from dmarl_msgs_py.fileio import AtomicFile
+from dmarl_msgs_py.fileio import AtomicFile, atomic_write
 
-from .qos import rosbag2_yaml
+from .qos import rosbag2_dict, rosbag2_yaml
+
+BAG_VERSION = 9  # rosbag2's metadata version in Jazzy
 
 
 def message_definition(ros_type: str) -> str:
@@ -71,13 +77,16 @@ class McapRecorder:
 
     def _cut(self, exc: OSError) -> None:
         self.cut = (f"the recording was cut after {self.count} messages ({exc.strerror or exc}): {self.partial} "
-                    f"keeps its finished chunks; `dmarl recording finish {self.partial}` makes it a complete MCAP")
+                    f"keeps its finished chunks; `dmarl recording finish {self.partial}` makes it a complete bag")
         self._file.abort(keep_temp=True)
 
-    def close(self) -> Path | None:
-        """Finish the file: the complete MCAP's path, or None if the recording was cut (see `cut`)."""
+    def close(self, metadata: dict[str, dict[str, str]] | None = None) -> Path | None:
+        """Finish the file (with these MCAP metadata records): the complete MCAP's path, or None if the recording
+        was cut (see `cut`)."""
         if not self.cut:
             try:
+                for name, record in (metadata or {}).items():
+                    self._writer.add_metadata(name, record)
                 self._writer.finish()
                 return self._file.commit()
             except OSError as exc:
@@ -85,10 +94,90 @@ class McapRecorder:
         return None
 
 
+def bag_info(mcap_name: str, topics: dict[str, dict], first_ns: int, last_ns: int) -> dict:
+    """rosbag2_bagfile_information (version 9) of a one-file MCAP bag; `topics`: name -> {type, qos (a list of
+    offered profiles as dicts), hash, count}."""
+    count = sum(t["count"] for t in topics.values())
+    start, duration = (first_ns, last_ns - first_ns) if count else (0, 0)
+    return {
+        "version": BAG_VERSION, "storage_identifier": "mcap", "duration": {"nanoseconds": duration},
+        "starting_time": {"nanoseconds_since_epoch": start}, "message_count": count,
+        "topics_with_message_count": [
+            {"topic_metadata": {"name": name, "type": t["type"], "serialization_format": "cdr",
+                                "offered_qos_profiles": t["qos"], "type_description_hash": t["hash"]},
+             "message_count": t["count"]} for name, t in topics.items()],
+        "compression_format": "", "compression_mode": "", "relative_file_paths": [mcap_name],
+        "files": [{"path": mcap_name, "starting_time": {"nanoseconds_since_epoch": start},
+                   "duration": {"nanoseconds": duration}, "message_count": count}],
+        "custom_data": None, "ros_distro": "jazzy",
+    }
+
+
+def write_bag_metadata(folder: Path, info: dict) -> Path:
+    return atomic_write(folder / "metadata.yaml",
+                        yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False).encode())
+
+
+def bag_file(folder: str | os.PathLike) -> Path:
+    """The MCAP of bag folder BAG, as rosbag2 names it: BAG/BAG_0.mcap."""
+    folder = Path(folder)
+    return folder / f"{folder.name}_0.mcap"
+
+
+class BagRecorder:
+    """A rosbag2 bag folder: BAG/BAG_0.mcap (an McapRecorder) and, when closed, BAG/metadata.yaml."""
+
+    def __init__(self, folder: str | os.PathLike):
+        self.folder = Path(folder)
+        if self.folder.suffix == ".mcap" or self.folder.is_file():
+            raise ValueError(f"--record {self.folder}: name a bag folder (as `ros2 bag record -o` does), not a file")
+        if self.folder.is_dir() and any(self.folder.iterdir()):
+            raise ValueError(f"--record {self.folder}: the folder exists and is not empty; name a new bag")
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.mcap = McapRecorder(bag_file(self.folder))
+        self.topics: dict[str, dict] = {}
+        self.first_ns, self.last_ns = 0, 0
+
+    @property
+    def cut(self) -> str:
+        return self.mcap.cut
+
+    @property
+    def count(self) -> int:
+        return self.mcap.count
+
+    def add_channel(self, topic: str, ros_type: str, qos: QoSProfile, type_hash: str) -> int:
+        self.topics.setdefault(topic, {"type": ros_type, "qos": [rosbag2_dict(qos)], "hash": type_hash, "count": 0})
+        return self.mcap.add_channel(topic, ros_type, qos, type_hash)
+
+    def write(self, topic: str, data: bytes, log_time_ns: int) -> bool:
+        if not self.mcap.write(topic, data, log_time_ns):
+            return False
+        self.topics[topic]["count"] += 1
+        self.first_ns = self.first_ns or log_time_ns
+        self.last_ns = max(self.last_ns, log_time_ns)
+        return True
+
+    def close(self) -> Path | None:
+        """The bag folder, complete; None if the recording was cut (the `.part` keeps its finished chunks)."""
+        info = bag_info(bag_file(self.folder).name, self.topics, self.first_ns, self.last_ns)
+        text = yaml.safe_dump(info, sort_keys=False)
+        if self.mcap.close({"rosbag2": {"serialized_metadata": text, "ROS_DISTRO": "jazzy"}}) is None:
+            return None
+        try:
+            write_bag_metadata(self.folder, info)
+        except OSError as exc:
+            self.mcap.cut = (f"{self.folder / 'metadata.yaml'} could not be written ({exc.strerror or exc}); "
+                             f"{bag_file(self.folder)} is complete, `dmarl recording finish` is not needed")
+            return None
+        return self.folder
+
+
 def finish_partial(partial: str | os.PathLike, out: str | os.PathLike | None = None) -> tuple[Path, int]:
-    """A recording cut by a crash (`run.mcap.part`, readable only as a stream) rewritten as a complete MCAP with
-    its summary and index (default: the name without `.part`). Every message of the finished chunks is kept;
-    the partial file is left as it is. Returns (path, messages)."""
+    """A recording cut by a crash (`BAG/BAG_0.mcap.part`, readable only as a stream) rewritten as a complete MCAP
+    with its summary, index and `rosbag2` record (default: the name without `.part`), and, inside a bag folder,
+    its metadata.yaml: a complete bag again. Every message of the finished chunks is kept; the partial file is
+    left as it is. Returns (path, messages)."""
     import struct
 
     from mcap.exceptions import McapError
@@ -98,6 +187,8 @@ def finish_partial(partial: str | os.PathLike, out: str | os.PathLike | None = N
     target = Path(out) if out is not None else partial.with_name(partial.name.removesuffix(".part"))
     if target.exists():
         raise ValueError(f"{target} exists; name another output")
+    topics: dict[str, dict] = {}
+    first, last = 0, 0
     with open(partial, "rb") as fh, AtomicFile(target) as dst:
         writer = Writer(dst, compression=CompressionType.ZSTD)
         writer.start(profile="ros2", library="dmarl (finished from a partial recording)")
@@ -112,10 +203,22 @@ def finish_partial(partial: str | os.PathLike, out: str | os.PathLike | None = N
                     channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding,
                                                                    schemas.get(channel.schema_id, 0),
                                                                    dict(channel.metadata))
+                    topics[channel.topic] = {
+                        "type": schema.name if schema is not None else "",
+                        "qos": yaml.safe_load(channel.metadata.get("offered_qos_profiles", "")) or [],
+                        "hash": channel.metadata.get("topic_type_hash", ""), "count": 0}
                 writer.add_message(channels[channel.id], log_time=message.log_time, data=message.data,
                                    publish_time=message.publish_time, sequence=message.sequence)
+                topics[channel.topic]["count"] += 1
+                first = min(first or message.log_time, message.log_time)
+                last = max(last, message.log_time)
                 count += 1
         except (McapError, struct.error, EOFError):
             pass  # the cut: the rest of the last chunk and the summary are missing
+        info = bag_info(target.name, topics, first, last)
+        writer.add_metadata("rosbag2", {"serialized_metadata": yaml.safe_dump(info, sort_keys=False),
+                                        "ROS_DISTRO": "jazzy"})
         writer.finish()
+    if target == bag_file(target.parent) and not (target.parent / "metadata.yaml").exists():
+        write_bag_metadata(target.parent, info)
     return target, count

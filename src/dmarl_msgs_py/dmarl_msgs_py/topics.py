@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid
+from rcl_interfaces.msg import Log
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Int32MultiArray, MultiArrayDimension, String
@@ -61,6 +62,8 @@ WORLD_TOPICS = {  # the run's shared topics, all the simulator's, by name
     STATUS: Topic(STATUS, String, qos.MAP, SIMULATOR, reader_depth=qos.STEP_DATA.depth),
     CLOCK: Topic(CLOCK, Clock, qos.CLOCK, SIMULATOR),
 }
+ROSOUT_NAME = "/rosout"
+ROSOUT = Topic(ROSOUT_NAME, Log, qos.ROSOUT, "every node")  # log lines (rcl_interfaces/Log): recorded, not read
 AGENT_TOPICS = {  # kind -> the topic of each agent, in /agent_<k>
     "local_map": Topic("local_map", OccupancyGrid, qos.STEP_DATA, SIMULATOR, observation=True),
     "transmission_map": Topic("transmission_map", OccupancyGrid, qos.STEP_DATA, SIMULATOR, observation=True),

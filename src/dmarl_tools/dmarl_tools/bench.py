@@ -171,14 +171,16 @@ def bench_launch(policy, steps: int = 300) -> dict[str, Any]:
 
     with tempfile.TemporaryDirectory() as tmp:
         plain = launch(Path(policy), Path(tmp) / "plain", horizon=steps, progress=False)
-        rec = Path(tmp) / "run.mcap"
+        rec = Path(tmp) / "bag"
         metrics = launch(Path(policy), Path(tmp) / "out", horizon=steps, record=rec, progress=False)
         from mcap.reader import make_reader
 
         total, n_msgs = 0, 0
-        with open(rec, "rb") as fh:
+        from dmarl_msgs_py.record import bag_file
+
+        with open(bag_file(rec), "rb") as fh:
             for _schema, channel, message in make_reader(fh).iter_messages():
-                if channel.topic != "/map":
+                if channel.topic not in ("/map", "/rosout"):
                     total += len(message.data)
                     n_msgs += 1
     n = metrics["per_map"][0]["n_steps"]

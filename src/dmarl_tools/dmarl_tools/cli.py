@@ -69,7 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
     where.add_argument("--map-seed", type=int, default=None, help="generate the map from this seed")
     where.add_argument("--map", type=Path, default=None, help="a map_server YAML")
     la.add_argument("--out", type=Path, default=Path("out/launch"))
-    la.add_argument("--record", type=Path, default=None, help="write every topic to this MCAP file")
+    la.add_argument("--record", type=Path, default=None, metavar="BAG",
+                    help="record every topic of the run and /rosout to this rosbag2 bag folder (BAG/metadata.yaml, "
+                         "BAG/BAG_0.mcap), as `ros2 bag record -s mcap -o BAG` would")
     la.add_argument("--horizon", type=_positive_int, default=EVAL_HORIZON)
     la.add_argument("--seed", type=int, default=0, help="action-sampling seed (the eval seed)")
     la.add_argument("--domain", type=int, default=None,
@@ -85,10 +87,11 @@ def build_parser() -> argparse.ArgumentParser:
                     "RUN_DIR/<model>; a relative one is relative to the folder the nodes run in")
     lf.add_argument("--horizon", type=_positive_int, default=EVAL_HORIZON)
 
-    rf = sub.add_parser("recording", help="recordings: finish one cut by a crash (run.mcap.part)")
+    rf = sub.add_parser("recording", help="recordings: finish one cut by a crash (BAG/BAG_0.mcap.part)")
     rfs = rf.add_subparsers(dest="what", required=True)
-    fin = rfs.add_parser("finish", help="rewrite a .part recording as a complete MCAP (keeps every finished chunk)")
-    fin.add_argument("partial", type=Path, help="the .mcap.part file a killed launch left")
+    fin = rfs.add_parser("finish", help="rewrite a .part recording as a complete MCAP and bag (keeps every "
+                         "finished chunk)")
+    fin.add_argument("partial", type=Path, help="the BAG/BAG_0.mcap.part file a killed launch left")
     fin.add_argument("--out", type=Path, default=None, help="default: the name without .part")
 
     rs = sub.add_parser("results", help="regenerate docs/results.md and its figures from models/")

@@ -35,7 +35,7 @@ FAULTS = [  # (fault or attack, behaviour, what is kept, shown by)
      "tests/test_faults.py::test_ctrl_c_on_the_launcher_stops_every_process"),
     ("launcher (and children) SIGKILLed", "nothing half-written under a final name; the nodes write their own "
      "results (a launcher killed alone leaves them running to the end)", "whole JSON/PNG files; the recording's "
-     "finished chunks in `run.mcap.part`, which `dmarl recording finish` rewrites as a complete MCAP",
+     "finished chunks in `BAG/BAG_0.mcap.part`, which `dmarl recording finish` rewrites as a complete bag",
      "tests/test_faults.py::test_a_launch_killed_mid_run_leaves_readable_files"),
     ("malformed but well-typed messages: 0×0, 10×10 or 1×1 maps, a pose at cell 10⁹, steps stamped 10⁶, a status "
      "with `\"step\": 50.0`, from an outsider on the run's own topics and QoS, 50 rounds a second",
@@ -73,7 +73,7 @@ FAULTS = [  # (fault or attack, behaviour, what is kept, shown by)
      "launcher exits 1 naming every file lost and every file kept, with the outcome from the simulator's final "
      "status; the recording stops and keeps its finished chunks; a checkpoint that does not fit names the "
      "iteration lost and the one `--resume` continues from",
-     "every file written before; an older file under a final name; `run.mcap.part`; the last complete checkpoint",
+     "every file written before; an older file under a final name; `BAG_0.mcap.part`; the last complete checkpoint",
      "tests/test_faults.py::test_a_disk_that_fills_up_mid_run_keeps_what_was_written_and_names_what_was_lost, "
      "test_a_checkpoint_that_does_not_fit_on_the_disk_keeps_the_one_before"),
     ("a well-formed second message for one role and step (another action for agent k, another pose or map for "
