@@ -1,6 +1,7 @@
 """The deployed system: simulator process + one process per agent over loopback DDS."""
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -23,6 +24,7 @@ MODEL = ROOT / "models" / "case4"
 HORIZON = 200
 
 
+REAL_MAPS = Path(__file__).with_name("data") / "real_maps"
 NODES = ["/dmarl_sim"] + [f"/agent_{k}/agent" for k in range(4)]
 WATCHED = ["/agent_0/local_map", "/agent_0/pose", "/clock", "/map", "/rosout"]
 
@@ -182,3 +184,24 @@ def test_a_frontier_model_deploys_for_another_team_size_and_equals_eval(tmp_path
     assert metrics["per_map"][0] == ref["per_map"][0]
     assert metrics["deployed"]["missing_actions"] == [] and metrics["launch"]["died"] == {}
     assert metrics["disturbed"] == {}  # nothing rejected, late, absent, crowded or dead: a clean run
+
+
+def test_a_real_map_server_map_deploys_and_equals_eval(tmp_path):
+    """nav2's depot map (0.05 m pixels, 604 x 307): `dmarl launch --map` resamples it to the policy's cells as
+    `dmarl eval --maps-dir` does, and the deployed run is the evaluation, step for step, on a world that is not
+    50 x 50 (61 x 31 cells)."""
+    from dmarl_sim.testmaps import load_map_dir
+
+    depot = tmp_path / "maps"
+    depot.mkdir()
+    for suffix in (".yaml", ".pgm"):
+        shutil.copy(REAL_MAPS / f"depot{suffix}", depot / f"depot{suffix}")
+    metrics = launch(FRONTIER_MODEL, tmp_path / "run", map_file=depot / "depot.yaml", domain=fresh_domain(),
+                     horizon=300, progress=False, exchange_timeout=3.0)
+    policy = load_policy(FRONTIER_MODEL)
+    cfg = policy.cfg.replace(horizon=300)
+    ref = evaluate(policy, cfg, load_map_dir(depot, cfg.num_agents, cfg))
+    assert np.array(metrics["truth"]).shape == (31, 61)
+    np.testing.assert_array_equal(np.array(metrics["trajectories_yx"]), ref["_recorded"]["trajectories"])
+    assert metrics["per_map"][0] == ref["per_map"][0] and metrics["per_map"][0]["success"]
+    assert metrics["disturbed"] == {}

@@ -102,7 +102,8 @@ def test_arbitrary_bytes_on_the_raw_subscriptions_are_rejected_or_decoded(agent,
     stamp = struct.pack("<iI" if little else ">iI", 0, step * 100_000_000)
     data = header + stamp + body
     if exact:
-        data = (data + bytes(agent.grid_bytes))[:agent.grid_bytes]
+        size = agent.grid_bytes[-1]
+        data = (data + bytes(size))[:size]
     for sub in agent.subscriptions:
         if sub.raw:
             sub.callback(data)

@@ -48,8 +48,9 @@ def test_disconnected_and_malformed_map_files_are_named(tmp_path):
     grid = np.zeros((10, 10), dtype=np.int8)
     grid[:, 5] = 1
     write_map_yaml(tmp_path / "split.yaml", grid, 0.5)
-    with pytest.raises(MapFileError, match=r"split.yaml: free space is not connected: 2 separate regions"):
-        read_map_yaml(tmp_path / "split.yaml")
+    split = read_map_yaml(tmp_path / "split.yaml")  # the largest free region is the world; the rest is named
+    assert (split.grid == 0).sum() == 50 and split.notes == (
+        "kept the largest free region (50 cells); dropped 1 not connected to it, of sizes [40]",)
     (tmp_path / "bad.yaml").write_text("image: bad.pgm\nresolution: -1\norigin: [0, 0, 0]\n")
     with pytest.raises(MapFileError, match="resolution must be positive, got -1"):
         read_map_yaml(tmp_path / "bad.yaml")

@@ -153,9 +153,13 @@ def test_the_simulator_takes_a_map_file_with_the_starts_eval_gives_its_first_map
     assert origin == (2.0, -1.0)
     (first,) = load_map_dir(tmp_path / "maps", 4, EnvConfig(), seed=4)
     np.testing.assert_array_equal(case.starts, first.starts)  # the deployed run starts where `dmarl eval` does
-    write_map_yaml(tmp_path / "fine.yaml", grid, 0.05)
-    with pytest.raises(MapFileError, match="resolution 0.05 m per cell, but the world"):
-        choose_world(EnvConfig(), 0, str(tmp_path / "fine.yaml"), -1, seed=0)
+    # the same map drawn at 0.05 m (10 x 10 pixels a cell) is resampled back to the policy's 0.5 m cells
+    write_map_yaml(tmp_path / "fine.yaml", np.kron(grid, np.ones((10, 10), np.int8)), 0.05)
+    fine, _ = choose_world(EnvConfig(), 0, str(tmp_path / "fine.yaml"), -1, seed=4)
+    np.testing.assert_array_equal(fine.grid, grid)
+    write_map_yaml(tmp_path / "odd.yaml", grid, 0.3)
+    with pytest.raises(MapFileError, match="cannot be resampled to 0.5 m cells"):
+        choose_world(EnvConfig(), 0, str(tmp_path / "odd.yaml"), -1, seed=0)
     with pytest.raises(ValueError, match="either map or map_seed"):
         choose_world(EnvConfig(), 0, str(tmp_path / "fine.yaml"), 3, seed=0)
 

@@ -37,9 +37,9 @@ from dmarl_msgs_py.grid import (
     from_wire,
     grid_from_msg,
     grid_to_msg,
-    grid_wire_size,
+    grid_wire_sizes,
     pose_to_cell,
-    pose_wire_size,
+    pose_wire_sizes,
     stamp_of,
     step_and_round_ns,
     transmission_from_msg,
@@ -132,8 +132,8 @@ class AgentNode(Node):
         self.res = policy.cfg.cell_size
         self.world: tuple[int, int] | None = None  # (H, W) from /map
         self.origin = (0.0, 0.0)
-        self.grid_bytes = 0  # the serialized length of every map of this world (refuses others unconverted)
-        self.pose_bytes = pose_wire_size()
+        self.grid_bytes: tuple[int, ...] = ()  # the serialized lengths a map of this world has (others: refused)
+        self.pose_bytes = pose_wire_sizes()
         self.obs: dict[int, dict] = {}  # step -> {kind of topics.OBSERVATION: its message, decoded}
         self.partners: dict[int, list[int]] = {}  # step -> comm partners the simulator announced
         self.inbox: dict[tuple[int, int], dict[int, np.ndarray | None]] = {}  # (step, round) -> sender -> map
@@ -173,7 +173,7 @@ class AgentNode(Node):
     def fix_world(self, shape: tuple[int, int], origin: tuple[float, float] = (0.0, 0.0)) -> None:
         """The world this agent lives in, for the rest of its life: the grid shape and the map origin."""
         self.world, self.origin = (int(shape[0]), int(shape[1])), (float(origin[0]), float(origin[1]))
-        self.grid_bytes = grid_wire_size(self.world)
+        self.grid_bytes = grid_wire_sizes(self.world)
 
     # ------------------------------------------------------------------ checks against the world
 
@@ -182,9 +182,9 @@ class AgentNode(Node):
         stale one. Its length and stamp are checked before it is converted, so a flood costs a compare each."""
         if self.world is None:
             raise ValueError("no world yet: a map before /map arrived")
-        if len(data) != self.grid_bytes:
+        if len(data) not in self.grid_bytes:
             raise ValueError(f"wrong size: {len(data)} bytes; a map of this {self.world[0]} x {self.world[1]} world "
-                             f"in frame {FRAME_ID!r} is {self.grid_bytes}")
+                             f"in frame {FRAME_ID!r} is {self.grid_bytes[-1]}")
         t, rnd = step_and_round_ns(wire_stamp_ns(data))
         if not self._step_ok(t):
             return None
@@ -224,7 +224,7 @@ class AgentNode(Node):
     def _on_world(self, data: bytes) -> None:
         """The world is fixed by the first /map that fits this agent's parameters (its resolution is the policy's
         cell size); a /map that differs later (shape, origin) is rejected and counted, never adopted."""
-        if self.world is not None and len(data) != self.grid_bytes:
+        if self.world is not None and len(data) not in self.grid_bytes:
             raise ValueError(f"world changed: a /map of {len(data)} bytes, this run's world is {self.world}")
         msg = from_wire(data, OccupancyGrid)
         grid = grid_from_msg(msg, expected_resolution=self.res)
@@ -260,8 +260,9 @@ class AgentNode(Node):
             self.conflicting[kind] = self.conflicting.get(kind, 0) + 1
 
     def _on_pose(self, data: bytes) -> None:
-        if len(data) != self.pose_bytes:
-            raise ValueError(f"wrong size: a pose of {len(data)} bytes, one in frame {FRAME_ID!r} is {self.pose_bytes}")
+        if len(data) not in self.pose_bytes:
+            raise ValueError(f"wrong size: a pose of {len(data)} bytes, one in frame {FRAME_ID!r} is "
+                             f"{self.pose_bytes[-1]}")
         t = step_and_round_ns(wire_stamp_ns(data))[0]
         if self._step_ok(t):
             cell = self._cell(from_wire(data, PoseStamped))

@@ -135,7 +135,26 @@ def check_launch_values(policy: Path, out: Path, agents: int | None, test_map: i
     elif agents is not None and agents != n:
         raise LaunchError(f"--agents {agents}: the checkpoint {policy} has actors for {n} agents "
                           "(a frontier-selection model runs any team size)")
+    check_world(meta, test_map, map_file, map_seed, seed)
     return meta, domain_id
+
+
+def check_world(meta: dict, test_map: int, map_file: Path | None, map_seed: int | None, seed: int) -> None:
+    """The world the simulator will build, built here first (the same function), so that a map that does not
+    load, or that has no room for the team, is named before any process starts, with the launcher's flags."""
+    from dmarl_sim.config import EnvConfig
+    from dmarl_sim.maps import MapFileError
+    from dmarl_sim.sim_node import choose_world
+
+    cfg = EnvConfig.from_dict(meta["env"])
+    try:
+        choose_world(cfg, test_map, str(map_file or ""), -1 if map_seed is None else map_seed, seed,
+                     report=lambda line: print(line, file=sys.stderr))
+    except MapFileError as exc:
+        raise LaunchError(f"--map {exc}") from None
+    except ValueError as exc:
+        message = str(exc).replace("num_agents=", "--agents ").replace("use map_seed or map", "use --map-seed or --map")
+        raise LaunchError(message) from None
 
 
 def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0, map_file: Path | None = None,

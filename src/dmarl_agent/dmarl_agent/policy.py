@@ -19,7 +19,7 @@ from dmarl_sim.batch_env import BatchEnv, BatchObs
 from dmarl_sim.cells import UNKNOWN
 from dmarl_sim.config import EnvConfig
 
-from .checkpoint import load_model, read_config
+from .checkpoint import CheckpointError, load_model, read_config, resolve_model
 from .features import ObsLayout, actor_features
 from .frontier import (
     COMM_CHOICE,
@@ -292,9 +292,13 @@ def native_config(name: str) -> EnvConfig:
     """The world a baseline (the paper's) or a model folder (its checkpoint's) runs in, without loading weights."""
     from dmarl_sim.baselines import BASELINES
 
-    if name in BASELINES or not Path(name).is_dir():
+    if name in BASELINES:
         return EnvConfig()
-    return EnvConfig.from_dict(read_config(Path(name))["env"])
+    try:
+        folder = resolve_model(name)
+    except CheckpointError:
+        return EnvConfig()  # make_policy names the problem
+    return EnvConfig.from_dict(read_config(folder)["env"]) if folder.is_dir() else EnvConfig()
 
 
 def make_policy(name: str, seed: int = 0, tie_break: str = "random", env_cfg: EnvConfig | None = None):
@@ -303,7 +307,12 @@ def make_policy(name: str, seed: int = 0, tie_break: str = "random", env_cfg: En
 
     if name in BASELINES:
         return Baseline(name, seed=seed, tie_break=tie_break), env_cfg or EnvConfig()
-    if Path(name).is_dir():
-        policy = load_policy(name, env_cfg, seed=seed)
+    try:
+        folder = resolve_model(name)
+    except CheckpointError:
+        folder = Path(name)
+    if folder.is_dir():
+        policy = load_policy(folder, env_cfg, seed=seed)
         return policy, env_cfg or policy.cfg
-    raise ValueError(f"--policy {name!r} is neither a baseline ({', '.join(BASELINES)}) nor a model folder")
+    raise ValueError(f"--policy {name!r} is neither a baseline ({', '.join(BASELINES)}) nor a model folder or "
+                     "shipped model's name")

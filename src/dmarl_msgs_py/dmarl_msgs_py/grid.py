@@ -196,17 +196,23 @@ def step_and_round_ns(total_ns: int) -> tuple[int, int]:
     return int(step), int(round(rest / ROUND_PERIOD_NS))
 
 
-def grid_wire_size(shape: tuple[int, int]) -> int:
-    """Bytes of a serialized OccupancyGrid of `shape` in frame `map`: every map of a world has this length."""
-    return _wire_size(int(shape[0]), int(shape[1]))
+def grid_wire_sizes(shape: tuple[int, int]) -> tuple[int, ...]:
+    """The lengths a serialized OccupancyGrid of `shape` in frame `map` may have: what rclpy.serialization gives,
+    and the same rounded up to a multiple of 4, as a publisher's CDR pads it on the wire (the encapsulation
+    header counts the padding)."""
+    return _with_padding(_wire_size(int(shape[0]), int(shape[1])))
+
+
+def _with_padding(n: int) -> tuple[int, ...]:
+    return tuple(sorted({n, n + (-n) % 4}))
 
 
 @functools.cache
-def pose_wire_size() -> int:
-    """Bytes of a serialized PoseStamped in frame `map` (every pose has this length)."""
+def pose_wire_sizes() -> tuple[int, ...]:
+    """The lengths a serialized PoseStamped in frame `map` may have (see `grid_wire_sizes`)."""
     from rclpy.serialization import serialize_message
 
-    return len(serialize_message(cell_to_pose(0, 0, 1.0)))
+    return _with_padding(len(serialize_message(cell_to_pose(0, 0, 1.0))))
 
 
 @functools.lru_cache(maxsize=16)

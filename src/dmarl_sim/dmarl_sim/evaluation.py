@@ -29,9 +29,14 @@ class Policy(Protocol):
 
 
 def evaluate(policy: Policy, cfg: EnvConfig, cases: list[MapCase], record: int | None = 0) -> dict[str, Any]:
-    """Metrics per map and summarised; `record`: index of a map whose trajectories are kept."""
+    """Metrics per map and summarised; `record`: index of a map whose trajectories are kept. Maps of different
+    sizes (a folder of map_server maps) run as one batch per size, in the order of their first map; the
+    records come back in the order of `cases`."""
     if not cases:
         raise ValueError("no maps to evaluate on")
+    shapes = list(dict.fromkeys(c.grid.shape for c in cases))
+    if len(shapes) > 1:
+        return _evaluate_by_shape(policy, cfg, cases, record, shapes)
     env = BatchEnv(cfg, len(cases), autoreset=False)
     env.reset(maps=[c.grid for c in cases], starts=[c.starts for c in cases])
     policy.reset(env)
@@ -56,6 +61,32 @@ def evaluate(policy: Policy, cfg: EnvConfig, cases: list[MapCase], record: int |
             "trajectories": np.stack(trajectory, axis=1),  # (N, T+1, 2)
             **record_state,
         }
+    return result
+
+
+def _evaluate_by_shape(policy: Policy, cfg: EnvConfig, cases: list[MapCase], record: int | None,
+                       shapes: list[tuple[int, int]]) -> dict[str, Any]:
+    """`evaluate` over maps of several sizes: one batch per size, merged back in the order of `cases` (the action
+    shares weighted by each batch's agent-steps)."""
+    per_map: list[Any] = [None] * len(cases)
+    curves: list[Any] = [None] * len(cases)
+    shares: dict[str, float] = {}
+    weight = 0.0
+    recorded = None
+    for shape in shapes:
+        index = [i for i, c in enumerate(cases) if c.grid.shape == shape]
+        inner = record if record in index else None
+        part = evaluate(policy, cfg, [cases[i] for i in index], None if inner is None else index.index(inner))
+        for j, i in enumerate(index):
+            per_map[i], curves[i] = part["per_map"][j], part["coverage_curves"][j]
+        steps = float(sum(m["n_steps"] for m in part["per_map"]))
+        for kind, share in (part["action_shares"] or {}).items():
+            shares[kind] = shares.get(kind, 0.0) + share * steps
+        weight += steps
+        recorded = part.get("_recorded", recorded)
+    result = result_record(policy.name, cfg, per_map, curves, {k: v / max(weight, 1.0) for k, v in shares.items()})
+    if recorded is not None:
+        result["_recorded"] = recorded
     return result
 
 

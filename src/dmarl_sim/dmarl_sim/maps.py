@@ -15,7 +15,7 @@ from scipy import ndimage
 
 from dmarl_msgs_py.fileio import atomic_write
 
-from .cells import FREE, OCCUPIED
+from .cells import FREE, OCCUPIED, UNKNOWN
 from .config import MAP_FAMILIES, MAX_MAP_CELLS, START_PLACEMENTS
 
 EIGHT_CONNECTED = np.ones((3, 3), dtype=bool)
@@ -164,9 +164,13 @@ def check_starts(grid: np.ndarray, starts: np.ndarray, num_agents: int) -> np.nd
 
 @dataclass(frozen=True)
 class MapFile:
-    grid: np.ndarray  # (H, W) int8, 0 free / 1 occupied
+    grid: np.ndarray  # (H, W) int8, 0 free / 1 occupied: the world, at `resolution`
     resolution: float
     origin: tuple[float, float, float]
+    notes: tuple[str, ...] = ()  # what loading did to the file's map, in words (shown to the user)
+
+
+MAP_MODES = ("trinary", "scale", "raw")
 
 
 def write_map_yaml(
@@ -203,12 +207,67 @@ def write_map_yaml(
     return path
 
 
-def read_map_yaml(path: str | os.PathLike) -> MapFile:
-    """Read a map_server YAML + PGM map. Unknown pixels count as occupied (not explorable).
+def read_map_yaml(path: str | os.PathLike, cell_size: float | None = None) -> MapFile:
+    """A map_server map (YAML + PGM) as the world of a run, at `cell_size` (default: the file's resolution).
 
-    Raises MapFileError naming the file and the problem; free space must be connected.
+    The pixels are read as map_server reads them (`mode` trinary, scale or raw; `negate`; `free_thresh`,
+    `occupied_thresh`): free, occupied or unknown. Then, each step said in `notes`:
+    - resampled to `cell_size` when the file is finer (a whole number of pixels per cell): a cell is occupied
+      if any of its pixels is, free only if all of them are, else unknown — a robot is never told a cell with a
+      wall in it is passable, nor one that was never seen;
+    - unknown cells are walls of the world (there is nothing there to explore);
+    - only the largest 8-connected free region is kept (the robots start in it): SLAM specks and rooms cut off
+      from it are filled, their sizes reported.
+    Raises MapFileError naming the file and the problem.
     """
     path = Path(path)
+    cells, resolution, origin = read_map_file(path)
+    notes: list[str] = []
+    target = resolution if cell_size is None else float(cell_size)
+    if abs(target - resolution) > 1e-9 * target:
+        factor = target / resolution
+        if factor < 1 - 1e-9 or abs(factor - round(factor)) > 1e-6:
+            raise MapFileError(f"{path}: resolution {resolution} m per pixel cannot be resampled to {target} m cells "
+                               "(a cell must be a whole number of pixels; this map is "
+                               f"{'coarser than the cell' if factor < 1 else f'{factor:.3f} pixels per cell'})")
+        f = int(round(factor))
+        h, w = cells.shape
+        cells = resample(cells, f)
+        notes.append(f"resampled {w} x {h} pixels of {resolution} m to {cells.shape[1]} x {cells.shape[0]} cells of "
+                     f"{target} m ({f} x {f} pixels a cell: occupied if any pixel is, free only if all are)")
+    unknown = int((cells == UNKNOWN).sum())
+    if unknown:
+        notes.append(f"{unknown} unknown cells ({unknown / cells.size:.0%}) are walls of the world")
+    grid = np.where(cells == FREE, FREE, OCCUPIED).astype(np.int8)
+    labels, count = free_regions(grid)
+    if count == 0:
+        raise MapFileError(f"{path}: the map has no free cell" + (f" at {target} m cells" if notes else ""))
+    if count > 1:
+        sizes = np.bincount(labels.ravel())[1:]
+        dropped = sorted(sizes.tolist(), reverse=True)[1:]
+        grid = keep_largest_free_region(grid)
+        notes.append(f"kept the largest free region ({int(sizes.max())} cells); dropped {len(dropped)} not "
+                     f"connected to it, of sizes {dropped[:8]}{' ...' if len(dropped) > 8 else ''}")
+    check_map(grid, source=str(path))
+    return MapFile(grid=grid, resolution=target, origin=origin, notes=tuple(notes))
+
+
+def resample(cells: np.ndarray, f: int) -> np.ndarray:
+    """Free / occupied / unknown pixels -> cells of f x f pixels (the edge padded with unknown): occupied if any
+    pixel is, free if all are, else unknown."""
+    h, w = cells.shape
+    padded = np.full((-(-h // f) * f, -(-w // f) * f), UNKNOWN, dtype=np.int8)
+    padded[:h, :w] = cells
+    blocks = padded.reshape(padded.shape[0] // f, f, padded.shape[1] // f, f)
+    out = np.full((blocks.shape[0], blocks.shape[2]), UNKNOWN, dtype=np.int8)
+    out[(blocks == FREE).all(axis=(1, 3))] = FREE
+    out[(blocks == OCCUPIED).any(axis=(1, 3))] = OCCUPIED
+    return out
+
+
+def read_map_file(path: Path) -> tuple[np.ndarray, float, tuple[float, float, float]]:
+    """The cells of a map_server YAML + PGM as map_server reads them: (H, W) int8 FREE / OCCUPIED / UNKNOWN with
+    row 0 at the bottom, the resolution and the origin. Raises MapFileError naming the file and the problem."""
     if not path.exists():
         raise MapFileError(f"{path}: no such map file")
     if not path.is_file():  # /dev/zero, a FIFO or a folder would be read without end (or not at all)
@@ -241,17 +300,22 @@ def read_map_yaml(path: str | os.PathLike) -> MapFile:
     negate = meta.get("negate", 0)
     if negate not in (0, 1) or isinstance(negate, float):
         raise MapFileError(f"{path}: negate must be 0 or 1, got {negate!r}")
+    mode = meta.get("mode", "trinary")
+    if mode not in MAP_MODES:
+        raise MapFileError(f"{path}: mode must be one of {MAP_MODES}, got {mode!r}")
     free_t, occupied_t = _threshold(meta, "free_thresh", 0.196, path), _threshold(meta, "occupied_thresh", 0.65, path)
     if free_t > occupied_t:
         raise MapFileError(f"{path}: free_thresh {free_t} is above occupied_thresh {occupied_t}")
-    # cells between the thresholds are unknown to map_server; the simulator reads them as occupied
     pixels = _read_pgm(_image_path(path, meta["image"]))
-    p = pixels.astype(np.float64) / 255.0 if negate else (255.0 - pixels) / 255.0
-    grid = np.full(pixels.shape, OCCUPIED, dtype=np.int8)  # unknown -> occupied
-    grid[p < free_t] = FREE
-    grid = np.flipud(grid).copy()
-    check_map(grid, source=str(path))
-    return MapFile(grid=grid, resolution=resolution, origin=tuple(float(v) for v in origin))
+    cells = np.full(pixels.shape, UNKNOWN, dtype=np.int8)
+    if mode == "raw":  # the pixel value is the occupancy in percent; above 100 (e.g. 255) is unknown
+        cells[pixels <= free_t * 100] = FREE
+        cells[(pixels >= occupied_t * 100) & (pixels <= 100)] = OCCUPIED
+    else:  # trinary and scale: the probability of occupancy from the brightness (darker is more occupied)
+        p = pixels.astype(np.float64) / 255.0 if negate else (255.0 - pixels) / 255.0
+        cells[p > occupied_t] = OCCUPIED
+        cells[p < free_t] = FREE  # scale's in-between values are probabilities: neither free nor a wall, unknown
+    return np.flipud(cells).copy(), resolution, tuple(float(v) for v in origin)
 
 
 def _threshold(meta: dict, key: str, default: float, path: Path) -> float:

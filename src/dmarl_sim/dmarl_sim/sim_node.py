@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +35,7 @@ from .actions import COMM, NUM_ACTIONS, STAY
 from .batch_env import BatchEnv
 from .config import EnvConfig
 from .evaluation import EVAL_HORIZON, result_record
-from .maps import MapFileError, read_map_yaml, sample_starts
+from .maps import read_map_yaml, sample_starts
 from .metrics import map_record
 from .params import declare, declare_config
 from .rollout import action_counts, action_shares
@@ -43,17 +44,16 @@ from .testmaps import MapCase, generated_case, load_testset
 STATUS_EVERY = 10  # steps between two /exploration_status messages (besides changes, the heartbeat and the end)
 
 
-def choose_world(cfg: EnvConfig, test_map: int, map_file: str, map_seed: int, seed: int
-                 ) -> tuple[MapCase, tuple[float, float]]:
+def choose_world(cfg: EnvConfig, test_map: int, map_file: str, map_seed: int, seed: int,
+                 report: Callable[[str], None] = lambda _line: None) -> tuple[MapCase, tuple[float, float]]:
     """The map and starts (and the map's origin): `map` (a map_server YAML; its starts are the ones `dmarl eval
     --maps-dir` gives the first map of a folder), else `map_seed` >= 0, else shipped test map `test_map`."""
     if map_file and map_seed >= 0:
         raise ValueError("give either map or map_seed, not both")
     if map_file:
-        loaded = read_map_yaml(map_file)
-        if abs(loaded.resolution - cfg.cell_size) > 1e-9:
-            raise MapFileError(f"{map_file}: resolution {loaded.resolution} m per cell, but the world (and its "
-                               f"policy) uses cell_size {cfg.cell_size} m; resample the map or change cell_size")
+        loaded = read_map_yaml(map_file, cfg.cell_size)  # resampled to the policy's cells (notes say how)
+        for note in loaded.notes:
+            report(f"map {map_file}: {note}")
         starts = sample_starts(seeds.map_file_starts_rng(seed, 0), loaded.grid, cfg.num_agents, cfg.start_placement,
                                cfg.comm_cells)
         return MapCase(Path(map_file).stem, loaded.grid, starts), (loaded.origin[0], loaded.origin[1])
@@ -89,7 +89,8 @@ class SimNode(Node):
             check_writable(self.out, "parameter out")  # named at start, not after the whole run
         self.listeners = declare(self, "listeners", 0, "subscribers beyond the team (a recorder) that every "
                                  "topic must reach before step 0")
-        self.case, self.origin = choose_world(self.cfg, test_map, map_file, map_seed, seed)
+        self.case, self.origin = choose_world(self.cfg, test_map, map_file, map_seed, seed,
+                                              report=self.get_logger().info)
         self.N = self.cfg.num_agents
         self.env = BatchEnv(self.cfg, 1, autoreset=False)
         self.env.reset(maps=[self.case.grid], starts=[self.case.starts])

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -117,9 +118,12 @@ def load_testset(directory: str | Path | None = None, limit: int | None = None) 
     return cases
 
 
-def load_map_dir(directory: str | Path, num_agents: int, cfg: EnvConfig, seed: int = 0) -> list[MapCase]:
-    """Every map_server YAML in a folder. With a manifest its starts are used; otherwise starts are
-    drawn from `seed` and the map's index (stated in the results)."""
+def load_map_dir(directory: str | Path, num_agents: int, cfg: EnvConfig, seed: int = 0,
+                 report: Callable[[str], None] = lambda _line: None) -> list[MapCase]:
+    """Every map_server YAML in a folder, each the world at cfg.cell_size (`maps.read_map_yaml`: resampled,
+    unknown cells as walls, the largest free region; `report` gets a line for each such step). With a manifest
+    its starts are used; otherwise starts are drawn from `seed` and the map's index (stated in the results).
+    The maps may differ in size."""
     directory = Path(directory)
     if not directory.is_dir():
         raise MapFileError(f"{directory}: not a folder")
@@ -135,7 +139,10 @@ def load_map_dir(directory: str | Path, num_agents: int, cfg: EnvConfig, seed: i
         raise MapFileError(f"{directory}: no map_server YAML files")
     cases = []
     for i, path in enumerate(yamls):
-        grid = read_map_yaml(path).grid
+        loaded = read_map_yaml(path, cfg.cell_size)
+        for note in loaded.notes:
+            report(f"{path.name}: {note}")
+        grid = loaded.grid
         rng = seeds.map_file_starts_rng(seed, i)
         try:
             starts = sample_starts(rng, grid, num_agents, cfg.start_placement, cfg.comm_cells)

@@ -156,7 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _eval_cases(args: argparse.Namespace, cfg: EnvConfig):
     if args.maps_dir is not None:
-        return load_map_dir(args.maps_dir, cfg.num_agents, cfg, seed=args.seed)[: args.maps]
+        return load_map_dir(args.maps_dir, cfg.num_agents, cfg, seed=args.seed,
+                            report=lambda line: print(f"map {line}", file=sys.stderr))[: args.maps]
     if args.family is not None or args.agents is not None or args.grid_size is not None:
         return eval_set_maps(args.family or "rect", args.maps, cfg)
     return load_testset(limit=args.maps)

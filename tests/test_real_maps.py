@@ -1,0 +1,73 @@
+"""Real map_server maps nobody here drew (tests/data/real_maps: TurtleBot3 world, nav2 depot and sandbox, 0.05 m
+pixels): loaded as map_server reads them, resampled to the policies' 0.5 m cells by a stated rule, isolated free
+specks dropped, and explored by `dmarl eval` (maps of different sizes in one folder)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dmarl_sim.cells import FREE, OCCUPIED, UNKNOWN
+from dmarl_sim.maps import MapFileError, free_regions, read_map_file, read_map_yaml, resample
+
+REAL_MAPS = Path(__file__).with_name("data") / "real_maps"
+DMARL = [sys.executable, "-m", "dmarl_tools.cli"]
+
+
+@pytest.mark.parametrize("name,shape,origin", [("turtlebot3_world", (39, 39), (-10.0, -10.0, 0.0)),
+                                               ("tb3_sandbox", (39, 39), (-10.0, -10.0, 0.0)),
+                                               ("depot", (31, 61), (0.0, 0.0, 0.0))])
+def test_each_real_map_becomes_a_connected_world_at_the_policy_cell_size(name, shape, origin):
+    cells, resolution, file_origin = read_map_file(REAL_MAPS / f"{name}.yaml")
+    assert resolution == 0.05 and file_origin == origin
+    kinds = set(np.unique(cells).tolist())  # map_server's three kinds: the TurtleBot3 maps have unknown space
+    assert {FREE, OCCUPIED} <= kinds and (UNKNOWN in kinds) == (name != "depot")
+    world = read_map_yaml(REAL_MAPS / f"{name}.yaml", cell_size=0.5)
+    assert world.grid.shape == shape and world.resolution == 0.5 and world.origin == origin
+    assert free_regions(world.grid)[1] == 1 and set(np.unique(world.grid).tolist()) == {FREE, OCCUPIED}
+    assert world.notes[0].startswith("resampled") and "occupied if any pixel is, free only if all are" in world.notes[0]
+    assert any(n.startswith("kept the largest free region") for n in world.notes), world.notes
+    # a cell is free only where all its 10 x 10 pixels are free
+    ys, xs = np.nonzero(world.grid == FREE)
+    for y, x in zip(ys[:50], xs[:50]):
+        assert (cells[10 * y:10 * y + 10, 10 * x:10 * x + 10] == FREE).all()
+    with pytest.raises(MapFileError, match="cannot be resampled to 0.12 m cells"):
+        read_map_yaml(REAL_MAPS / f"{name}.yaml", cell_size=0.12)
+
+
+def test_the_resampling_rule_and_the_map_server_modes(tmp_path):
+    pixels = np.array([[FREE, FREE, FREE, OCCUPIED],
+                       [FREE, FREE, FREE, FREE],
+                       [FREE, UNKNOWN, FREE, FREE],
+                       [FREE, FREE, FREE, FREE]], np.int8)
+    np.testing.assert_array_equal(resample(pixels, 2), [[FREE, OCCUPIED], [UNKNOWN, FREE]])
+    np.testing.assert_array_equal(resample(pixels[:3, :3], 2), [[FREE, UNKNOWN], [UNKNOWN, UNKNOWN]])  # edge pad
+    image = np.array([[0, 100, 255], [254, 205, 10]], np.uint8)  # top row first, as the PGM holds it
+    (tmp_path / "m.pgm").write_bytes(b"P5\n3 2\n255\n" + image.tobytes())
+    base = "image: m.pgm\nresolution: 0.5\norigin: [0, 0, 0]\noccupied_thresh: 0.65\nfree_thresh: 0.196\n"
+    for mode, negate, top, bottom in (
+            ("trinary", 0, [OCCUPIED, UNKNOWN, FREE], [FREE, UNKNOWN, OCCUPIED]),
+            ("trinary", 1, [FREE, UNKNOWN, OCCUPIED], [OCCUPIED, OCCUPIED, FREE]),  # 205 reads as p = 0.8
+            ("scale", 0, [OCCUPIED, UNKNOWN, FREE], [FREE, UNKNOWN, OCCUPIED]),
+            ("raw", 0, [FREE, OCCUPIED, UNKNOWN], [UNKNOWN, UNKNOWN, FREE])):  # raw: the value is the percentage
+        (tmp_path / "m.yaml").write_text(base + f"mode: {mode}\nnegate: {negate}\n")
+        cells, _, _ = read_map_file(tmp_path / "m.yaml")
+        np.testing.assert_array_equal(cells, [bottom, top], err_msg=f"{mode} negate={negate}")
+    (tmp_path / "m.yaml").write_text(base + "mode: sometimes\n")
+    with pytest.raises(MapFileError, match="mode must be one of"):
+        read_map_file(tmp_path / "m.yaml")
+
+
+def test_eval_explores_a_folder_of_real_maps_of_different_sizes(tmp_path):
+    out = tmp_path / "eval.json"
+    r = subprocess.run(DMARL + ["eval", "--policy", "case4_frontier", "--maps-dir", str(REAL_MAPS), "--out", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "map depot.yaml: resampled 604 x 307 pixels of 0.05 m to 61 x 31 cells of 0.5 m" in r.stderr
+    assert "map depot.yaml: kept the largest free region (1494 cells); dropped 5" in r.stderr
+    result = json.loads(out.read_text())
+    assert result["maps"] == ["depot", "tb3_sandbox", "turtlebot3_world"]
+    assert all(m["success"] for m in result["per_map"]), result["per_map"]
