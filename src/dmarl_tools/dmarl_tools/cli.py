@@ -37,7 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     ev = sub.add_parser("eval", help="evaluate a policy (baseline name or model folder) on the test maps")
-    ev.add_argument("--policy", required=True, help=f"a baseline ({', '.join(BASELINES)}) or models/NAME")
+    ev.add_argument("--policy", required=True,
+                    help=f"a baseline ({', '.join(BASELINES)}), a model folder or a shipped model's name")
     ev.add_argument("--maps", type=_positive_int, default=TESTSET_SIZE, help="use the first N test maps")
     ev.add_argument("--maps-dir", type=Path, default=None, help="evaluate on every map_server YAML in DIR")
     ev.add_argument("--family", "--eval-set", dest="family", choices=tuple(EVAL_SETS), default=None,
@@ -52,7 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--tie-break", choices=("random", "first"), default="random",
                     help="baselines: among equally near frontier cells take a random one or the first")
 
-    bl = sub.add_parser("baselines", help="the main job so far: every baseline on the test maps")
+    bl = sub.add_parser("baselines", help="every baseline (MinPos, frontier and their variants) on the test maps")
     bl.add_argument("--out", type=Path, default=Path("out"), help="folder for JSON, table and pictures")
     bl.add_argument("--maps", type=_positive_int, default=TESTSET_SIZE)
 
@@ -62,20 +63,25 @@ def build_parser() -> argparse.ArgumentParser:
     add_config_arguments(tr, TrainConfig, aliases={"reward_case": ["--case"]})
 
     la = sub.add_parser("launch", help="deploy: the simulator node and one process per agent over DDS")
-    la.add_argument("--policy", type=Path, required=True, help="model folder, e.g. models/case4")
-    la.add_argument("--agents", type=_positive_int, default=None, help="must match the checkpoint's agents")
+    la.add_argument("--policy", type=Path, required=True,
+                    help="a model folder or a shipped model's name, e.g. case4_frontier")
+    la.add_argument("--agents", type=_positive_int, default=None,
+                    help="team size: any for a frontier-selection model, the checkpoint's for a primitive one")
     where = la.add_mutually_exclusive_group()
     where.add_argument("--test-map", type=int, default=0, help="index of a shipped test map (default 0)")
     where.add_argument("--map-seed", type=int, default=None, help="generate the map from this seed")
-    where.add_argument("--map", type=Path, default=None, help="a map_server YAML")
-    la.add_argument("--out", type=Path, default=Path("out/launch"))
+    where.add_argument("--map", type=Path, default=None,
+                       help="a map_server YAML, resampled to the policy's cells (what was done is printed)")
+    la.add_argument("--out", type=Path, default=Path("out/launch"),
+                    help="folder for metrics.json, final.png, agent_<k>.json, params.yaml and the logs")
     la.add_argument("--record", type=Path, default=None, metavar="BAG",
                     help="record every topic of the run and /rosout to this rosbag2 bag folder (BAG/metadata.yaml, "
                          "BAG/BAG_0.mcap), as `ros2 bag record -s mcap -o BAG` would")
-    la.add_argument("--horizon", type=_positive_int, default=EVAL_HORIZON)
+    la.add_argument("--horizon", type=_positive_int, default=EVAL_HORIZON,
+                    help="steps before the run is cut (it ends earlier at the target coverage)")
     la.add_argument("--seed", type=int, default=0, help="action-sampling seed (the eval seed)")
     la.add_argument("--domain", type=int, default=None,
-                    help="ROS domain id (default: ROS_DOMAIN_ID if set, else a free one in 1..101 held for this run)")
+                    help="ROS domain id (default: ROS_DOMAIN_ID if set, else a free one in 1..100 held for this run)")
     la.add_argument("--drop-rate", type=float, default=0.0, help="lossy radio: share of exchanged maps lost")
 
     lf = sub.add_parser("launch-files", help="write the params YAML and a ROS 2 launch file of a deployment")
