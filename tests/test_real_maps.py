@@ -71,3 +71,19 @@ def test_eval_explores_a_folder_of_real_maps_of_different_sizes(tmp_path):
     result = json.loads(out.read_text())
     assert result["maps"] == ["depot", "tb3_sandbox", "turtlebot3_world"]
     assert all(m["success"] for m in result["per_map"]), result["per_map"]
+
+
+def test_the_world_is_checked_before_any_process_starts_with_the_launchers_flags(tmp_path):
+    """The launcher builds the world the simulator will build before it starts anything: a map that cannot hold
+    the team, or a test map with starts for another team size, is named in the launcher's own terms."""
+    from dmarl_sim.maps import write_map_yaml
+
+    write_map_yaml(tmp_path / "tiny.yaml", np.zeros((30, 30), np.int8), 0.05)  # 1.5 m: 3 x 3 cells of 0.5 m
+    for args, message in ((["--agents", "3"], "test map 0 has starts for 4 agents, the world has --agents 3; use "
+                                              "--map-seed or --map"),
+                          (["--map", str(tmp_path / "tiny.yaml"), "--agents", "16"],
+                           "exceeds the 9 free cells of the map")):
+        r = subprocess.run(DMARL + ["launch", "--policy", "case4_frontier", "--out", str(tmp_path / "o"), *args],
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 1 and message in r.stderr, r.stderr
+        assert not (tmp_path / "o" / "sim.log").exists()  # nothing was started

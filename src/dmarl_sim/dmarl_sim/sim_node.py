@@ -74,7 +74,7 @@ class SimNode(Node):
         self.stopper = stopper
         self.cfg = declare_config(self, EnvConfig, EnvConfig(horizon=EVAL_HORIZON))
         test_map = declare(self, "test_map", 0, "index of a shipped test map (used without map and map_seed)")
-        map_file = declare(self, "map", "", "a map_server YAML (its resolution must equal cell_size)")
+        map_file = declare(self, "map", "", "a map_server YAML, resampled to cell_size (maps.read_map_yaml)")
         map_seed = declare(self, "map_seed", -1, "generate the map from this seed (>= 0)")
         seed = declare(self, "seed", 0, "seed of the start cells on a map file")
         self.action_timeout = declare(self, "action_timeout", timing.ACTION_TIMEOUT_S,
