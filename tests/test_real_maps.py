@@ -87,3 +87,19 @@ def test_the_world_is_checked_before_any_process_starts_with_the_launchers_flags
                            capture_output=True, text=True, timeout=120)
         assert r.returncode == 1 and message in r.stderr, r.stderr
         assert not (tmp_path / "o" / "sim.log").exists()  # nothing was started
+
+
+def test_run_pictures_are_labelled_and_sized_for_any_map():
+    """A run picture has a title, panel captions, axes in metres and a legend, and keeps its panels near
+    PANEL_PX pixels: a 200 x 200 world with 16 agents gives rows of five 200-pixel panels, not 3072-pixel ones."""
+    from dmarl_sim.render import PANELS_PER_ROW, run_figure
+
+    for h, w, agents in ((50, 50, 4), (200, 200, 16), (31, 61, 4)):
+        truth = np.zeros((h, w), np.int8)
+        maps = np.full((agents, h, w), UNKNOWN, np.int8)
+        traj = np.zeros((agents, 3, 2), np.int64)
+        image = run_figure(truth, maps.min(0), traj, maps, 0.5, (-10.0, -10.0), title="a title")
+        rows = -(-(agents + 1) // PANELS_PER_ROW)
+        assert image.shape[1] <= PANELS_PER_ROW * (46 + 400 + 14) + 14 and image.shape[0] <= 30 + rows * 460 + 24
+        assert (image[:20, :120] < 100).any()  # the title is drawn
+        assert (image[-22:, :60] < 100).any()  # so is the legend

@@ -34,7 +34,7 @@ def render_world(
     rgb = colour_map(known)
     # faint ground truth under unknown cells so the picture shows what is left
     hidden_obstacle = (known == UNKNOWN) & (truth == OCCUPIED)
-    rgb[hidden_obstacle] = (140, 120, 110)
+    rgb[hidden_obstacle] = HIDDEN_WALL
     if trajectories is not None:
         for k, traj in enumerate(trajectories):
             traj = np.asarray(traj)
@@ -86,3 +86,84 @@ def save_png(path, image: np.ndarray) -> None:
     buf = io.BytesIO()
     Image.fromarray(image).save(buf, format="PNG")
     atomic_write(path, buf.getvalue())
+
+
+# ---------------------------------------------------------------------------------------------- labelled figures
+PANEL_PX = 360  # the longer side of a panel, about: a 50 x 50 map gets 7 px a cell, a 200 x 200 one 1 px
+PANELS_PER_ROW = 5
+HIDDEN_WALL = (140, 120, 110)  # a wall nobody in the panel has seen (ground truth under unknown)
+
+
+def _font(size: int):
+    from PIL import ImageFont
+
+    return ImageFont.load_default(size=size)
+
+
+def _tick_step(extent_m: float) -> float:
+    """A round tick spacing giving 2-6 ticks over `extent_m` metres."""
+    for step in (0.5, 1, 2, 5, 10, 20, 50, 100, 200, 500):
+        if extent_m / step <= 6:
+            return float(step)
+    return 1000.0
+
+
+def run_figure(truth: np.ndarray, team_map: np.ndarray, trajectories: np.ndarray, agent_maps: np.ndarray | None,
+               cell_size: float, origin: tuple[float, float] = (0.0, 0.0), title: str = "") -> np.ndarray:
+    """A labelled picture of a run: the team map (the union of the agents' maps) with every trajectory, then
+    each agent's own map with its trajectory, PANELS_PER_ROW to a row; each panel titled, with axes in metres
+    (the map's frame, from `origin`), and a legend of the cell kinds and agents. Panels are about PANEL_PX
+    pixels whatever the map's size."""
+    from PIL import Image, ImageDraw
+
+    traj = np.asarray(trajectories)
+    h, w = truth.shape
+    px = int(max(1, min(8, PANEL_PX // max(h, w))))
+    panels = [("team map (union of the agents' maps)", render_world(truth, team_map, traj[:, -1], list(traj), px))]
+    for k in range(0 if agent_maps is None else len(agent_maps)):
+        panels.append((f"agent {k}'s global map", render_world(truth, agent_maps[k], traj[k:k + 1, -1], [traj[k]],
+                                                               px, colours=[k])))
+    left, bottom, caption, gap, top = 46, 22, 18, 14, 26 if title else 4
+    cell_w, cell_h = left + w * px + gap, caption + h * px + bottom + gap
+    cols = min(PANELS_PER_ROW, len(panels))
+    rows = -(-len(panels) // cols)
+    legend_h = 24
+    canvas = Image.new("RGB", (cols * cell_w + gap, top + rows * cell_h + legend_h), "white")
+    draw = ImageDraw.Draw(canvas)
+    small, large = _font(11), _font(14)
+    if title:
+        draw.text((gap, 6), title, fill="black", font=large)
+    step = _tick_step(max(h, w) * cell_size)
+    for i, (name, image) in enumerate(panels):
+        x0 = (i % cols) * cell_w + left
+        y0 = top + (i // cols) * cell_h + caption
+        draw.text((x0, y0 - caption + 2), name, fill="black", font=small)
+        canvas.paste(Image.fromarray(image), (x0, y0))
+        draw.rectangle([x0 - 1, y0 - 1, x0 + w * px, y0 + h * px], outline="black")
+        for axis, cells in (("x", w), ("y", h)):
+            start = origin[0] if axis == "x" else origin[1]
+            first = np.ceil(start / step) * step
+            for value in np.arange(first, start + cells * cell_size + 1e-9, step):
+                offset = int(round((value - start) / cell_size * px))
+                label = f"{value:g}"
+                if axis == "x":
+                    draw.line([x0 + offset, y0 + h * px, x0 + offset, y0 + h * px + 4], fill="black")
+                    draw.text((x0 + offset - 3 * len(label), y0 + h * px + 5), label, fill="black", font=small)
+                else:
+                    yy = y0 + h * px - offset
+                    draw.line([x0 - 5, yy, x0 - 1, yy], fill="black")
+                    draw.text((x0 - 8 - 6 * len(label), yy - 6), label, fill="black", font=small)
+        if i == 0:
+            draw.text((x0 + w * px + 6, y0 + h * px - 6), "x (m)", fill="black", font=small)
+            draw.text((2, y0 - 2), "y (m)", fill="black", font=small)
+    legend = [("free", CELL_COLOURS[FREE]), ("occupied", CELL_COLOURS[OCCUPIED]), ("unknown", CELL_COLOURS[UNKNOWN]),
+              ("wall not yet seen", HIDDEN_WALL)]
+    legend += [(f"agent {k}", tuple(int(c) for c in AGENT_COLOURS[k % len(AGENT_COLOURS)])) for k in range(len(traj))]
+    x, y = gap, top + rows * cell_h + 2
+    for label, colour in legend:
+        draw.rectangle([x, y + 2, x + 12, y + 14], fill=colour, outline="black")
+        draw.text((x + 16, y + 2), label, fill="black", font=small)
+        x += 24 + int(draw.textlength(label, font=small))
+    draw.text((x + 8, y + 2), f"1 cell = {cell_size:g} m; trajectories are the cells each agent visited",
+              fill="black", font=small)
+    return np.asarray(canvas)

@@ -292,13 +292,17 @@ class SimNode(Node):
         }
 
 
-def write_picture(path: Path, metrics: dict) -> None:
-    """final.png beside the metrics: the team map with every trajectory, then each agent's own global map."""
-    from .render import run_panels, save_png
+def write_picture(path: Path, metrics: dict, cell_size: float, origin: tuple[float, float]) -> None:
+    """final.png beside the metrics: the team map with every trajectory, then each agent's own global map,
+    titled, with axes in metres and a legend (`render.run_figure`)."""
+    from .render import run_figure, save_png
 
     globals_ = np.array(metrics["global_maps"], dtype=np.int8)
-    save_png(path, run_panels(np.array(metrics["truth"], dtype=np.int8), np.minimum.reduce(list(globals_)),
-                              np.array(metrics["trajectories_yx"]), agent_maps=globals_))
+    run = metrics["per_map"][0]
+    title = (f"{run['map']}: {metrics['policy']}, {len(globals_)} agents, {run['n_steps']} steps, coverage "
+             f"{run['coverage']:.3f}" + (" (interrupted)" if metrics.get("interrupted") else ""))
+    save_png(path, run_figure(np.array(metrics["truth"], dtype=np.int8), np.minimum.reduce(list(globals_)),
+                              np.array(metrics["trajectories_yx"]), globals_, cell_size, origin, title))
 
 
 def absent_ranges(missing: list[dict]) -> dict[str, list[list[int]]]:
@@ -339,7 +343,7 @@ def main(args: list[str] | None = None) -> int:
                 code = RESULT_NOT_WRITTEN
             else:
                 try:
-                    write_picture(Path(sim.out).with_name("final.png"), metrics)
+                    write_picture(Path(sim.out).with_name("final.png"), metrics, sim.cfg.cell_size, sim.origin)
                 except OSError as exc:
                     log.error(f"could not write final.png ({exc.strerror or exc}): the picture is lost; "
                               f"{sim.out} holds everything it shows")

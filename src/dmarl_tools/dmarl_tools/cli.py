@@ -195,7 +195,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.png:
         from .results import write_run_picture
 
-        write_run_picture(args.png, result)
+        write_run_picture(args.png, result, cfg.cell_size)
         print(f"wrote {args.png}")
     return 0
 

@@ -111,12 +111,15 @@ def fig5(results: dict[str, dict], path: Path) -> None:
         save_png(path, join(rows, 6, axis=0))
 
 
-def write_run_picture(path: Path, result: dict) -> None:
-    """The team map of a result's recorded map, with every trajectory."""
-    from dmarl_sim.render import run_panels, save_png
+def write_run_picture(path: Path, result: dict, cell_size: float) -> None:
+    """The recorded map of a result: the team map with every trajectory and each agent's own global map,
+    labelled (`render.run_figure`; map_server maps' origins are not kept by an evaluation: axes from 0)."""
+    from dmarl_sim.render import run_figure, save_png
 
     rec = result["_recorded"]
-    save_png(path, run_panels(rec["truth"], rec["team_map"], rec["trajectories"], scale=8))
+    run = next(m for m in result["per_map"] if m["map"] == rec["map"])
+    save_png(path, run_figure(rec["truth"], rec["team_map"], rec["trajectories"], rec.get("global_maps"), cell_size,
+                              title=f"{rec['map']}: {result['policy']}, {run['n_steps']} steps"))
 
 
 def baseline_report(out: Path, maps: int, log=print) -> str:
