@@ -205,8 +205,9 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
             step = status.get("step", -1)
             if progress and step != shown and (tty or step % 50 == 0 or status.get("done")):
                 shown = step
-                line = (f"step {step:4d}  coverage {float(status.get('coverage', 0)):.3f}  recorded "
-                        f"{watcher.recorded}  {time.monotonic() - start:5.1f} s")
+                recorded = f"  recorded {watcher.recorded}" if record is not None else ""
+                line = (f"step {step:4d}  coverage {float(status.get('coverage', 0)):.3f}{recorded}  "
+                        f"{time.monotonic() - start:5.1f} s")
                 sys.stderr.write(f"\r{line} " if tty else line + "\n")
                 sys.stderr.flush()
         ros.spin_until(watcher.executor, None, 0.3)  # the final status

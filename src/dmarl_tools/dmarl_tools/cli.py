@@ -189,6 +189,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     result = evaluate(policy, cfg, cases)
     result["policy"] = args.policy
     print(table([result]))
+    if result["ig"]["mean"] is None:
+        print("IG -: no map exchange added a cell on these maps (the policy never formed a cluster)")
     if args.out:
         atomic_write_json(args.out, public(result))
         print(f"wrote {args.out}")
