@@ -83,6 +83,14 @@ def model_meta(tc: TrainConfig, layout: dict, iteration: int, steps: int, wall: 
     }
 
 
+def note_rounding(tc: TrainConfig, iterations: int, env_steps: int, log) -> None:
+    """Say so when whole iterations give more environment steps than --total-steps asked for (config.json
+    records both: train.total_steps and train.env_steps)."""
+    if env_steps != tc.total_steps:
+        log(f"--total-steps {tc.total_steps:,} is rounded up to whole iterations: {iterations} iterations, "
+            f"{env_steps:,} environment steps")
+
+
 def start_or_resume(tc: TrainConfig, out: Path, actors, critic, optims, critic_optim, vnorm: ValueNorm,
                     log=print) -> tuple[int, float]:
     """A fresh run refuses a folder that holds a model or run unless --overwrite (then drops its old states);

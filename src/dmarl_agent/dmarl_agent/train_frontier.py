@@ -52,6 +52,7 @@ from .run import (
     agent_order,
     iteration_generators,
     model_meta,
+    note_rounding,
     progress,
     start_or_resume,
     training_maps,
@@ -252,6 +253,7 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
     start_it, wall_before = start_or_resume(tc, out, [actor], critic, [learner_optim], critic_optim, vnorm, log)
     settings = [(n, g) for n in tc.sizes("team_sizes") for g in tc.sizes("grid_sizes")]
     iterations = num_iterations(tc)
+    note_rounding(tc, iterations, sum(iteration_env_steps(tc, it) for it in range(iterations)), log)
     envs: dict[tuple[int, int, int], BatchEnv] = {}
     val_cases = validation_maps(cfg, tc.eval_maps)
     logger = MetricsLog(out / "logs", tc.log_tensorboard, resume_from=start_it)

@@ -34,6 +34,7 @@ from .run import (
     agent_order,
     iteration_generators,
     model_meta,
+    note_rounding,
     progress,
     start_or_resume,
     training_maps,
@@ -140,6 +141,7 @@ def train_primitive(tc: TrainConfig, log=print) -> Path:
     vnorm = ValueNorm(N)
     start_it, wall_before = start_or_resume(tc, out, actors, critic, optims, critic_optim, vnorm, log)
     iterations = math.ceil(tc.total_steps / (tc.num_worlds * cfg.horizon))
+    note_rounding(tc, iterations, iterations * tc.num_worlds * cfg.horizon, log)
     env = BatchEnv(cfg, tc.num_worlds, autoreset=False)
     val_cases = validation_maps(cfg, tc.eval_maps)
     logger = MetricsLog(out / "logs", tc.log_tensorboard, resume_from=start_it)

@@ -273,6 +273,10 @@ def cmd_train(args: argparse.Namespace) -> int:
         tc.command = "dmarl " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("dmarl") else ""
     out = trainer_for(tc)(tc)
     print(f"wrote {out}")
+    stale = out / "eval.json"
+    if stale.exists():  # it measured the weights this run replaced (a --resume): kept, but not beside them
+        stale.replace(out / "eval.previous.json")
+        print(f"moved {stale} to eval.previous.json: it measured the weights before this run")
     if tc.eval_at_end:
         policy = load_policy(out)
         result = evaluate(policy, policy.cfg.replace(horizon=EVAL_HORIZON), load_testset())
