@@ -43,7 +43,7 @@ def node_parameters(meta: dict, horizon: int, where: dict[str, Any], out: Path, 
     cfg = EnvConfig.from_dict(meta["env"]).replace(horizon=horizon)
     world = {".".join(path): value for path, _k, value, _d in config_leaves(EnvConfig, cfg)}
     sim = {"use_sim_time": True, **world, **where, "seed": seed, "action_timeout": action_timeout,
-           "policy_name": policy, "out": str(out / "metrics.json"), "listeners": listeners}
+           "policy_name": Path(policy).name, "out": str(out / "metrics.json"), "listeners": listeners}
     nodes = {"/dmarl_sim": sim}
     for k in range(cfg.num_agents):
         nodes[f"{topics.agent_ns(k)}/agent"] = {
