@@ -16,7 +16,7 @@ of a topic from all its writers together, so an outsider flooding a topic faster
 the rightful sample out: a deeper queue survives a faster flood (at depth 3 a flood of 50 rounds a second
 already broke the run, at 10 it does not). And a reader's history holds each sample whole, with no size bound in
 these wheels, so the depth also bounds an agent's memory under a flood of oversized maps (depth x size per
-topic: at depth 100 an agent grew to 3.2 GiB under 10 MB maps, at 10 to about 2 x, at 3 to 1.5 x)."""
+topic: at depth 100 an agent grew to 3.2 GiB under 10 MB maps, at 10 to 2.3 x, at 3 to 1.5 x)."""
 MAP = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                  history=HistoryPolicy.KEEP_LAST)
 """/map and /exploration_status: latched like nav2's /map (reliable, transient-local, keep-last 1)"""
