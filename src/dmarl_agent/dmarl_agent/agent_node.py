@@ -10,8 +10,9 @@ with the union of Eq. 1.
 Every incoming message is checked against the world (the first /map gives its shape, resolution and origin; a
 different one later is rejected) and the current step before any state changes; a rejected one is counted and
 logged once per kind. Maps, poses and statuses are taken as serialized bytes and refused by their length and
-stamp before anything is converted, so a flood of them costs little (docs/reliability.md, "Floods"). The agent lives by the simulator's observations: it ends at the horizon it was given, or
-when they stop (exit 0 if the simulator's status reported the end, else 4); no message is an order to stop.
+stamp before anything is converted, so a flood of them costs little (docs/reliability.md, "Floods"). The
+agent lives by the simulator's observations: it ends at the horizon it was given, or when they stop (exit 0 if
+the simulator's status reported the end, else 4); no message is an order to stop.
 
 Parameters: `agent_id`, `policy` (model folder), every EnvConfig field (the deployed world, checked against the
 checkpoint's), `seed`, `mode`, `exchange_timeout`, `sim_timeout`, `startup_timeout`, `out`, `drop_rate`.
