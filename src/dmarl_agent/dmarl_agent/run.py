@@ -121,6 +121,12 @@ def progress(line: str | None) -> None:
     sys.stderr.flush()
 
 
+def progress_bar(done: int, total: int, width: int = 24) -> str:
+    """`[#####.....] it 5/10`: the start of an iteration's progress line, for both trainers."""
+    filled = int(width * done / max(1, total))
+    return f"[{'#' * filled}{'.' * (width - filled)}] it {done}/{total}"
+
+
 class MetricsLog:
     """CSV (always) and TensorBoard (if installed) logs of every iteration's metrics."""
 

@@ -54,6 +54,7 @@ from .run import (
     model_meta,
     note_rounding,
     progress,
+    progress_bar,
     start_or_resume,
     training_maps,
     validation_maps,
@@ -315,7 +316,7 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
             latest_eval = f"val steps {res['n_steps']['mean']:.1f} robust {res['robustness']:.2f}"
         wall = wall_before + time.perf_counter() - t_start
         logger.write(it, metrics)
-        progress(f"it {it + 1}/{iterations} {kind} {samples / (t2 - t0):.0f} samples/s | {latest_eval}")
+        progress(f"{progress_bar(it + 1, iterations)} {kind} {samples / (t2 - t0):.0f} samples/s | {latest_eval}")
         if (it + 1) % tc.checkpoint_interval == 0 or it + 1 == iterations:
             meta = model_meta(tc, FRONTIER_LAYOUT, it + 1, env_steps, wall, "greedy", action_space="frontier",
                               team_sizes=tc.sizes("team_sizes"), grid_sizes=tc.sizes("grid_sizes"))

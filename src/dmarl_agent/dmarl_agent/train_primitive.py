@@ -36,6 +36,7 @@ from .run import (
     model_meta,
     note_rounding,
     progress,
+    progress_bar,
     start_or_resume,
     training_maps,
     validation_maps,
@@ -178,8 +179,7 @@ def train_primitive(tc: TrainConfig, log=print) -> Path:
             latest_eval = f"val steps {res['n_steps']['mean']:.0f} robust {res['robustness']:.2f}"
         wall = wall_before + time.perf_counter() - t_start
         logger.write(it, metrics)
-        filled = int(24 * (it + 1) / iterations)
-        progress(f"[{'#' * filled}{'.' * (24 - filled)}] it {it + 1}/{iterations} steps {steps} "
+        progress(f"{progress_bar(it + 1, iterations)} steps {steps} "
                  f"{tc.num_worlds * cfg.horizon / (t2 - t0):.0f} steps/s "
                  f"cov@T {metrics['charts/coverage_at_horizon']:.2f} comm {metrics['charts/share_comm']:.2f} | "
                  f"{latest_eval}")
