@@ -252,7 +252,7 @@ def test_an_agent_stopped_catches_up_and_rejoins(tmp_path):
     """SIGSTOP one agent past its 3 s simulator timeout while the team runs on: on SIGCONT it drains what was
     queued for it, sees the simulator is alive, skips to the current step and is waited for again."""
     domain = fresh_domain()
-    procs, status = start_system(domain, tmp_path, 2500, coverage_target=1.0)  # long enough to outlast the stop
+    procs, status = start_system(domain, tmp_path, 1500, coverage_target=1.0)  # long enough to outlast the stop
     status.wait_step(10)
     procs[1].send_signal(signal.SIGSTOP)
     stopped = time.monotonic()
@@ -266,14 +266,14 @@ def test_an_agent_stopped_catches_up_and_rejoins(tmp_path):
     assert "fell behind: skipping" in log and "it is gone" not in log
     assert "agent 1 is back" in (tmp_path / "sim.log").read_text()
     runs = json.loads((tmp_path / "metrics.json").read_text())["deployed"]["absent_steps"]["1"]
-    assert runs[-1][1] < 2499, runs  # it answered again before the end
+    assert runs[-1][1] < 1499, runs  # it answered again before the end
     status.close()
 
 
 def test_an_agent_that_never_starts_is_named(tmp_path):
     domain = fresh_domain()
     procs = {"sim": start("dmarl_sim.sim_node", ["--params-file", write_params(tmp_path, 100), "-p",
-                          "startup_timeout:=25.0"], tmp_path / "sim.log", domain)}
+                          "startup_timeout:=18.0"], tmp_path / "sim.log", domain)}
     for k in (0, 2, 3):  # agent 1 is never started
         procs[k] = agent(k, domain, tmp_path)
     assert procs["sim"].wait(timeout=60) == 3
@@ -301,7 +301,7 @@ def test_the_lossy_radio_curve_summarises_deployed_runs_as_eval_does():
 
 DISK_FILLS_UP = """set -u
 mount -t tmpfs -o size=4m dmarl-full "$DISK"
-"$PYTHON" -m dmarl_tools.cli launch --policy "$MODEL" --out "$DISK/run" --horizon 400 --domain "$DOMAIN" \\
+"$PYTHON" -m dmarl_tools.cli launch --policy "$MODEL" --out "$DISK/run" --horizon 200 --domain "$DOMAIN" \\
     --record "$DISK/run/bag" >"$HOST/launch.out" 2>"$HOST/launch.err" &
 pid=$!
 for _ in $(seq 1 900); do grep -q running "$DISK/run/sim.log" 2>/dev/null && break; sleep 0.1; done

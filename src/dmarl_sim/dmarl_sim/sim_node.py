@@ -114,6 +114,7 @@ class SimNode(Node):
                                      action.qos)
         self.missing: list[dict] = []  # {"agent", "step"} for actions that did not come in time
         self.interrupted_at: int | None = None  # the step a signal stopped the run at
+        self.resent_observations = 0  # observations sent again to an agent that was late (wait_for_actions)
         self.absent: set[int] = set()
         self.announced_absent: set[int] = set()  # the absent set the last status carried
         self.crowded: dict[str, int] = {}  # action topic -> status periods with more than one publisher
@@ -191,20 +192,36 @@ class SimNode(Node):
         """Action topics with more than one publisher: each must be agent k's alone."""
         return [topics.action(k) for k in range(self.N) if self.count_publishers(topics.action(k)) > 1]
 
-    def publish_observations(self) -> None:
+    def publish_observations(self, agents: list[int] | None = None) -> None:
+        """The observation of the current step to every agent (with the clock), or again to `agents` only."""
         t = int(self.env.t[0])
         stamp = stamp_of(t)
-        clock = ClockMsg()
-        clock.clock = stamp
-        self.clock_pub.publish(clock)
+        if agents is None:
+            clock = ClockMsg()
+            clock.clock = stamp
+            self.clock_pub.publish(clock)
         cell = self.cfg.cell_size
-        for k in range(self.N):
+        for k in range(self.N) if agents is None else agents:
             pubs = {kind: self.agent_pubs[kind][k] for kind in topics.OBSERVATION}
             pubs["local_map"].publish(grid_to_msg(self.env.maps[0, k, 0], cell, stamp, origin_xy=self.origin))
             pubs["transmission_map"].publish(transmission_to_msg(self.env.maps[0, k, 2], self.env.radio_range(0, k),
                                                                  cell, stamp, origin_xy=self.origin))
             y, x = self.env.pos[0, k]
             pubs["pose"].publish(cell_to_pose(int(y), int(x), cell, stamp, origin_xy=self.origin))
+
+    def wait_for_actions(self, t: int, present: set[int]) -> None:
+        """Wait up to `action_timeout` for the present agents' actions for step t. Every OBSERVATION_RESEND_S the
+        observation of t goes again to those not heard from: an outsider's flood on a topic can push it out of an
+        agent's queue before the agent takes it, and the copy is the same message, so an agent that has it
+        already (or acted on it) ignores it."""
+        end = time.monotonic() + self.action_timeout
+        heard = lambda: present <= set(self.actions.get(t, {}))  # noqa: E731
+        while not self.spin_until(heard, max(0.0, min(timing.OBSERVATION_RESEND_S, end - time.monotonic()))):
+            if self.stopper.stopping or time.monotonic() >= end:
+                return
+            late = sorted(present - set(self.actions.get(t, {})))
+            self.publish_observations(late)
+            self.resent_observations += len(late)
 
     def publish_partners(self, t: int, acts: np.ndarray) -> None:
         """To each agent that chose comm at t: the agents within r_c of it at t that chose comm too (the direct
@@ -234,7 +251,7 @@ class SimNode(Node):
             start = time.monotonic()
             self.publish_observations()
             present = set(range(self.N)) - self.absent  # an absent agent is not waited for
-            self.spin_until(lambda t=t, p=present: p <= set(self.actions.get(t, {})), self.action_timeout)
+            self.wait_for_actions(t, present)
             got = self.actions.pop(t, {})
             acts = np.full((1, self.N), STAY, dtype=np.int64)
             for k in range(self.N):
@@ -279,6 +296,7 @@ class SimNode(Node):
                 "missing_actions": self.missing,
                 "absent_steps": absent_ranges(self.missing),
                 "stale_actions": self.stale,
+                "resent_observations": self.resent_observations,
                 "conflicting_actions": {str(k): n for k, n in sorted(self.conflicting.items())},
                 "rejected": self.rejections.as_dict(),
                 "crowded_action_topics": self.crowded,

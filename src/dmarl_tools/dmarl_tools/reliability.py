@@ -43,7 +43,8 @@ FAULTS = [  # (fault or attack, behaviour, what is kept, shown by)
      "is converted (3–11 µs each); the rest is checked against the world (/map shape, resolution, origin), the map "
      "bounds and the step window before any state changes; rejected, counted per (topic, kind), logged once; an "
      "extra publisher on an observation topic does not hold the start back; one pass of the step loop takes at most "
-     "a queue's depth from each topic, so no flooded topic starves the others",
+     "a queue's depth from each topic, so no flooded topic starves the others; an agent not heard from for 0.5 s "
+     "gets its observation again (the flood can push the first copy out of its queue)",
      "the run, step for step (0.84× its speed in `dmarl bench flood`); marked disturbed",
      "tests/test_attacks.py::test_a_malformed_flood_during_a_launch_changes_nothing, "
      "test_malformed_messages_change_no_state_of_an_agent, tests/test_fuzz.py; floods at full rate: below"),
