@@ -160,9 +160,9 @@ full-rate floods) are **not** met, and this is why, from measurements:
 - **the queue's depth is also what bounds an agent's memory**: the DDS history holds each sample whole and the
   Fast DDS of these wheels has no per-sample size limit (its `PREALLOCATED` history takes the type's bound, 27
   bytes for these unbounded types, and then refuses every message), so an agent holds up to depth × the
-  outsider's sample size per topic: with 10 MB grids, 456 MiB at depth 3, 714 MiB at 10, 3.2 GiB at 100 (the
-  same benchmark with `qos.STEP_DATA` at those depths). Depth 10 is the trade-off we chose: the moderate flood
-  leaves the run intact, and memory stays bounded by the depth.
+  outsider's sample size per topic: with 10 MB grids, 456 MiB at depth 3, 666–714 MiB at 10 (two runs),
+  3.2 GiB at 100 (the same benchmark with `qos.STEP_DATA` at those depths). Depth 10 is the trade-off we
+  chose: the moderate flood leaves the run intact, and memory stays bounded by the depth.
 
 What would remove both limits is refusing the outsider's *writer* rather than its messages: DDS-Security access
 control (only the simulator may write `/agent_k/local_map`), or content-filtered subscriptions evaluated in C++
