@@ -62,8 +62,7 @@ WORLD_TOPICS = {  # the run's shared topics, all the simulator's, by name
     STATUS: Topic(STATUS, String, qos.MAP, SIMULATOR, reader_depth=qos.STEP_DATA.depth),
     CLOCK: Topic(CLOCK, Clock, qos.CLOCK, SIMULATOR),
 }
-ROSOUT_NAME = "/rosout"
-ROSOUT = Topic(ROSOUT_NAME, Log, qos.ROSOUT, "every node")  # log lines (rcl_interfaces/Log): recorded, not read
+ROSOUT = Topic("/rosout", Log, qos.ROSOUT, "every node")  # log lines (rcl_interfaces/Log): recorded, not read
 AGENT_TOPICS = {  # kind -> the topic of each agent, in /agent_<k>
     "local_map": Topic("local_map", OccupancyGrid, qos.STEP_DATA, SIMULATOR, observation=True),
     "transmission_map": Topic("transmission_map", OccupancyGrid, qos.STEP_DATA, SIMULATOR, observation=True),
