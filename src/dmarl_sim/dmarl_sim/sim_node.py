@@ -223,14 +223,17 @@ class SimNode(Node):
             self.publish_observations(late)
             self.resent_observations += len(late)
 
-    def publish_partners(self, t: int, acts: np.ndarray) -> None:
+    def publish_partners(self, t: int, acts: np.ndarray, late: list[int]) -> None:
         """To each agent that chose comm at t: the agents within r_c of it at t that chose comm too (the direct
-        links of Eq. 1's clusters; the agents relay for the rest)."""
+        links of Eq. 1's clusters; the agents relay for the rest). To each agent whose action for t did not come
+        in time: none (its action counted as stay), so one that chose comm late does not wait for partners."""
         comm = acts == COMM
         within = self.env.within[0]  # (N, N) direct links at the positions of step t
         for k in np.flatnonzero(comm):
             partners = [int(j) for j in np.flatnonzero(comm & within[k]) if j != k]
             self.agent_pubs["comm_partners"][k].publish(topics.partners_msg(t, partners))
+        for k in late:
+            self.agent_pubs["comm_partners"][k].publish(topics.partners_msg(t, []))
 
     def publish_status(self, done: bool, **extra) -> None:
         self.announced_absent = set(self.absent)
@@ -254,6 +257,7 @@ class SimNode(Node):
             self.wait_for_actions(t, present)
             got = self.actions.pop(t, {})
             acts = np.full((1, self.N), STAY, dtype=np.int64)
+            late = [k for k in range(self.N) if k not in got]
             for k in range(self.N):
                 if k in got:
                     acts[0, k] = got[k]
@@ -263,7 +267,7 @@ class SimNode(Node):
                         self.absent.add(k)
                         self.get_logger().warning(f"no action from agent {k} for step {t} within "
                                                   f"{self.action_timeout} s: it stays until it answers again")
-            self.publish_partners(t, acts[0])
+            self.publish_partners(t, acts[0], late)
             self.action_counts += action_counts(acts)
             _, _, term, trunc, info = self.env.step(acts)
             self.trajectory.append(self.env.pos[0].copy())
