@@ -16,4 +16,6 @@ log=.venv/setup.log
 .venv/bin/python -m pip install --quiet -r requirements.txt >>"$log" 2>&1 || { cat "$log"; exit 1; }
 .venv/bin/python -m pip install --quiet --no-deps --no-build-isolation \
   -e src/dmarl_msgs_py -e src/dmarl_sim -e src/dmarl_agent -e src/dmarl_tools >>"$log" 2>&1 || { cat "$log"; exit 1; }
+# the compiled frontier kernels (numba caches them beside the source): no later run pays the compilation
+.venv/bin/python -m dmarl_agent.frontier_scan >>"$log" 2>&1 || { cat "$log"; exit 1; }
 echo "$want" > "$stamp"

@@ -1,15 +1,17 @@
-"""`dmarl eval` and `dmarl bench env` write the documented JSON."""
+"""`dmarl eval`, `dmarl compare` and `dmarl bench env` write the documented JSON."""
 
 import json
 
 import numpy as np
+import pytest
 from dmarl_tools.cli import main
+from dmarl_tools.compare import paired_difference
 
 from dmarl_sim.baselines import Baseline
 from dmarl_sim.config import EnvConfig
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.maps import generate_map, write_map_yaml
-from dmarl_sim.testmaps import load_testset
+from dmarl_sim.testmaps import eval_set_maps, load_testset
 
 
 def test_eval_json_keys_and_picture(tmp_path, capsys):
@@ -67,3 +69,34 @@ def test_reward_check_writes_each_case_and_policy_and_ranks_by_the_reward_case(t
     assert data["4"]["2"]["minpos"]["return"] != data["1"]["2"]["minpos"]["return"]
     assert main(["reward-check", "--team-sizes", "0"]) == 2
     assert "--team-sizes must be >= 1" in capsys.readouterr().err
+
+
+def test_paired_difference_of_a_constant_shift_and_of_a_policy_with_itself():
+    rng = np.random.default_rng(0)
+    reference = rng.integers(100, 300, size=50).astype(float)
+    shifted = paired_difference(reference - 7.0, reference)
+    assert shifted["mean_difference"] == -7.0 and shifted["difference_interval"] == [-7.0, -7.0]
+    assert shifted["maps_better"] == 50 and shifted["ratio_interval"][1] < 1.0
+    noisy = reference + rng.normal(-5.0, 20.0, size=50)
+    d = paired_difference(noisy, reference)
+    lo, hi = d["difference_interval"]
+    assert lo < d["mean_difference"] < hi and hi - lo < 20.0  # the spread of the pairs, not of the maps (about 100)
+    assert paired_difference(noisy, reference) == d, "the bootstrap has its own fixed stream"
+    with pytest.raises(ValueError, match="two equal lists"):
+        paired_difference(noisy[:3], reference)
+
+
+def test_compare_runs_both_policies_on_the_same_maps_as_eval_does(tmp_path, capsys):
+    out = tmp_path / "c.json"
+    argv = ["compare", "--policy", "minpos", "--with", "frontier", "--maps", "4", "--horizon", "400", "--out", str(out)]
+    assert main(argv) == 0
+    data = json.loads(out.read_text())
+    assert data["maps"] == [f"paired_{i:02d}" for i in range(4)] and data["paired"]["maps"] == 4
+    cases = eval_set_maps("paired", 4)
+    for name, role in (("minpos", "policy"), ("frontier", "reference")):
+        alone = evaluate(Baseline(name), EnvConfig(horizon=400), cases, record=None)
+        assert data["per_map_steps"][role] == alone["n_steps"]["per_map"], name
+    steps = np.array(data["per_map_steps"]["policy"]) - np.array(data["per_map_steps"]["reference"])
+    assert data["paired"]["mean_difference"] == pytest.approx(steps.mean())
+    assert "paired difference" in capsys.readouterr().out
+    assert main(["compare", "--policy", "minpos", "--with", "no-such-policy", "--maps", "2"]) == 2

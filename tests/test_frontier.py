@@ -22,17 +22,15 @@ from dmarl_agent.frontier import (
     FrontierMemory,
     candidates,
     choice_mask,
-    dilate,
     first_steps,
-    utility_pick,
-    wavefront,
 )
+from dmarl_agent.frontier_scan import wavefront
 from dmarl_agent.policy import FrontierPolicy, load_policy
 from dmarl_agent.train_config import TrainConfig
 from dmarl_agent.train_frontier import es_fitness
 from dmarl_agent.train_frontier import train_frontier as train
 from dmarl_sim.actions import ACTION_DELTAS
-from dmarl_sim.baselines import GAIN_WEIGHT, GridGraph, unknown_in_window
+from dmarl_sim.baselines import GAIN_WEIGHT, GridGraph
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.cells import AGENT_IN_RANGE, FREE, OCCUPIED, UNKNOWN
 from dmarl_sim.config import EnvConfig
@@ -110,25 +108,24 @@ def test_the_utility_slot_is_the_minpos_gain_rule_over_every_frontier_cell():
     known = np.random.default_rng(4).random(maps.shape) < 0.6
     grid = np.where(known, maps, UNKNOWN).astype(np.int8)
     grid[:, 9, 9] = FREE
-    free, unknown = grid == FREE, grid == UNKNOWN
-    here = np.zeros_like(free)
-    here[:, 9, 9] = True
-    dist = wavefront(free, here)
-    reach = free & dilate(unknown) & np.isfinite(dist) & ~here
-    no_mates = np.zeros((4, 1, 2), dtype=np.int64), np.zeros((4, 1), dtype=bool)
-    pick, has = utility_pick(reach, dist, unknown_in_window(unknown, 5), *no_mates)
+    unknown = grid == UNKNOWN
+    c = candidates(grid, np.zeros_like(grid), np.full((4, 2), 9), FrontierMemory(4, 18, 18), np.zeros(4, bool), 10.0)
     graph = GridGraph(18, 18)
     for m in range(4):
         d, _ = graph.distances(grid[m], np.array([9 * 18 + 9]))
         best, best_key = None, np.inf
-        for y, x in zip(*np.nonzero(reach[m])):  # row-major: the first of equal keys is the lowest index
+        for y, x in np.ndindex(18, 18):  # row-major: the first of equal keys is the lowest index
+            frontier = grid[m, y, x] == FREE and unknown[m, max(0, y - 1):y + 2, max(0, x - 1):x + 2].any()
+            if not frontier or (y, x) == (9, 9) or not np.isfinite(d[0, y * 18 + x]):
+                continue
             window = unknown[m, max(0, y - 2):y + 3, max(0, x - 2):x + 3].sum()
             key = d[0, y * 18 + x] - GAIN_WEIGHT * window
             if key < best_key:
                 best, best_key = (y, x), key
-        assert has[m] == (best is not None)
+        assert bool(c.valid[m, UTILITY_SLOT]) == (best is not None)
         if best is not None:
-            assert tuple(pick[m]) == best
+            assert tuple(c.cells[m, UTILITY_SLOT].tolist()) == best
+            np.testing.assert_array_equal(c.dist[m].ravel(), d[0].astype(np.float32))
 
 
 def test_actor_is_equivariant_to_the_order_of_candidates():

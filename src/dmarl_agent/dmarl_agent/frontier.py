@@ -21,14 +21,14 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from scipy.ndimage import maximum_filter
 from torch import nn
 
 from dmarl_sim.actions import ACTION_DELTAS, COMM, NUM_MOVES, STAY
-from dmarl_sim.baselines import GAIN_WEIGHT, unknown_in_window
+from dmarl_sim.baselines import GAIN_WEIGHT
 from dmarl_sim.cells import AGENT_IN_RANGE, FREE, UNKNOWN
 from dmarl_sim.config import EnvConfig
 
+from .frontier_scan import scan_candidates, steps_toward, teammate_cells
 from .networks import MASKED_LOGIT
 
 # The features assume the world of the paper's sensor (EnvConfig's defaults): a model is only loaded into a world
@@ -50,43 +50,6 @@ STAY_CHOICE, COMM_CHOICE = MAX_CANDIDATES, MAX_CANDIDATES + 1
 _NEVER = -1_000_000  # "never happened" step
 MOVE_DELTAS = ACTION_DELTAS[:NUM_MOVES]  # (8, 2) [dy, dx]
 MOVE_PREFERENCE = np.array([0, 4, 1, 5, 2, 6, 3, 7])  # planner ties: straight moves first, then diagonals
-
-
-def dilate(x: np.ndarray) -> np.ndarray:
-    """8-neighbour dilation of a (M, H, W) bool stack (separable: rows, then columns)."""
-    r = x.copy()
-    r[:, 1:] |= x[:, :-1]
-    r[:, :-1] |= x[:, 1:]
-    c = r.copy()
-    c[:, :, 1:] |= r[:, :, :-1]
-    c[:, :, :-1] |= r[:, :, 1:]
-    return c
-
-
-def wavefront(passable: np.ndarray, sources: np.ndarray) -> np.ndarray:
-    """BFS distances (8-connected, unit cost) over `passable` cells from `sources`, for every map of a stack at once.
-    passable, sources: (M, H, W) bool (sources count as passable). Returns (M, H, W) float32, inf unreachable."""
-    walk = passable | sources
-    reached = sources.copy()
-    waited = np.zeros(sources.shape, dtype=np.int32)  # wavefront steps before the cell was reached
-    while True:
-        grown = dilate(reached) & walk
-        if np.array_equal(grown, reached):
-            return np.where(reached, waited, np.inf).astype(np.float32)
-        waited += ~reached
-        reached = grown
-
-
-def box_sum_at(mask: np.ndarray, cells: np.ndarray, radius: int) -> np.ndarray:
-    """Count of True cells of (M, H, W) `mask` in the (2r+1)^2 square around each of (M, K, 2) `cells` (clipped
-    at the border), from one integral image. Returns (M, K) int64."""
-    M, H, W = mask.shape
-    integral = np.zeros((M, H + 1, W + 1), dtype=np.int64)
-    integral[:, 1:, 1:] = mask.cumsum(1).cumsum(2)
-    y0, y1 = np.clip(cells[..., 0] - radius, 0, H), np.clip(cells[..., 0] + radius + 1, 0, H)
-    x0, x1 = np.clip(cells[..., 1] - radius, 0, W), np.clip(cells[..., 1] + radius + 1, 0, W)
-    rows = np.arange(M)[:, None]
-    return integral[rows, y1, x1] - integral[rows, y0, x1] - integral[rows, y1, x0] + integral[rows, y0, x0]
 
 
 @dataclass
@@ -130,18 +93,7 @@ class FrontierMemory:
 
 def teammates(trans: np.ndarray, position: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Cells of the teammates each agent sees now: (M, P, 2) [y, x] padded, and (M, P) bool valid."""
-    seen = trans == AGENT_IN_RANGE
-    rows = np.arange(len(position))
-    seen[rows, position[:, 0], position[:, 1]] = False
-    m, ys, xs = np.nonzero(seen)
-    counts = np.bincount(m, minlength=len(position))
-    p = max(1, int(counts.max()) if counts.size else 1)
-    slot = np.arange(len(m)) - np.repeat(np.cumsum(counts) - counts, counts)
-    cells = np.zeros((len(position), p, 2), dtype=np.int64)
-    valid = np.zeros((len(position), p), dtype=bool)
-    cells[m, slot] = np.stack([ys, xs], 1)
-    valid[m, slot] = True
-    return cells, valid
+    return teammate_cells(trans, position.astype(np.int64), AGENT_IN_RANGE)
 
 
 def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, memory: FrontierMemory,
@@ -149,47 +101,23 @@ def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, 
     """The choice set of M agents. global_map, trans: (M, H, W) int8; position: (M, 2); comm_allowed: (M,) bool.
     Updates the sightings of `memory` with what the transmission maps show now."""
     M, H, W = global_map.shape
-    rows = np.arange(M)
     mates, mates_valid = teammates(trans, position)
     mm, pp = np.nonzero(mates_valid)
     memory.sighted[mm, mates[mm, pp, 0], mates[mm, pp, 1]] = memory.t[mm]
 
     free, unknown = global_map == FREE, global_map == UNKNOWN
-    me = np.zeros((M, H, W), dtype=bool)
-    me[rows, position[:, 0], position[:, 1]] = True
-    dist = wavefront(free, me)
-    reach = free & dilate(unknown) & np.isfinite(dist) & ~me  # reachable frontier cells
-
-    # one candidate per tile: its nearest frontier cell (ties: the lowest cell index inside the tile)
-    hb, wb = -(-H // BLOCK), -(-W // BLOCK)
-    n_tiles, in_tile = hb * wb, BLOCK * BLOCK
+    dist, cells, cand_d, near, wide, seen_at = scan_candidates(
+        free, unknown, position.astype(np.int64), mates, mates_valid, memory.sighted, BLOCK, TILE_CANDIDATES,
+        MAX_CANDIDATES, SENSE_RADIUS, WIDE_RADIUS, int(comm_cells), GAIN_WEIGHT)
     none = H * W + 1  # "no frontier cell" distance
-    key = np.full((M, hb * BLOCK, wb * BLOCK), none * in_tile, dtype=np.int64)
-    key[:, :H, :W] = np.where(reach, dist, none).astype(np.int64) * in_tile
-    tiles = key.reshape(M, hb, BLOCK, wb, BLOCK).transpose(0, 1, 3, 2, 4).reshape(M, n_tiles, in_tile)
-    tiles = tiles + np.arange(in_tile)
-    inner = tiles.argmin(-1)  # (M, T)
-    tile_d = np.take_along_axis(tiles, inner[..., None], -1)[..., 0] // in_tile
-    k = min(TILE_CANDIDATES, n_tiles)
-    tile = np.argsort(tile_d, axis=1, kind="stable")[:, :k]  # the nearest tiles (ties: the lower index)
-    cand_d = np.full((M, MAX_CANDIDATES), none, dtype=np.int64)
-    cand_d[:, :k] = np.take_along_axis(tile_d, tile, 1)
-    inner_k = np.take_along_axis(inner, tile, 1)
-    cells = np.zeros((M, MAX_CANDIDATES, 2), dtype=np.int64)
-    cells[:, :k, 0] = (tile // wb) * BLOCK + inner_k // BLOCK
-    cells[:, :k, 1] = (tile % wb) * BLOCK + inner_k % BLOCK
-    window = unknown_in_window(unknown, SENSE_SIDE)  # (M, H, W) what each cell would reveal
-    pick, has_pick = utility_pick(reach, dist, window, mates, mates_valid)
-    cells[:, UTILITY_SLOT] = pick
-    cand_d[:, UTILITY_SLOT] = np.where(has_pick, dist[rows, pick[:, 0], pick[:, 1]], none)
     valid = cand_d < none
-    cells[~valid] = 0
     d = np.where(valid, cand_d, 0).astype(np.float64)
-    is_pick = valid & (cells == pick[:, None]).all(-1) & has_pick[:, None]
+    pick = cells[:, UTILITY_SLOT]
+    is_pick = valid & (cells == pick[:, None]).all(-1) & valid[:, UTILITY_SLOT, None]
 
     # what a target would reveal: unknown cells in the sensing window and in a wider one around it
-    g5 = window[rows[:, None], cells[..., 0], cells[..., 1]] / SENSE_SIDE**2
-    g15 = box_sum_at(unknown, cells, WIDE_RADIUS) / (2 * WIDE_RADIUS + 1) ** 2
+    g5 = near / SENSE_SIDE**2
+    g15 = wide / (2 * WIDE_RADIUS + 1) ** 2
 
     # teammates in range now: straight-line (Chebyshev) distance to each target, and how many are closer than me
     cheb = np.maximum(np.abs(cells[:, :, None, 0] - mates[:, None, :, 0]),
@@ -199,9 +127,6 @@ def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, 
     nearest_mate = np.minimum(cheb.min(-1), DIST_SCALE)
 
     # teammates seen before: freshness of the latest sighting within r_c of each target
-    r = int(comm_cells)
-    latest = maximum_filter(memory.sighted, size=(1, 2 * r + 1, 2 * r + 1), mode="constant", cval=_NEVER)
-    seen_at = latest[rows[:, None], cells[..., 0], cells[..., 1]]
     near_fresh = np.exp(-(memory.t[:, None] - seen_at) / SIGHT_DECAY)
 
     # MinPos's pick among the candidates: fewest visible teammates closer, then the nearest
@@ -240,43 +165,10 @@ def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, 
                       torch.from_numpy(context), dist, free, unknown, minpos_choice)
 
 
-def utility_pick(reach: np.ndarray, dist: np.ndarray, window: np.ndarray, mates: np.ndarray,
-                 mates_valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The frontier cell the `minpos-gain` rule takes among all of an agent's reachable frontier cells: fewest
-    visible teammates closer (Chebyshev, as the candidates' `closer`), then the least
-    distance - GAIN_WEIGHT x unknown cells in its sensing window (ties: the lowest cell index).
-    reach: (M, H, W) bool; dist: (M, H, W); window: (M, H, W) unknown cells around each cell
-    (`unknown_in_window`); mates: (M, P, 2), mates_valid: (M, P).
-    Returns (M, 2) [y, x] cells and (M,) bool: the agent has a reachable frontier cell."""
-    M, H, W = reach.shape
-    ys, xs = np.arange(H)[None, :, None], np.arange(W)[None, None, :]
-    closer = np.zeros((M, H, W), dtype=np.float32)
-    for p in range(mates.shape[1]):
-        cheb = np.maximum(np.abs(ys - mates[:, p, 0, None, None]), np.abs(xs - mates[:, p, 1, None, None]))
-        closer += (cheb < dist) & mates_valid[:, p, None, None]
-    key = np.where(reach, closer * (4.0 * H * W) + dist - GAIN_WEIGHT * window, np.inf).reshape(M, -1)
-    flat = key.argmin(1)
-    return np.stack([flat // W, flat % W], 1).astype(np.int64), np.isfinite(key[np.arange(M), flat])
-
-
 def choice_mask(c: Candidates, comm_allowed: np.ndarray) -> torch.Tensor:
     """(M, NUM_CHOICES) bool: valid targets, stay always, comm when a teammate is within r_c."""
     fixed = torch.stack([torch.ones(len(comm_allowed), dtype=torch.bool), torch.from_numpy(comm_allowed)], 1)
     return torch.cat([c.valid, fixed], 1)
-
-
-def bounded_wavefront(passable: np.ndarray, sources: np.ndarray, limit: np.ndarray) -> np.ndarray:
-    """`wavefront`, but row m only needs distances up to limit[m]: stops after max(limit) steps."""
-    walk = passable | sources
-    reached = sources.copy()
-    waited = np.zeros(sources.shape, dtype=np.int32)
-    for _ in range(int(limit.max(initial=0))):
-        grown = dilate(reached) & walk
-        if np.array_equal(grown, reached):
-            break
-        waited += ~reached
-        reached = grown
-    return np.where(reached, waited, np.inf).astype(np.float32)
 
 
 def first_steps(free: np.ndarray, unknown: np.ndarray, position: np.ndarray, target: np.ndarray,
@@ -286,18 +178,9 @@ def first_steps(free: np.ndarray, unknown: np.ndarray, position: np.ndarray, tar
     window holds the most unknown cells (ties: straight moves first, then ACTION_DELTAS order).
     free, unknown: (M, H, W) bool; position, target: (M, 2); target_dist: (M,) BFS distance agent -> target.
     Returns (M,) move indices."""
-    M, H, W = free.shape
-    rows = np.arange(M)
-    src = np.zeros_like(free)
-    src[rows, target[:, 0], target[:, 1]] = True
-    here = np.zeros_like(free)
-    here[rows, position[:, 0], position[:, 1]] = True
-    to_target = bounded_wavefront(free | here, src, target_dist.astype(np.int64))
-    nb = position[:, None, :] + MOVE_DELTAS[None]  # (M, 8, 2)
-    inside = (nb[..., 0] >= 0) & (nb[..., 0] < H) & (nb[..., 1] >= 0) & (nb[..., 1] < W)
-    nbc = np.where(inside[..., None], nb, 0)
-    nearer = inside & (to_target[rows[:, None], nbc[..., 0], nbc[..., 1]] == (target_dist - 1)[:, None])
-    gain = box_sum_at(unknown, nbc, 2)  # (M, 8)
+    to_target, gain = steps_toward(free, unknown, position.astype(np.int64), target.astype(np.int64),
+                                   target_dist.astype(np.float32), MOVE_DELTAS, SENSE_RADIUS)
+    nearer = to_target == (target_dist - 1)[:, None]
     score = np.where(nearer, gain * 16 + (15 - MOVE_PREFERENCE)[None], -1)
     return score.argmax(1)
 

@@ -21,6 +21,7 @@ drawn from them, so changing one changes a published figure. A new stream gets a
 | agent k's lossy radio | [seed, 7, k] | the agent node's `drop_rate` |
 | a BatchEnv world drawn without a map | seed b (one per world), or SeedSequence(seed).spawn(B)[b] | `BatchEnv.reset` |
 | a baseline's tie-breaks and random moves | seed | `baselines.Baseline` |
+| the bootstrap resamples of a paired comparison | [BOOTSTRAP, seed] | `dmarl compare` |
 """
 
 from __future__ import annotations
@@ -33,10 +34,11 @@ VALIDATION = 0x0A11_DA7E  # namespace of the trainers' validation maps: neither 
 
 # An evaluation set's maps are seeded by its name through this table, so adding a set changes no other set's
 # maps. The ids are the positions the sets had when their maps were first drawn; a new set takes a new id.
-EVAL_SET_IDS = {"dense": 0, "clustered": 1, "rooms": 2, "rect": 3}
+EVAL_SET_IDS = {"dense": 0, "clustered": 1, "rooms": 2, "rect": 3, "paired": 4}
 
 ROLLOUT, MINIBATCH, AGENT_ORDER, TRAIN_SETTING = 1, 2, 3, 4  # the per-iteration streams of a training run
 RADIO_DROPS = 7  # second word of an agent's lossy-radio stream
+BOOTSTRAP = 0xB007_0001  # namespace of the bootstrap resamples of `dmarl compare`
 
 
 def _rng(*words: int) -> np.random.Generator:
@@ -99,6 +101,10 @@ def baseline_rng(seed: int) -> np.random.Generator:
 def agent_rng(seed: int, world: int, agent: int) -> np.random.Generator:
     """Agent `agent`'s choices in world `world` (a deployed agent is world 0)."""
     return np.random.default_rng([seed, world, agent])
+
+
+def bootstrap_rng(seed: int) -> np.random.Generator:
+    return _rng(BOOTSTRAP, seed)
 
 
 def radio_drop_rng(seed: int, agent: int) -> np.random.Generator:

@@ -44,10 +44,12 @@ EVAL_SETS = {  # name: (EnvConfig overrides, description); generated maps, never
     "clustered": ({"start_placement": "clustered"}, "20 % rectangles, all agents start within r_c/2 of one cell"),
     "rooms": ({"map_family": "rooms"}, "rooms with doors + 20 % obstacles, uniform starts"),
     "rect": ({}, "20 % rectangles, uniform starts (the test maps' generator, other seeds)"),
+    "paired": ({}, "the test maps' generator on a stream of its own: the maps of `dmarl compare` (100 by default)"),
 }
 """Evaluation sets: a map generator (`EnvConfig.map_family`) and the world settings around it. Not to be confused
 with the generators themselves (`config.MAP_FAMILIES`); `dmarl eval --family` names a set."""
-STUDY_SETS = tuple(name for name in EVAL_SETS if name != "rect")  # what docs/results.md reports beside the test maps
+# what docs/results.md reports beside the test maps
+STUDY_SETS = tuple(name for name in EVAL_SETS if name not in ("rect", "paired"))
 
 
 def eval_set_maps(name: str, count: int = TESTSET_SIZE, base: EnvConfig | None = None) -> list[MapCase]:

@@ -53,6 +53,20 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--tie-break", choices=("random", "first"), default="random",
                     help="baselines: among equally near frontier cells take a random one or the first")
 
+    cp = sub.add_parser("compare", help="two policies on the same maps and starts: the paired difference of steps "
+                        "with a bootstrap interval")
+    cp.add_argument("--policy", required=True, help="a baseline, a model folder or a shipped model's name")
+    cp.add_argument("--with", dest="reference", default="minpos-gain", help="the policy to compare against")
+    cp.add_argument("--maps", type=_positive_int, default=100, help="maps of the set (default 100)")
+    cp.add_argument("--family", "--eval-set", dest="family", choices=tuple(EVAL_SETS), default="paired",
+                    help="the evaluation set whose maps both run on (default paired: the test maps' generator on "
+                    "a stream of its own)")
+    cp.add_argument("--agents", type=_positive_int, default=None, help="team size (default: the policy's world)")
+    cp.add_argument("--grid-size", type=_positive_int, default=None, help="map side in cells")
+    cp.add_argument("--horizon", type=_positive_int, default=EVAL_HORIZON, help="steps before a run counts failed")
+    cp.add_argument("--seed", type=int, default=0, help="seed of both policies' randomness and of the bootstrap")
+    cp.add_argument("--out", type=Path, default=None, help="write the comparison JSON here")
+
     bl = sub.add_parser("baselines", help="every baseline (MinPos, frontier and their variants) on the test maps")
     bl.add_argument("--out", type=Path, default=Path("out"), help="folder for JSON, table and pictures")
     bl.add_argument("--maps", type=_positive_int, default=TESTSET_SIZE)
@@ -199,6 +213,29 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
         write_run_picture(args.png, result, cfg.cell_size)
         print(f"wrote {args.png}")
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from dmarl_agent.policy import make_policy, native_config
+
+    from .compare import compare, report
+
+    if args.out is not None:
+        check_writable(args.out, "--out")
+    overrides = {**EVAL_SETS[args.family][0], **({"num_agents": args.agents} if args.agents else {}),
+                 **({"grid_size": args.grid_size} if args.grid_size else {})}
+    world = native_config(args.policy).replace(**overrides)
+    policy, cfg = make_policy(args.policy, args.seed, "random", world)
+    reference, _ = make_policy(args.reference, args.seed, "random", cfg)
+    cfg = cfg.replace(horizon=args.horizon)
+    result = compare(policy, reference, cfg, eval_set_maps(args.family, args.maps, cfg), seed=args.seed)
+    result["policy"]["policy"], result["reference"]["policy"] = args.policy, args.reference
+    result["family"] = args.family
+    print(report(result))
+    if args.out:
+        atomic_write_json(args.out, result)
+        print(f"wrote {args.out}")
     return 0
 
 
@@ -393,7 +430,7 @@ def cmd_reward_check(args: argparse.Namespace) -> int:
 COMMANDS = {
     "reliability": cmd_reliability, "results": cmd_results, "launch": cmd_launch, "train": cmd_train,
     "launch-files": cmd_launch_files, "recording": cmd_recording,
-    "eval": cmd_eval, "baselines": cmd_baselines, "bench": cmd_bench, "maps": cmd_maps,
+    "eval": cmd_eval, "compare": cmd_compare, "baselines": cmd_baselines, "bench": cmd_bench, "maps": cmd_maps,
     "reward-check": cmd_reward_check,
 }
 
