@@ -17,6 +17,7 @@ from dmarl_sim.metrics import PER_MAP_FIELDS, map_record
         dict(reward_case=3, start_placement="clustered", num_agents=5, grid_size=30),
         dict(reward_case=4, start_placement="clustered", map_family="rooms", grid_size=32),
         dict(reward_case=4, comm_without_gain_is_stay=False, obstacle_density=0.35, grid_size=24, num_agents=6),
+        dict(reward_case=5, start_placement="clustered", num_agents=3, grid_size=26),
     ],
 )
 def test_batch_matches_reference_step_by_step(overrides):

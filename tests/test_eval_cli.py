@@ -62,10 +62,15 @@ def test_reward_check_writes_each_case_and_policy_and_ranks_by_the_reward_case(t
     out = tmp_path / "rc.json"
     assert main(["reward-check", "--team-sizes", "2", "--worlds", "1", "--horizon", "30", "--out", str(out)]) == 0
     data = json.loads(out.read_text())
-    assert sorted(data) == ["1", "2", "3", "4"] and all(sorted(data[c]["2"]) == sorted(POLICIES) for c in data)
+    assert sorted(data) == ["1", "2", "3", "4", "5"]
+    assert all(sorted(data[c]["2"]) == sorted([*POLICIES, "ranks_as_steps"]) for c in data)
     # a fixed behaviour explores the same whatever it is paid: the steps agree across the cases, the returns do not
     for policy in POLICIES:
         assert len({data[case]["2"][policy]["steps"] for case in data}) == 1, policy
+    for case in data:  # the verdict is the orders' agreement, as the figures show it
+        row = {p: data[case]["2"][p] for p in POLICIES}
+        agree = sorted(row, key=lambda p: -row[p]["return"]) == sorted(row, key=lambda p: row[p]["steps"])
+        assert data[case]["2"]["ranks_as_steps"] == agree
     assert data["4"]["2"]["minpos"]["return"] != data["1"]["2"]["minpos"]["return"]
     assert main(["reward-check", "--team-sizes", "0"]) == 2
     assert "--team-sizes must be >= 1" in capsys.readouterr().err

@@ -268,3 +268,32 @@ def test_eval_runs_baselines_at_any_team_map_size_and_family_and_names_a_misfit(
     assert main(["eval", "--policy", str(model), "--agents", "2", "--maps", "1"]) == 2
     assert "trained with num_agents=4, the environment has 2" in capsys.readouterr().err
     assert main(["eval", "--policy", "minpos", "--maps-dir", str(tmp_path), "--grid-size", "30"]) == 2
+
+
+def test_a_held_target_lasts_at_most_hold_steps_and_the_deployed_brain_takes_the_same_steps():
+    from dmarl_agent.agent_node import AgentBrain
+
+    cfg = EnvConfig(num_agents=1, grid_size=30, horizon=80)
+    case = eval_set_maps("rect", 1, cfg)[0]
+    policy = FrontierPolicy(FrontierActor(16), cfg, mode="greedy", hold_steps=4)
+    env = BatchEnv(cfg, 1, autoreset=False)
+    obs = env.reset(maps=[case.grid], starts=[case.starts])
+    policy.reset(env)
+    brain = AgentBrain(FrontierPolicy(policy.actor, cfg, mode="greedy", hold_steps=4), 0)
+    held, ages = [], []
+    for _ in range(cfg.horizon):
+        maps = obs.maps[0, 0]
+        brain.observe(maps[0], maps[2], tuple(obs.position[0, 0]))
+        brain.note_position()
+        one = brain.decide()
+        actions = policy.act(obs)
+        assert one == actions[0, 0], "the deployed brain decides as evaluation does"
+        held.append(policy.memory.target_age[0] > 1 and policy.memory.target[0, 0] >= 0)
+        ages.append(int(policy.memory.target_age[0]))
+        obs, _, term, trunc, _ = env.step(actions)
+        if term[0] or trunc[0]:
+            break
+    assert any(held), "no target was ever kept for a second step"
+    assert max(ages) <= 4, "a target is chosen anew after hold_steps steps at the latest"
+    with pytest.raises(ValueError, match="--hold-steps needs --frontier-learner es"):
+        TrainConfig(action_space="frontier", hold_steps=4).validate()

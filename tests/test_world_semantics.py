@@ -76,9 +76,22 @@ def test_comm_without_gain_is_stationary_by_default():
     assert rew["agent_0"] == pytest.approx(-1.0)
 
 
+def test_team_reward_pays_the_teams_new_cells_once_and_charges_every_step():
+    env = world([[10, 10], [10, 12]], reward_case=5)  # sensing windows overlap: a cell both see counts once
+    known = lambda: sum((loc != 2) for loc in env.local).astype(bool).sum()  # noqa: E731 (the team's union map)
+    before = known()
+    _, rew, *_ = act(env, UP, UP)
+    gain = known() - before
+    assert 0 < gain < 2 * 5  # each agent reveals a row of 5; the rows overlap in 3 cells
+    expected = gain / (2 * env.cfg.e_max) - env.cfg.rewards.r_step
+    assert rew["agent_0"] == rew["agent_1"] == pytest.approx(expected)
+    _, rew, *_ = act(env, COMM, COMM)  # nothing new to the team: the step only costs
+    assert rew["agent_0"] == rew["agent_1"] == pytest.approx(-env.cfg.rewards.r_step)
+
+
 def counts(**kw):
     base = dict(explore_gain=0, prev_explore_gain=0, comm=False, comm_gain=0, unknown_before_comm=100,
-                cluster_discoveries=0, stayed=False, near_boundary=False, collided=False)
+                cluster_discoveries=0, stayed=False, near_boundary=False, collided=False, team_gain=0)
     base.update(kw)
     return StepCounts(**{k: np.array([v]) for k, v in base.items()})
 

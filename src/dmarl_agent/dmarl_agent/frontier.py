@@ -47,6 +47,7 @@ CANDIDATE_FEATURES = 11
 CONTEXT_FEATURES = 7 + COMM_PHASES
 NUM_CHOICES = MAX_CANDIDATES + 2  # K targets, then stay, then comm
 STAY_CHOICE, COMM_CHOICE = MAX_CANDIDATES, MAX_CANDIDATES + 1
+HOLD_CHOICE = NUM_CHOICES  # not a choice of the actor: the agent keeps going to the target it holds
 _NEVER = -1_000_000  # "never happened" step
 MOVE_DELTAS = ACTION_DELTAS[:NUM_MOVES]  # (8, 2) [dy, dx]
 MOVE_PREFERENCE = np.array([0, 4, 1, 5, 2, 6, 3, 7])  # planner ties: straight moves first, then diagonals
@@ -67,8 +68,8 @@ class Candidates:
 
 
 class FrontierMemory:
-    """What each of M agents remembers: its clock, its last action and cell, its last comm, and where it saw
-    teammates (the step of the latest sighting per cell)."""
+    """What each of M agents remembers: its clock, its last action and cell, its last comm, where it saw
+    teammates (the step of the latest sighting per cell), and the target it holds (a macro-action, `hold_steps`)."""
 
     def __init__(self, num: int, height: int, width: int):
         self.t = np.zeros(num, dtype=np.int64)
@@ -77,6 +78,8 @@ class FrontierMemory:
         self.last_comm = np.full(num, _NEVER, dtype=np.int64)
         self.unknown_at_comm = np.full(num, -1, dtype=np.int64)
         self.sighted = np.full((num, height, width), _NEVER, dtype=np.int64)
+        self.target = np.full((num, 2), -1, dtype=np.int64)  # [y, x] of the held target, -1: none
+        self.target_age = np.zeros(num, dtype=np.int64)  # steps since the target was chosen
 
     def collided(self, position: np.ndarray) -> np.ndarray:
         """(M,) bool: the agent chose a move last step and is still on the same cell."""
@@ -185,14 +188,35 @@ def first_steps(free: np.ndarray, unknown: np.ndarray, position: np.ndarray, tar
     return score.argmax(1)
 
 
+def held_targets(c: Candidates, memory: FrontierMemory, position: np.ndarray, hold_steps: int) -> np.ndarray:
+    """(M,) bool: the agent still holds the target it chose (a macro-action): chosen fewer than `hold_steps` steps
+    ago, not reached, and still a frontier cell it can reach (known free, an unknown 8-neighbour)."""
+    M, H, W = c.free.shape
+    target = memory.target
+    held = (target[:, 0] >= 0) & (memory.target_age < hold_steps) & ~(target == position).all(1)
+    rows = np.flatnonzero(held)
+    if rows.size:
+        y, x = target[rows, 0], target[rows, 1]
+        ok = c.free[rows, y, x] & np.isfinite(c.dist[rows, y, x])
+        near = np.zeros(rows.size, dtype=bool)
+        for dy, dx in MOVE_DELTAS:
+            ny, nx = np.clip(y + dy, 0, H - 1), np.clip(x + dx, 0, W - 1)
+            near |= c.unknown[rows, ny, nx]
+        held[rows] = ok & near
+    return held
+
+
 def choices_to_actions(c: Candidates, choice: np.ndarray, position: np.ndarray, action_mask: np.ndarray,
-                       collided: np.ndarray, uniforms: np.ndarray) -> np.ndarray:
+                       collided: np.ndarray, uniforms: np.ndarray, targets: np.ndarray | None = None) -> np.ndarray:
     """The planner: a chosen target becomes the first move of a shortest path to it over known free cells. After a
-    failed move, or when that move is not allowed (a teammate stands there), a random allowed move (`uniforms`)."""
+    failed move, or when that move is not allowed (a teammate stands there), a random allowed move (`uniforms`).
+    `targets` (M, 2): the cell to go to where choice is HOLD_CHOICE (a held target)."""
     actions = np.where(choice == COMM_CHOICE, COMM, STAY).astype(np.int64)
-    idx = np.flatnonzero(choice < MAX_CANDIDATES)
+    idx = np.flatnonzero((choice < MAX_CANDIDATES) | (choice == HOLD_CHOICE))
     if idx.size:
-        target = c.cells.numpy()[idx, choice[idx]]
+        slot = np.minimum(choice[idx], MAX_CANDIDATES - 1)
+        target = np.where((choice[idx] == HOLD_CHOICE)[:, None], targets[idx] if targets is not None else 0,
+                          c.cells.numpy()[idx, slot])
         target_dist = c.dist[idx, target[:, 0], target[:, 1]]
         move = first_steps(c.free[idx], c.unknown[idx], position[idx], target, target_dist)
         moves = np.asarray(action_mask[:, :NUM_MOVES]).astype(bool)

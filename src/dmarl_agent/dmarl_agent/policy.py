@@ -24,6 +24,8 @@ from .features import ObsLayout, actor_features
 from .frontier import (
     COMM_CHOICE,
     COMM_PHASES,
+    HOLD_CHOICE,
+    MAX_CANDIDATES,
     STAY_CHOICE,
     Candidates,
     FrontierActor,
@@ -31,6 +33,7 @@ from .frontier import (
     candidates,
     choice_mask,
     choices_to_actions,
+    held_targets,
 )
 from .networks import Actor
 
@@ -186,13 +189,15 @@ class FrontierDecision:
 def act_frontier(actor: FrontierActor, memory: FrontierMemory, global_map: np.ndarray, trans: np.ndarray,
                  position: np.ndarray, action_mask: np.ndarray, uniforms: np.ndarray | None, move_uniforms: np.ndarray,
                  comm_cells: float, teacher: bool = False, allow_comm: bool = True,
-                 preference: torch.Tensor | None = None) -> FrontierDecision:
+                 preference: torch.Tensor | None = None, hold_steps: int = 0) -> FrontierDecision:
     """M agents choose a frontier target, stay or comm, and the planner turns it into a primitive action.
     global_map, trans: (M, H, W); position: (M, 2); action_mask: (M, 10); uniforms: (M,) for the choice (argmax
     when None); move_uniforms: (M,) for the planner's random move after a failed one. `teacher`: take MinPos's
     target and the heuristics' comm rule (every COMM_PHASES steps when a teammate is in range) instead of the
     actor's choice, for the imitation warm start. `allow_comm=False` masks comm out (an ablation). `preference`:
-    (M, F+2) per-row preference terms in place of the actor's own (`FrontierActor`). Records the choice in
+    (M, F+2) per-row preference terms in place of the actor's own (`FrontierActor`). `hold_steps` > 0: a chosen
+    target is kept (HOLD_CHOICE) until it is reached, is no longer a frontier cell, or hold_steps steps have
+    passed; comm stays the actor's choice at every step (a held target survives a comm). Records the choice in
     `memory`."""
     comm_allowed = np.asarray(action_mask[:, COMM]).astype(bool) & allow_comm
     cand = candidates(global_map, trans, position, memory, comm_allowed, comm_cells)
@@ -206,10 +211,30 @@ def act_frontier(actor: FrontierActor, memory: FrontierMemory, global_map: np.nd
     else:
         choices = choose(log_probs.exp().double().numpy(), uniforms)
     choices = choices.astype(np.int64)
-    actions = choices_to_actions(cand, choices, position, action_mask, memory.collided(position), move_uniforms)
+    if hold_steps > 0 and not teacher:
+        choices = hold_or_choose(cand, memory, position, choices, hold_steps)
+    actions = choices_to_actions(cand, choices, position, action_mask, memory.collided(position), move_uniforms,
+                                 memory.target)
     memory.remember(actions, position, (global_map == UNKNOWN).reshape(len(position), -1).sum(1))
-    log_prob = log_probs.gather(1, torch.from_numpy(choices)[:, None]).squeeze(1)
+    held = torch.from_numpy(choices == HOLD_CHOICE)
+    taken = torch.from_numpy(np.where(choices == HOLD_CHOICE, STAY_CHOICE, choices))
+    log_prob = torch.where(held, 0.0, log_probs.gather(1, taken[:, None]).squeeze(1))  # a held target: no draw
     return FrontierDecision(actions, choices, cand, mask, log_prob)
+
+
+def hold_or_choose(cand, memory: FrontierMemory, position: np.ndarray, choices: np.ndarray,
+                   hold_steps: int) -> np.ndarray:
+    """The macro-action rule: where the agent holds a target and did not choose comm, it keeps the target
+    (HOLD_CHOICE); a target chosen now is held from here on; stay or comm at a decision point drops the target."""
+    held = held_targets(cand, memory, position, hold_steps)
+    keep = held & (choices != COMM_CHOICE)
+    picked = ~held & (choices < MAX_CANDIDATES)
+    rows = np.flatnonzero(picked)
+    memory.target[rows] = cand.cells.numpy()[rows, choices[rows]]
+    memory.target_age[rows] = 1
+    memory.target_age[held] += 1  # the steps a held target has lasted, a comm step included
+    memory.target[~held & ~picked] = -1
+    return np.where(keep, HOLD_CHOICE, choices)
 
 
 def act_frontier_batch(actor: FrontierActor, memory: FrontierMemory, obs: BatchObs, uniforms: np.ndarray | None,
@@ -227,9 +252,10 @@ class FrontierPolicy(_PolicyBase):
     Agent k of world b draws two uniforms a step from its own stream (choice, planner)."""
 
     def __init__(self, actor: FrontierActor, cfg: EnvConfig, name: str = "frontier", mode: str = "sample",
-                 seed: int = 0, teacher: bool = False, allow_comm: bool = True):
+                 seed: int = 0, teacher: bool = False, allow_comm: bool = True, hold_steps: int = 0):
         super().__init__(cfg, name, mode, seed)
         self.actor = actor
+        self.hold_steps = hold_steps  # > 0: a chosen target lasts up to this many steps (`act_frontier`)
         self.teacher = teacher  # act as the imitation teacher (MinPos over the candidates), not the actor
         self.allow_comm = allow_comm  # False: comm is never chosen (the ablation of docs/results_discussion.md)
 
@@ -243,7 +269,8 @@ class FrontierPolicy(_PolicyBase):
         B, N = obs.position.shape[:2]
         u = np.array([r.random(2) for r in self.rngs])  # (B*N, 2): choice, planner
         d = act_frontier_batch(self.actor, self.memory, obs, None if self.mode == "greedy" else u[:, 0], u[:, 1],
-                               self.env.cfg.comm_cells, teacher=self.teacher, allow_comm=self.allow_comm)
+                               self.env.cfg.comm_cells, teacher=self.teacher, allow_comm=self.allow_comm,
+                               hold_steps=self.hold_steps)
         return d.actions.reshape(B, N)
 
     def observe(self, info: dict) -> None:
@@ -265,7 +292,7 @@ class FrontierPolicy(_PolicyBase):
         u = rng.random(2)  # two uniforms a step, as `act` draws them
         return int(act_frontier(self.actor, memory, global_map[None], trans[None], position[None], mask[None],
                                 None if self.mode == "greedy" else u[:1], u[1:], self.cfg.comm_cells,
-                                allow_comm=self.allow_comm).actions[0])
+                                allow_comm=self.allow_comm, hold_steps=self.hold_steps).actions[0])
 
 
 def load_policy(model_dir: str | Path, env_cfg: EnvConfig | None = None, seed: int = 0,
@@ -279,7 +306,7 @@ def load_policy(model_dir: str | Path, env_cfg: EnvConfig | None = None, seed: i
     if meta.get("action_space") == "frontier":
         cfg = env_cfg or EnvConfig.from_dict(meta["env"])
         policy = FrontierPolicy(actors[0], cfg, name=str(model_dir), mode=mode or meta.get("eval_mode", "greedy"),
-                                seed=seed)
+                                seed=seed, hold_steps=int(meta.get("hold_steps", 0)))
     else:
         policy = LearnedPolicy(actors, ObsLayout(**meta["layout"]), EnvConfig.from_dict(meta["env"]),
                                name=str(model_dir), mode=mode or meta.get("eval_mode", "sample"), seed=seed,

@@ -146,7 +146,7 @@ def agent_samples(r: FrontierRollout, adv: torch.Tensor, k: int) -> AgentSamples
 
 
 def es_fitness(env: BatchEnv, actor: FrontierActor, preferences: torch.Tensor, cases, gen: torch.Generator,
-               gamma: float) -> tuple[np.ndarray, np.ndarray]:
+               gamma: float, hold_steps: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Score each of P preference terms by whole greedy episodes on the same maps: `env` holds P x len(cases)
     worlds (member-major), every member sees the same maps, starts and planner uniforms (common random numbers,
     so a pair's difference is its behaviour, not its luck). Returns, per member, the mean over worlds and agents
@@ -158,7 +158,8 @@ def es_fitness(env: BatchEnv, actor: FrontierActor, preferences: torch.Tensor, c
 
     def decide(obs: BatchObs, _t: int) -> np.ndarray:
         move_u = np.tile(torch.rand(B * N, generator=gen, dtype=torch.float64).numpy(), P)
-        d = act_frontier_batch(actor, memory, obs, None, move_u, env.cfg.comm_cells, preference=rows)
+        d = act_frontier_batch(actor, memory, obs, None, move_u, env.cfg.comm_cells, preference=rows,
+                               hold_steps=hold_steps)
         return d.actions.reshape(P * B, N)
 
     rollout = Rollout(env, decide, gamma=gamma).run()
@@ -176,7 +177,7 @@ def es_update(env: BatchEnv, actor: FrontierActor, optim, cases, gen: torch.Gene
     searched[tc.es_coordinates()] = 1.0
     eps = torch.randn(tc.es_pairs, theta.numel(), generator=gen) * searched  # the other coordinates stay put
     population = torch.cat([theta + tc.es_sigma * eps, theta - tc.es_sigma * eps])
-    fitness, steps = es_fitness(env, actor, population, cases, gen, tc.gamma)
+    fitness, steps = es_fitness(env, actor, population, cases, gen, tc.gamma, tc.hold_steps)
     scale = max(float(fitness.std()), 1e-8)
     diff = torch.from_numpy((fitness[: tc.es_pairs] - fitness[tc.es_pairs:]) / scale).float()
     grad = (diff[:, None] * eps).sum(0) / (2 * tc.es_pairs * tc.es_sigma)
@@ -309,7 +310,7 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
                         f"steps/ep {rollout.stats['charts/episode_steps']:.0f}")
         metrics.update({"charts/env_steps": env_steps, "charts/imitating": imitating})
         if (it + 1) % tc.eval_interval == 0 or it + 1 == iterations:
-            policy = FrontierPolicy(actor, cfg, mode="greedy", seed=0)
+            policy = FrontierPolicy(actor, cfg, mode="greedy", seed=0, hold_steps=tc.hold_steps)
             res = evaluate(policy, cfg.replace(horizon=tc.eval_horizon), val_cases, record=None)
             metrics.update({"eval/robustness": res["robustness"], "eval/mean_steps": res["n_steps"]["mean"],
                             "eval/share_comm": res["action_shares"]["comm"]})
@@ -319,7 +320,8 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
         progress(f"{progress_bar(it + 1, iterations)} {kind} {samples / (t2 - t0):.0f} samples/s | {latest_eval}")
         if (it + 1) % tc.checkpoint_interval == 0 or it + 1 == iterations:
             meta = model_meta(tc, FRONTIER_LAYOUT, it + 1, env_steps, wall, "greedy", action_space="frontier",
-                              team_sizes=tc.sizes("team_sizes"), grid_sizes=tc.sizes("grid_sizes"))
+                              team_sizes=tc.sizes("team_sizes"), grid_sizes=tc.sizes("grid_sizes"),
+                              hold_steps=tc.hold_steps)
             save_training_state(out, it, training_tensors([actor], critic, [learner_optim], critic_optim, vnorm),
                                 {"wall_clock_s": wall, "config": asdict(tc)})
             write_model(out, [actor], critic, meta)

@@ -246,7 +246,9 @@ class BatchEnv:
         cfg, N = self.cfg, self.num_agents
         all_rows = self._world_ix
         _moved, collided = self._move(actions)
+        team_before = np.count_nonzero(self.team_known.reshape(self.num_worlds, -1), axis=1)
         explore_gain, local_gain = self._sense(all_rows)
+        team_gain = np.count_nonzero(self.team_known.reshape(self.num_worlds, -1), axis=1) - team_before
         self.unknown_in_global -= explore_gain
         self._refresh_links_and_masks()
         comm = actions == COMM
@@ -272,6 +274,7 @@ class BatchEnv:
             stayed=actions == STAY,
             near_boundary=near_boundary(self.pos, self.height, self.width, cfg.sense_pad),
             collided=collided,
+            team_gain=np.broadcast_to(team_gain[:, None], (self.num_worlds, N)),
         )
         rewards = step_rewards(counts, cfg, N, self.num_cells)
         self.prev_gain = explore_gain

@@ -16,7 +16,7 @@ from typing import Any
 MAP_FAMILIES = ("rect", "rooms")
 MAX_MAP_CELLS = 1000 * 1000  # a larger map would need hours per run and gigabytes of metrics
 START_PLACEMENTS = ("uniform", "clustered")
-REWARD_CASES = (1, 2, 3, 4)
+REWARD_CASES = (1, 2, 3, 4, 5)  # the paper's four, then our team reward (rewards.team_reward)
 
 
 class ConfigError(ValueError):
@@ -37,6 +37,8 @@ class RewardConstants:
     """amount subtracted when the exploration reward is below r_exp (r*_ndi)"""
     r_exp: float = 0.3
     """exploration-reward threshold below which r_ndi applies (r*_exp)"""
+    r_step: float = 0.1
+    """case 5 (ours): what every step costs each agent until the team reaches the target coverage"""
 
 
 @dataclass(frozen=True)
@@ -60,7 +62,8 @@ class EnvConfig:
     start_placement: str = "uniform"
     """'uniform' (distinct free cells anywhere) or 'clustered' (all within r_c of one cell)"""
     reward_case: int = 4
-    """study case of Sec. II-F: 1 (Eq. 10), 2 (Eq. 11), 3 (Eq. 13), 4 (Eq. 15)"""
+    """study case of Sec. II-F: 1 (Eq. 10), 2 (Eq. 11), 3 (Eq. 13), 4 (Eq. 15); 5: our team reward (the team's
+    new cells, minus r_step a step; docs/semantics.md)"""
     horizon: int = 200
     """truncation after this many steps (T = 200 in training; evaluation uses 1000)"""
     coverage_target: float = 0.9

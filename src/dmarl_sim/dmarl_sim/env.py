@@ -162,10 +162,15 @@ class DMARLEnv(ParallelEnv):
             clusters.append(sorted(members))
         return clusters
 
-    def _coverage(self) -> float:
+    def _team_known(self) -> np.ndarray:
+        """(H, W) bool: cells of the team's union map (any agent's local map knows them)."""
         team_known = np.zeros(self.truth.shape, dtype=bool)
         for local in self.local:
             team_known |= local != UNKNOWN
+        return team_known
+
+    def _coverage(self) -> float:
+        team_known = self._team_known()
         free = self.truth == FREE
         return float((team_known & free).sum() / free.sum())
 
@@ -221,10 +226,12 @@ class DMARLEnv(ParallelEnv):
             self.trajectories[k].append(self.pos[k])
 
         # 2. sensing
+        team_before = int(self._team_known().sum())
         explore_gain = np.zeros(N, dtype=np.int64)
         local_gain = np.zeros(N, dtype=np.int64)
         for k in range(N):
             explore_gain[k], local_gain[k] = self._sense(k)
+        team_gain = int(self._team_known().sum()) - team_before
 
         # 3. communication clusters and Eq. 1
         comm = [bool(a == COMM) for a in act]
@@ -265,6 +272,7 @@ class DMARLEnv(ParallelEnv):
             stayed=act == STAY,
             near_boundary=near_boundary(np.array(self.pos), self.height, self.width, cfg.sense_pad),
             collided=collided,
+            team_gain=np.full(N, team_gain),
         )
         reward = step_rewards(counts, cfg, N, self.height * self.width)
         self.prev_gain = explore_gain

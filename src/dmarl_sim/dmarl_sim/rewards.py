@@ -1,4 +1,5 @@
-"""The four reward functions of Sec. II-E/F (Eqs. 7-15), as pure functions of per-agent step counts.
+"""The four reward functions of Sec. II-E/F (Eqs. 7-15), and a fifth of ours (a team reward), as pure functions
+of per-agent step counts.
 
 Every argument is an array of the same shape (one entry per agent, any batch shape). The counts come
 from the world step; readings of the paper are in docs/semantics.md.
@@ -26,6 +27,7 @@ class StepCounts:
     stayed: np.ndarray  # bool, chose stay
     near_boundary: np.ndarray  # bool, the cell after the move is near the boundary
     collided: np.ndarray  # bool, the chosen move failed
+    team_gain: np.ndarray  # cells new to the team's union map this step (the same for every agent of a world)
 
 
 def stationary(counts: StepCounts, cfg: EnvConfig) -> np.ndarray:
@@ -38,6 +40,8 @@ def step_rewards(counts: StepCounts, cfg: EnvConfig, num_agents: int, num_cells:
     """Per-agent reward of the configured study case (float32, same shape as the counts)."""
     c = cfg.rewards
     e_max = float(cfg.e_max)
+    if cfg.reward_case == 5:
+        return team_reward(counts, cfg, num_agents)
     r_exp = counts.explore_gain / e_max  # Eq. 7
     denominator = np.full(r_exp.shape, e_max) if cfg.reward_case == 4 else counts.unknown_before_comm
     safe = np.maximum(denominator, 1)
@@ -57,6 +61,16 @@ def step_rewards(counts: StepCounts, cfg: EnvConfig, num_agents: int, num_cells:
         p = counts.cluster_discoveries / (max(num_agents - 1, 1) * float(num_cells)) + 0.8
         total = r_exp + p * r_com + r_rep
     return np.where(counts.collided, c.r_col, total).astype(np.float32)
+
+
+def team_reward(counts: StepCounts, cfg: EnvConfig, num_agents: int) -> np.ndarray:
+    """Case 5 (ours, not the paper's): every agent is paid the team's new cells, per agent and sensing window,
+    and charged r_step for every step until the team reaches the target coverage (the episode ends there). The
+    gains of a run add up to about the same for every policy that finishes, so the return is, up to that and to
+    discounting, -r_step x steps: it ranks policies as steps-to-target does (`dmarl reward-check`). No term for
+    comm, stay or collisions: each costs the team a step, and that is all it costs."""
+    gain = counts.team_gain / (float(num_agents) * float(cfg.e_max))
+    return (gain - cfg.rewards.r_step).astype(np.float32)
 
 
 def near_boundary(pos: np.ndarray, height: int, width: int, pad: int) -> np.ndarray:

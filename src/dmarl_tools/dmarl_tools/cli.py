@@ -421,6 +421,8 @@ def cmd_reward_check(args: argparse.Namespace) -> int:
         raise CliError(f"--team-sizes must be comma-separated whole numbers, got {args.team_sizes!r}") from None
     if any(n < 1 for n in sizes):
         raise CliError(f"--team-sizes must be >= 1, got {sizes}")
+    if args.out:
+        check_writable(args.out, "--out")  # named now, not after the runs
     result = reward_check(sizes, args.worlds, args.horizon)
     if args.out:
         atomic_write_json(args.out, result)

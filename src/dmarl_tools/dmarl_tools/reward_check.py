@@ -1,6 +1,7 @@
 """Does a reward case rank policies as the metric does? For fixed behaviours (MinPos, minpos-gain, the frontier
-warm start's teacher) on training-distribution maps, the per-agent discounted return of each of the four reward
-cases beside the steps to 90 %. RL can only find a behaviour its reward pays for: where a faster explorer earns
+warm start's teacher) on training-distribution maps, the per-agent discounted return of each reward case (the
+paper's four and our team reward, case 5) beside the steps to 90 %, and whether the returns order the policies as
+their steps do. RL can only find a behaviour its reward pays for: where a faster explorer earns
 less return, no amount of training on that case will prefer it (docs/training.md).
 """
 
@@ -11,7 +12,7 @@ from dmarl_agent.policy import FrontierPolicy
 from dmarl_agent.run import training_maps
 from dmarl_sim.baselines import Baseline
 from dmarl_sim.batch_env import BatchEnv
-from dmarl_sim.config import EnvConfig
+from dmarl_sim.config import REWARD_CASES, EnvConfig
 from dmarl_sim.rollout import Rollout
 
 POLICIES = ("minpos", "minpos-gain", "frontier-teacher")
@@ -38,16 +39,24 @@ def returns_and_steps(name: str, cfg: EnvConfig, worlds: int, gamma: float) -> t
     return rollout.mean_return(), float(rollout.steps_to_target().mean())
 
 
+def ranks_as_steps(row: dict) -> bool:
+    """The policies ordered by return (highest first) are the policies ordered by steps (fewest first)."""
+    by_return = sorted(row, key=lambda p: -row[p]["return"])
+    by_steps = sorted(row, key=lambda p: row[p]["steps"])
+    return by_return == by_steps
+
+
 def reward_check(team_sizes=(2, 4, 8), worlds: int = 16, horizon: int = 400, gamma: float = 0.99,
-                 log=print) -> dict:
-    """{case: {team size: {policy: {"return": R, "steps": S}}}} for the four reward cases; logs a table."""
+                 cases=REWARD_CASES, log=print) -> dict:
+    """{case: {team size: {policy: {"return": R, "steps": S}, "ranks_as_steps": bool}}}; logs a table."""
     out: dict = {}
-    for case in (1, 2, 3, 4):
+    for case in cases:
         out[case] = {}
         for n in team_sizes:
             cfg = EnvConfig(num_agents=n, horizon=horizon, reward_case=case, comm_without_gain_is_stay=False)
             row = {p: dict(zip(("return", "steps"), returns_and_steps(p, cfg, worlds, gamma))) for p in POLICIES}
-            out[case][n] = row
+            out[case][n] = {**row, "ranks_as_steps": ranks_as_steps(row)}
             log(f"case {case}  N={n}  " + "  |  ".join(f"{p} return {v['return']:7.2f} steps {v['steps']:6.1f}"
-                                                    for p, v in row.items()))
+                                                    for p, v in row.items())
+                + f"  |  ranks as steps: {'yes' if ranks_as_steps(row) else 'no'}")
     return out
