@@ -67,9 +67,11 @@ def test_reward_check_writes_each_case_and_policy_and_ranks_by_the_reward_case(t
     # a fixed behaviour explores the same whatever it is paid: the steps agree across the cases, the returns do not
     for policy in POLICIES:
         assert len({data[case]["2"][policy]["steps"] for case in data}) == 1, policy
-    for case in data:  # the verdict is the orders' agreement, as the figures show it
+    for case in data:  # the verdict is the orders' agreement, as the figures show it (ties of 1 % aside)
         row = {p: data[case]["2"][p] for p in POLICIES}
-        agree = sorted(row, key=lambda p: -row[p]["return"]) == sorted(row, key=lambda p: row[p]["steps"])
+        agree = all((row[a]["steps"] < row[b]["steps"]) == (row[a]["return"] > row[b]["return"])
+                    for a in POLICIES for b in POLICIES
+                    if abs(row[a]["steps"] - row[b]["steps"]) > 0.01 * max(row[a]["steps"], row[b]["steps"]))
         assert data[case]["2"]["ranks_as_steps"] == agree
     assert data["4"]["2"]["minpos"]["return"] != data["1"]["2"]["minpos"]["return"]
     assert main(["reward-check", "--team-sizes", "0"]) == 2
@@ -105,3 +107,13 @@ def test_compare_runs_both_policies_on_the_same_maps_as_eval_does(tmp_path, caps
     assert data["paired"]["mean_difference"] == pytest.approx(steps.mean())
     assert "paired difference" in capsys.readouterr().out
     assert main(["compare", "--policy", "minpos", "--with", "no-such-policy", "--maps", "2"]) == 2
+
+
+def test_a_reward_ranks_as_steps_when_every_clear_difference_in_steps_is_one_in_return():
+    from dmarl_tools.reward_check import ranks_as_steps
+
+    row = {"a": {"steps": 100.0, "return": 5.0}, "b": {"steps": 150.0, "return": 2.0},
+           "c": {"steps": 100.5, "return": 6.0}}  # a and c are a tie (0.5 %): either order is fine
+    assert ranks_as_steps(row)
+    row["b"]["return"] = 5.5  # b is clearly slower but earns more than a
+    assert not ranks_as_steps(row)

@@ -210,7 +210,7 @@ def test_the_frontier_section_regenerates_in_place_from_a_frontier_model(tmp_pat
     train_frontier(tc, log=lambda *_: None)
     docs.mkdir()
     (docs / "results.md").write_text(f"# Results\n\nthe study\n\n{FRONTIER_BEGIN}\nold\n{FRONTIER_END}\n\ntail\n")
-    out = frontier_report(models, docs, maps=1, transfer_settings=((2, 24, 30, 1),), horizon=30)
+    out = frontier_report(models, docs, maps=1, transfer_settings=((2, 24, 30, 1),), horizon=30, paired_maps=2)
     text = out.read_text()
     assert text.startswith("# Results\n\nthe study\n\n") and text.endswith("\n\ntail\n")  # the rest is kept
     section = text.split(FRONTIER_BEGIN, 1)[1].split(FRONTIER_END, 1)[0]
@@ -220,3 +220,6 @@ def test_the_frontier_section_regenerates_in_place_from_a_frontier_model(tmp_pat
     assert {"case4_frontier", "minpos", "minpos-gain", "frontier"} <= set(data["test"])
     assert sorted(data["families"]) == ["clustered", "dense", "rooms"]
     assert data["test_comm_masked"]["case4_frontier"]["action_shares"]["comm"] == 0  # the ablation masks comm
+    paired = data["paired_with_minpos_gain"]["case4_frontier"]
+    assert paired["maps"] == ["paired_00", "paired_01"] and paired["reference"]["policy"] == "minpos-gain"
+    assert "### Paired with minpos-gain on 2 maps" in section

@@ -49,13 +49,21 @@ def compare(policy, reference, cfg: EnvConfig, cases: list[MapCase], seed: int =
     """Both policies on `cases` (same maps, same starts, same world `cfg`), their summaries and the paired
     difference of steps (policy minus reference: below 0 is fewer steps; `seed`: the bootstrap's stream)."""
     runs = [evaluate(p, cfg, cases, record=None) for p in (policy, reference)]
+    return compare_runs(*runs, cfg, seed=seed)
+
+
+def compare_runs(run: dict[str, Any], reference: dict[str, Any], cfg: EnvConfig, seed: int = 0) -> dict[str, Any]:
+    """`compare` from two `evaluate` results in world `cfg` on the same maps (a reference run can serve several
+    policies)."""
+    if run["maps"] != reference["maps"] or run["horizon"] != reference["horizon"]:
+        raise ValueError("a paired comparison needs both runs on the same maps and horizon")
     summary = [{"policy": r["policy"], "n_steps_mean": r["n_steps"]["mean"], "robustness": r["robustness"]}
-               for r in runs]
-    return {"policy": summary[0], "reference": summary[1], "horizon": cfg.horizon, "num_agents": cfg.num_agents,
-            "grid_size": cfg.grid_size, "maps": [c.name for c in cases],
-            "paired": paired_difference(np.array(runs[0]["n_steps"]["per_map"]),
-                                        np.array(runs[1]["n_steps"]["per_map"]), seed=seed),
-            "per_map_steps": {"policy": runs[0]["n_steps"]["per_map"], "reference": runs[1]["n_steps"]["per_map"]}}
+               for r in (run, reference)]
+    return {"policy": summary[0], "reference": summary[1], "horizon": run["horizon"],
+            "num_agents": cfg.num_agents, "grid_size": cfg.grid_size, "maps": run["maps"],
+            "paired": paired_difference(np.array(run["n_steps"]["per_map"]),
+                                        np.array(reference["n_steps"]["per_map"]), seed=seed),
+            "per_map_steps": {"policy": run["n_steps"]["per_map"], "reference": reference["n_steps"]["per_map"]}}
 
 
 def report(result: dict[str, Any]) -> str:

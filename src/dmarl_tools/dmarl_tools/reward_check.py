@@ -39,11 +39,19 @@ def returns_and_steps(name: str, cfg: EnvConfig, worlds: int, gamma: float) -> t
     return rollout.mean_return(), float(rollout.steps_to_target().mean())
 
 
+TIE = 0.01  # steps within 1 % of each other are a tie: no reward has to order them
+
+
 def ranks_as_steps(row: dict) -> bool:
-    """The policies ordered by return (highest first) are the policies ordered by steps (fewest first)."""
-    by_return = sorted(row, key=lambda p: -row[p]["return"])
-    by_steps = sorted(row, key=lambda p: row[p]["steps"])
-    return by_return == by_steps
+    """Every pair of policies whose steps differ by more than TIE is ordered by return (higher) as by steps
+    (fewer)."""
+    names = sorted(row)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            sa, sb = row[a]["steps"], row[b]["steps"]
+            if abs(sa - sb) > TIE * max(sa, sb) and (sa < sb) != (row[a]["return"] > row[b]["return"]):
+                return False
+    return True
 
 
 def reward_check(team_sizes=(2, 4, 8), worlds: int = 16, horizon: int = 400, gamma: float = 0.99,
