@@ -295,5 +295,19 @@ def test_a_held_target_lasts_at_most_hold_steps_and_the_deployed_brain_takes_the
             break
     assert any(held), "no target was ever kept for a second step"
     assert max(ages) <= 4, "a target is chosen anew after hold_steps steps at the latest"
-    with pytest.raises(ValueError, match="--hold-steps needs --frontier-learner es"):
-        TrainConfig(action_space="frontier", hold_steps=4).validate()
+    with pytest.raises(ValueError, match="--hold-steps needs --action-space frontier"):
+        TrainConfig(hold_steps=4).validate()
+
+
+def test_happo_over_held_targets_trains_and_the_model_keeps_its_hold(tmp_path):
+    out = tmp_path / "held"
+    tc = TrainConfig(env=EnvConfig(grid_size=16, horizon=40), action_space="frontier", team_sizes="2",
+                     imitation_iterations=1, hold_steps=3, total_steps=3 * 4 * 40, num_worlds=4, hidden=16,
+                     epochs=1, eval_interval=10, eval_maps=1, eval_horizon=40, checkpoint_interval=1, out=str(out),
+                     log_tensorboard=False, threads=1, eval_at_end=False)
+    train(tc, log=lambda *_: None)
+    meta = json.loads((out / "config.json").read_text())
+    assert meta["hold_steps"] == 3 and meta["train"]["iterations"] == 3
+    rows = (out / "logs" / "metrics.csv").read_text().splitlines()
+    assert "losses/policy" in rows[0] and len(rows) == 4
+    assert load_policy(out).hold_steps == 3

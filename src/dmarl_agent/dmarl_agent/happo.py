@@ -63,6 +63,37 @@ def gae(rewards: torch.Tensor, alive: torch.Tensor, terminal: torch.Tensor, valu
     return adv, adv + values[:-1]
 
 
+def macro_gae(rewards: torch.Tensor, alive: torch.Tensor, terminal: torch.Tensor, values: torch.Tensor,
+              decision: torch.Tensor, gamma: float, lam: float) -> torch.Tensor:
+    """`gae` over macro-actions (an SMDP): agent k decides at the steps where decision[t, b, k] (a held target is
+    no decision), and a decision at t lasts the tau steps until k's next decision. Its advantage is
+    delta = R + gamma^tau V(next decision) - V(t), R = the rewards of those tau steps discounted from t, plus
+    gamma^tau lam x the next decision's advantage. rewards, values, decision as `gae` (values (T+1, B, N));
+    returns (T, B, N) advantages, meaningful at the decision steps (0 elsewhere). With a decision at every step
+    it is `gae`'s advantage."""
+    T = rewards.shape[0]
+    adv = torch.zeros_like(rewards)
+    pending = torch.zeros_like(rewards[0])  # discounted rewards from t up to the next decision
+    discount = torch.ones_like(rewards[0])  # gamma^tau to the next decision
+    next_value, next_adv = values[T].clone(), torch.zeros_like(rewards[0])  # the last step bootstraps from V(s_T)
+    for t in reversed(range(T)):
+        ended = terminal[t][:, None].expand_as(pending)  # nothing after a terminal step
+        next_value = torch.where(ended, 0.0, next_value)
+        next_adv = torch.where(ended, 0.0, next_adv)
+        pending = torch.where(ended, 0.0, pending)
+        discount = torch.where(ended, 1.0, discount)
+        pending = rewards[t] + gamma * pending
+        discount = gamma * discount
+        here = decision[t]
+        a = pending + discount * next_value - values[t] + discount * lam * next_adv
+        adv[t] = torch.where(here, a, 0.0)
+        next_value = torch.where(here, values[t], next_value)
+        next_adv = torch.where(here, a, next_adv)
+        pending = torch.where(here, 0.0, pending)
+        discount = torch.where(here, 1.0, discount)
+    return adv
+
+
 FACTOR_CLAMP = 10.0  # bounds M so one agent's large ratio cannot swamp the next agents' objectives
 
 
@@ -80,30 +111,42 @@ class AgentSamples:
     actions: torch.Tensor  # (S,) chosen action (or choice) index
     old_logp: torch.Tensor  # (S,) log pi_old
     adv: torch.Tensor  # (S,) advantages (normalised here)
+    chosen: torch.Tensor | None = None  # (S,) bool: the agent drew this action (False: a held macro-action)
 
 
 def happo_actor_updates(actors, optims, samples_of, tc: TrainConfig, order: np.ndarray) -> dict:
     """Sequential HAPPO update. The agent order is a random permutation each iteration; the correction factor
     M (Eq. 3) starts at 1 and is multiplied by each updated agent's ratio pi_new/pi_old before the next agent
     optimises its clipped objective (Eq. 2) on M * A. `samples_of(k)` gives agent k's AgentSamples; `actors[k]`
-    may be one shared network for every k (the frontier policy), updated k after k in the same order."""
+    may be one shared network for every k (the frontier policy), updated k after k in the same order. Samples with
+    `chosen` False (a step of a held macro-action) keep ratio 1: they enter neither the objective nor M."""
     factor: torch.Tensor | None = None
     losses, entropies, clipfracs = [], [], []
     for k in order:
         s = samples_of(k)
         S = len(s.actions)
         factor = torch.ones(S) if factor is None else factor
-        A = (s.adv - s.adv.mean()) / (s.adv.std() + 1e-8)
+        if s.chosen is None:
+            A = (s.adv - s.adv.mean()) / (s.adv.std() + 1e-8)
+        else:
+            A = torch.where(s.chosen, (s.adv - s.adv[s.chosen].mean()) / (s.adv[s.chosen].std() + 1e-8), 0.0)
         for _ in range(tc.epochs):
             perm = torch.randperm(S)
             for mb in perm.chunk(tc.minibatches):
                 logits = actors[k](*(x[mb] for x in s.inputs), None if s.mask is None else s.mask[mb])
                 logp_all = torch.log_softmax(logits, -1)
                 new = logp_all.gather(1, s.actions[mb, None]).squeeze(1)
+                if s.chosen is not None:
+                    new = torch.where(s.chosen[mb], new, s.old_logp[mb])
                 ratio = torch.exp(new - s.old_logp[mb])
                 surr = torch.min(ratio * A[mb], torch.clamp(ratio, 1 - tc.clip, 1 + tc.clip) * A[mb])
-                entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
-                loss = -(factor[mb] * surr).mean() - tc.ent_coef * entropy
+                if s.chosen is None:
+                    entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
+                    loss = -(factor[mb] * surr).mean() - tc.ent_coef * entropy
+                else:
+                    w = s.chosen[mb].float()
+                    entropy = -((logp_all.exp() * logp_all).sum(-1) * w).sum() / w.sum().clamp(min=1.0)
+                    loss = -(factor[mb] * surr * w).sum() / w.sum().clamp(min=1.0) - tc.ent_coef * entropy
                 optims[k].zero_grad()
                 loss.backward()
                 nn.utils.clip_grad_norm_(actors[k].parameters(), tc.max_grad_norm)
@@ -114,6 +157,8 @@ def happo_actor_updates(actors, optims, samples_of, tc: TrainConfig, order: np.n
         with torch.no_grad():
             logits = actors[k](*s.inputs, s.mask)
             new_all = torch.log_softmax(logits, -1).gather(1, s.actions[:, None]).squeeze(1)
+            if s.chosen is not None:
+                new_all = torch.where(s.chosen, new_all, s.old_logp)
             factor = correction_factor(factor, new_all, s.old_logp)
     return {"losses/policy": float(np.mean(losses)), "losses/entropy": float(np.mean(entropies)),
             "losses/clipfrac": float(np.mean(clipfracs)), "losses/factor_std": float(factor.std())}

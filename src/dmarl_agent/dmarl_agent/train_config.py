@@ -45,8 +45,9 @@ class TrainConfig:
     """es only: comma-separated coordinates of the preference term that ES perturbs and moves (names in
     dmarl_agent.frontier.PREFERENCE_NAMES, e.g. is_nearest,is_minpos,is_utility_pick,stay,comm); empty: all"""
     hold_steps: int = 0
-    """frontier, es only: a chosen target is kept until reached, no longer a frontier, or this many steps (a
-    macro-action; comm stays a choice at every step); 0: a target is chosen anew every step"""
+    """frontier only: a chosen target is kept until reached, no longer a frontier, or this many steps (a
+    macro-action; comm stays a choice at every step; HAPPO's advantages then run over decisions); 0: a target is
+    chosen anew every step"""
     layout: str = "centred"
     """observation layout: 'centred' (crop + pooled view + memory) or 'plain' (the paper's 3 maps)"""
     masks: bool = True
@@ -126,9 +127,8 @@ class TrainConfig:
         self.es_coordinates()  # raises naming an unknown coordinate
         if self.hold_steps < 0:
             raise ValueError(f"--hold-steps must be >= 0, got {self.hold_steps}")
-        if self.hold_steps and self.frontier_learner != "es":
-            raise ValueError("--hold-steps needs --frontier-learner es (HAPPO's per-step ratios do not cover the "
-                             "steps a target is held)")
+        if self.hold_steps and self.action_space != "frontier":
+            raise ValueError("--hold-steps needs --action-space frontier (a held target is a frontier choice)")
         if self.imitation_iterations < 0:
             raise ValueError(f"--imitation-iterations must be >= 0, got {self.imitation_iterations}")
         for name, low in (("team_sizes", 1), ("grid_sizes", 8)):

@@ -38,14 +38,16 @@ from .checkpoint import save_training_state, training_tensors, write_model
 from .frontier import (
     BLOCK,
     CANDIDATE_FEATURES,
+    HOLD_CHOICE,
     MAX_CANDIDATES,
+    STAY_CHOICE,
     FrontierActor,
     FrontierCritic,
     FrontierMemory,
     candidates,
     choice_mask,
 )
-from .happo import AgentSamples, ValueNorm, critic_update, gae, happo_actor_updates
+from .happo import AgentSamples, ValueNorm, critic_update, gae, happo_actor_updates, macro_gae
 from .policy import FrontierPolicy, act_frontier_batch
 from .run import (
     MetricsLog,
@@ -97,7 +99,8 @@ def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: to
 
     def decide(obs: BatchObs, _t: int) -> np.ndarray:
         u = torch.rand(M, 2, generator=gen, dtype=torch.float64).numpy()
-        d = act_frontier_batch(actor, memory, obs, u[:, 0], u[:, 1], env.cfg.comm_cells, teacher=teacher)
+        d = act_frontier_batch(actor, memory, obs, u[:, 0], u[:, 1], env.cfg.comm_cells, teacher=teacher,
+                               hold_steps=tc.hold_steps)
         feats.append(d.candidates.features.view(B, N, MAX_CANDIDATES, -1))
         context.append(d.candidates.context.view(B, N, -1))
         masks.append(d.mask.view(B, N, -1))
@@ -137,12 +140,17 @@ def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: to
 
 
 def agent_samples(r: FrontierRollout, adv: torch.Tensor, k: int) -> AgentSamples:
-    """Agent k's alive samples (the actor's inputs: candidate features, context; its choice mask)."""
+    """Agent k's alive samples (the actor's inputs: candidate features, context; its choice mask). With held
+    targets (macro-actions) a held step is a sample of ratio 1 (`chosen` False), so every agent's samples stay
+    aligned for HAPPO's correction factor."""
     T = len(r.choices)
     alive = r.alive.reshape(-1)
+    choices = r.choices[:, :, k].reshape(-1)[alive]
+    held = choices == HOLD_CHOICE
     return AgentSamples((r.feats[:T, :, k].flatten(0, 1)[alive], r.context[:T, :, k].flatten(0, 1)[alive]),
-                        r.masks[:T, :, k].flatten(0, 1)[alive], r.choices[:, :, k].reshape(-1)[alive],
-                        r.logp[:, :, k].reshape(-1)[alive], adv[:, :, k].reshape(-1)[alive])
+                        r.masks[:T, :, k].flatten(0, 1)[alive], torch.where(held, STAY_CHOICE, choices),
+                        r.logp[:, :, k].reshape(-1)[alive], adv[:, :, k].reshape(-1)[alive],
+                        ~held if bool(held.any()) else None)
 
 
 def es_fitness(env: BatchEnv, actor: FrontierActor, preferences: torch.Tensor, cases, gen: torch.Generator,
@@ -290,6 +298,9 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
                 values = vnorm.denormalize(critic(*rollout.critic_inputs(slice(0, T + 1))).unsqueeze(-1))[..., 0]
             values = values.view(T + 1, tc.num_worlds, n)
             adv, returns = gae(rollout.rewards, rollout.alive, rollout.terminal, values, tc.gamma, tc.gae_lambda)
+            if tc.hold_steps and not imitating:  # the actor's advantages over its decisions; the critic's per step
+                adv = macro_gae(rollout.rewards, rollout.alive, rollout.terminal, values,
+                                rollout.choices != HOLD_CHOICE, tc.gamma, tc.gae_lambda)
             if imitating:
                 metrics = imitation_update(actor, imitation_optim, rollout, tc)
             else:
