@@ -299,15 +299,22 @@ def test_a_held_target_lasts_at_most_hold_steps_and_the_deployed_brain_takes_the
         TrainConfig(hold_steps=4).validate()
 
 
-def test_happo_over_held_targets_trains_and_the_model_keeps_its_hold(tmp_path):
-    out = tmp_path / "held"
-    tc = TrainConfig(env=EnvConfig(grid_size=16, horizon=40), action_space="frontier", team_sizes="2",
-                     imitation_iterations=1, hold_steps=3, total_steps=3 * 4 * 40, num_worlds=4, hidden=16,
-                     epochs=1, eval_interval=10, eval_maps=1, eval_horizon=40, checkpoint_interval=1, out=str(out),
-                     log_tensorboard=False, threads=1, eval_at_end=False)
-    train(tc, log=lambda *_: None)
-    meta = json.loads((out / "config.json").read_text())
-    assert meta["hold_steps"] == 3 and meta["train"]["iterations"] == 3
-    rows = (out / "logs" / "metrics.csv").read_text().splitlines()
-    assert "losses/policy" in rows[0] and len(rows) == 4
-    assert load_policy(out).hold_steps == 3
+def test_happo_over_held_targets_with_the_team_critic_trains_resumes_and_keeps_its_hold(tmp_path):
+    def config(out, iterations: int, resume: bool = False) -> TrainConfig:
+        return TrainConfig(env=EnvConfig(grid_size=16, horizon=40), action_space="frontier", team_sizes="2,3",
+                           grid_sizes="16,20", imitation_iterations=1, hold_steps=3, critic="team",
+                           total_steps=iterations * 4 * 40, num_worlds=4, hidden=16, epochs=1, eval_interval=10,
+                           eval_maps=1, eval_horizon=40, checkpoint_interval=1, out=str(out), log_tensorboard=False,
+                           threads=1, eval_at_end=False, resume=resume)
+
+    train(config(tmp_path / "whole", 4), log=lambda *_: None)
+    train(config(tmp_path / "parts", 2), log=lambda *_: None)
+    train(config(tmp_path / "parts", 4, resume=True), log=lambda *_: None)
+    meta = json.loads((tmp_path / "whole" / "config.json").read_text())
+    assert meta["hold_steps"] == 3 and meta["critic"] == "team" and meta["train"]["iterations"] == 4
+    assert meta["files"] == json.loads((tmp_path / "parts" / "config.json").read_text())["files"]  # bit for bit
+    rows = (tmp_path / "whole" / "logs" / "metrics.csv").read_text().splitlines()
+    assert "losses/policy" in rows[0] and len(rows) == 5
+    assert load_policy(tmp_path / "whole").hold_steps == 3  # the team critic loads with it (never deployed)
+    with pytest.raises(ValueError, match="--critic must be"):
+        TrainConfig(action_space="frontier", critic="global").validate()

@@ -262,7 +262,7 @@ def _primitive_networks(meta: dict, saved: EnvConfig, model_dir: Path) -> tuple[
 
 
 def _frontier_networks(meta: dict, model_dir: Path) -> tuple[list[torch.nn.Module], torch.nn.Module]:
-    from .frontier import CANDIDATE_FEATURES, MAX_CANDIDATES, FrontierActor, FrontierCritic
+    from .frontier import CANDIDATE_FEATURES, MAX_CANDIDATES, FrontierActor, FrontierCritic, TeamCritic
 
     layout = meta["layout"]
     if (layout.get("candidates"), layout.get("features")) != (MAX_CANDIDATES, CANDIDATE_FEATURES):
@@ -270,7 +270,8 @@ def _frontier_networks(meta: dict, model_dir: Path) -> tuple[list[torch.nn.Modul
             f"{model_dir}/config.json: trained on {layout.get('candidates')} candidates with "
             f"{layout.get('features', 10)} features each; this version offers {MAX_CANDIDATES} with "
             f"{CANDIDATE_FEATURES} (retrain with `dmarl train --action-space frontier`)")
-    return [FrontierActor(meta["hidden"])], FrontierCritic(meta["hidden"])
+    critic = TeamCritic(meta["hidden"]) if meta.get("critic") == "team" else FrontierCritic(meta["hidden"])
+    return [FrontierActor(meta["hidden"])], critic
 
 
 # ----------------------------------------------------------------- training states for --resume

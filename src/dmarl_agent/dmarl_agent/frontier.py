@@ -309,3 +309,49 @@ class FrontierCritic(nn.Module):
         agent = agent.view(B, N, -1)
         team = agent.mean(1, keepdim=True).expand(-1, N, -1)
         return self.head(torch.cat([agent, team, world[:, None].expand(-1, N, -1)], -1))[..., 0]
+
+
+TEAM_MAP_CHANNELS = 5  # the union map's free, occupied and unknown cells, every agent's cell, every held target
+TEAM_POOL = 4  # the map features are pooled to TEAM_POOL x TEAM_POOL cells: any map size gives one width
+
+
+def team_map_planes(state: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+    """(S, TEAM_MAP_CHANNELS, H, W) float planes from BatchEnv.state() rows (S, 2, H, W) int8 and the agents' held
+    targets (S, N, 2) (-1: none)."""
+    team, agents = state[:, 0].long(), state[:, 1]
+    S, H, W = team.shape
+    planes = torch.zeros(S, TEAM_MAP_CHANNELS, H, W)
+    planes[:, :3] = torch.nn.functional.one_hot(team, 3).permute(0, 3, 1, 2).float()  # FREE, OCCUPIED, UNKNOWN
+    planes[:, 3] = (agents > 0).float()
+    rows, k = torch.nonzero(targets[..., 0] >= 0, as_tuple=True)
+    planes[rows, 4, targets[rows, k, 0], targets[rows, k, 1]] = 1.0
+    return planes
+
+
+class TeamCritic(nn.Module):
+    """A centralized critic (training only, never deployed): V_k from what no agent knows alone, the team's union
+    map with every agent's cell and held target (a small CNN, pooled to a fixed size), beside agent k's own
+    embedding, the team's mean embedding, k's cell and target, and the world's coverage and clock.
+    feats (B, N, K, F), context (B, N, C), valid (B, N, K), world (B, 2), state (B, 2, H, W) int8,
+    positions (B, N, 2), targets (B, N, 2) -> (B, N)."""
+
+    def __init__(self, hidden: int = 64):
+        super().__init__()
+        self.encoder = CandidateEncoder(hidden)
+        self.maps = nn.Sequential(nn.Conv2d(TEAM_MAP_CHANNELS, 16, 3, stride=2, padding=1), nn.ReLU(),
+                                  nn.Conv2d(16, 32, 3, stride=2, padding=1), nn.ReLU(),
+                                  nn.AdaptiveAvgPool2d(TEAM_POOL), nn.Flatten(),
+                                  nn.Linear(32 * TEAM_POOL**2, hidden), nn.ReLU())
+        self.head = _mlp(5 * hidden + 6, hidden, 1, 1.0)
+
+    def forward(self, feats, context, valid, world, state, positions, targets) -> torch.Tensor:
+        B, N = context.shape[:2]
+        H, W = state.shape[-2:]
+        _, agent = self.encoder(feats.flatten(0, 1), context.flatten(0, 1), valid.flatten(0, 1))
+        agent = agent.view(B, N, -1)
+        team = agent.mean(1, keepdim=True).expand(-1, N, -1)
+        maps = self.maps(team_map_planes(state, targets))[:, None].expand(-1, N, -1)
+        scale = torch.tensor([H, W], dtype=torch.float32)
+        own = torch.cat([positions / scale, torch.where(targets >= 0, targets / scale, -1.0)], -1)
+        return self.head(torch.cat([agent, team, maps, own, world[:, None].expand(-1, N, -1)], -1))[..., 0]
+

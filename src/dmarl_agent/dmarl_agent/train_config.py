@@ -48,6 +48,9 @@ class TrainConfig:
     """frontier only: a chosen target is kept until reached, no longer a frontier, or this many steps (a
     macro-action; comm stays a choice at every step; HAPPO's advantages then run over decisions); 0: a target is
     chosen anew every step"""
+    critic: str = "local"
+    """frontier only: 'local' (each agent's candidates, the team's mean embedding, coverage and clock) or 'team'
+    (also the team's union map with every agent's cell and held target: a centralized critic, training only)"""
     layout: str = "centred"
     """observation layout: 'centred' (crop + pooled view + memory) or 'plain' (the paper's 3 maps)"""
     masks: bool = True
@@ -125,6 +128,10 @@ class TrainConfig:
             raise ValueError(f"--es-pairs must be >= 1 and --es-sigma, --es-lr > 0, got {self.es_pairs}, "
                              f"{self.es_sigma}, {self.es_lr}")
         self.es_coordinates()  # raises naming an unknown coordinate
+        if self.critic not in ("local", "team"):
+            raise ValueError(f"--critic must be 'local' or 'team', got {self.critic!r}")
+        if self.critic == "team" and self.action_space != "frontier":
+            raise ValueError("--critic team needs --action-space frontier")
         if self.hold_steps < 0:
             raise ValueError(f"--hold-steps must be >= 0, got {self.hold_steps}")
         if self.hold_steps and self.action_space != "frontier":

@@ -44,6 +44,7 @@ from .frontier import (
     FrontierActor,
     FrontierCritic,
     FrontierMemory,
+    TeamCritic,
     candidates,
     choice_mask,
 )
@@ -81,11 +82,14 @@ class FrontierRollout:
     alive: torch.Tensor  # (T, B) the world had not finished before step t
     terminal: torch.Tensor  # (T, B) the world terminated (coverage reached) at step t
     stats: dict
+    team: tuple[torch.Tensor, ...] = ()  # team critic: state (T+1, B, 2, H, W), cells, targets (T+1, B, N, 2)
 
     def critic_inputs(self, steps: slice) -> tuple[torch.Tensor, ...]:
-        """(feats, context, valid, world) of the given steps, flattened over (step, world)."""
+        """(feats, context, valid, world[, state, positions, targets]) of the given steps, flattened over (step,
+        world)."""
         return (self.feats[steps].flatten(0, 1), self.context[steps].flatten(0, 1),
-                self.masks[steps][..., :MAX_CANDIDATES].flatten(0, 1), self.world[steps].flatten(0, 1))
+                self.masks[steps][..., :MAX_CANDIDATES].flatten(0, 1), self.world[steps].flatten(0, 1),
+                *(x[steps].flatten(0, 1) for x in self.team))
 
 
 def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: torch.Generator,
@@ -96,6 +100,12 @@ def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: to
     memory = FrontierMemory(M, env.height, env.width)
     feats, context, masks, world = [], [], [], []
     choices, logp, rewards, alive, terminal = [], [], [], [], []
+    team: tuple[list, list, list] = ([], [], [])  # the team critic's inputs (tc.critic == "team")
+
+    def note_team() -> None:
+        if tc.critic == "team":
+            for store, x in zip(team, (env.state(), env.pos, memory.target.reshape(B, N, 2))):
+                store.append(torch.from_numpy(x.copy()))
 
     def decide(obs: BatchObs, _t: int) -> np.ndarray:
         u = torch.rand(M, 2, generator=gen, dtype=torch.float64).numpy()
@@ -107,6 +117,7 @@ def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: to
         world.append(torch.from_numpy(np.stack([env.coverage, env.t / T], 1)).float())
         choices.append(torch.from_numpy(d.choices).view(B, N))
         logp.append(d.log_prob.view(B, N))
+        note_team()
         return d.actions.reshape(B, N)
 
     ep_reward = np.zeros(B)
@@ -125,6 +136,7 @@ def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: to
     context.append(last.context.view(B, N, -1))
     masks.append(choice_mask(last, comm_allowed).view(B, N, -1))
     world.append(torch.from_numpy(np.stack([env.coverage, env.t / T], 1)).float())
+    note_team()
     term_t = torch.stack(terminal)
     stats = {
         "charts/episode_reward": float(ep_reward.mean()),
@@ -136,7 +148,8 @@ def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: to
     }
     return FrontierRollout(torch.stack(feats), torch.stack(context), torch.stack(masks), torch.stack(world),
                            torch.stack(choices), torch.stack(logp),
-                           torch.stack(rewards).float(), torch.stack(alive), term_t, stats)
+                           torch.stack(rewards).float(), torch.stack(alive), term_t, stats,
+                           tuple(torch.stack(x) for x in team if x))
 
 
 def agent_samples(r: FrontierRollout, adv: torch.Tensor, k: int) -> AgentSamples:
@@ -252,7 +265,8 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
     torch.manual_seed(tc.seed)
     out = Path(tc.out)
     cfg = tc.env
-    actor, critic = FrontierActor(tc.hidden), FrontierCritic(tc.hidden)
+    actor = FrontierActor(tc.hidden)
+    critic = TeamCritic(tc.hidden) if tc.critic == "team" else FrontierCritic(tc.hidden)
     optim = torch.optim.Adam(actor.parameters(), lr=tc.lr, eps=1e-5)
     critic_optim = torch.optim.Adam(critic.parameters(), lr=tc.critic_lr, eps=1e-5)
     # not part of the --resume state: a run resumed inside the warm start restarts this optimiser's moments
@@ -332,7 +346,7 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
         if (it + 1) % tc.checkpoint_interval == 0 or it + 1 == iterations:
             meta = model_meta(tc, FRONTIER_LAYOUT, it + 1, env_steps, wall, "greedy", action_space="frontier",
                               team_sizes=tc.sizes("team_sizes"), grid_sizes=tc.sizes("grid_sizes"),
-                              hold_steps=tc.hold_steps)
+                              hold_steps=tc.hold_steps, critic=tc.critic)
             save_training_state(out, it, training_tensors([actor], critic, [learner_optim], critic_optim, vnorm),
                                 {"wall_clock_s": wall, "config": asdict(tc)})
             write_model(out, [actor], critic, meta)

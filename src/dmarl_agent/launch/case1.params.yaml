@@ -20,6 +20,7 @@
       r_col: -10.0
       r_ndi: 0.2
       r_exp: 0.3
+      r_step: 0.1
     test_map: 0
     seed: 0
     action_timeout: 5.0
@@ -49,6 +50,7 @@
       r_col: -10.0
       r_ndi: 0.2
       r_exp: 0.3
+      r_step: 0.1
     seed: 0
     drop_rate: 0.0
     exchange_timeout: 0.5
@@ -77,6 +79,7 @@
       r_col: -10.0
       r_ndi: 0.2
       r_exp: 0.3
+      r_step: 0.1
     seed: 0
     drop_rate: 0.0
     exchange_timeout: 0.5
@@ -105,6 +108,7 @@
       r_col: -10.0
       r_ndi: 0.2
       r_exp: 0.3
+      r_step: 0.1
     seed: 0
     drop_rate: 0.0
     exchange_timeout: 0.5
@@ -133,6 +137,7 @@
       r_col: -10.0
       r_ndi: 0.2
       r_exp: 0.3
+      r_step: 0.1
     seed: 0
     drop_rate: 0.0
     exchange_timeout: 0.5
