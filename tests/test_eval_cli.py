@@ -95,13 +95,15 @@ def test_paired_difference_of_a_constant_shift_and_of_a_policy_with_itself():
 
 def test_compare_runs_both_policies_on_the_same_maps_as_eval_does(tmp_path, capsys):
     out = tmp_path / "c.json"
-    argv = ["compare", "--policy", "minpos", "--with", "frontier", "--maps", "4", "--horizon", "400", "--out", str(out)]
+    argv = ["compare", "--policy", "minpos", "--with", "frontier", "--maps", "3", "--grid-size", "30", "--horizon",
+            "300", "--out", str(out)]
     assert main(argv) == 0
     data = json.loads(out.read_text())
-    assert data["maps"] == [f"paired_{i:02d}" for i in range(4)] and data["paired"]["maps"] == 4
-    cases = eval_set_maps("paired", 4)
+    assert data["maps"] == [f"paired_{i:02d}" for i in range(3)] and data["paired"]["maps"] == 3
+    cfg = EnvConfig(grid_size=30, horizon=300)
+    cases = eval_set_maps("paired", 3, cfg)
     for name, role in (("minpos", "policy"), ("frontier", "reference")):
-        alone = evaluate(Baseline(name), EnvConfig(horizon=400), cases, record=None)
+        alone = evaluate(Baseline(name), cfg, cases, record=None)
         assert data["per_map_steps"][role] == alone["n_steps"]["per_map"], name
     steps = np.array(data["per_map_steps"]["policy"]) - np.array(data["per_map_steps"]["reference"])
     assert data["paired"]["mean_difference"] == pytest.approx(steps.mean())

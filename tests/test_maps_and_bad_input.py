@@ -81,7 +81,7 @@ def test_writes_are_atomic_and_keep_the_old_file_on_failure(tmp_path):
         (dict(comm_range=-1.0), "comm_range must be positive, got -1.0"),
         (dict(detection_range=0.0), "detection_range must be positive"),
         (dict(detection_range=0.7), "whole number of cells"),
-        (dict(reward_case=5), "reward_case must be one of"),
+        (dict(reward_case=6), "reward_case must be one of"),
         (dict(num_agents=0), "num_agents must be >= 1"),
         (dict(num_agents=101, grid_size=10), "num_agents=101 exceeds"),
         (dict(obstacle_density=0.95), "obstacle_density must be in"),
@@ -140,7 +140,7 @@ def test_cli_reports_bad_values_and_exits_nonzero(capsys):
 
     run = [sys.executable, "-m", "dmarl_tools.cli"]  # once through the real process: its exit code and stderr
     r = subprocess.run(run + ["train", "--case", "7", "--total-steps", "1"], capture_output=True, text=True)
-    assert r.returncode == 2 and "reward_case must be one of (1, 2, 3, 4), got 7" in r.stderr
+    assert r.returncode == 2 and "reward_case must be one of (1, 2, 3, 4, 5), got 7" in r.stderr
     assert main(["eval", "--policy", "nonesuch"]) == 2
     assert "'nonesuch' is neither a baseline" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exit_:  # argparse's own refusal

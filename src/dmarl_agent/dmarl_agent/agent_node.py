@@ -55,7 +55,6 @@ from dmarl_sim.evaluation import EVAL_HORIZON
 from dmarl_sim.masks import action_mask
 from dmarl_sim.params import declare, declare_config
 
-from .frontier_scan import compile_kernels
 from .policy import EVAL_MODES, DeployedPolicy, FrontierPolicy, load_policy
 
 STEP_NS = int(round(STEP_PERIOD * 1e9))
@@ -126,8 +125,10 @@ class AgentNode(Node):
         if not 0.0 <= self.drop_rate < 1.0:
             raise ValueError(f"--drop-rate must be in [0, 1), got {self.drop_rate}")
         policy = load_policy(policy_dir, env_cfg, seed=seed, mode=mode or None)
-        if isinstance(policy, FrontierPolicy):
-            compile_kernels()  # now, before it reports ready: a fresh install compiles them once (seconds)
+        if isinstance(policy, FrontierPolicy):  # now, before it reports ready: a fresh install compiles them once
+            from .frontier_scan import compile_kernels
+
+            compile_kernels()
         self.horizon = env_cfg.horizon  # the deployed run's horizon (the checkpoint's is its training T)
         self.brain = AgentBrain(policy, k)
         self.N = policy.cfg.num_agents

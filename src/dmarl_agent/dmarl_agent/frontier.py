@@ -11,8 +11,9 @@ rank, then distance - GAIN_WEIGHT x unknown cells in its sensing window, the `mi
 heuristic computes is a fair feature (issue #12), and the policy learns whether to follow it.
 Everything an agent uses is its own: its global map, its transmission map (teammates within r_c now),
 what it saw of teammates before (sightings, aged) and its own clock. No agent index and no team size enters a
-feature, so one network runs for any team and any map size. All worlds and agents are computed at once: the BFS
-is one wavefront over a (M, H, W) stack (`wavefront`), M = worlds x agents.
+feature, so one network runs for any team and any map size. All worlds and agents are computed in one call over
+the (M, H, W) stack, M = worlds x agents; the per-cell work (BFS, tiles, the utility pick) is compiled
+(`frontier_scan`).
 """
 
 from __future__ import annotations
@@ -28,7 +29,6 @@ from dmarl_sim.baselines import GAIN_WEIGHT
 from dmarl_sim.cells import AGENT_IN_RANGE, FREE, UNKNOWN
 from dmarl_sim.config import EnvConfig
 
-from .frontier_scan import scan_candidates, steps_toward, teammate_cells
 from .networks import MASKED_LOGIT
 
 # The features assume the world of the paper's sensor (EnvConfig's defaults): a model is only loaded into a world
@@ -96,7 +96,10 @@ class FrontierMemory:
 
 def teammates(trans: np.ndarray, position: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Cells of the teammates each agent sees now: (M, P, 2) [y, x] padded, and (M, P) bool valid."""
-    return teammate_cells(trans, position.astype(np.int64), AGENT_IN_RANGE)
+    from .frontier_scan import teammate_cells  # numba loads on first use: a primitive policy's process never pays it
+
+    # contiguous, as the set-up compiled it (a strided view of a batch would be a second compilation)
+    return teammate_cells(np.ascontiguousarray(trans), position.astype(np.int64), AGENT_IN_RANGE)
 
 
 def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, memory: FrontierMemory,
@@ -107,6 +110,8 @@ def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, 
     mates, mates_valid = teammates(trans, position)
     mm, pp = np.nonzero(mates_valid)
     memory.sighted[mm, mates[mm, pp, 0], mates[mm, pp, 1]] = memory.t[mm]
+
+    from .frontier_scan import scan_candidates
 
     free, unknown = global_map == FREE, global_map == UNKNOWN
     dist, cells, cand_d, near, wide, seen_at = scan_candidates(
@@ -181,6 +186,8 @@ def first_steps(free: np.ndarray, unknown: np.ndarray, position: np.ndarray, tar
     window holds the most unknown cells (ties: straight moves first, then ACTION_DELTAS order).
     free, unknown: (M, H, W) bool; position, target: (M, 2); target_dist: (M,) BFS distance agent -> target.
     Returns (M,) move indices."""
+    from .frontier_scan import steps_toward
+
     to_target, gain = steps_toward(free, unknown, position.astype(np.int64), target.astype(np.int64),
                                    target_dist.astype(np.float32), MOVE_DELTAS, SENSE_RADIUS)
     nearer = to_target == (target_dist - 1)[:, None]

@@ -222,7 +222,7 @@ def act_frontier(actor: FrontierActor, memory: FrontierMemory, global_map: np.nd
     return FrontierDecision(actions, choices, cand, mask, log_prob)
 
 
-def hold_or_choose(cand, memory: FrontierMemory, position: np.ndarray, choices: np.ndarray,
+def hold_or_choose(cand: Candidates, memory: FrontierMemory, position: np.ndarray, choices: np.ndarray,
                    hold_steps: int) -> np.ndarray:
     """The macro-action rule: where the agent holds a target and did not choose comm, it keeps the target
     (HOLD_CHOICE); a target chosen now is held from here on; stay or comm at a decision point drops the target."""
