@@ -29,6 +29,7 @@ from dmarl_agent.policy import FrontierPolicy, load_policy
 from dmarl_agent.train_config import TrainConfig
 from dmarl_agent.train_frontier import es_fitness
 from dmarl_agent.train_frontier import train_frontier as train
+from dmarl_agent.workers import LocalPool
 from dmarl_sim.actions import ACTION_DELTAS
 from dmarl_sim.baselines import GAIN_WEIGHT, GridGraph
 from dmarl_sim.batch_env import BatchEnv
@@ -167,8 +168,9 @@ def test_es_members_see_the_same_maps_and_luck_so_only_behaviour_differs():
     theta = actor.preference.detach()
     other = theta.clone()
     other[CANDIDATE_FEATURES] = 50.0  # a member that always stays
-    fitness, steps = es_fitness(BatchEnv(cfg, 3 * len(cases), autoreset=False), actor,
-                                torch.stack([theta, theta, other]), cases, torch.Generator().manual_seed(0), 0.95)
+    tc = TrainConfig(env=cfg, action_space="frontier", gamma=0.95, hidden=16, shard_worlds=len(cases))
+    fitness, steps = es_fitness(LocalPool(), tc, cfg, actor, torch.stack([theta, theta, other]), cases,
+                                torch.Generator().manual_seed(0))
     assert fitness[0] == fitness[1] and steps[0] == steps[1]
     assert steps[2] == 60 and fitness[2] < fitness[0]  # staying never reaches the target and earns r_rep
 

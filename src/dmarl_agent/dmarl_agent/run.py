@@ -4,9 +4,10 @@
 from __future__ import annotations
 
 import csv
+import json
 import shutil
 import sys
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +30,30 @@ def iteration_generators(seed: int, iteration: int) -> torch.Generator:
     return torch.Generator().manual_seed(seeds.iteration_seed(seed, iteration, seeds.ROLLOUT))
 
 
+@dataclass(frozen=True)
+class Shard:
+    """Worlds [first, first + count) of an iteration's `total` (or ES members of its population): the part of an
+    iteration one rollout worker computes. Every random draw is made for all `total` and cut to the shard's rows,
+    so a shard's worlds see exactly what they see when the whole iteration runs in one process."""
+
+    first: int
+    count: int
+    total: int
+
+    @classmethod
+    def whole(cls, total: int) -> Shard:
+        return cls(0, total, total)
+
+    def rows(self, draws: torch.Tensor, per_world: int = 1) -> torch.Tensor:
+        """The shard's rows of draws made for every world (`per_world` rows each: the agents)."""
+        return draws[self.first * per_world:(self.first + self.count) * per_world]
+
+
+def split_worlds(total: int, shard_worlds: int) -> list[Shard]:
+    """`total` worlds in contiguous shards of `shard_worlds` (the last may be smaller)."""
+    return [Shard(a, min(shard_worlds, total - a), total) for a in range(0, total, shard_worlds)]
+
+
 def agent_order(seed: int, iteration: int, num_agents: int) -> np.ndarray:
     """HAPPO's random agent order of one iteration."""
     return seeds.iteration_rng(seed, iteration, seeds.AGENT_ORDER).permutation(num_agents)
@@ -45,7 +70,7 @@ def validation_maps(cfg: EnvConfig, count: int) -> list[MapCase]:
 
 
 RESUME_MAY_CHANGE = ("total_steps", "resume", "overwrite", "threads", "command", "eval_at_end", "log_tensorboard",
-                     "eval_interval", "checkpoint_interval", "out")
+                     "eval_interval", "checkpoint_interval", "out", "workers", "ray_address")
 
 
 def check_resumable(tc: TrainConfig, saved: dict) -> None:
@@ -113,6 +138,12 @@ def start_or_resume(tc: TrainConfig, out: Path, actors, critic, optims, critic_o
     start_it = state["iteration"] + 1
     log(f"resuming {out} at iteration {start_it}")
     return start_it, state["wall_clock_s"]
+
+
+def write_workers(out: Path, workers: list[dict]) -> None:
+    """out/logs/workers.json: each rollout worker's process and Ray node, rewritten when one is replaced."""
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    atomic_write(out / "logs" / "workers.json", (json.dumps(workers, indent=1) + "\n").encode())
 
 
 def progress(line: str | None) -> None:

@@ -88,7 +88,17 @@ class TrainConfig:
     checkpoint_interval: int = 5
     """iterations between checkpoints"""
     threads: int = field(default_factory=lambda: min(2, os.cpu_count() or 1))
-    """torch threads (at most the machine's cores)"""
+    """torch threads of the updates (at most the machine's cores); a rollout shard always runs on one"""
+    shard_worlds: int = 16
+    """worlds per rollout shard (an ES iteration's members x maps, or an iteration's worlds, cut in shards of
+    this many): the unit of work a worker computes and the trainer otherwise computes one after another. The
+    weights depend on it, never on --workers"""
+    workers: int = 0
+    """Ray actors that compute the rollout shards and the ES scores (the learner stays here); 0: everything in
+    this process, and Ray is never imported"""
+    ray_address: str = ""
+    """with --workers: the address of a running Ray cluster to join (e.g. 127.0.0.1:6379); empty: start a local
+    one on loopback"""
     resume: bool = False
     """continue from the newest complete checkpoint in `out`"""
     overwrite: bool = False
@@ -101,7 +111,7 @@ class TrainConfig:
     def validate(self) -> None:
         """Raises ValueError naming the first field out of range (the env config validates itself)."""
         for name in ("total_steps", "num_worlds", "epochs", "minibatches", "hidden", "eval_interval",
-                     "checkpoint_interval", "threads", "eval_maps", "eval_horizon"):
+                     "checkpoint_interval", "threads", "eval_maps", "eval_horizon", "shard_worlds"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
         cores = os.cpu_count() or 1
@@ -136,6 +146,10 @@ class TrainConfig:
             raise ValueError(f"--hold-steps must be >= 0, got {self.hold_steps}")
         if self.hold_steps and self.action_space != "frontier":
             raise ValueError("--hold-steps needs --action-space frontier (a held target is a frontier choice)")
+        if self.workers < 0:
+            raise ValueError(f"--workers must be >= 0, got {self.workers}")
+        if self.ray_address and not self.workers:
+            raise ValueError("--ray-address needs --workers N (the actors to start on that cluster)")
         if self.imitation_iterations < 0:
             raise ValueError(f"--imitation-iterations must be >= 0, got {self.imitation_iterations}")
         for name, low in (("team_sizes", 1), ("grid_sizes", 8)):

@@ -32,7 +32,7 @@ from dmarl_sim import seeds
 from dmarl_sim.actions import COMM
 from dmarl_sim.batch_env import BatchEnv, BatchObs
 from dmarl_sim.evaluation import evaluate
-from dmarl_sim.rollout import Rollout
+from dmarl_sim.rollout import Rollout, action_shares
 
 from .checkpoint import save_training_state, training_tensors, write_model
 from .frontier import (
@@ -52,17 +52,21 @@ from .happo import AgentSamples, ValueNorm, critic_update, gae, happo_actor_upda
 from .policy import FrontierPolicy, act_frontier_batch
 from .run import (
     MetricsLog,
+    Shard,
     agent_order,
     iteration_generators,
     model_meta,
     note_rounding,
     progress,
     progress_bar,
+    split_worlds,
     start_or_resume,
     training_maps,
     validation_maps,
+    write_workers,
 )
 from .train_config import TrainConfig
+from .workers import make_pool
 
 IMITATION_SMOOTHING = 0.1  # keeps the warm-started policy stochastic enough for HAPPO to explore other choices
 IMITATION_LR = 1e-3  # the warm start's own Adam (supervised: a larger step than HAPPO's)
@@ -81,7 +85,9 @@ class FrontierRollout:
     rewards: torch.Tensor  # (T, B, N)
     alive: torch.Tensor  # (T, B) the world had not finished before step t
     terminal: torch.Tensor  # (T, B) the world terminated (coverage reached) at step t
-    stats: dict
+    episode: np.ndarray  # (B, 3) per world: its agents' mean reward summed over its steps, its steps, collisions
+    counts: np.ndarray  # (3,) moves, stays, comms of the live worlds
+    grid_size: int
     team: tuple[torch.Tensor, ...] = ()  # team critic: state (T+1, B, 2, H, W), cells, targets (T+1, B, N, 2)
 
     def critic_inputs(self, steps: slice) -> tuple[torch.Tensor, ...]:
@@ -91,10 +97,51 @@ class FrontierRollout:
                 self.masks[steps][..., :MAX_CANDIDATES].flatten(0, 1), self.world[steps].flatten(0, 1),
                 *(x[steps].flatten(0, 1) for x in self.team))
 
+    @property
+    def stats(self) -> dict:
+        return {
+            "charts/episode_reward": float(self.episode[:, 0].mean()),
+            "charts/episode_steps": float(self.episode[:, 1].mean()),
+            "charts/team_size": self.choices.shape[2], "charts/grid_size": self.grid_size,
+            **{f"charts/share_{kind}": share for kind, share in action_shares(self.counts).items()},
+            "charts/collisions_per_episode": float(self.episode[:, 2].mean()),
+            "charts/success_rate": float(self.terminal.any(0).float().mean()),
+        }
+
+
+def merge_rollouts(parts: list[FrontierRollout]) -> FrontierRollout:
+    """The shards of one iteration (`collect` with a Shard each, in world order) as the one rollout the whole
+    iteration gives in one process. A shard whose worlds all finished early is padded to the longest: its step
+    tensors with dead steps (alive False), its observations with its final one; both are masked out of every
+    update, so the update is the one-process update bit for bit."""
+    if len(parts) == 1:
+        return parts[0]
+    T = max(len(p.choices) for p in parts)
+
+    def pad(x: torch.Tensor, length: int, repeat_last: bool) -> torch.Tensor:
+        if len(x) == length:
+            return x
+        fill = x[-1:].expand(length - len(x), *x.shape[1:]) if repeat_last else x.new_zeros(length - len(x),
+                                                                                            *x.shape[1:])
+        return torch.cat([x, fill])
+
+    def cat(name: str, repeat_last: bool) -> torch.Tensor:
+        length = T + 1 if repeat_last else T
+        return torch.cat([pad(getattr(p, name), length, repeat_last) for p in parts], 1)
+
+    team = tuple(torch.cat([pad(p.team[i], T + 1, True) for p in parts], 1) for i in range(len(parts[0].team)))
+    return FrontierRollout(*(cat(n, True) for n in ("feats", "context", "masks", "world")),
+                           *(cat(n, False) for n in ("choices", "logp", "rewards", "alive", "terminal")),
+                           np.concatenate([p.episode for p in parts]), sum(p.counts for p in parts),
+                           parts[0].grid_size, team)
+
 
 def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: torch.Generator,
-            teacher: bool) -> FrontierRollout:
+            teacher: bool, shard: Shard | None = None) -> FrontierRollout:
+    """Roll the worlds of `cases` out with the actor (or the teacher). `shard`: these are worlds [first, first +
+    count) of an iteration of `total` (a rollout worker's part); the draws are made for all and cut to them."""
     B, N, T = env.num_worlds, env.num_agents, env.cfg.horizon
+    shard = shard or Shard.whole(B)
     env.reset(maps=[c.grid for c in cases], starts=[c.starts for c in cases])
     M = B * N
     memory = FrontierMemory(M, env.height, env.width)
@@ -108,7 +155,7 @@ def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: to
                 store.append(torch.from_numpy(x.copy()))
 
     def decide(obs: BatchObs, _t: int) -> np.ndarray:
-        u = torch.rand(M, 2, generator=gen, dtype=torch.float64).numpy()
+        u = shard.rows(torch.rand(shard.total * N, 2, generator=gen, dtype=torch.float64), N).numpy()
         d = act_frontier_batch(actor, memory, obs, u[:, 0], u[:, 1], env.cfg.comm_cells, teacher=teacher,
                                hold_steps=tc.hold_steps)
         feats.append(d.candidates.features.view(B, N, MAX_CANDIDATES, -1))
@@ -137,19 +184,12 @@ def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: to
     masks.append(choice_mask(last, comm_allowed).view(B, N, -1))
     world.append(torch.from_numpy(np.stack([env.coverage, env.t / T], 1)).float())
     note_team()
-    term_t = torch.stack(terminal)
-    stats = {
-        "charts/episode_reward": float(ep_reward.mean()),
-        "charts/episode_steps": float(env.t.mean()),
-        "charts/team_size": N, "charts/grid_size": env.height,
-        **{f"charts/share_{kind}": share for kind, share in rollout.shares.items()},
-        "charts/collisions_per_episode": float(env.collisions.mean()),
-        "charts/success_rate": float(term_t.any(0).float().mean()),
-    }
+    live_steps = torch.stack(alive).sum(0).numpy().astype(float)  # a finished world's clock runs on; not its episode
+    episode = np.stack([ep_reward, live_steps, env.collisions.astype(float)], 1)
     return FrontierRollout(torch.stack(feats), torch.stack(context), torch.stack(masks), torch.stack(world),
                            torch.stack(choices), torch.stack(logp),
-                           torch.stack(rewards).float(), torch.stack(alive), term_t, stats,
-                           tuple(torch.stack(x) for x in team if x))
+                           torch.stack(rewards).float(), torch.stack(alive), torch.stack(terminal), episode,
+                           rollout.counts.copy(), env.height, tuple(torch.stack(x) for x in team if x))
 
 
 def agent_samples(r: FrontierRollout, adv: torch.Tensor, k: int) -> AgentSamples:
@@ -166,28 +206,53 @@ def agent_samples(r: FrontierRollout, adv: torch.Tensor, k: int) -> AgentSamples
                         ~held if bool(held.any()) else None)
 
 
-def es_fitness(env: BatchEnv, actor: FrontierActor, preferences: torch.Tensor, cases, gen: torch.Generator,
-               gamma: float, hold_steps: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Score each of P preference terms by whole greedy episodes on the same maps: `env` holds P x len(cases)
-    worlds (member-major), every member sees the same maps, starts and planner uniforms (common random numbers,
-    so a pair's difference is its behaviour, not its luck). Returns, per member, the mean over worlds and agents
-    of the discounted return of the reward case, and the mean steps to the coverage target (horizon if not)."""
-    P, B, N = len(preferences), len(cases), env.num_agents
-    env.reset(maps=[c.grid for _ in range(P) for c in cases], starts=[c.starts for _ in range(P) for c in cases])
-    memory = FrontierMemory(P * B * N, env.height, env.width)
-    rows = preferences.repeat_interleave(B * N, 0)  # world w = member * B + map, agent rows inside it
+def es_scores(env: BatchEnv, actor: FrontierActor, preferences: torch.Tensor, cases, num_maps: int,
+              gen: torch.Generator, gamma: float, hold_steps: int = 0,
+              shard: Shard | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Whole greedy episodes of the worlds of an ES iteration (or of a shard of them): world w runs with the
+    preference term preferences[w] on cases[w]. The iteration's worlds are members x `num_maps` maps, member-major,
+    and every member sees the same planner uniforms on the same map (common random numbers, so a pair's
+    difference is its behaviour, not its luck). Returns per world the mean over agents of the discounted return of
+    the reward case, and the steps to the coverage target (horizon if not reached)."""
+    N = env.num_agents
+    shard = shard or Shard.whole(env.num_worlds)
+    env.reset(maps=[c.grid for c in cases], starts=[c.starts for c in cases])
+    memory = FrontierMemory(env.num_worlds * N, env.height, env.width)
+    rows = preferences.repeat_interleave(N, 0)  # agent rows inside each world
 
     def decide(obs: BatchObs, _t: int) -> np.ndarray:
-        move_u = np.tile(torch.rand(B * N, generator=gen, dtype=torch.float64).numpy(), P)
+        per_map = torch.rand(num_maps * N, generator=gen, dtype=torch.float64)
+        move_u = shard.rows(per_map.repeat(shard.total // num_maps), N).numpy()
         d = act_frontier_batch(actor, memory, obs, None, move_u, env.cfg.comm_cells, preference=rows,
                                hold_steps=hold_steps)
-        return d.actions.reshape(P * B, N)
+        return d.actions.reshape(env.num_worlds, N)
 
     rollout = Rollout(env, decide, gamma=gamma).run()
-    return rollout.discounted.mean(1).reshape(P, B).mean(1), rollout.steps_to_target().reshape(P, B).mean(1)
+    return rollout.discounted.mean(1), rollout.steps_to_target()
 
 
-def es_update(env: BatchEnv, actor: FrontierActor, optim, cases, gen: torch.Generator, tc: TrainConfig) -> dict:
+def es_worlds(preferences: torch.Tensor, cases) -> tuple[torch.Tensor, list]:
+    """The worlds of an ES iteration, member-major: each member's preference term on each of the maps."""
+    return preferences.repeat_interleave(len(cases), 0), [c for _ in range(len(preferences)) for c in cases]
+
+
+def es_fitness(pool, tc: TrainConfig, cfg, actor: FrontierActor, preferences: torch.Tensor, cases,
+               gen: torch.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Score each of P preference terms by whole greedy episodes on the same maps (`es_scores` over every
+    member's worlds, in shards of `shard_worlds` on the pool's workers). Returns per member the mean over its
+    worlds of the return and of the steps to the coverage target."""
+    P, B = len(preferences), len(cases)
+    world_prefs, world_cases = es_worlds(preferences, cases)
+    shards = split_worlds(P * B, tc.shard_worlds)
+    parts = pool.map("es_scores", [(world_prefs[s.first:s.first + s.count], world_cases[s.first:s.first + s.count],
+                                    B, s) for s in shards],
+                     shared=(tc, cfg, actor.state_dict(), gen.get_state()))
+    returns = np.concatenate([p[0] for p in parts])
+    steps = np.concatenate([p[1] for p in parts])
+    return returns.reshape(P, B).mean(1), steps.reshape(P, B).mean(1)
+
+
+def es_update(pool, env_cfg, actor: FrontierActor, optim, cases, gen: torch.Generator, tc: TrainConfig) -> dict:
     """One step of evolution strategies (Salimans et al. 2017) on the actor's preference term (the coordinates of
     `es_search`): antithetic
     perturbations theta +- sigma eps, each scored by `es_fitness`, the gradient estimate
@@ -198,7 +263,7 @@ def es_update(env: BatchEnv, actor: FrontierActor, optim, cases, gen: torch.Gene
     searched[tc.es_coordinates()] = 1.0
     eps = torch.randn(tc.es_pairs, theta.numel(), generator=gen) * searched  # the other coordinates stay put
     population = torch.cat([theta + tc.es_sigma * eps, theta - tc.es_sigma * eps])
-    fitness, steps = es_fitness(env, actor, population, cases, gen, tc.gamma, tc.hold_steps)
+    fitness, steps = es_fitness(pool, tc, env_cfg, actor, population, cases, gen)
     scale = max(float(fitness.std()), 1e-8)
     diff = torch.from_numpy((fitness[: tc.es_pairs] - fitness[tc.es_pairs:]) / scale).float()
     grad = (diff[:, None] * eps).sum(0) / (2 * tc.es_pairs * tc.es_sigma)
@@ -208,6 +273,15 @@ def es_update(env: BatchEnv, actor: FrontierActor, optim, cases, gen: torch.Gene
     return {"charts/es_return_mean": float(fitness.mean()), "charts/es_return_std": float(fitness.std()),
             "charts/es_steps_mean": float(steps.mean()), "losses/es_grad_norm": float(grad.norm()),
             "losses/es_preference_norm": float(actor.preference.detach().norm())}
+
+
+def collect_shards(pool, tc: TrainConfig, cfg, actor: FrontierActor, cases, gen: torch.Generator,
+                   teacher: bool) -> FrontierRollout:
+    """`collect` of an iteration's worlds in shards of `shard_worlds` on the pool's workers, merged."""
+    shards = split_worlds(len(cases), tc.shard_worlds)
+    return merge_rollouts(pool.map("frontier_collect", [(cases[s.first:s.first + s.count], s, teacher)
+                                                        for s in shards],
+                                   shared=(tc, cfg, actor.state_dict(), gen.get_state())))
 
 
 def is_es_iteration(tc: TrainConfig, it: int) -> bool:
@@ -278,78 +352,81 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
     settings = [(n, g) for n in tc.sizes("team_sizes") for g in tc.sizes("grid_sizes")]
     iterations = num_iterations(tc)
     note_rounding(tc, iterations, sum(iteration_env_steps(tc, it) for it in range(iterations)), log)
-    envs: dict[tuple[int, int, int], BatchEnv] = {}
+    pool = make_pool(tc.workers, tc.ray_address, log, on_change=partial(write_workers, out))
     val_cases = validation_maps(cfg, tc.eval_maps)
     logger = MetricsLog(out / "logs", tc.log_tensorboard, resume_from=start_it)
     t_start = time.perf_counter()
     latest_eval = "-"
     env_steps = sum(iteration_env_steps(tc, i) for i in range(start_it))
-    for it in range(start_it, iterations):
-        t0 = time.perf_counter()
-        rng = seeds.iteration_rng(tc.seed, it, seeds.TRAIN_SETTING)
-        n, g = settings[int(rng.integers(len(settings)))]
-        imitating = it < tc.imitation_iterations
-        es_step = is_es_iteration(tc, it)
-        worlds = iteration_worlds(tc, it)
-        if (n, g, worlds) not in envs:
-            envs[(n, g, worlds)] = BatchEnv(cfg.replace(num_agents=n, grid_size=g), worlds, autoreset=False)
-        env = envs[(n, g, worlds)]
-        gen = iteration_generators(tc.seed, it)
-        cases = training_maps(tc.seed, it, env.cfg, tc.num_worlds)
-        env_steps += iteration_env_steps(tc, it)
-        if es_step:
-            metrics = es_update(env, actor, es_optim, cases, gen, tc)
-            samples = int(metrics["charts/es_steps_mean"] * worlds * n)
-            t2 = time.perf_counter()
-            metrics.update({"charts/team_size": n, "charts/grid_size": g,
-                            "charts/rollout_samples_per_s": samples / (t2 - t0)})
-            kind = f"es N={n} G={g} return {metrics['charts/es_return_mean']:.2f}"
-        else:
-            rollout = collect(env, actor, tc, cases, gen, imitating)
-            t1 = time.perf_counter()
-            T = len(rollout.choices)
-            with torch.no_grad():
-                values = vnorm.denormalize(critic(*rollout.critic_inputs(slice(0, T + 1))).unsqueeze(-1))[..., 0]
-            values = values.view(T + 1, tc.num_worlds, n)
-            adv, returns = gae(rollout.rewards, rollout.alive, rollout.terminal, values, tc.gamma, tc.gae_lambda)
-            if tc.hold_steps and not imitating:  # the actor's advantages over its decisions; the critic's per step
-                adv = macro_gae(rollout.rewards, rollout.alive, rollout.terminal, values,
-                                rollout.choices != HOLD_CHOICE, tc.gamma, tc.gae_lambda)
-            if imitating:
-                metrics = imitation_update(actor, imitation_optim, rollout, tc)
+    try:
+        for it in range(start_it, iterations):
+            t0 = time.perf_counter()
+            rng = seeds.iteration_rng(tc.seed, it, seeds.TRAIN_SETTING)
+            n, g = settings[int(rng.integers(len(settings)))]
+            imitating = it < tc.imitation_iterations
+            es_step = is_es_iteration(tc, it)
+            worlds = iteration_worlds(tc, it)
+            world_cfg = cfg.replace(num_agents=n, grid_size=g)
+            gen = iteration_generators(tc.seed, it)
+            cases = training_maps(tc.seed, it, world_cfg, tc.num_worlds)
+            env_steps += iteration_env_steps(tc, it)
+            if es_step:
+                metrics = es_update(pool, world_cfg, actor, es_optim, cases, gen, tc)
+                samples = int(metrics["charts/es_steps_mean"] * worlds * n)
+                t2 = time.perf_counter()
+                metrics.update({"charts/team_size": n, "charts/grid_size": g,
+                                "charts/rollout_samples_per_s": samples / (t2 - t0)})
+                kind = f"es N={n} G={g} return {metrics['charts/es_return_mean']:.2f}"
             else:
-                order = agent_order(tc.seed, it, n)
-                metrics = happo_actor_updates([actor] * n, [optim] * n, partial(agent_samples, rollout, adv), tc,
-                                              order)
-                metrics["charts/agent_order"] = "".join(map(str, order))
-            alive = rollout.alive.reshape(-1)
-            inputs = tuple(x.view(T * tc.num_worlds, *x.shape[1:])[alive]
-                           for x in rollout.critic_inputs(slice(0, T)))
-            metrics.update(critic_update(critic, critic_optim, vnorm, inputs, returns.reshape(-1, n)[alive], tc))
-            t2 = time.perf_counter()
-            samples = int(rollout.alive.sum()) * n
-            metrics.update(rollout.stats)
-            metrics.update({"charts/rollout_samples_per_s": samples / (t1 - t0),
-                            "charts/update_samples_per_s": samples * tc.epochs / (t2 - t1)})
-            kind = (f"{'imitation' if imitating else 'happo'} N={n} G={g} "
-                        f"steps/ep {rollout.stats['charts/episode_steps']:.0f}")
-        metrics.update({"charts/env_steps": env_steps, "charts/imitating": imitating})
-        if (it + 1) % tc.eval_interval == 0 or it + 1 == iterations:
-            policy = FrontierPolicy(actor, cfg, mode="greedy", seed=0, hold_steps=tc.hold_steps)
-            res = evaluate(policy, cfg.replace(horizon=tc.eval_horizon), val_cases, record=None)
-            metrics.update({"eval/robustness": res["robustness"], "eval/mean_steps": res["n_steps"]["mean"],
-                            "eval/share_comm": res["action_shares"]["comm"]})
-            latest_eval = f"val steps {res['n_steps']['mean']:.1f} robust {res['robustness']:.2f}"
-        wall = wall_before + time.perf_counter() - t_start
-        logger.write(it, metrics)
-        progress(f"{progress_bar(it + 1, iterations)} {kind} {samples / (t2 - t0):.0f} samples/s | {latest_eval}")
-        if (it + 1) % tc.checkpoint_interval == 0 or it + 1 == iterations:
-            meta = model_meta(tc, FRONTIER_LAYOUT, it + 1, env_steps, wall, "greedy", action_space="frontier",
-                              team_sizes=tc.sizes("team_sizes"), grid_sizes=tc.sizes("grid_sizes"),
-                              hold_steps=tc.hold_steps, critic=tc.critic)
-            save_training_state(out, it, training_tensors([actor], critic, [learner_optim], critic_optim, vnorm),
-                                {"wall_clock_s": wall, "config": asdict(tc)})
-            write_model(out, [actor], critic, meta)
+                rollout = collect_shards(pool, tc, world_cfg, actor, cases, gen, imitating)
+                t1 = time.perf_counter()
+                T = len(rollout.choices)
+                with torch.no_grad():
+                    values = vnorm.denormalize(critic(*rollout.critic_inputs(slice(0, T + 1))).unsqueeze(-1))[..., 0]
+                values = values.view(T + 1, tc.num_worlds, n)
+                adv, returns = gae(rollout.rewards, rollout.alive, rollout.terminal, values, tc.gamma, tc.gae_lambda)
+                if tc.hold_steps and not imitating:  # the actor's advantages over its decisions; the critic's per step
+                    adv = macro_gae(rollout.rewards, rollout.alive, rollout.terminal, values,
+                                    rollout.choices != HOLD_CHOICE, tc.gamma, tc.gae_lambda)
+                if imitating:
+                    metrics = imitation_update(actor, imitation_optim, rollout, tc)
+                else:
+                    order = agent_order(tc.seed, it, n)
+                    metrics = happo_actor_updates([actor] * n, [optim] * n, partial(agent_samples, rollout, adv), tc,
+                                                  order)
+                    metrics["charts/agent_order"] = "".join(map(str, order))
+                alive = rollout.alive.reshape(-1)
+                inputs = tuple(x.view(T * tc.num_worlds, *x.shape[1:])[alive]
+                               for x in rollout.critic_inputs(slice(0, T)))
+                metrics.update(critic_update(critic, critic_optim, vnorm, inputs, returns.reshape(-1, n)[alive], tc))
+                t2 = time.perf_counter()
+                samples = int(rollout.alive.sum()) * n
+                metrics.update(rollout.stats)
+                metrics.update({"charts/rollout_samples_per_s": samples / (t1 - t0),
+                                "charts/update_samples_per_s": samples * tc.epochs / (t2 - t1)})
+                kind = (f"{'imitation' if imitating else 'happo'} N={n} G={g} "
+                            f"steps/ep {rollout.stats['charts/episode_steps']:.0f}")
+            metrics.update({"charts/env_steps": env_steps, "charts/imitating": imitating,
+                            "charts/worker_restarts": pool.restarts, "charts/worker_bytes_out": pool.bytes_out,
+                            "charts/worker_bytes_in": pool.bytes_in})
+            if (it + 1) % tc.eval_interval == 0 or it + 1 == iterations:
+                policy = FrontierPolicy(actor, cfg, mode="greedy", seed=0, hold_steps=tc.hold_steps)
+                res = evaluate(policy, cfg.replace(horizon=tc.eval_horizon), val_cases, record=None)
+                metrics.update({"eval/robustness": res["robustness"], "eval/mean_steps": res["n_steps"]["mean"],
+                                "eval/share_comm": res["action_shares"]["comm"]})
+                latest_eval = f"val steps {res['n_steps']['mean']:.1f} robust {res['robustness']:.2f}"
+            wall = wall_before + time.perf_counter() - t_start
+            logger.write(it, metrics)
+            progress(f"{progress_bar(it + 1, iterations)} {kind} {samples / (t2 - t0):.0f} samples/s | {latest_eval}")
+            if (it + 1) % tc.checkpoint_interval == 0 or it + 1 == iterations:
+                meta = model_meta(tc, FRONTIER_LAYOUT, it + 1, env_steps, wall, "greedy", action_space="frontier",
+                                  team_sizes=tc.sizes("team_sizes"), grid_sizes=tc.sizes("grid_sizes"),
+                                  hold_steps=tc.hold_steps, critic=tc.critic)
+                save_training_state(out, it, training_tensors([actor], critic, [learner_optim], critic_optim, vnorm),
+                                    {"wall_clock_s": wall, "config": asdict(tc)})
+                write_model(out, [actor], critic, meta)
+    finally:
+        pool.close()
     progress(None)
     logger.close()
     return out

@@ -21,7 +21,7 @@ import torch
 from dmarl_sim.actions import NUM_ACTIONS
 from dmarl_sim.batch_env import BatchEnv, BatchObs
 from dmarl_sim.evaluation import evaluate
-from dmarl_sim.rollout import Rollout
+from dmarl_sim.rollout import Rollout, action_shares
 from dmarl_sim.testmaps import MapCase
 
 from .checkpoint import save_training_state, training_tensors, write_model
@@ -31,17 +31,21 @@ from .networks import Actor, Critic
 from .policy import AgentMemory, LearnedPolicy, act
 from .run import (
     MetricsLog,
+    Shard,
     agent_order,
     iteration_generators,
     model_meta,
     note_rounding,
     progress,
     progress_bar,
+    split_worlds,
     start_or_resume,
     training_maps,
     validation_maps,
+    write_workers,
 )
 from .train_config import TrainConfig
+from .workers import make_pool
 
 
 @dataclass
@@ -54,12 +58,37 @@ class PrimitiveRollout:
     states: torch.Tensor  # (T+1, B, Ds) critic inputs
     alive: torch.Tensor  # (T, B) the world had not finished before step t
     terminal: torch.Tensor  # (T, B) the world terminated (coverage reached) at step t
-    stats: dict
+    episode: np.ndarray  # (B, 3) per world: its agents' mean reward summed over its steps, coverage at its end,
+    # collisions
+    counts: np.ndarray  # (3,) moves, stays, comms of the live worlds
+
+    @property
+    def stats(self) -> dict:
+        return {
+            "charts/episode_reward": float(self.episode[:, 0].mean()),
+            "charts/coverage_at_horizon": float(self.episode[:, 1].mean()),
+            **{f"charts/share_{kind}": share for kind, share in action_shares(self.counts).items()},
+            "charts/collisions_per_episode": float(self.episode[:, 2].mean()),
+            "charts/success_rate": float(self.terminal.any(0).float().mean()),
+        }
+
+
+def merge_rollouts(parts: list[PrimitiveRollout]) -> PrimitiveRollout:
+    """The shards of one iteration (`collect` with a Shard each, in world order) as one rollout: every tensor
+    spans the horizon, so the shards join along the world axis."""
+    if len(parts) == 1:
+        return parts[0]
+    names = ("feats", "masks", "actions", "logp", "rewards", "states", "alive", "terminal")
+    return PrimitiveRollout(*(torch.cat([getattr(p, n) for p in parts], 1) for n in names),
+                            np.concatenate([p.episode for p in parts]), sum(p.counts for p in parts))
 
 
 def collect(env: BatchEnv, actors: list[Actor], layout: ObsLayout, tc: TrainConfig, cases: list[MapCase],
-            gen: torch.Generator) -> PrimitiveRollout:
+            gen: torch.Generator, shard: Shard | None = None) -> PrimitiveRollout:
+    """Roll the worlds of `cases` out with the actors (sampled actions) for the horizon. `shard`: these are
+    worlds [first, first + count) of an iteration of `total`; the draws are made for all and cut to them."""
     B, N, T = env.num_worlds, env.num_agents, tc.env.horizon
+    shard = shard or Shard.whole(B)
     env.reset(maps=[c.grid for c in cases], starts=[c.starts for c in cases])
     H, W = env.height, env.width
     D = layout.actor_dim(H, W)
@@ -83,7 +112,7 @@ def collect(env: BatchEnv, actors: list[Actor], layout: ObsLayout, tc: TrainConf
         states[t] = critic_state()
         step_actions = np.zeros((B, N), dtype=np.int64)
         for k, actor in enumerate(actors):
-            u = torch.rand(B, generator=gen, dtype=torch.float64).numpy()
+            u = shard.rows(torch.rand(shard.total, generator=gen, dtype=torch.float64)).numpy()
             d = act(actor, layout, obs.maps[:, k], obs.position[:, k], memory[k], obs.action_mask[:, k], u,
                     tc.masks, N)
             feats[t, :, k], masks[t, :, k] = d.features, d.mask
@@ -106,14 +135,17 @@ def collect(env: BatchEnv, actors: list[Actor], layout: ObsLayout, tc: TrainConf
         if t == T - 1 or (step.terminated & live).any():
             coverage_at_end = np.where(live, env.coverage, coverage_at_end)
     states[rollout.steps] = critic_state()  # V(s_T) of a world cut at the horizon (the rest terminated)
-    stats = {
-        "charts/episode_reward": float(ep_reward.mean()),
-        "charts/coverage_at_horizon": float(coverage_at_end.mean()),
-        **{f"charts/share_{kind}": share for kind, share in rollout.shares.items()},
-        "charts/collisions_per_episode": float(env.collisions.mean()),
-        "charts/success_rate": float(terminal.any(0).float().mean()),
-    }
-    return PrimitiveRollout(feats, masks, actions, logp, rewards, states, alive, terminal, stats)
+    episode = np.stack([ep_reward, coverage_at_end, env.collisions.astype(float)], 1)
+    return PrimitiveRollout(feats, masks, actions, logp, rewards, states, alive, terminal, episode,
+                            rollout.counts.copy())
+
+
+def collect_shards(pool, tc: TrainConfig, actors: list[Actor], cases: list[MapCase],
+                   gen: torch.Generator) -> PrimitiveRollout:
+    """`collect` of an iteration's worlds in shards of `shard_worlds` on the pool's workers, merged."""
+    shards = split_worlds(len(cases), tc.shard_worlds)
+    return merge_rollouts(pool.map("primitive_collect", [(cases[s.first:s.first + s.count], s) for s in shards],
+                                   shared=(tc, [a.state_dict() for a in actors], gen.get_state())))
 
 
 def agent_samples(rollout: PrimitiveRollout, adv: torch.Tensor, k: int, use_masks: bool) -> AgentSamples:
@@ -143,51 +175,55 @@ def train_primitive(tc: TrainConfig, log=print) -> Path:
     start_it, wall_before = start_or_resume(tc, out, actors, critic, optims, critic_optim, vnorm, log)
     iterations = math.ceil(tc.total_steps / (tc.num_worlds * cfg.horizon))
     note_rounding(tc, iterations, iterations * tc.num_worlds * cfg.horizon, log)
-    env = BatchEnv(cfg, tc.num_worlds, autoreset=False)
+    pool = make_pool(tc.workers, tc.ray_address, log, on_change=partial(write_workers, out))
     val_cases = validation_maps(cfg, tc.eval_maps)
     logger = MetricsLog(out / "logs", tc.log_tensorboard, resume_from=start_it)
     t_start = time.perf_counter()
     latest_eval = "-"
-    for it in range(start_it, iterations):
-        t0 = time.perf_counter()
-        gen = iteration_generators(tc.seed, it)
-        rollout = collect(env, actors, layout, tc, training_maps(tc.seed, it, cfg, tc.num_worlds), gen)
-        t1 = time.perf_counter()
-        with torch.no_grad():
-            values = vnorm.denormalize(critic(rollout.states))
-        adv, returns = gae(rollout.rewards, rollout.alive, rollout.terminal, values, tc.gamma, tc.gae_lambda)
-        order = agent_order(tc.seed, it, N)
-        samples_of = partial(agent_samples, rollout, adv, use_masks=tc.masks)
-        metrics = happo_actor_updates(actors, optims, samples_of, tc, order)
-        alive = rollout.alive.reshape(-1)
-        states = rollout.states[:-1].reshape(-1, rollout.states.shape[-1])[alive]
-        metrics.update(critic_update(critic, critic_optim, vnorm, (states,), returns.reshape(-1, N)[alive], tc))
-        t2 = time.perf_counter()
-        steps = (it + 1) * tc.num_worlds * cfg.horizon
-        samples = int(rollout.alive.sum()) * N
-        metrics.update(rollout.stats)
-        metrics.update({"charts/env_steps": steps, "charts/rollout_samples_per_s": samples / (t1 - t0),
-                        "charts/update_samples_per_s": samples * tc.epochs / (t2 - t1),
-                        "charts/agent_order": "".join(map(str, order))})
-        if (it + 1) % tc.eval_interval == 0 or it + 1 == iterations:
-            policy = LearnedPolicy(actors, layout, cfg, mode="sample", seed=0, use_masks=tc.masks)
-            res = evaluate(policy, cfg.replace(horizon=tc.eval_horizon), val_cases, record=None)
-            at_t = [c[min(cfg.horizon, len(c) - 1)] for c in res["coverage_curves"]]
-            metrics.update({"eval/robustness": res["robustness"], "eval/mean_steps": res["n_steps"]["mean"],
-                            "eval/coverage_at_train_horizon": float(np.mean(at_t)),
-                            "eval/share_comm": res["action_shares"]["comm"]})
-            latest_eval = f"val steps {res['n_steps']['mean']:.0f} robust {res['robustness']:.2f}"
-        wall = wall_before + time.perf_counter() - t_start
-        logger.write(it, metrics)
-        progress(f"{progress_bar(it + 1, iterations)} steps {steps} "
-                 f"{tc.num_worlds * cfg.horizon / (t2 - t0):.0f} steps/s "
-                 f"cov@T {metrics['charts/coverage_at_horizon']:.2f} comm {metrics['charts/share_comm']:.2f} | "
-                 f"{latest_eval}")
-        if (it + 1) % tc.checkpoint_interval == 0 or it + 1 == iterations:
-            meta = model_meta(tc, layout.to_dict(), it + 1, steps, wall, "sample", masks=tc.masks)
-            save_training_state(out, it, training_tensors(actors, critic, optims, critic_optim, vnorm),
-                                {"wall_clock_s": wall, "config": asdict(tc)})
-            write_model(out, actors, critic, meta)
+    try:
+        for it in range(start_it, iterations):
+            t0 = time.perf_counter()
+            gen = iteration_generators(tc.seed, it)
+            rollout = collect_shards(pool, tc, actors, training_maps(tc.seed, it, cfg, tc.num_worlds), gen)
+            t1 = time.perf_counter()
+            with torch.no_grad():
+                values = vnorm.denormalize(critic(rollout.states))
+            adv, returns = gae(rollout.rewards, rollout.alive, rollout.terminal, values, tc.gamma, tc.gae_lambda)
+            order = agent_order(tc.seed, it, N)
+            samples_of = partial(agent_samples, rollout, adv, use_masks=tc.masks)
+            metrics = happo_actor_updates(actors, optims, samples_of, tc, order)
+            alive = rollout.alive.reshape(-1)
+            states = rollout.states[:-1].reshape(-1, rollout.states.shape[-1])[alive]
+            metrics.update(critic_update(critic, critic_optim, vnorm, (states,), returns.reshape(-1, N)[alive], tc))
+            t2 = time.perf_counter()
+            steps = (it + 1) * tc.num_worlds * cfg.horizon
+            samples = int(rollout.alive.sum()) * N
+            metrics.update(rollout.stats)
+            metrics.update({"charts/env_steps": steps, "charts/rollout_samples_per_s": samples / (t1 - t0),
+                            "charts/update_samples_per_s": samples * tc.epochs / (t2 - t1),
+                            "charts/agent_order": "".join(map(str, order)), "charts/worker_restarts": pool.restarts,
+                            "charts/worker_bytes_out": pool.bytes_out, "charts/worker_bytes_in": pool.bytes_in})
+            if (it + 1) % tc.eval_interval == 0 or it + 1 == iterations:
+                policy = LearnedPolicy(actors, layout, cfg, mode="sample", seed=0, use_masks=tc.masks)
+                res = evaluate(policy, cfg.replace(horizon=tc.eval_horizon), val_cases, record=None)
+                at_t = [c[min(cfg.horizon, len(c) - 1)] for c in res["coverage_curves"]]
+                metrics.update({"eval/robustness": res["robustness"], "eval/mean_steps": res["n_steps"]["mean"],
+                                "eval/coverage_at_train_horizon": float(np.mean(at_t)),
+                                "eval/share_comm": res["action_shares"]["comm"]})
+                latest_eval = f"val steps {res['n_steps']['mean']:.0f} robust {res['robustness']:.2f}"
+            wall = wall_before + time.perf_counter() - t_start
+            logger.write(it, metrics)
+            progress(f"{progress_bar(it + 1, iterations)} steps {steps} "
+                     f"{tc.num_worlds * cfg.horizon / (t2 - t0):.0f} steps/s "
+                     f"cov@T {metrics['charts/coverage_at_horizon']:.2f} comm {metrics['charts/share_comm']:.2f} | "
+                     f"{latest_eval}")
+            if (it + 1) % tc.checkpoint_interval == 0 or it + 1 == iterations:
+                meta = model_meta(tc, layout.to_dict(), it + 1, steps, wall, "sample", masks=tc.masks)
+                save_training_state(out, it, training_tensors(actors, critic, optims, critic_optim, vnorm),
+                                    {"wall_clock_s": wall, "config": asdict(tc)})
+                write_model(out, actors, critic, meta)
+    finally:
+        pool.close()
     progress(None)
     logger.close()
     return out

@@ -1,0 +1,249 @@
+"""Rollout workers: the shards of an iteration computed in this process one after another, or in Ray actors.
+
+A shard (`run.Shard`) is the unit of work: a few worlds of an iteration, with the actor's weights, the iteration's
+generator state and the worlds' maps. Its result depends on nothing else: every draw is made for the whole
+iteration and cut to the shard's rows, and a shard always runs on ROLLOUT_THREADS torch threads. So the trainer
+gets the same rollouts, and ends with the same weights, whichever process computed each shard and however many
+workers there are (on nodes of one CPU type: a different instruction set may round differently).
+
+`LocalPool` runs the shards here (no Ray import). `RayPool` starts `workers` actors on a Ray cluster (a local one
+on loopback, or the one at `address`), hands each free actor the next shard, and when an actor dies (its process
+killed, its node gone) starts a new one and gives it the dead one's shard again.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import fields, is_dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+ROLLOUT_THREADS = 1  # torch threads of every shard, in any process: the same arithmetic everywhere
+RAY_ENVIRONMENT = {
+    "RAY_USAGE_STATS_ENABLED": "0",  # usage stats would reach a host outside this machine
+    # Ray turns a node IP of 127.0.0.1 into the machine's first interface unless clusters are "unsupported";
+    # with this it keeps loopback (and binds nothing else). dmarl_tools.ray_node starts nodes the same way.
+    "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",
+    "RAY_AUTH_MODE": "token",  # the cluster's token (~/.ray/auth_token) is asked of every process that joins
+}
+
+
+def payload_bytes(obj: Any) -> int:
+    """Bytes of the tensors and arrays in a result or an argument (what travels, without pickling overhead)."""
+    if isinstance(obj, torch.Tensor):
+        return obj.numel() * obj.element_size()
+    if isinstance(obj, np.ndarray):
+        return obj.nbytes
+    if isinstance(obj, dict):
+        return sum(payload_bytes(v) for v in obj.values())
+    if isinstance(obj, (list, tuple)):
+        return sum(payload_bytes(v) for v in obj)
+    if is_dataclass(obj) and not isinstance(obj, type):
+        return sum(payload_bytes(getattr(obj, f.name)) for f in fields(obj))
+    return 0
+
+
+class ShardRunner:
+    """Computes shards; the same object in the trainer's process and inside every Ray actor. Keeps one BatchEnv
+    per (world, shard size) so a worker does not rebuild it every iteration."""
+
+    def __init__(self):
+        self.envs: dict = {}
+
+    def env(self, cfg, worlds: int):
+        from dmarl_sim.batch_env import BatchEnv
+
+        key = (cfg, worlds)
+        if key not in self.envs:
+            self.envs[key] = BatchEnv(cfg, worlds, autoreset=False)
+        return self.envs[key]
+
+    @staticmethod
+    def generator(state: torch.Tensor) -> torch.Generator:
+        gen = torch.Generator()
+        gen.set_state(state)
+        return gen
+
+    @staticmethod
+    def network(build: Callable[[], torch.nn.Module], weights: dict) -> torch.nn.Module:
+        """A network with the given weights. Built with the global generator saved and restored: in the
+        trainer's process its initialisation must not move the minibatch order."""
+        with torch.random.fork_rng(devices=[]):
+            net = build()
+        net.load_state_dict(weights)
+        return net.eval()
+
+    def frontier_actor(self, tc, weights: dict):
+        from .frontier import FrontierActor
+
+        return self.network(lambda: FrontierActor(tc.hidden), weights)
+
+    def frontier_collect(self, tc, cfg, weights: dict, gen_state: torch.Tensor, cases, shard, teacher: bool):
+        from .train_frontier import collect
+
+        return collect(self.env(cfg, shard.count), self.frontier_actor(tc, weights), tc, cases,
+                       self.generator(gen_state), teacher, shard)
+
+    def es_scores(self, tc, cfg, weights: dict, gen_state: torch.Tensor, preferences: torch.Tensor, cases,
+                  num_maps: int, shard):
+        from .train_frontier import es_scores
+
+        return es_scores(self.env(cfg, shard.count), self.frontier_actor(tc, weights), preferences, cases, num_maps,
+                         self.generator(gen_state), tc.gamma, tc.hold_steps, shard)
+
+    def primitive_collect(self, tc, weights: list[dict], gen_state: torch.Tensor, cases, shard):
+        from .features import ObsLayout
+        from .networks import Actor
+        from .train_primitive import collect
+
+        layout = ObsLayout(kind=tc.layout, memory=tc.memory)
+        size = tc.env.grid_size
+        actors = [self.network(lambda: Actor(layout, size, size, tc.hidden), w) for w in weights]
+        return collect(self.env(tc.env, shard.count), actors, layout, tc, cases, self.generator(gen_state), shard)
+
+    def evaluate(self, policy: str, seed: int, cfg, cases, record: int | None, first_world: int):
+        """A policy (a model folder or a baseline name, as `dmarl eval` takes it) on some of the maps; world b of
+        these is world first_world + b of the whole evaluation (its agents' random streams)."""
+        from dmarl_sim.evaluation import evaluate
+
+        from .policy import make_policy
+
+        p = make_policy(policy, seed=seed, env_cfg=cfg)
+        p.first_world = first_world
+        return evaluate(p, cfg, cases, record)
+
+    def where(self) -> dict:
+        """This worker's process and Ray node (for the workers file and the placement test)."""
+        import ray
+
+        return {"pid": os.getpid(), "node_id": ray.get_runtime_context().get_node_id()}
+
+
+class LocalPool:
+    """The shards in this process, one after another, each on ROLLOUT_THREADS torch threads."""
+
+    workers = 0
+
+    def __init__(self):
+        self.runner = ShardRunner()
+        self.restarts = 0
+        self.bytes_out = self.bytes_in = 0
+
+    def map(self, method: str, calls: Sequence[tuple], shared: tuple = ()) -> list:
+        """`runner.method(*shared, *call)` for each call, results in the order of `calls`."""
+        threads = torch.get_num_threads()
+        torch.set_num_threads(ROLLOUT_THREADS)
+        try:
+            return [getattr(self.runner, method)(*shared, *call) for call in calls]
+        finally:
+            torch.set_num_threads(threads)
+
+    def describe(self) -> list[dict]:
+        return []
+
+    def close(self) -> None:
+        pass
+
+
+def ray_init(address: str = "", num_cpus: int | None = None):
+    """Join the cluster at `address`, or start a local one on loopback (no dashboard, no usage stats)."""
+    for key, value in RAY_ENVIRONMENT.items():
+        os.environ.setdefault(key, value)
+    import ray
+
+    if ray.is_initialized():
+        return ray
+    options = {"include_dashboard": False, "log_to_driver": False, "_node_ip_address": "127.0.0.1"}
+    if address:
+        ray.init(address=address, **options)
+    else:
+        ray.init(num_cpus=num_cpus, object_store_memory=512 * 2**20, **options)
+    return ray
+
+
+class RayPool:
+    """`workers` Ray actors running ShardRunner, spread over the cluster's nodes. A shard whose actor dies is
+    given to a new actor; `restarts` counts them. `on_change(describe())` is called when the set changes."""
+
+    def __init__(self, workers: int, address: str = "", log: Callable[[str], None] = print,
+                 on_change: Callable[[list[dict]], None] | None = None):
+        if workers < 1:
+            raise ValueError(f"a RayPool needs at least one worker, got {workers}")
+        t0 = time.perf_counter()
+        self.ray = ray_init(address, num_cpus=None if address else workers)
+        self.log, self.on_change = log, on_change
+        self.remote_runner = self.ray.remote(num_cpus=1, scheduling_strategy="SPREAD")(_RayRunner)
+        self.actors = [self.remote_runner.remote() for _ in range(workers)]
+        self.placement = self.ray.get([a.where.remote() for a in self.actors])
+        self.workers = workers
+        self.restarts = 0
+        self.bytes_out = self.bytes_in = 0
+        self.started_s = time.perf_counter() - t0
+        self._changed()
+
+    def _changed(self) -> None:
+        if self.on_change is not None:
+            self.on_change(self.describe())
+
+    def describe(self) -> list[dict]:
+        return [{"worker": i, **p} for i, p in enumerate(self.placement)]
+
+    def _replace(self, i: int, error: Exception) -> None:
+        old = self.placement[i]
+        self.log(f"worker {i} (pid {old['pid']}) was lost ({type(error).__name__}); starting a new one, and its "
+                 "shard is computed again")
+        self.ray.kill(self.actors[i], no_restart=True)
+        self.actors[i] = self.remote_runner.remote()
+        self.placement[i] = self.ray.get(self.actors[i].where.remote())
+        self.restarts += 1
+        self._changed()
+
+    def map(self, method: str, calls: Sequence[tuple], shared: tuple = ()) -> list:
+        """`runner.method(*shared, *call)` for each call on the next free actor; results in the order of
+        `calls`. `shared` is put in the object store once (the weights) and fetched once per node."""
+        from ray.exceptions import ActorDiedError, ActorUnavailableError, RayActorError
+
+        lost = (RayActorError, ActorDiedError, ActorUnavailableError)
+        shared_refs = [self.ray.put(x) for x in shared]
+        self.bytes_out += payload_bytes(shared) * min(self.workers, len(calls)) + payload_bytes(list(calls))
+        pending = list(range(len(calls)))[::-1]  # popped from the end: in order
+        running: dict = {}  # object ref -> (actor index, call index)
+        results: list = [None] * len(calls)
+        idle = list(range(self.workers))[::-1]
+        while pending or running:
+            while pending and idle:
+                i, c = idle.pop(), pending.pop()
+                ref = getattr(self.actors[i], method).remote(*shared_refs, *calls[c])
+                running[ref] = (i, c)
+            done, _ = self.ray.wait(list(running), num_returns=1)
+            i, c = running.pop(done[0])
+            try:
+                results[c] = self.ray.get(done[0])
+            except lost as error:
+                self._replace(i, error)
+                pending.append(c)
+            idle.append(i)
+        self.bytes_in += payload_bytes(results)
+        return results
+
+    def close(self) -> None:
+        for actor in self.actors:
+            self.ray.kill(actor, no_restart=True)
+        self.ray.shutdown()
+
+
+class _RayRunner(ShardRunner):
+    """ShardRunner inside a Ray actor: one torch thread, as LocalPool runs it."""
+
+    def __init__(self):
+        super().__init__()
+        torch.set_num_threads(ROLLOUT_THREADS)
+
+
+def make_pool(workers: int, address: str = "", log: Callable[[str], None] = print,
+              on_change: Callable[[list[dict]], None] | None = None) -> LocalPool | RayPool:
+    return RayPool(workers, address, log, on_change) if workers else LocalPool()
