@@ -79,10 +79,11 @@ class _PolicyBase:
             raise ValueError(f"evaluation mode must be one of {EVAL_MODES}, got {mode!r}")
         self.cfg, self.name, self.mode, self.seed = cfg, name, mode, seed
         self.meta: dict = {}  # the checkpoint's config.json when loaded from a model folder
+        self.first_world = 0  # world b of a batch is world first_world + b of the whole evaluation (a worker's part)
 
     def agent_rng(self, world: int, agent: int) -> np.random.Generator:
-        """The sampling stream of one agent in one world (the deployed agent k uses world 0)."""
-        return seeds.agent_rng(self.seed, world, agent)
+        """The sampling stream of one agent in one world of a batch (the deployed agent k uses world 0)."""
+        return seeds.agent_rng(self.seed, self.first_world + world, agent)
 
 
 def choose(probs: np.ndarray, uniforms: np.ndarray | None) -> np.ndarray:

@@ -105,16 +105,18 @@ class ShardRunner:
         actors = [self.network(lambda: Actor(layout, size, size, tc.hidden), w) for w in weights]
         return collect(self.env(tc.env, shard.count), actors, layout, tc, cases, self.generator(gen_state), shard)
 
-    def evaluate(self, policy: str, seed: int, cfg, cases, record: int | None, first_world: int):
-        """A policy (a model folder or a baseline name, as `dmarl eval` takes it) on some of the maps; world b of
-        these is world first_world + b of the whole evaluation (its agents' random streams)."""
+    def evaluate(self, name: str, seed: int, tie_break: str, world, cfg, cases, record: int | None,
+                 first_world: int):
+        """A policy (a baseline name or a model folder, as `make_policy` takes it, in `world`) on some maps of an
+        evaluation in `cfg`; world b of these is world first_world + b of the whole (its agents' streams)."""
         from dmarl_sim.evaluation import evaluate
 
         from .policy import make_policy
 
-        p = make_policy(policy, seed=seed, env_cfg=cfg)
-        p.first_world = first_world
-        return evaluate(p, cfg, cases, record)
+        policy, _ = make_policy(name, seed, tie_break, world)
+        if first_world:
+            policy.first_world = first_world
+        return evaluate(policy, cfg, cases, record)
 
     def where(self) -> dict:
         """This worker's process and Ray node (for the workers file and the placement test)."""
@@ -242,6 +244,26 @@ class _RayRunner(ShardRunner):
     def __init__(self):
         super().__init__()
         torch.set_num_threads(ROLLOUT_THREADS)
+
+
+def evaluate_on(pool: LocalPool | RayPool, policy, name: str, seed: int, tie_break: str, world, cfg, cases,
+                record: int | None = 0) -> dict:
+    """`evaluate(policy, cfg, cases, record)`, the maps split across the pool's workers in consecutive parts when
+    the policy's random streams are per world (a learned policy) and the maps share one size; else in one piece
+    on one worker (a baseline draws from one stream across the batch). `name`, `seed`, `tie_break` and `world` are
+    what `make_policy` made `policy` from: each worker makes it again. The record is `evaluate`'s."""
+    from dmarl_sim.evaluation import evaluate, merge_parts
+
+    if not pool.workers:
+        return evaluate(policy, cfg, cases, record)
+    parts = 1
+    if hasattr(policy, "first_world") and len({c.grid.shape for c in cases}) == 1:
+        parts = min(pool.workers, len(cases))
+    bounds = [len(cases) * i // parts for i in range(parts + 1)]
+    calls = [(cases[a:b], record - a if record is not None and a <= record < b else None, a)
+             for a, b in zip(bounds, bounds[1:])]
+    results = pool.map("evaluate", calls, shared=(name, seed, tie_break, world, cfg))
+    return results[0] if len(results) == 1 else merge_parts(results, policy.name, cfg, record)
 
 
 def make_pool(workers: int, address: str = "", log: Callable[[str], None] = print,

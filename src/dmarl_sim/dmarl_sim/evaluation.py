@@ -12,7 +12,7 @@ import numpy as np
 from .batch_env import BatchEnv, BatchObs
 from .config import EnvConfig
 from .metrics import summarize
-from .rollout import Rollout
+from .rollout import Rollout, action_shares
 from .testmaps import MapCase
 
 EVAL_HORIZON = 1000  # steps before an evaluation run counts as failed (DESIGN.md: 1000 is a sound default)
@@ -54,6 +54,7 @@ def evaluate(policy: Policy, cfg: EnvConfig, cases: list[MapCase], record: int |
                 record_state = {"global_maps": env.maps[record, :, 1].copy(),
                                 "local_maps": env.maps[record, :, 0].copy(), "team_map": env.state()[record, 0].copy()}
     result = result_record(policy.name, cfg, rollout.per_map, coverage, rollout.shares)  # type: ignore[arg-type]
+    result["_action_counts"] = rollout.counts.copy()  # what `merge_parts` adds up
     if trajectory is not None:
         result["_recorded"] = {
             "map": cases[record].name,
@@ -87,6 +88,23 @@ def _evaluate_by_shape(policy: Policy, cfg: EnvConfig, cases: list[MapCase], rec
     result = result_record(policy.name, cfg, per_map, curves, {k: v / max(weight, 1.0) for k, v in shares.items()})
     if recorded is not None:
         result["_recorded"] = recorded
+    return result
+
+
+def merge_parts(parts: list[dict[str, Any]], policy_name: str, cfg: EnvConfig, record: int | None = None
+                ) -> dict[str, Any]:
+    """The evaluation of consecutive parts of a map list (each `evaluate`d on its own, world numbers continued)
+    as the one record `evaluate` gives for the whole list: per-map records and curves in order, the action shares
+    of the summed counts, the recorded map (`record`, an index into the whole list) from the part that holds it."""
+    per_map = [m for p in parts for m in p["per_map"]]
+    curves = [c for p in parts for c in p["coverage_curves"]]
+    counts = sum(p["_action_counts"] for p in parts)
+    result = result_record(policy_name, cfg, per_map, curves, action_shares(counts))
+    result["_action_counts"] = counts
+    if record is not None:
+        recorded = [p["_recorded"] for p in parts if "_recorded" in p]
+        if recorded:
+            result["_recorded"] = recorded[0]
     return result
 
 

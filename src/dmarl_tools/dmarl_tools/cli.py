@@ -32,6 +32,25 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _add_worker_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--workers", type=int, default=0,
+                        help="Ray actors that evaluate parts of the maps (a learned policy) or whole policies; 0: in "
+                             "this process, without Ray. The JSON is the same either way")
+    parser.add_argument("--ray-address", default="",
+                        help="with --workers: a running Ray cluster to join (host:port); empty: a local one on "
+                             "loopback")
+
+
+def _worker_pool(args: argparse.Namespace):
+    from dmarl_agent.workers import make_pool
+
+    if args.workers < 0:
+        raise CliError(f"--workers must be >= 0, got {args.workers}")
+    if args.ray_address and not args.workers:
+        raise CliError("--ray-address needs --workers N (the actors to start on that cluster)")
+    return make_pool(args.workers, args.ray_address, log=lambda line: print(line, file=sys.stderr))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="dmarl", description="D-MARL: multi-agent exploration with communication")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -52,6 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=0, help="seed of the policy's randomness")
     ev.add_argument("--tie-break", choices=("random", "first"), default="random",
                     help="baselines: among equally near frontier cells take a random one or the first")
+    _add_worker_arguments(ev)
 
     cp = sub.add_parser("compare", help="two policies on the same maps and starts: the paired difference of steps "
                         "with a bootstrap interval")
@@ -185,6 +205,7 @@ def _eval_cases(args: argparse.Namespace, cfg: EnvConfig):
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from dmarl_agent.policy import make_policy, native_config
+    from dmarl_agent.workers import evaluate_on
 
     if args.maps_dir is not None and (args.family or args.grid_size):
         raise CliError("--maps-dir brings its own maps: it cannot be combined with --family or --grid-size")
@@ -200,7 +221,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
     policy, cfg = make_policy(args.policy, args.seed, args.tie_break, world)
     cfg = cfg.replace(horizon=args.horizon)
     cases = _eval_cases(args, cfg)
-    result = evaluate(policy, cfg, cases)
+    pool = _worker_pool(args)
+    try:
+        result = evaluate_on(pool, policy, args.policy, args.seed, args.tie_break, world, cfg, cases)
+    finally:
+        pool.close()
     result["policy"] = args.policy
     print(table([result]))
     if result["ig"]["mean"] is None:
