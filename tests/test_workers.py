@@ -1,0 +1,145 @@
+"""Rollout workers on Ray (`--workers N`): the same weights for any N, a worker killed mid-run replaced with the
+same result, two raylets of one cluster on loopback with workers on both, and evaluation split across workers.
+Every cluster a test starts is stopped by it (`LoopbackCluster` checks that none of its processes is left)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from dmarl_agent.ray_node import LoopbackCluster, cluster_processes
+
+ROOT = Path(__file__).resolve().parents[1]
+ES_ITERATIONS = 4  # after one imitation iteration; each scores 2 x 2 members on 4 maps: 16 worlds, 4 shards
+TINY_ES = ["--action-space", "frontier", "--frontier-learner", "es", "--team-sizes", "2", "--grid-size", "16",
+           "--horizon", "30", "--imitation-iterations", "1", "--es-pairs", "2", "--num-worlds", "4",
+           "--shard-worlds", "4", "--hidden", "16", "--epochs", "1", "--eval-interval", "100", "--eval-maps", "1",
+           "--eval-horizon", "30", "--checkpoint-interval", "100", "--no-log-tensorboard", "--threads", "1",
+           "--no-eval-at-end", "--seed", "3", "--total-steps", str(4 * 30 + ES_ITERATIONS * 16 * 30)]
+TINY_PRIMITIVE = ["--grid-size", "16", "--horizon", "30", "--num-worlds", "4", "--shard-worlds", "2", "--hidden",
+                  "16", "--epochs", "1", "--eval-interval", "100", "--eval-maps", "1", "--eval-horizon", "30",
+                  "--no-log-tensorboard", "--threads", "1", "--no-eval-at-end", "--seed", "3", "--total-steps",
+                  str(2 * 4 * 30)]
+
+
+def dmarl(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    done = subprocess.run([sys.executable, "-m", "dmarl_tools.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    return done
+
+
+def weights(model: Path) -> dict[str, bytes]:
+    meta = json.loads((model / "config.json").read_text())
+    return {f.name: f.read_bytes() for f in sorted((model / meta["weights_dir"]).iterdir())}
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """Two raylets (one CPU each) of one cluster on 127.0.0.1."""
+    with LoopbackCluster(nodes=2, cpus=1) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def in_process(tmp_path_factory) -> dict[str, Path]:
+    """The tiny ES and primitive runs without workers; also checks that such a run never imports Ray."""
+    out = tmp_path_factory.mktemp("in_process")
+    runs = [["train", *TINY_ES, "--out", str(out / "es")], ["train", *TINY_PRIMITIVE, "--out", str(out / "primitive")]]
+    code = (f"import sys\nfrom dmarl_tools.cli import main\nfor args in {runs!r}:\n    assert main(args) == 0\n"
+            "print('ray imported' if 'ray' in sys.modules else 'no ray')")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.strip().endswith("no ray")
+    return {"es": out / "es", "primitive": out / "primitive"}
+
+
+def test_the_same_weights_with_0_1_and_2_workers_and_workers_on_both_raylets(tmp_path, cluster, in_process):
+    dmarl("train", *TINY_ES, "--workers", "1", "--out", str(tmp_path / "one"))  # a local cluster of its own
+    dmarl("train", *TINY_ES, "--workers", "2", "--ray-address", cluster.address, "--out", str(tmp_path / "two"))
+    dmarl("train", *TINY_PRIMITIVE, "--workers", "2", "--ray-address", cluster.address, "--out",
+          str(tmp_path / "primitive"))
+    reference = weights(in_process["es"])
+    assert weights(tmp_path / "one") == reference
+    assert weights(tmp_path / "two") == reference
+    assert weights(tmp_path / "primitive") == weights(in_process["primitive"])
+    # the placement, from Ray's node table: one worker on each raylet of the cluster
+    placed = json.loads((tmp_path / "two" / "logs" / "workers.json").read_text())
+    nodes = ray_nodes(cluster.address)
+    assert len(nodes) == 2 and {w["node_id"] for w in placed} == set(nodes)
+    # what travelled, as the trainer counted it
+    metrics = (tmp_path / "two" / "logs" / "metrics.csv").read_text().splitlines()
+    header, last = metrics[0].split(","), metrics[-1].split(",")
+    assert int(last[header.index("charts/worker_bytes_out")]) > 0
+    assert int(last[header.index("charts/worker_restarts")]) == 0
+    # a model trained with workers is a model like any other: it loads and evaluates
+    from dmarl_agent.policy import load_policy
+    from dmarl_sim.evaluation import evaluate
+    from dmarl_sim.testmaps import eval_set_maps
+
+    policy = load_policy(tmp_path / "two")
+    assert evaluate(policy, policy.cfg, eval_set_maps("rect", 1, policy.cfg), record=None)["robustness"] >= 0
+
+
+def ray_nodes(address: str) -> list[str]:
+    """The alive nodes of the cluster, from Ray's own node table (a driver of its own, in a child process)."""
+    code = ("import json, os; os.environ.update(RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER='0', RAY_USAGE_STATS_ENABLED='0',"
+            " RAY_AUTH_MODE='token'); import ray; "
+            f"ray.init(address={address!r}, include_dashboard=False, log_to_driver=False); "
+            "print(json.dumps([n['NodeID'] for n in ray.nodes() if n['Alive']])); ray.shutdown()")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def test_a_worker_killed_mid_run_is_replaced_and_training_ends_with_the_same_weights(tmp_path, cluster,
+                                                                                     in_process):
+    out = tmp_path / "killed"
+    command = [sys.executable, "-m", "dmarl_tools.cli", "train", *TINY_ES, "--workers", "2", "--ray-address",
+               cluster.address, "--out", str(out)]
+    run = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+    try:
+        deadline = time.monotonic() + 120
+        metrics = out / "logs" / "metrics.csv"
+        while time.monotonic() < deadline and not (metrics.exists() and len(metrics.read_text().splitlines()) >= 3):
+            assert run.poll() is None, run.stdout.read()
+            time.sleep(0.05)
+        victim = json.loads((out / "logs" / "workers.json").read_text())[0]["pid"]
+        os.kill(victim, signal.SIGKILL)  # after ES iteration 1 was logged: in the middle of the next one
+        log, _ = run.communicate(timeout=240)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 0, log[-3000:]
+    assert f"(pid {victim}) was lost" in log
+    rows = metrics.read_text().splitlines()
+    header, last = rows[0].split(","), rows[-1].split(",")
+    assert int(last[header.index("charts/worker_restarts")]) == 1
+    replaced = json.loads((out / "logs" / "workers.json").read_text())
+    assert victim not in [w["pid"] for w in replaced] and len(replaced) == 2
+    assert weights(out) == weights(in_process["es"])
+
+
+def test_eval_with_workers_writes_the_same_json_as_in_process(tmp_path, cluster):
+    for policy in ("case4_frontier", "minpos-gain"):  # maps split across the workers; a baseline in one piece
+        dmarl("eval", "--policy", policy, "--maps", "4", "--out", str(tmp_path / f"{policy}.json"))
+        dmarl("eval", "--policy", policy, "--maps", "4", "--workers", "2", "--ray-address", cluster.address,
+              "--out", str(tmp_path / f"{policy}_workers.json"))
+        assert (tmp_path / f"{policy}.json").read_bytes() == (tmp_path / f"{policy}_workers.json").read_bytes()
+
+
+def test_the_cluster_listens_on_loopback_only_and_stops_whole(cluster):
+    ours = set(cluster_processes(cluster.temp_dir, cluster.address))
+    assert ours
+    listening = subprocess.run(["ss", "-Hltnp"], capture_output=True, text=True, check=True).stdout.splitlines()
+    for line in listening:
+        pids = {int(p.split("=")[1]) for p in line.split("users:")[-1].split(",") if p.startswith("pid=")}
+        if pids & ours:
+            assert line.split()[3].startswith(("127.0.0.1:", "[::ffff:127.0.0.1]:")), line
