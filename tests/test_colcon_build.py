@@ -63,7 +63,8 @@ def test_colcon_build_and_run_installed_script(tmp_path):
                               env=node_env, capture_output=True, text=True, timeout=120)
         assert node.returncode == 2 and expected in node.stderr, (exe.name, node.stdout, node.stderr)
     # every shipped model and its launch and params files are installed; the installed params file names the
-    # model by name, which the installed agent finds in its share folder when started from any folder
+    # model by name, which the installed agent finds in its share folder when started from any folder (a primitive
+    # model: a frontier one would first compile its kernels for the installed copy, half a minute of this test)
     share = install / "dmarl_agent" / "share" / "dmarl_agent"
     models = sorted(p.name for p in (ROOT / "models").iterdir() if (p / "config.json").is_file())
     for name in models:
@@ -74,7 +75,7 @@ def test_colcon_build_and_run_installed_script(tmp_path):
     elsewhere.mkdir()
     exe = install / "dmarl_agent" / "lib" / "dmarl_agent" / "dmarl_agent"
     node = subprocess.run(["bash", "-c", f"source {install}/setup.bash && cd {elsewhere} && {exe} --ros-args "
-                           f"--params-file {share / 'launch' / 'case4_frontier.params.yaml'} -r __ns:=/agent_0 "
+                           f"--params-file {share / 'launch' / 'case4.params.yaml'} -r __ns:=/agent_0 "
                            "-p startup_timeout:=2.0"], env=node_env, capture_output=True, text=True, timeout=120)
     assert node.returncode == 3 and "not matched within 2 s" in node.stderr, node.stdout + node.stderr  # loaded
-    assert (elsewhere / "dmarl_run" / "case4_frontier").is_dir()  # its relative `out` is where it runs
+    assert (elsewhere / "dmarl_run" / "case4").is_dir()  # its relative `out` is where it runs

@@ -48,32 +48,37 @@ def cluster():
         yield c
 
 
+def train_in_one_process(*runs: list[str]) -> str:
+    """`dmarl train` once per argument list, one after another in one fresh Python process; says whether Ray was
+    imported."""
+    code = (f"import sys\nfrom dmarl_tools.cli import main\nfor args in {[['train', *r] for r in runs]!r}:\n"
+            "    assert main(args) == 0\nprint('ray imported' if 'ray' in sys.modules else 'no ray')")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    return done.stdout.strip().splitlines()[-1]
+
+
 @pytest.fixture(scope="module")
 def in_process(tmp_path_factory) -> dict[str, Path]:
-    """The tiny ES and primitive runs without workers; also checks that such a run never imports Ray."""
+    """The tiny ES and primitive runs without workers; such runs never import Ray."""
     out = tmp_path_factory.mktemp("in_process")
-    runs = [["train", *TINY_ES, "--out", str(out / "es")], ["train", *TINY_PRIMITIVE, "--out", str(out / "primitive")]]
-    code = (f"import sys\nfrom dmarl_tools.cli import main\nfor args in {runs!r}:\n    assert main(args) == 0\n"
-            "print('ray imported' if 'ray' in sys.modules else 'no ray')")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=ROOT)
-    assert done.returncode == 0, done.stderr[-3000:]
-    assert done.stdout.strip().endswith("no ray")
+    assert train_in_one_process([*TINY_ES, "--out", str(out / "es")],
+                                [*TINY_PRIMITIVE, "--out", str(out / "primitive")]) == "no ray"
     return {"es": out / "es", "primitive": out / "primitive"}
 
 
 def test_the_same_weights_with_0_1_and_2_workers_and_workers_on_both_raylets(tmp_path, cluster, in_process):
     dmarl("train", *TINY_ES, "--workers", "1", "--out", str(tmp_path / "one"))  # a local cluster of its own
-    dmarl("train", *TINY_ES, "--workers", "2", "--ray-address", cluster.address, "--out", str(tmp_path / "two"))
-    dmarl("train", *TINY_PRIMITIVE, "--workers", "2", "--ray-address", cluster.address, "--out",
-          str(tmp_path / "primitive"))
+    train_in_one_process([*TINY_ES, "--workers", "2", "--ray-address", cluster.address, "--out", str(tmp_path / "two")],
+                         [*TINY_PRIMITIVE, "--workers", "2", "--ray-address", cluster.address, "--out",
+                          str(tmp_path / "primitive")])
     reference = weights(in_process["es"])
     assert weights(tmp_path / "one") == reference
     assert weights(tmp_path / "two") == reference
     assert weights(tmp_path / "primitive") == weights(in_process["primitive"])
-    # the placement, from Ray's node table: one worker on each raylet of the cluster
+    # the placement: one worker on each raylet of the cluster (the nodes as Ray's node table lists them)
     placed = json.loads((tmp_path / "two" / "logs" / "workers.json").read_text())
-    nodes = ray_nodes(cluster.address)
-    assert len(nodes) == 2 and {w["node_id"] for w in placed} == set(nodes)
+    assert len(placed["nodes"]) == 2 and {w["node_id"] for w in placed["workers"]} == set(placed["nodes"])
     # what travelled, as the trainer counted it
     metrics = (tmp_path / "two" / "logs" / "metrics.csv").read_text().splitlines()
     header, last = metrics[0].split(","), metrics[-1].split(",")
@@ -88,17 +93,6 @@ def test_the_same_weights_with_0_1_and_2_workers_and_workers_on_both_raylets(tmp
     assert evaluate(policy, policy.cfg, eval_set_maps("rect", 1, policy.cfg), record=None)["robustness"] >= 0
 
 
-def ray_nodes(address: str) -> list[str]:
-    """The alive nodes of the cluster, from Ray's own node table (a driver of its own, in a child process)."""
-    code = ("import json, os; os.environ.update(RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER='0', RAY_USAGE_STATS_ENABLED='0',"
-            " RAY_AUTH_MODE='token'); import ray; "
-            f"ray.init(address={address!r}, include_dashboard=False, log_to_driver=False); "
-            "print(json.dumps([n['NodeID'] for n in ray.nodes() if n['Alive']])); ray.shutdown()")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stderr[-2000:]
-    return json.loads(done.stdout.strip().splitlines()[-1])
-
-
 def test_a_worker_killed_mid_run_is_replaced_and_training_ends_with_the_same_weights(tmp_path, cluster,
                                                                                      in_process):
     out = tmp_path / "killed"
@@ -111,7 +105,7 @@ def test_a_worker_killed_mid_run_is_replaced_and_training_ends_with_the_same_wei
         while time.monotonic() < deadline and not (metrics.exists() and len(metrics.read_text().splitlines()) >= 3):
             assert run.poll() is None, run.stdout.read()
             time.sleep(0.05)
-        victim = json.loads((out / "logs" / "workers.json").read_text())[0]["pid"]
+        victim = json.loads((out / "logs" / "workers.json").read_text())["workers"][0]["pid"]
         os.kill(victim, signal.SIGKILL)  # after ES iteration 1 was logged: in the middle of the next one
         log, _ = run.communicate(timeout=240)
     finally:
@@ -122,17 +116,20 @@ def test_a_worker_killed_mid_run_is_replaced_and_training_ends_with_the_same_wei
     rows = metrics.read_text().splitlines()
     header, last = rows[0].split(","), rows[-1].split(",")
     assert int(last[header.index("charts/worker_restarts")]) == 1
-    replaced = json.loads((out / "logs" / "workers.json").read_text())
+    replaced = json.loads((out / "logs" / "workers.json").read_text())["workers"]
     assert victim not in [w["pid"] for w in replaced] and len(replaced) == 2
     assert weights(out) == weights(in_process["es"])
 
 
 def test_eval_with_workers_writes_the_same_json_as_in_process(tmp_path, cluster):
+    from dmarl_tools.cli import main
+
     for policy in ("case4_frontier", "minpos-gain"):  # maps split across the workers; a baseline in one piece
-        dmarl("eval", "--policy", policy, "--maps", "4", "--out", str(tmp_path / f"{policy}.json"))
-        dmarl("eval", "--policy", policy, "--maps", "4", "--workers", "2", "--ray-address", cluster.address,
-              "--out", str(tmp_path / f"{policy}_workers.json"))
-        assert (tmp_path / f"{policy}.json").read_bytes() == (tmp_path / f"{policy}_workers.json").read_bytes()
+        alone, split = tmp_path / f"{policy}.json", tmp_path / f"{policy}_workers.json"
+        assert main(["eval", "--policy", policy, "--maps", "4", "--out", str(alone)]) == 0
+        assert main(["eval", "--policy", policy, "--maps", "4", "--workers", "2", "--ray-address", cluster.address,
+                     "--out", str(split)]) == 0
+        assert alone.read_bytes() == split.read_bytes()
 
 
 def test_the_cluster_listens_on_loopback_only_and_stops_whole(cluster):

@@ -21,6 +21,8 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
+from dmarl_msgs_py.ros import loopback_environment
+
 from .workers import RAY_ENVIRONMENT
 
 
@@ -50,8 +52,10 @@ def cluster_processes(temp_dir: str | Path, address: str) -> list[int]:
         if not proc.name.isdigit() or int(proc.name) == os.getpid():
             continue
         try:
-            stat = (proc / "stat").read_text()
-            parent[int(proc.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+            state, ppid = (proc / "stat").read_text().rsplit(")", 1)[1].split()[:2]
+            if state == "Z":  # exited, waiting for its parent to reap it: nothing left to stop
+                continue
+            parent[int(proc.name)] = int(ppid)
             cmdline = (proc / "cmdline").read_bytes()
             if any(m in cmdline for m in markers):
                 named.add(int(proc.name))
@@ -65,7 +69,7 @@ def cluster_processes(temp_dir: str | Path, address: str) -> list[int]:
     return sorted(found)
 
 
-def stop_cluster(temp_dir: str | Path, address: str, grace_s: float = 5.0) -> list[int]:
+def stop_cluster(temp_dir: str | Path, address: str, grace_s: float = 1.0) -> list[int]:
     """Stop the processes of that one cluster (SIGTERM, then SIGKILL after `grace_s`), not any other Ray on the
     machine as `ray stop` would. Returns the PIDs still alive after it (none, unless they cannot be killed)."""
     for sig in (signal.SIGTERM, signal.SIGKILL):
@@ -100,7 +104,8 @@ class LoopbackCluster:
         command = [sys.executable, "-m", "dmarl_agent.ray_node", "start", "--node-ip-address", "127.0.0.1",
                    "--num-cpus", str(self.cpus), "--temp-dir", self.temp_dir,
                    "--object-store-memory", str(self.object_store_bytes), "--disable-usage-stats", *args]
-        done = subprocess.run(command, capture_output=True, text=True, timeout=120)
+        done = subprocess.run(command, capture_output=True, text=True, timeout=120,
+                              env={**loopback_environment(), **RAY_ENVIRONMENT})
         if done.returncode != 0:
             raise RuntimeError(f"ray start {' '.join(args)} failed:\n{done.stdout[-2000:]}{done.stderr[-2000:]}")
 

@@ -140,8 +140,9 @@ def start_or_resume(tc: TrainConfig, out: Path, actors, critic, optims, critic_o
     return start_it, state["wall_clock_s"]
 
 
-def write_workers(out: Path, workers: list[dict]) -> None:
-    """out/logs/workers.json: each rollout worker's process and Ray node, rewritten when one is replaced."""
+def write_workers(out: Path, workers: dict) -> None:
+    """out/logs/workers.json: the cluster's nodes and each rollout worker's process and node (`RayPool.describe`),
+    rewritten when a worker is replaced."""
     (out / "logs").mkdir(parents=True, exist_ok=True)
     atomic_write(out / "logs" / "workers.json", (json.dumps(workers, indent=1) + "\n").encode())
 

@@ -66,7 +66,7 @@ from .run import (
     write_workers,
 )
 from .train_config import TrainConfig
-from .workers import make_pool
+from .workers import make_pool, shard_env, shard_generator, shard_network
 
 IMITATION_SMOOTHING = 0.1  # keeps the warm-started policy stochastic enough for HAPPO to explore other choices
 IMITATION_LR = 1e-3  # the warm start's own Adam (supervised: a larger step than HAPPO's)
@@ -231,6 +231,21 @@ def es_scores(env: BatchEnv, actor: FrontierActor, preferences: torch.Tensor, ca
     return rollout.discounted.mean(1), rollout.steps_to_target()
 
 
+def es_shard(cache: dict, tc: TrainConfig, cfg, weights: dict, gen_state: torch.Tensor, preferences: torch.Tensor,
+             cases, num_maps: int, shard: Shard) -> tuple[np.ndarray, np.ndarray]:
+    """`es_scores` of one shard, in whichever process the pool runs it (`workers.ShardFn`)."""
+    actor = shard_network(lambda: FrontierActor(tc.hidden), weights)
+    return es_scores(shard_env(cache, cfg, shard.count), actor, preferences, cases, num_maps,
+                     shard_generator(gen_state), tc.gamma, tc.hold_steps, shard)
+
+
+def collect_shard(cache: dict, tc: TrainConfig, cfg, weights: dict, gen_state: torch.Tensor, cases, shard: Shard,
+                  teacher: bool) -> FrontierRollout:
+    """`collect` of one shard, in whichever process the pool runs it (`workers.ShardFn`)."""
+    actor = shard_network(lambda: FrontierActor(tc.hidden), weights)
+    return collect(shard_env(cache, cfg, shard.count), actor, tc, cases, shard_generator(gen_state), teacher, shard)
+
+
 def es_worlds(preferences: torch.Tensor, cases) -> tuple[torch.Tensor, list]:
     """The worlds of an ES iteration, member-major: each member's preference term on each of the maps."""
     return preferences.repeat_interleave(len(cases), 0), [c for _ in range(len(preferences)) for c in cases]
@@ -244,7 +259,7 @@ def es_fitness(pool, tc: TrainConfig, cfg, actor: FrontierActor, preferences: to
     P, B = len(preferences), len(cases)
     world_prefs, world_cases = es_worlds(preferences, cases)
     shards = split_worlds(P * B, tc.shard_worlds)
-    parts = pool.map("es_scores", [(world_prefs[s.first:s.first + s.count], world_cases[s.first:s.first + s.count],
+    parts = pool.map(es_shard, [(world_prefs[s.first:s.first + s.count], world_cases[s.first:s.first + s.count],
                                     B, s) for s in shards],
                      shared=(tc, cfg, actor.state_dict(), gen.get_state()))
     returns = np.concatenate([p[0] for p in parts])
@@ -279,7 +294,7 @@ def collect_shards(pool, tc: TrainConfig, cfg, actor: FrontierActor, cases, gen:
                    teacher: bool) -> FrontierRollout:
     """`collect` of an iteration's worlds in shards of `shard_worlds` on the pool's workers, merged."""
     shards = split_worlds(len(cases), tc.shard_worlds)
-    return merge_rollouts(pool.map("frontier_collect", [(cases[s.first:s.first + s.count], s, teacher)
+    return merge_rollouts(pool.map(collect_shard, [(cases[s.first:s.first + s.count], s, teacher)
                                                         for s in shards],
                                    shared=(tc, cfg, actor.state_dict(), gen.get_state())))
 

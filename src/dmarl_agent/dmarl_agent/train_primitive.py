@@ -45,7 +45,7 @@ from .run import (
     write_workers,
 )
 from .train_config import TrainConfig
-from .workers import make_pool
+from .workers import make_pool, shard_env, shard_generator, shard_network
 
 
 @dataclass
@@ -140,11 +140,21 @@ def collect(env: BatchEnv, actors: list[Actor], layout: ObsLayout, tc: TrainConf
                             rollout.counts.copy())
 
 
+def collect_shard(cache: dict, tc: TrainConfig, weights: list[dict], gen_state: torch.Tensor, cases: list[MapCase],
+                  shard: Shard) -> PrimitiveRollout:
+    """`collect` of one shard, in whichever process the pool runs it (`workers.ShardFn`)."""
+    layout = ObsLayout(kind=tc.layout, memory=tc.memory)
+    size = tc.env.grid_size
+    actors = [shard_network(lambda: Actor(layout, size, size, tc.hidden), w) for w in weights]
+    return collect(shard_env(cache, tc.env, shard.count), actors, layout, tc, cases, shard_generator(gen_state),
+                   shard)
+
+
 def collect_shards(pool, tc: TrainConfig, actors: list[Actor], cases: list[MapCase],
                    gen: torch.Generator) -> PrimitiveRollout:
     """`collect` of an iteration's worlds in shards of `shard_worlds` on the pool's workers, merged."""
     shards = split_worlds(len(cases), tc.shard_worlds)
-    return merge_rollouts(pool.map("primitive_collect", [(cases[s.first:s.first + s.count], s) for s in shards],
+    return merge_rollouts(pool.map(collect_shard, [(cases[s.first:s.first + s.count], s) for s in shards],
                                    shared=(tc, [a.state_dict() for a in actors], gen.get_state())))
 
 

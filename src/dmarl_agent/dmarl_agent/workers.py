@@ -47,82 +47,47 @@ def payload_bytes(obj: Any) -> int:
     return 0
 
 
-class ShardRunner:
-    """Computes shards; the same object in the trainer's process and inside every Ray actor. Keeps one BatchEnv
-    per (world, shard size) so a worker does not rebuild it every iteration."""
+ShardFn = Callable[..., Any]  # fn(cache, *shared, *call): a module-level function (a worker imports it by name)
 
-    def __init__(self):
-        self.envs: dict = {}
 
-    def env(self, cfg, worlds: int):
-        from dmarl_sim.batch_env import BatchEnv
+def shard_env(cache: dict, cfg, worlds: int):
+    """The worker's BatchEnv for (world config, shard size), built once and kept in its cache."""
+    from dmarl_sim.batch_env import BatchEnv
 
-        key = (cfg, worlds)
-        if key not in self.envs:
-            self.envs[key] = BatchEnv(cfg, worlds, autoreset=False)
-        return self.envs[key]
+    key = ("env", cfg, worlds)
+    if key not in cache:
+        cache[key] = BatchEnv(cfg, worlds, autoreset=False)
+    return cache[key]
 
-    @staticmethod
-    def generator(state: torch.Tensor) -> torch.Generator:
-        gen = torch.Generator()
-        gen.set_state(state)
-        return gen
 
-    @staticmethod
-    def network(build: Callable[[], torch.nn.Module], weights: dict) -> torch.nn.Module:
-        """A network with the given weights. Built with the global generator saved and restored: in the
-        trainer's process its initialisation must not move the minibatch order."""
-        with torch.random.fork_rng(devices=[]):
-            net = build()
-        net.load_state_dict(weights)
-        return net.eval()
+def shard_generator(state: torch.Tensor) -> torch.Generator:
+    """The iteration's generator, at the state the trainer handed out."""
+    gen = torch.Generator()
+    gen.set_state(state)
+    return gen
 
-    def frontier_actor(self, tc, weights: dict):
-        from .frontier import FrontierActor
 
-        return self.network(lambda: FrontierActor(tc.hidden), weights)
+def shard_network(build: Callable[[], torch.nn.Module], weights: dict) -> torch.nn.Module:
+    """A network with the given weights. Built with the global generator saved and restored: in the trainer's
+    process its initialisation must not move the minibatch order."""
+    with torch.random.fork_rng(devices=[]):
+        net = build()
+    net.load_state_dict(weights)
+    return net.eval()
 
-    def frontier_collect(self, tc, cfg, weights: dict, gen_state: torch.Tensor, cases, shard, teacher: bool):
-        from .train_frontier import collect
 
-        return collect(self.env(cfg, shard.count), self.frontier_actor(tc, weights), tc, cases,
-                       self.generator(gen_state), teacher, shard)
+def evaluate_shard(cache: dict, name: str, seed: int, tie_break: str, world, cfg, cases, record: int | None,
+                   first_world: int) -> dict:
+    """A policy (a baseline name or a model folder, as `make_policy` takes it, in `world`) on some maps of an
+    evaluation in `cfg`; world b of these is world first_world + b of the whole (its agents' streams)."""
+    from dmarl_sim.evaluation import evaluate
 
-    def es_scores(self, tc, cfg, weights: dict, gen_state: torch.Tensor, preferences: torch.Tensor, cases,
-                  num_maps: int, shard):
-        from .train_frontier import es_scores
+    from .policy import make_policy
 
-        return es_scores(self.env(cfg, shard.count), self.frontier_actor(tc, weights), preferences, cases, num_maps,
-                         self.generator(gen_state), tc.gamma, tc.hold_steps, shard)
-
-    def primitive_collect(self, tc, weights: list[dict], gen_state: torch.Tensor, cases, shard):
-        from .features import ObsLayout
-        from .networks import Actor
-        from .train_primitive import collect
-
-        layout = ObsLayout(kind=tc.layout, memory=tc.memory)
-        size = tc.env.grid_size
-        actors = [self.network(lambda: Actor(layout, size, size, tc.hidden), w) for w in weights]
-        return collect(self.env(tc.env, shard.count), actors, layout, tc, cases, self.generator(gen_state), shard)
-
-    def evaluate(self, name: str, seed: int, tie_break: str, world, cfg, cases, record: int | None,
-                 first_world: int):
-        """A policy (a baseline name or a model folder, as `make_policy` takes it, in `world`) on some maps of an
-        evaluation in `cfg`; world b of these is world first_world + b of the whole (its agents' streams)."""
-        from dmarl_sim.evaluation import evaluate
-
-        from .policy import make_policy
-
-        policy, _ = make_policy(name, seed, tie_break, world)
-        if first_world:
-            policy.first_world = first_world
-        return evaluate(policy, cfg, cases, record)
-
-    def where(self) -> dict:
-        """This worker's process and Ray node (for the workers file and the placement test)."""
-        import ray
-
-        return {"pid": os.getpid(), "node_id": ray.get_runtime_context().get_node_id()}
+    policy, _ = make_policy(name, seed, tie_break, world)
+    if first_world:
+        policy.first_world = first_world
+    return evaluate(policy, cfg, cases, record)
 
 
 class LocalPool:
@@ -131,31 +96,39 @@ class LocalPool:
     workers = 0
 
     def __init__(self):
-        self.runner = ShardRunner()
+        self.cache: dict = {}
         self.restarts = 0
         self.bytes_out = self.bytes_in = 0
 
-    def map(self, method: str, calls: Sequence[tuple], shared: tuple = ()) -> list:
-        """`runner.method(*shared, *call)` for each call, results in the order of `calls`."""
+    def map(self, fn: ShardFn, calls: Sequence[tuple], shared: tuple = ()) -> list:
+        """`fn(cache, *shared, *call)` for each call, results in the order of `calls`."""
         threads = torch.get_num_threads()
         torch.set_num_threads(ROLLOUT_THREADS)
         try:
-            return [getattr(self.runner, method)(*shared, *call) for call in calls]
+            return [fn(self.cache, *shared, *call) for call in calls]
         finally:
             torch.set_num_threads(threads)
 
-    def describe(self) -> list[dict]:
-        return []
+    def describe(self) -> dict:
+        return {"nodes": [], "workers": []}
 
     def close(self) -> None:
         pass
 
 
-def ray_init(address: str = "", num_cpus: int | None = None):
-    """Join the cluster at `address`, or start a local one on loopback (no dashboard, no usage stats)."""
+def import_ray():
+    """The ray module, imported after RAY_ENVIRONMENT is set (Ray reads it when imported)."""
     for key, value in RAY_ENVIRONMENT.items():
         os.environ.setdefault(key, value)
     import ray
+
+    return ray
+
+
+def ray_init(address: str = "", num_cpus: int | None = None):
+    """Join the cluster at `address`, or start a local one on loopback (no dashboard, no usage stats); returns
+    the ray module. Nothing if this process is connected already."""
+    ray = import_ray()
 
     if ray.is_initialized():
         return ray
@@ -168,18 +141,19 @@ def ray_init(address: str = "", num_cpus: int | None = None):
 
 
 class RayPool:
-    """`workers` Ray actors running ShardRunner, spread over the cluster's nodes. A shard whose actor dies is
+    """`workers` Ray actors (`_RayWorker`), spread over the cluster's nodes. A shard whose actor dies is
     given to a new actor; `restarts` counts them. `on_change(describe())` is called when the set changes."""
 
     def __init__(self, workers: int, address: str = "", log: Callable[[str], None] = print,
-                 on_change: Callable[[list[dict]], None] | None = None):
+                 on_change: Callable[[dict], None] | None = None):
         if workers < 1:
             raise ValueError(f"a RayPool needs at least one worker, got {workers}")
         t0 = time.perf_counter()
+        self.owns_ray = not import_ray().is_initialized()  # else whoever connected keeps the connection after close()
         self.ray = ray_init(address, num_cpus=None if address else workers)
         self.log, self.on_change = log, on_change
-        self.remote_runner = self.ray.remote(num_cpus=1, scheduling_strategy="SPREAD")(_RayRunner)
-        self.actors = [self.remote_runner.remote() for _ in range(workers)]
+        self.remote_worker = self.ray.remote(num_cpus=1, scheduling_strategy="SPREAD")(_RayWorker)
+        self.actors = [self.remote_worker.remote() for _ in range(workers)]
         self.placement = self.ray.get([a.where.remote() for a in self.actors])
         self.workers = workers
         self.restarts = 0
@@ -191,22 +165,24 @@ class RayPool:
         if self.on_change is not None:
             self.on_change(self.describe())
 
-    def describe(self) -> list[dict]:
-        return [{"worker": i, **p} for i, p in enumerate(self.placement)]
+    def describe(self) -> dict:
+        """The cluster's alive nodes (Ray's node table) and each worker's process and node."""
+        nodes = [n["NodeID"] for n in self.ray.nodes() if n["Alive"]]
+        return {"nodes": nodes, "workers": [{"worker": i, **p} for i, p in enumerate(self.placement)]}
 
     def _replace(self, i: int, error: Exception) -> None:
         old = self.placement[i]
         self.log(f"worker {i} (pid {old['pid']}) was lost ({type(error).__name__}); starting a new one, and its "
                  "shard is computed again")
         self.ray.kill(self.actors[i], no_restart=True)
-        self.actors[i] = self.remote_runner.remote()
+        self.actors[i] = self.remote_worker.remote()
         self.placement[i] = self.ray.get(self.actors[i].where.remote())
         self.restarts += 1
         self._changed()
 
-    def map(self, method: str, calls: Sequence[tuple], shared: tuple = ()) -> list:
-        """`runner.method(*shared, *call)` for each call on the next free actor; results in the order of
-        `calls`. `shared` is put in the object store once (the weights) and fetched once per node."""
+    def map(self, fn: ShardFn, calls: Sequence[tuple], shared: tuple = ()) -> list:
+        """`fn(cache, *shared, *call)` for each call on the next free actor; results in the order of `calls`.
+        `shared` is put in the object store once (the weights) and fetched once per node."""
         from ray.exceptions import ActorDiedError, ActorUnavailableError, RayActorError
 
         lost = (RayActorError, ActorDiedError, ActorUnavailableError)
@@ -219,7 +195,7 @@ class RayPool:
         while pending or running:
             while pending and idle:
                 i, c = idle.pop(), pending.pop()
-                ref = getattr(self.actors[i], method).remote(*shared_refs, *calls[c])
+                ref = self.actors[i].run.remote(fn, *shared_refs, *calls[c])
                 running[ref] = (i, c)
             done, _ = self.ray.wait(list(running), num_returns=1)
             i, c = running.pop(done[0])
@@ -235,15 +211,26 @@ class RayPool:
     def close(self) -> None:
         for actor in self.actors:
             self.ray.kill(actor, no_restart=True)
-        self.ray.shutdown()
+        if self.owns_ray:
+            self.ray.shutdown()
 
 
-class _RayRunner(ShardRunner):
-    """ShardRunner inside a Ray actor: one torch thread, as LocalPool runs it."""
+class _RayWorker:
+    """A Ray actor: runs shard functions on one torch thread (as LocalPool does), keeping its cache (the envs)
+    from call to call."""
 
     def __init__(self):
-        super().__init__()
+        self.cache: dict = {}
         torch.set_num_threads(ROLLOUT_THREADS)
+
+    def run(self, fn: ShardFn, *args):
+        return fn(self.cache, *args)
+
+    def where(self) -> dict:
+        """This worker's process and Ray node (for the workers file and the placement test)."""
+        import ray
+
+        return {"pid": os.getpid(), "node_id": ray.get_runtime_context().get_node_id()}
 
 
 def evaluate_on(pool: LocalPool | RayPool, policy, name: str, seed: int, tie_break: str, world, cfg, cases,
@@ -262,10 +249,10 @@ def evaluate_on(pool: LocalPool | RayPool, policy, name: str, seed: int, tie_bre
     bounds = [len(cases) * i // parts for i in range(parts + 1)]
     calls = [(cases[a:b], record - a if record is not None and a <= record < b else None, a)
              for a, b in zip(bounds, bounds[1:])]
-    results = pool.map("evaluate", calls, shared=(name, seed, tie_break, world, cfg))
+    results = pool.map(evaluate_shard, calls, shared=(name, seed, tie_break, world, cfg))
     return results[0] if len(results) == 1 else merge_parts(results, policy.name, cfg, record)
 
 
 def make_pool(workers: int, address: str = "", log: Callable[[str], None] = print,
-              on_change: Callable[[list[dict]], None] | None = None) -> LocalPool | RayPool:
+              on_change: Callable[[dict], None] | None = None) -> LocalPool | RayPool:
     return RayPool(workers, address, log, on_change) if workers else LocalPool()

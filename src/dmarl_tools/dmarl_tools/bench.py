@@ -109,6 +109,71 @@ def bench_train(iterations: int = 3, num_worlds: int = 16, horizon: int = 200) -
     }
 
 
+def bench_workers(workers: list[int], iterations: int = 2, num_agents: int = 4, shard_worlds: int = 8
+                  ) -> dict[str, Any]:
+    """Agent-samples/s of the ES scoring of the shipped frontier recipe (8 members x 8 maps of 50 x 50, horizon
+    400) on N Ray workers for each N of `workers`, one local cluster for all (loopback, as many CPUs as the
+    largest N), and in this process (N = 0); the ratio of each N to the first; the bytes a training iteration sends
+    to the workers and gets back, for an ES iteration and for a frontier HAPPO rollout. Each pool scores one
+    iteration first (its workers load torch and the compiled kernels), then `iterations` timed ones."""
+    import torch
+
+    from dmarl_agent.frontier import FrontierActor
+    from dmarl_agent.run import training_maps
+    from dmarl_agent.train_config import TrainConfig
+    from dmarl_agent.train_frontier import collect_shards, es_fitness
+    from dmarl_agent.workers import LocalPool, RayPool, ray_init
+
+    cfg = EnvConfig(num_agents=num_agents, horizon=400)
+    tc = TrainConfig(env=cfg, action_space="frontier", frontier_learner="es", es_pairs=4, num_worlds=8, hidden=64,
+                     gamma=0.95, shard_worlds=shard_worlds)
+    actor = FrontierActor(tc.hidden)
+    torch.manual_seed(0)
+    population = actor.preference.detach() + 0.5 * torch.randn(2 * tc.es_pairs, actor.preference.numel())
+    cases = training_maps(0, 0, cfg, tc.num_worlds)
+
+    def score(pool) -> tuple[float, dict]:
+        """Agent-samples/s of `iterations` ES iterations on the pool, and the bytes of one."""
+        es_fitness(pool, tc, cfg, actor, population, cases, torch.Generator().manual_seed(0))  # warm-up
+        before = (pool.bytes_out, pool.bytes_in)
+        start, samples = time.perf_counter(), 0.0
+        for i in range(iterations):
+            _, steps = es_fitness(pool, tc, cfg, actor, population, cases, torch.Generator().manual_seed(i))
+            samples += float(steps.sum()) * len(cases) * num_agents
+        rate = samples / (time.perf_counter() - start)
+        per_iteration = {"out": pool.bytes_out - before[0], "in": pool.bytes_in - before[1]}
+        return rate, {k: v // iterations for k, v in per_iteration.items()}
+
+    ray = ray_init(num_cpus=max(workers))
+    rates, traffic = {}, {}
+    try:
+        rates[0], _ = score(LocalPool())
+        for n in workers:
+            pool = RayPool(n, log=lambda *_: None)
+            try:
+                rates[n], traffic[n] = score(pool)
+                if n == workers[-1]:
+                    before = (pool.bytes_out, pool.bytes_in)
+                    collect_shards(pool, tc, cfg, actor, cases, torch.Generator().manual_seed(0), teacher=False)
+                    happo = {"out": pool.bytes_out - before[0], "in": pool.bytes_in - before[1]}
+            finally:
+                pool.close()
+    finally:
+        ray.shutdown()
+    first = workers[0]
+    return {
+        "agent_samples_per_s": {f"workers_{n}": round(rates[n]) for n in workers},
+        "agent_samples_per_s_in_process": round(rates[0]),
+        "ratio_to_first": {f"workers_{n}": round(rates[n] / rates[first], 2) for n in workers},
+        "bytes_per_es_iteration": {"to_workers": traffic[workers[-1]]["out"],
+                                   "from_workers": traffic[workers[-1]]["in"]},
+        "bytes_per_happo_rollout": {"to_workers": happo["out"], "from_workers": happo["in"]},
+        "setting": f"ES scoring, {2 * tc.es_pairs} members x {tc.num_worlds} maps, {num_agents} agents, 50 x 50, "
+                   f"horizon 400, shards of {shard_worlds} worlds",
+        "timed_iterations": iterations, "cpus": os.cpu_count(),
+    }
+
+
 def bench_frontier(num_worlds: int = 16, num_agents: int = 4, warmup_steps: int = 40, seconds: float = 2.0
                    ) -> dict[str, Any]:
     """Candidate computation of the frontier policy (BFS wavefront, tiles, features) for B x N agents: one call over

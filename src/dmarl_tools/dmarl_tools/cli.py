@@ -163,6 +163,9 @@ def build_parser() -> argparse.ArgumentParser:
     bt = bsub.add_parser("train", help="agent-samples/s of rollout and HAPPO update")
     bt.add_argument("--out", type=Path, default=None)
     bt.add_argument("--iterations", type=_positive_int, default=3)
+    bt.add_argument("--workers", default="", help="comma-separated worker counts, e.g. 1,2: instead, agent-samples/s "
+                    "of the ES scoring on that many Ray workers each (a local cluster), their ratio, and the bytes "
+                    "an iteration sends")
 
     bl2 = bsub.add_parser("launch", help="deployed steps/s vs in-process env on the same run")
     bl2.add_argument("--out", type=Path, default=None)
@@ -180,6 +183,10 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("--worlds", type=_positive_int, default=16, help="training-distribution maps per team size")
     rc.add_argument("--horizon", type=_positive_int, default=400)
     rc.add_argument("--out", type=Path, default=None, help="also write the figures as JSON")
+
+    ry = sub.add_parser("ray", help="Ray's own `ray` command (start, stop, status) with every node on loopback: "
+                        "a cluster of several raylets on this machine for --workers (docs/training.md)")
+    ry.add_argument("ray_args", nargs=argparse.REMAINDER, help="what `ray` takes, e.g. start --head --port 6379")
 
     mp = sub.add_parser("maps", help="map files")
     msub = mp.add_subparsers(dest="what", required=True)
@@ -288,6 +295,16 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from .bench import bench_flood
 
         result = bench_flood(args.policy, test_map=args.test_map)
+    elif args.what == "train" and args.workers:
+        from .bench import bench_workers
+
+        try:
+            counts = [int(n) for n in args.workers.split(",")]
+        except ValueError:
+            raise CliError(f"--workers must be comma-separated whole numbers, got {args.workers!r}") from None
+        if any(n < 1 for n in counts):
+            raise CliError(f"--workers: every count must be >= 1, got {counts}")
+        result = bench_workers(counts, iterations=args.iterations)
     elif args.what == "train":
         from .bench import bench_frontier, bench_train
 
@@ -454,11 +471,17 @@ def cmd_reward_check(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_ray(args: argparse.Namespace) -> int:
+    from dmarl_agent.ray_node import main as ray_main
+
+    return ray_main(args.ray_args)
+
+
 COMMANDS = {
     "reliability": cmd_reliability, "results": cmd_results, "launch": cmd_launch, "train": cmd_train,
     "launch-files": cmd_launch_files, "recording": cmd_recording,
     "eval": cmd_eval, "compare": cmd_compare, "baselines": cmd_baselines, "bench": cmd_bench, "maps": cmd_maps,
-    "reward-check": cmd_reward_check,
+    "reward-check": cmd_reward_check, "ray": cmd_ray,
 }
 
 
