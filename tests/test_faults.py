@@ -123,20 +123,6 @@ def test_agent_killed_then_restarted(tmp_path):
     status.close()
 
 
-def test_simulator_killed_every_agent_exits_on_its_own(tmp_path):
-    domain = fresh_domain()
-    procs, status = start_system(domain, tmp_path, 500)
-    status.wait_step(5)
-    procs["sim"].send_signal(signal.SIGKILL)
-    for k in range(4):  # each notices the silence (sim_timeout 3 s) and exits; none waits for an order
-        code = procs[k].wait(timeout=30)
-        assert code != 0
-        assert "no message from the simulator for 3 s" in (tmp_path / f"agent_{k}.log").read_text()
-    for k in range(4):  # what each agent knew is written, whole
-        assert json.loads((tmp_path / f"agent_{k}.json").read_text())["steps"] >= 5
-    status.close()
-
-
 def test_ctrl_c_on_the_launcher_stops_every_process(tmp_path):
     domain = fresh_domain()
     launcher = subprocess.Popen([sys.executable, "-m", "dmarl_tools.cli", "launch", "--policy", str(MODEL),
@@ -243,7 +229,9 @@ def test_the_launcher_reports_a_dead_simulator_and_keeps_the_files(tmp_path):
     assert launcher.returncode == 1
     assert "the simulator exited with code -9" in err
     assert (out / "sim.log").exists() and all((out / f"agent_{k}.log").exists() for k in range(4))
-    for k in range(4):  # each agent exited on its own after the simulator went silent, writing what it knew
+    for k in range(4):  # each agent exited on its own after the simulator went silent (sim_timeout 3 s; none
+        # waited for an order), writing what it knew, whole
+        assert "no message from the simulator for 3 s" in (out / f"agent_{k}.log").read_text()
         assert json.loads((out / f"agent_{k}.json").read_text())["steps"] >= 10
     status.close()
 
@@ -252,7 +240,7 @@ def test_an_agent_stopped_catches_up_and_rejoins(tmp_path):
     """SIGSTOP one agent past its 3 s simulator timeout while the team runs on: on SIGCONT it drains what was
     queued for it, sees the simulator is alive, skips to the current step and is waited for again."""
     domain = fresh_domain()
-    procs, status = start_system(domain, tmp_path, 1500, coverage_target=1.0)  # long enough to outlast the stop
+    procs, status = start_system(domain, tmp_path, 900, coverage_target=1.0)  # long enough to outlast the stop
     status.wait_step(10)
     procs[1].send_signal(signal.SIGSTOP)
     stopped = time.monotonic()
@@ -266,7 +254,7 @@ def test_an_agent_stopped_catches_up_and_rejoins(tmp_path):
     assert "fell behind: skipping" in log and "it is gone" not in log
     assert "agent 1 is back" in (tmp_path / "sim.log").read_text()
     runs = json.loads((tmp_path / "metrics.json").read_text())["deployed"]["absent_steps"]["1"]
-    assert runs[-1][1] < 1499, runs  # it answered again before the end
+    assert runs[-1][1] < 899, runs  # it answered again before the end
     status.close()
 
 

@@ -29,13 +29,6 @@ TINY_PRIMITIVE = ["--grid-size", "16", "--horizon", "30", "--num-worlds", "4", "
                   str(2 * 4 * 30)]
 
 
-def dmarl(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    done = subprocess.run([sys.executable, "-m", "dmarl_tools.cli", *args], capture_output=True, text=True,
-                          timeout=timeout, cwd=ROOT)
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    return done
-
-
 def weights(model: Path) -> dict[str, bytes]:
     meta = json.loads((model / "config.json").read_text())
     return {f.name: f.read_bytes() for f in sorted((model / meta["weights_dir"]).iterdir())}
@@ -68,10 +61,10 @@ def in_process(tmp_path_factory) -> dict[str, Path]:
 
 
 def test_the_same_weights_with_0_1_and_2_workers_and_workers_on_both_raylets(tmp_path, cluster, in_process):
-    dmarl("train", *TINY_ES, "--workers", "1", "--out", str(tmp_path / "one"))  # a local cluster of its own
-    train_in_one_process([*TINY_ES, "--workers", "2", "--ray-address", cluster.address, "--out", str(tmp_path / "two")],
-                         [*TINY_PRIMITIVE, "--workers", "2", "--ray-address", cluster.address, "--out",
-                          str(tmp_path / "primitive")])
+    on_cluster = ["--ray-address", cluster.address]
+    train_in_one_process([*TINY_ES, "--workers", "1", *on_cluster, "--out", str(tmp_path / "one")],
+                         [*TINY_ES, "--workers", "2", *on_cluster, "--out", str(tmp_path / "two")],
+                         [*TINY_PRIMITIVE, "--workers", "2", *on_cluster, "--out", str(tmp_path / "primitive")])
     reference = weights(in_process["es"])
     assert weights(tmp_path / "one") == reference
     assert weights(tmp_path / "two") == reference
@@ -124,11 +117,12 @@ def test_a_worker_killed_mid_run_is_replaced_and_training_ends_with_the_same_wei
 def test_eval_with_workers_writes_the_same_json_as_in_process(tmp_path, cluster):
     from dmarl_tools.cli import main
 
-    for policy in ("case4_frontier", "minpos-gain"):  # maps split across the workers; a baseline in one piece
+    # the maps split across the workers of a local cluster the command starts itself; a baseline in one piece on
+    # the two-node cluster
+    for policy, where in (("case4_frontier", []), ("minpos-gain", ["--ray-address", cluster.address])):
         alone, split = tmp_path / f"{policy}.json", tmp_path / f"{policy}_workers.json"
         assert main(["eval", "--policy", policy, "--maps", "4", "--out", str(alone)]) == 0
-        assert main(["eval", "--policy", policy, "--maps", "4", "--workers", "2", "--ray-address", cluster.address,
-                     "--out", str(split)]) == 0
+        assert main(["eval", "--policy", policy, "--maps", "4", "--workers", "2", *where, "--out", str(split)]) == 0
         assert alone.read_bytes() == split.read_bytes()
 
 
@@ -140,3 +134,17 @@ def test_the_cluster_listens_on_loopback_only_and_stops_whole(cluster):
         pids = {int(p.split("=")[1]) for p in line.split("users:")[-1].split(",") if p.startswith("pid=")}
         if pids & ours:
             assert line.split()[3].startswith(("127.0.0.1:", "[::ffff:127.0.0.1]:")), line
+
+
+def test_the_cluster_file_for_ray_up_is_valid_for_ray():
+    """docs/ray-cluster.yaml passes Ray's own cluster-file schema (what `ray up` checks before it connects)."""
+    import yaml
+
+    from dmarl_agent.workers import import_ray
+
+    import_ray()
+    from ray.autoscaler._private.util import prepare_config, validate_config
+
+    config = yaml.safe_load((ROOT / "docs" / "ray-cluster.yaml").read_text())
+    validate_config(prepare_config(config))
+    assert config["provider"]["type"] == "local" and "RAY_USAGE_STATS_ENABLED=0" in config["head_start_ray_commands"][1]

@@ -27,8 +27,7 @@ FAULTS = [  # (fault or attack, behaviour, what is kept, shown by)
      "tests/test_faults.py::test_an_agent_stopped_catches_up_and_rejoins"),
     ("simulator killed", "every agent exits on its own (code 4) after 3 s of silence, writing its final map; "
      "the launcher reports the simulator's exit code and its last log lines", "agent_k.json, every log",
-     "tests/test_faults.py::test_simulator_killed_every_agent_exits_on_its_own, "
-     "test_the_launcher_reports_a_dead_simulator_and_keeps_the_files"),
+     "tests/test_faults.py::test_the_launcher_reports_a_dead_simulator_and_keeps_the_files"),
     ("Ctrl-C / SIGTERM of the launcher (e.g. `timeout`)", "every process is stopped; agents stopped while waiting "
      "write their results, the simulator the run up to the step it was stopped at (`interrupted.at_step`)",
      "metrics.json, final.png, agent_k.json, logs",
