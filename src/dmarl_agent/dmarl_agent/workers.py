@@ -16,7 +16,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import fields, is_dataclass
+from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any
 
 import numpy as np
@@ -76,18 +76,37 @@ def shard_network(build: Callable[[], torch.nn.Module], weights: dict) -> torch.
     return net.eval()
 
 
-def evaluate_shard(cache: dict, name: str, seed: int, tie_break: str, world, cfg, cases, record: int | None,
-                   first_world: int) -> dict:
-    """A policy (a baseline name or a model folder, as `make_policy` takes it, in `world`) on some maps of an
-    evaluation in `cfg`; world b of these is world first_world + b of the whole (its agents' streams)."""
+@dataclass
+class EvalJob:
+    """One evaluation: a baseline name or a model folder, made by `make_policy(name, seed, tie_break, world)` with
+    `options` set on it (e.g. teacher=True, allow_comm=False), run in `cfg` on `cases`, keeping map `record`."""
+
+    name: str
+    cfg: Any  # EnvConfig of the run (horizon included)
+    cases: list
+    record: int | None = None
+    world: Any = None  # EnvConfig the policy is made for (None: a model's own)
+    seed: int = 0
+    tie_break: str = "random"
+    options: dict = field(default_factory=dict)
+
+    def policy(self, first_world: int = 0):
+        from .policy import make_policy
+
+        policy, _ = make_policy(self.name, self.seed, self.tie_break, self.world)
+        for key, value in self.options.items():
+            setattr(policy, key, value)
+        if first_world:
+            policy.first_world = first_world
+        return policy
+
+
+def evaluate_shard(cache: dict, job: EvalJob, cases, record: int | None, first_world: int) -> dict:
+    """`evaluate` of a job's policy on some of its maps; world b of these is world first_world + b of the whole
+    job (its agents' random streams)."""
     from dmarl_sim.evaluation import evaluate
 
-    from .policy import make_policy
-
-    policy, _ = make_policy(name, seed, tie_break, world)
-    if first_world:
-        policy.first_world = first_world
-    return evaluate(policy, cfg, cases, record)
+    return evaluate(job.policy(first_world), job.cfg, cases, record)
 
 
 class LocalPool:
@@ -233,24 +252,32 @@ class _RayWorker:
         return {"pid": os.getpid(), "node_id": ray.get_runtime_context().get_node_id()}
 
 
-def evaluate_on(pool: LocalPool | RayPool, policy, name: str, seed: int, tie_break: str, world, cfg, cases,
-                record: int | None = 0) -> dict:
-    """`evaluate(policy, cfg, cases, record)`, the maps split across the pool's workers in consecutive parts when
-    the policy's random streams are per world (a learned policy) and the maps share one size; else in one piece
-    on one worker (a baseline draws from one stream across the batch). `name`, `seed`, `tie_break` and `world` are
-    what `make_policy` made `policy` from: each worker makes it again. The record is `evaluate`'s."""
+def evaluate_jobs(pool: LocalPool | RayPool, jobs: Sequence[EvalJob]) -> list[dict]:
+    """`evaluate` of every job, records in the order of `jobs`. With workers, all jobs at once: a learned
+    policy's maps are cut in consecutive parts (its random streams are per world), one per worker, when they share
+    one size; a baseline (one random stream across its batch) or a folder of mixed sizes runs in one piece. The
+    records are those of `evaluate` in this process, byte for byte."""
+    from dmarl_sim.baselines import BASELINES
     from dmarl_sim.evaluation import evaluate, merge_parts
 
     if not pool.workers:
-        return evaluate(policy, cfg, cases, record)
-    parts = 1
-    if hasattr(policy, "first_world") and len({c.grid.shape for c in cases}) == 1:
-        parts = min(pool.workers, len(cases))
-    bounds = [len(cases) * i // parts for i in range(parts + 1)]
-    calls = [(cases[a:b], record - a if record is not None and a <= record < b else None, a)
-             for a, b in zip(bounds, bounds[1:])]
-    results = pool.map(evaluate_shard, calls, shared=(name, seed, tie_break, world, cfg))
-    return results[0] if len(results) == 1 else merge_parts(results, policy.name, cfg, record)
+        return [evaluate(job.policy(), job.cfg, job.cases, job.record) for job in jobs]
+    calls, owners = [], []
+    for j, job in enumerate(jobs):
+        parts = 1
+        if job.name not in BASELINES and len({c.grid.shape for c in job.cases}) == 1:
+            parts = min(pool.workers, len(job.cases))
+        bounds = [len(job.cases) * i // parts for i in range(parts + 1)]
+        for a, b in zip(bounds, bounds[1:]):
+            record = job.record - a if job.record is not None and a <= job.record < b else None
+            calls.append((job, job.cases[a:b], record, a))
+            owners.append(j)
+    results = pool.map(evaluate_shard, calls)
+    merged = []
+    for j, job in enumerate(jobs):
+        parts = [r for r, owner in zip(results, owners) if owner == j]
+        merged.append(parts[0] if len(parts) == 1 else merge_parts(parts, parts[0]["policy"], job.cfg, job.record))
+    return merged
 
 
 def make_pool(workers: int, address: str = "", log: Callable[[str], None] = print,

@@ -143,6 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
                            "already in docs/results.md is kept")
     rs.add_argument("--models", type=Path, default=Path("models"))
     rs.add_argument("--docs", type=Path, default=Path("docs"))
+    _add_worker_arguments(rs)
 
     rl = sub.add_parser("reliability", help="lossy-radio degradation curve of the deployed system; docs/reliability.md")
     rl.add_argument("--policy", type=Path, default=Path("models/case4"))
@@ -212,7 +213,7 @@ def _eval_cases(args: argparse.Namespace, cfg: EnvConfig):
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from dmarl_agent.policy import make_policy, native_config
-    from dmarl_agent.workers import evaluate_on
+    from dmarl_agent.workers import EvalJob, evaluate_jobs
 
     if args.maps_dir is not None and (args.family or args.grid_size):
         raise CliError("--maps-dir brings its own maps: it cannot be combined with --family or --grid-size")
@@ -225,12 +226,13 @@ def cmd_eval(args: argparse.Namespace) -> int:
         if place is not None:
             check_writable(place, flag)
     world = native_config(args.policy).replace(**overrides) if overrides else None
-    policy, cfg = make_policy(args.policy, args.seed, args.tie_break, world)
+    _, cfg = make_policy(args.policy, args.seed, args.tie_break, world)  # refuses a model that cannot run there
     cfg = cfg.replace(horizon=args.horizon)
     cases = _eval_cases(args, cfg)
+    job = EvalJob(args.policy, cfg, cases, record=0, world=world, seed=args.seed, tie_break=args.tie_break)
     pool = _worker_pool(args)
     try:
-        result = evaluate_on(pool, policy, args.policy, args.seed, args.tie_break, world, cfg, cases)
+        [result] = evaluate_jobs(pool, [job])
     finally:
         pool.close()
     result["policy"] = args.policy
@@ -433,10 +435,14 @@ def cmd_recording(args: argparse.Namespace) -> int:
 def cmd_results(args: argparse.Namespace) -> int:
     from .results import frontier_report, make_results
 
-    if not args.frontier_only:
-        print(f"wrote {make_results(args.models, args.docs)}")
-    if not args.main_only:
-        print(f"wrote {frontier_report(args.models, args.docs)} (frontier section)")
+    pool = _worker_pool(args)
+    try:
+        if not args.frontier_only:
+            print(f"wrote {make_results(args.models, args.docs, pool=pool)}")
+        if not args.main_only:
+            print(f"wrote {frontier_report(args.models, args.docs, pool=pool)} (frontier section)")
+    finally:
+        pool.close()
     return 0
 
 

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dmarl_agent.policy import load_policy
+from dmarl_agent.policy import native_config
+from dmarl_agent.workers import EvalJob, LocalPool, evaluate_jobs
 from dmarl_msgs_py.fileio import atomic_write, atomic_write_json
 from dmarl_sim.baselines import COMPARABLE_BASELINES, REFERENCE_BASELINES, Baseline
 from dmarl_sim.cells import FREE, UNKNOWN
@@ -40,17 +41,25 @@ def _policies(models: Path) -> dict[str, Path]:
     return out
 
 
-def evaluate_all(models: Path, cases: list[MapCase], cfg_overrides: dict, record: int | None = 0,
-                 baselines: tuple[str, ...] = COMPARABLE_BASELINES) -> dict[str, dict]:
-    results = {}
-    for name, path in _policies(models).items():
-        policy = load_policy(path)
-        results[name] = evaluate(policy, policy.cfg.replace(horizon=EVAL_HORIZON, **cfg_overrides), cases,
-                                 record=record)
-    for name in baselines:
-        results[name] = evaluate(Baseline(name), EnvConfig(horizon=EVAL_HORIZON, **cfg_overrides), cases,
-                                 record=record)
-    return results
+def study_jobs(models: Path, cases: list[MapCase], cfg_overrides: dict, record: int | None = 0,
+               baselines: tuple[str, ...] = COMPARABLE_BASELINES) -> dict[str, EvalJob]:
+    """The paper's models (each in its own world) and the baselines on `cases`, with the overrides."""
+    jobs = {name: EvalJob(str(path), native_config(str(path)).replace(horizon=EVAL_HORIZON, **cfg_overrides), cases,
+                          record) for name, path in _policies(models).items()}
+    jobs.update({name: EvalJob(name, EnvConfig(horizon=EVAL_HORIZON, **cfg_overrides), cases, record)
+                 for name in baselines})
+    return jobs
+
+
+def run_groups(pool, groups: dict[str, dict[str, EvalJob]]) -> dict[str, dict[str, dict]]:
+    """Every job of every group in one batch on the pool (`evaluate_jobs`: policies and maps across its
+    workers), the results in the groups' shape."""
+    flat = [(g, name, job) for g, jobs in groups.items() for name, job in jobs.items()]
+    results = evaluate_jobs(pool, [job for _, _, job in flat])
+    out: dict[str, dict[str, dict]] = {g: {} for g in groups}
+    for (g, name, _), result in zip(flat, results):
+        out[g][name] = result
+    return out
 
 
 def fig4a(models: Path, path: Path) -> None:
@@ -144,15 +153,19 @@ def baseline_report(out: Path, maps: int, log=print) -> str:
 
 
 def make_results(models: Path = Path("models"), docs: Path = Path("docs"), maps: int = TESTSET_SIZE,
-                 baselines: tuple[str, ...] = COMPARABLE_BASELINES) -> Path:
+                 baselines: tuple[str, ...] = COMPARABLE_BASELINES, pool=None) -> Path:
     """docs/results.md (all but the frontier section, which is kept), results.json and the figures, from the
-    models of `models` and `baselines` on the first `maps` test maps and maps of each evaluation set."""
+    models of `models` and `baselines` on the first `maps` test maps and maps of each evaluation set; every
+    evaluation on `pool`'s workers (default: this process)."""
     start = time.perf_counter()
     fig_dir = docs / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
-    test = evaluate_all(models, load_testset(limit=maps), {}, baselines=baselines)
-    families = {name: evaluate_all(models, eval_set_maps(name, maps), EVAL_SETS[name][0], record=None,
-                                   baselines=baselines) for name in STUDY_SETS}
+    groups = {"test": study_jobs(models, load_testset(limit=maps), {}, baselines=baselines)}
+    groups.update({name: study_jobs(models, eval_set_maps(name, maps), EVAL_SETS[name][0], record=None,
+                                    baselines=baselines) for name in STUDY_SETS})
+    ran = run_groups(pool or LocalPool(), groups)
+    test = ran.pop("test")
+    families = ran
     fig4a(models, fig_dir / "fig4a_training_reward.png")
     fig4b(test, fig_dir / "fig4b_steps_boxplot.png")
     fig5(test, fig_dir / "fig5_case_runs_map00.png")
@@ -201,48 +214,51 @@ PAIRED_MAPS = 100  # maps of the `paired` set each frontier model is compared wi
 
 def frontier_report(models: Path = Path("models"), docs: Path = Path("docs"), maps: int = TESTSET_SIZE,
                     transfer_settings: tuple[tuple[int, int, int, int], ...] = TRANSFER_SETTINGS,
-                    horizon: int = EVAL_HORIZON, paired_maps: int = PAIRED_MAPS) -> Path:
+                    horizon: int = EVAL_HORIZON, paired_maps: int = PAIRED_MAPS, pool=None) -> Path:
     """Learned frontier selection against MinPos and nearest frontier, each comparison in this one run: the first
     `maps` test maps, as many maps of each evaluation set, other teams and map sizes (same checkpoint;
-    `transfer_settings`), comm masked out, and each model paired with minpos-gain on `paired_maps` maps. Writes
-    docs/results_frontier.json and the section between FRONTIER_BEGIN and FRONTIER_END of docs/results.md (the rest
-    of the page is kept)."""
+    `transfer_settings`), comm masked out, and each model paired with minpos-gain on `paired_maps` maps; every
+    evaluation on `pool`'s workers (default: this process). Writes docs/results_frontier.json and the section
+    between FRONTIER_BEGIN and FRONTIER_END of docs/results.md (the rest of the page is kept)."""
     start = time.perf_counter()
     seeds = [m for m in FRONTIER_SEEDS if (models / m / "config.json").exists()]
     if not seeds:
         raise FileNotFoundError(f"no frontier model in {models} (expected {', '.join(FRONTIER_SEEDS)})")
     base = EnvConfig(horizon=horizon)
 
-    def run_all(cases, cfg: EnvConfig, names: list[str], baselines=("minpos", "minpos-gain", "frontier")
-                ) -> dict[str, dict]:
-        out = {n: evaluate(load_policy(models / n, cfg), cfg, cases, record=None) for n in names}
-        out.update({b: evaluate(Baseline(b), cfg, cases, record=None) for b in baselines})
-        return out
+    def versus(cases, cfg: EnvConfig, names: list[str], baselines=("minpos", "minpos-gain", "frontier")
+               ) -> dict[str, EvalJob]:
+        jobs = {n: EvalJob(str(models / n), cfg, cases, world=cfg) for n in names}
+        jobs.update({b: EvalJob(b, cfg, cases) for b in baselines})
+        return jobs
 
     test_cases = load_testset(limit=maps)
-    test = run_all(test_cases, base, seeds, ("minpos", "minpos-gain", "frontier", "minpos-oracle"))
-    teacher = load_policy(models / seeds[0], base)
-    teacher.teacher = True  # the warm start's teacher: MinPos over the same candidates, through the same planner
-    test["teacher (MinPos over the candidates)"] = evaluate(teacher, base, test_cases, record=None)
+    groups = {"test": versus(test_cases, base, seeds, ("minpos", "minpos-gain", "frontier", "minpos-oracle"))}
+    # the warm start's teacher: MinPos over the same candidates, through the same planner
+    groups["test"]["teacher (MinPos over the candidates)"] = EvalJob(str(models / seeds[0]), base, test_cases,
+                                                                    world=base, options={"teacher": True})
     if (models / "case4" / "config.json").exists():
-        case4 = load_policy(models / "case4")
-        test["case4"] = evaluate(case4, case4.cfg.replace(horizon=horizon), test_cases, record=None)
-    no_comm = {}
-    for n in seeds:
-        policy = load_policy(models / n, base)
-        policy.allow_comm = False
-        no_comm[n] = evaluate(policy, base, test_cases, record=None)
-    families = {f: run_all(eval_set_maps(f, maps, base), base.replace(**EVAL_SETS[f][0]), seeds)
-                for f in STUDY_SETS}
-    transfer = {}
-    for agents, size, horizon, count in transfer_settings:
-        cfg = base.replace(num_agents=agents, grid_size=size, horizon=horizon)
-        transfer[f"{agents} agents, {size} x {size}, horizon {horizon}, {count} maps"] = run_all(
+        case4 = str(models / "case4")
+        groups["test"]["case4"] = EvalJob(case4, native_config(case4).replace(horizon=horizon), test_cases)
+    groups["no_comm"] = {n: EvalJob(str(models / n), base, test_cases, world=base, options={"allow_comm": False})
+                         for n in seeds}
+    for f in STUDY_SETS:
+        cfg = base.replace(**EVAL_SETS[f][0])
+        groups[f"family {f}"] = versus(eval_set_maps(f, maps, base), cfg, seeds)
+    for agents, size, steps, count in transfer_settings:
+        cfg = base.replace(num_agents=agents, grid_size=size, horizon=steps)
+        groups[f"{agents} agents, {size} x {size}, horizon {steps}, {count} maps"] = versus(
             eval_set_maps("rect", count, cfg), cfg, seeds[:1])
     paired_cases = eval_set_maps("paired", paired_maps, base)
-    paired_reference = evaluate(Baseline("minpos-gain"), base, paired_cases, record=None)
-    paired = {n: compare_runs(evaluate(load_policy(models / n, base), base, paired_cases, record=None),
-                              paired_reference, base) for n in seeds}
+    groups["paired"] = {n: EvalJob(str(models / n), base, paired_cases, world=base) for n in seeds}
+    groups["paired"]["minpos-gain"] = EvalJob("minpos-gain", base, paired_cases)
+    ran = run_groups(pool or LocalPool(), groups)
+    test, no_comm = ran.pop("test"), ran.pop("no_comm")
+    paired_runs = ran.pop("paired")
+    paired_reference = paired_runs.pop("minpos-gain")
+    paired = {n: compare_runs(paired_runs[n], paired_reference, base) for n in seeds}
+    families = {f: ran.pop(f"family {f}") for f in STUDY_SETS}
+    transfer = ran
     walls = {n: json.loads((models / n / "config.json").read_text())["train"] for n in seeds}
 
     atomic_write_json(docs / "results_frontier.json", {
