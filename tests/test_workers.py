@@ -114,16 +114,38 @@ def test_a_worker_killed_mid_run_is_replaced_and_training_ends_with_the_same_wei
     assert weights(out) == weights(in_process["es"])
 
 
-def test_eval_with_workers_writes_the_same_json_as_in_process(tmp_path, cluster):
+def test_eval_and_results_with_workers_give_the_same_json_as_in_process(tmp_path, cluster):
     from dmarl_tools.cli import main
+    from dmarl_tools.results import run_groups
 
-    # the maps split across the workers of a local cluster the command starts itself; a baseline in one piece on
-    # the two-node cluster
-    for policy, where in (("case4_frontier", []), ("minpos-gain", ["--ray-address", cluster.address])):
-        alone, split = tmp_path / f"{policy}.json", tmp_path / f"{policy}_workers.json"
-        assert main(["eval", "--policy", policy, "--maps", "4", "--out", str(alone)]) == 0
-        assert main(["eval", "--policy", policy, "--maps", "4", "--workers", "2", *where, "--out", str(split)]) == 0
-        assert alone.read_bytes() == split.read_bytes()
+    from dmarl_agent.workers import EvalJob, LocalPool, RayPool
+    from dmarl_sim.config import EnvConfig
+    from dmarl_sim.evaluation import public
+    from dmarl_sim.testmaps import EVAL_SETS, eval_set_maps, load_testset
+
+    # `dmarl eval`: the maps split across the workers of a local cluster the command starts itself
+    alone, split = tmp_path / "alone.json", tmp_path / "workers.json"
+    assert main(["eval", "--policy", "case4_frontier", "--maps", "4", "--out", str(alone)]) == 0
+    assert main(["eval", "--policy", "case4_frontier", "--maps", "4", "--workers", "2", "--out", str(split)]) == 0
+    assert alone.read_bytes() == split.read_bytes()
+    # `dmarl results`: its evaluations as one batch of jobs on the workers (a learned policy, split, and a
+    # baseline; on test maps and on a family)
+    model = str(ROOT / "models" / "case4_frontier")
+    groups = {}
+    for group, cases, overrides in (("test", load_testset(limit=2), {}),
+                                    ("dense", eval_set_maps("dense", 2), EVAL_SETS["dense"][0])):
+        cfg = EnvConfig(horizon=300, **overrides)
+        groups[group] = {"case4_frontier": EvalJob(model, cfg, cases, world=cfg),
+                         "minpos": EvalJob("minpos", cfg, cases)}
+    alone = run_groups(LocalPool(), groups)
+    pool = RayPool(2, cluster.address)
+    try:
+        split = run_groups(pool, groups)
+    finally:
+        pool.close()
+    as_json = {name: json.dumps({g: {p: public(r) for p, r in runs.items()} for g, runs in ran.items()})
+               for name, ran in (("alone", alone), ("split", split))}
+    assert as_json["alone"] == as_json["split"] and set(alone["dense"]) == {"case4_frontier", "minpos"}
 
 
 def test_the_cluster_listens_on_loopback_only_and_stops_whole(cluster):
