@@ -17,7 +17,7 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <!-- pip-only (no rosdep key; requirements.txt pins them, README "Dependencies"): torch==2.13.0 (CPU build); numba==0.68.1 (the frontier candidates, compiled); ray==2.60.0 (training workers, only with --workers); safetensors==0.8.0; tensorboard==2.22.0 (training logs, optional) -->
+  <!-- pip-only (no rosdep key; requirements.txt pins them, README "Dependencies"): torch==2.13.0 (CPU build); numba==0.68.1 (the frontier candidates, compiled); ray==2.60.0 (the training workers, imported only when asked for); safetensors==0.8.0; tensorboard==2.22.0 (training logs, optional) -->
   <test_depend>python3-pytest</test_depend>
 
   <export>

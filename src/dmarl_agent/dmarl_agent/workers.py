@@ -14,19 +14,19 @@ killed, its node gone) starts a new one and gives it the dead one's shard again.
 from __future__ import annotations
 
 import os
-import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, fields, is_dataclass
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import Any
 
 import numpy as np
 import torch
 
 ROLLOUT_THREADS = 1  # torch threads of every shard, in any process: the same arithmetic everywhere
+WORKER_START_TIMEOUT_S = 120.0  # a worker the cluster cannot place (no free CPU) is named after this
 RAY_ENVIRONMENT = {
     "RAY_USAGE_STATS_ENABLED": "0",  # usage stats would reach a host outside this machine
     # Ray turns a node IP of 127.0.0.1 into the machine's first interface unless clusters are "unsupported";
-    # with this it keeps loopback (and binds nothing else). dmarl_tools.ray_node starts nodes the same way.
+    # with this it keeps loopback (and binds nothing else). `dmarl ray` (ray_node.py) starts nodes the same way.
     "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",
     "RAY_AUTH_MODE": "token",  # the cluster's token (~/.ray/auth_token) is asked of every process that joins
 }
@@ -167,18 +167,30 @@ class RayPool:
                  on_change: Callable[[dict], None] | None = None):
         if workers < 1:
             raise ValueError(f"a RayPool needs at least one worker, got {workers}")
-        t0 = time.perf_counter()
         self.owns_ray = not import_ray().is_initialized()  # else whoever connected keeps the connection after close()
         self.ray = ray_init(address, num_cpus=None if address else workers)
+        self.address = address or "a local cluster"
         self.log, self.on_change = log, on_change
         self.remote_worker = self.ray.remote(num_cpus=1, scheduling_strategy="SPREAD")(_RayWorker)
         self.actors = [self.remote_worker.remote() for _ in range(workers)]
-        self.placement = self.ray.get([a.where.remote() for a in self.actors])
+        self.placement = self._placed(self.actors)
         self.workers = workers
         self.restarts = 0
         self.bytes_out = self.bytes_in = 0
-        self.started_s = time.perf_counter() - t0
         self._changed()
+
+    def _placed(self, actors: list) -> list[dict]:
+        """Each actor's process and node, once it runs; a clear error if the cluster cannot place them."""
+        from ray.exceptions import GetTimeoutError
+
+        try:
+            return self.ray.get([a.where.remote() for a in actors], timeout=WORKER_START_TIMEOUT_S)
+        except GetTimeoutError:
+            free = self.ray.available_resources().get("CPU", 0)
+            self.close()
+            raise RuntimeError(f"{len(actors)} worker(s) did not start on {self.address} within "
+                               f"{WORKER_START_TIMEOUT_S:.0f} s: each takes one CPU, and {free:g} CPU(s) are free "
+                               "there") from None
 
     def _changed(self) -> None:
         if self.on_change is not None:
@@ -195,7 +207,7 @@ class RayPool:
                  "shard is computed again")
         self.ray.kill(self.actors[i], no_restart=True)
         self.actors[i] = self.remote_worker.remote()
-        self.placement[i] = self.ray.get(self.actors[i].where.remote())
+        self.placement[i] = self._placed([self.actors[i]])[0]
         self.restarts += 1
         self._changed()
 
@@ -270,7 +282,7 @@ def evaluate_jobs(pool: LocalPool | RayPool, jobs: Sequence[EvalJob]) -> list[di
         bounds = [len(job.cases) * i // parts for i in range(parts + 1)]
         for a, b in zip(bounds, bounds[1:]):
             record = job.record - a if job.record is not None and a <= job.record < b else None
-            calls.append((job, job.cases[a:b], record, a))
+            calls.append((replace(job, cases=[]), job.cases[a:b], record, a))  # each part carries its own maps
             owners.append(j)
     results = pool.map(evaluate_shard, calls)
     merged = []
