@@ -67,6 +67,7 @@ def launch_beside(outsider_args: list[str], tmp_path: Path, horizon: int) -> dic
     try:
         metrics = launch(MODEL, tmp_path / "run", test_map=0, domain=domain, horizon=horizon, progress=False,
                          exchange_timeout=3.0)
+        assert outsider.poll() is None, f"the outsider stopped before the run ended (code {outsider.returncode})"
     finally:
         outsider.kill()
     policy = load_policy(MODEL)
