@@ -97,23 +97,30 @@ def test_a_malformed_flood_during_a_launch_changes_nothing(tmp_path):
     (["--domain", "300"], "domain must be in 0..232, got 300"),
     (["--agents", "3"], "has actors for 4 agents"),
 ])
-def test_bad_launch_values_are_named_before_anything_starts(args, message, tmp_path):
-    r = subprocess.run(DMARL + ["launch", "--policy", str(MODEL), "--out", str(tmp_path / "o"), *args],
-                       capture_output=True, text=True, timeout=60, env=ros.loopback_environment())
-    assert r.returncode == 1 and message in r.stderr, r.stderr
+def test_bad_launch_values_are_named_before_anything_starts(args, message, tmp_path, capsys):
+    from dmarl_tools.cli import main  # in this process: the refusal comes before any process would start
+
+    code = main(["launch", "--policy", str(MODEL), "--out", str(tmp_path / "o"), *args])
+    err = capsys.readouterr().err
+    assert code == 1 and message in err, err
     assert not (tmp_path / "o" / "sim.log").exists()  # refused before any process was started
 
 
-def test_bad_places_and_environment_are_named(tmp_path):
+def test_bad_places_and_environment_are_named(tmp_path, capsys):
     (tmp_path / "file").write_text("x")
     cases = [(["--out", str(tmp_path / "file")], {}, "is a file; name a folder"),
              (["--record", str(tmp_path)], {}, "the folder exists and is not empty; name a new bag"),
              (["--record", str(tmp_path / "run.mcap")], {}, "name a bag folder (as `ros2 bag record -o` does)"),
              ([], {"ROS_DOMAIN_ID": "abc"}, "ROS_DOMAIN_ID must be an integer")]
+    from dmarl_tools.cli import main  # in this process: each is refused before any process would start
+
     for args, env, message in cases:
-        r = subprocess.run(DMARL + ["launch", "--policy", str(MODEL), *args], capture_output=True, text=True,
-                           timeout=60, env={**ros.loopback_environment(), **env})
-        assert r.returncode == 1 and message in r.stderr, (args, r.stderr)
+        with pytest.MonkeyPatch.context() as patch:
+            for key, value in env.items():
+                patch.setenv(key, value)
+            code = main(["launch", "--policy", str(MODEL), *args])
+        err = capsys.readouterr().err
+        assert code == 1 and message in err, (args, err)
 
 
 def test_hostile_map_files_are_refused_with_a_message(tmp_path):
