@@ -44,6 +44,10 @@ class Shard:
     def whole(cls, total: int) -> Shard:
         return cls(0, total, total)
 
+    def take(self, worlds):
+        """The shard's part of a per-world sequence (maps, preference rows)."""
+        return worlds[self.first:self.first + self.count]
+
     def rows(self, draws: torch.Tensor, per_world: int = 1) -> torch.Tensor:
         """The shard's rows of draws made for every world (`per_world` rows each: the agents)."""
         return draws[self.first * per_world:(self.first + self.count) * per_world]

@@ -259,8 +259,7 @@ def es_fitness(pool, tc: TrainConfig, cfg, actor: FrontierActor, preferences: to
     P, B = len(preferences), len(cases)
     world_prefs, world_cases = es_worlds(preferences, cases)
     shards = split_worlds(P * B, tc.shard_worlds)
-    parts = pool.map(es_shard, [(world_prefs[s.first:s.first + s.count], world_cases[s.first:s.first + s.count],
-                                    B, s) for s in shards],
+    parts = pool.map(es_shard, [(s.take(world_prefs), s.take(world_cases), B, s) for s in shards],
                      shared=(tc, cfg, actor.state_dict(), gen.get_state()))
     returns = np.concatenate([p[0] for p in parts])
     steps = np.concatenate([p[1] for p in parts])
@@ -294,8 +293,7 @@ def collect_shards(pool, tc: TrainConfig, cfg, actor: FrontierActor, cases, gen:
                    teacher: bool) -> FrontierRollout:
     """`collect` of an iteration's worlds in shards of `shard_worlds` on the pool's workers, merged."""
     shards = split_worlds(len(cases), tc.shard_worlds)
-    return merge_rollouts(pool.map(collect_shard, [(cases[s.first:s.first + s.count], s, teacher)
-                                                        for s in shards],
+    return merge_rollouts(pool.map(collect_shard, [(s.take(cases), s, teacher) for s in shards],
                                    shared=(tc, cfg, actor.state_dict(), gen.get_state())))
 
 

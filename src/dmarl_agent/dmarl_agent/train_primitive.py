@@ -154,7 +154,7 @@ def collect_shards(pool, tc: TrainConfig, actors: list[Actor], cases: list[MapCa
                    gen: torch.Generator) -> PrimitiveRollout:
     """`collect` of an iteration's worlds in shards of `shard_worlds` on the pool's workers, merged."""
     shards = split_worlds(len(cases), tc.shard_worlds)
-    return merge_rollouts(pool.map(collect_shard, [(cases[s.first:s.first + s.count], s) for s in shards],
+    return merge_rollouts(pool.map(collect_shard, [(s.take(cases), s) for s in shards],
                                    shared=(tc, [a.state_dict() for a in actors], gen.get_state())))
 
 

@@ -128,9 +128,6 @@ class LocalPool:
         finally:
             torch.set_num_threads(threads)
 
-    def describe(self) -> dict:
-        return {"nodes": [], "workers": []}
-
     def close(self) -> None:
         pass
 
