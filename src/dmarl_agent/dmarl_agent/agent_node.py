@@ -355,13 +355,20 @@ class AgentNode(Node):
 
     def _wait_for_sim(self, cond, silence: float) -> bool:
         """Spin until cond(); False once the simulator has been silent (no observation, pose or status) for
-        `silence` seconds, judged only after draining what is queued (a stopped process catches up first)."""
+        `silence` seconds of this process's own running time, judged only after draining what is queued (a
+        stopped process catches up first)."""
         while not (cond() or self.stopping):
             if time.monotonic() - self.last_heard > silence:
                 self._drain()  # what is queued first: a process that was stopped catches up before it judges
                 if cond() or time.monotonic() - self.last_heard > silence:
                     return cond()
+            before = time.monotonic()
             self.executor_.spin_once(timeout_sec=0.1)
+            now = time.monotonic()
+            if now - before > 1.0:  # a spin waits 0.1 s: this process was stopped (or starved) and could not
+                # listen, which is not the simulator's silence; its peers may need a moment to match it again
+                self.get_logger().warning(f"this process did not run for {now - before:.1f} s")
+                self.last_heard = min(now, self.last_heard + now - before)
         return True
 
     def _drain(self, limit_s: float = 2.0) -> None:
