@@ -125,6 +125,22 @@ def main() -> None:
         while not stopper.stopping:
             executor.spin_once(timeout_sec=0.05)
         print("clean exit", flush=True)
+    elif role == "status":  # print every /exploration_status as a line, until the run is done or SIGTERM
+        from std_msgs.msg import String
+
+        from dmarl_msgs_py import topics
+
+        stopper = ros.Stopper().install()
+        seen = []
+        node.create_subscription(String, topics.STATUS, lambda m: seen.append(m.data), qos.MAP)
+        executor = ros.executor_for(node)
+        done = False
+        while not (stopper.stopping or done):
+            executor.spin_once(timeout_sec=0.05)
+            for line in seen:
+                print(line, flush=True)
+                done = done or json.loads(line).get("done") is True
+            seen.clear()
     elif role == "observe":  # NAMES TOPICS SECONDS (comma-separated lists)
         names, topic_list = sys.argv[2].split(","), sys.argv[3].split(",")
         print(json.dumps(observe(node, names, topic_list, float(sys.argv[4]))), flush=True)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -38,17 +39,20 @@ class LaunchError(RuntimeError):
 def node_parameters(meta: dict, horizon: int, where: dict[str, Any], out: Path, seed: int = 0,
                     drop_rate: float = 0.0, action_timeout: float = timing.ACTION_TIMEOUT_S,
                     exchange_timeout: float = timing.EXCHANGE_TIMEOUT_S,
-                    policy: str = "", listeners: int = 0) -> dict[str, dict]:
-    """{node full name: parameters} of one deployment: the simulator and each agent, with the checkpoint's world."""
+                    policy: str = "", listeners: int = 0, radio: bool = False) -> dict[str, dict]:
+    """{node full name: parameters} of one deployment: the simulator and each agent, with the checkpoint's world.
+    `radio`: on hosts whose network enforces the range (the simulator waits for it; a robot survives dropouts)."""
     cfg = EnvConfig.from_dict(meta["env"]).replace(horizon=horizon)
     world = {".".join(path): value for path, _k, value, _d in config_leaves(EnvConfig, cfg)}
     sim = {"use_sim_time": True, **world, **where, "seed": seed, "action_timeout": action_timeout,
-           "policy_name": Path(policy).name, "out": str(out / "metrics.json"), "listeners": listeners}
+           "policy_name": Path(policy).name, "out": str(out / "metrics.json"), "listeners": listeners,
+           **({"radio": True} if radio else {})}
     nodes = {"/dmarl_sim": sim}
     for k in range(cfg.num_agents):
         nodes[f"{topics.agent_ns(k)}/agent"] = {
             "use_sim_time": True, "agent_id": k, "policy": policy, **world, "seed": seed, "drop_rate": drop_rate,
-            "exchange_timeout": exchange_timeout, "out": str(out / f"agent_{k}.json"), "listeners": listeners}
+            "exchange_timeout": exchange_timeout, "out": str(out / f"agent_{k}.json"), "listeners": listeners,
+            **({"sim_timeout": timing.RADIO_SIM_TIMEOUT_S} if radio else {})}
     return nodes
 
 
@@ -88,10 +92,19 @@ def launch_file_text(num_agents: int, params_file: str) -> str:
         "    ])\n")
 
 
-def _spawn(module: str, ros_args: list[str], log_path: Path, env: dict) -> subprocess.Popen:
+def _spawn(command: list[str], log_path: Path, env: dict, cwd: Path | None = None) -> subprocess.Popen:
     log = open(log_path, "wb")
-    return subprocess.Popen([sys.executable, "-m", module, "--ros-args", *ros_args], stdout=log,
-                            stderr=subprocess.STDOUT, start_new_session=True, env=env)
+    return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env, cwd=cwd)
+
+
+def installed_executable(package: str) -> Path:
+    """The console script `ros2 run PACKAGE PACKAGE` starts: lib/PACKAGE/PACKAGE of a colcon install, else the
+    one pip put beside this interpreter."""
+    for candidate in (Path(sys.prefix) / "lib" / package / package, Path(sys.executable).with_name(package)):
+        if candidate.is_file() and os.access(candidate, os.X_OK):
+            return candidate
+    raise LaunchError(f"no installed executable {package} (looked in {sys.prefix}/lib/{package} and beside "
+                      f"{sys.executable}): run scripts/setup.sh or `colcon build`")
 
 
 def check_launch_values(policy: Path, out: Path, agents: int | None, test_map: int, map_file: Path | None,
@@ -161,39 +174,160 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
            map_seed: int | None = None, record: Path | None = None, domain: int | None = None,
            horizon: int = EVAL_HORIZON, seed: int = 0, progress: bool = True,
            action_timeout: float = timing.ACTION_TIMEOUT_S, drop_rate: float = 0.0,
-           exchange_timeout: float = timing.EXCHANGE_TIMEOUT_S) -> dict:
+           exchange_timeout: float = timing.EXCHANGE_TIMEOUT_S, hosts: bool = False) -> dict:
+    """Run one deployment to its end and return its metrics (also in OUT/metrics.json). `hosts`: every node on a
+    network host of its own (`hosts.HostNetwork`), the radio range enforced by the network."""
     policy, out = resolve_model(policy).resolve(), Path(out).resolve()  # paths a node started anywhere can use
     meta, domain = check_launch_values(policy, out, agents, test_map, map_file, map_seed, record, domain, horizon,
                                        seed, drop_rate)
     n = meta["num_agents"]
-    # a run of its own: the domain the user chose, else a free one held for this run (two launches never meet)
-    claim = ros.claim_run_domain() if domain is None else None
-    domain = claim.domain if claim is not None else domain
+    # a run of its own: the domain the user chose, else a free one held for this run (two launches never meet);
+    # on hosts the run's own network already keeps every other run out
+    claim = ros.claim_run_domain() if domain is None and not hosts else None
+    domain = claim.domain if claim is not None else (domain or 0)
     out.mkdir(parents=True, exist_ok=True)
     where = ({"map": str(map_file)} if map_file is not None else
              {"map_seed": map_seed} if map_seed is not None else {"test_map": test_map})
     nodes = node_parameters(meta, horizon, where, out, seed, drop_rate, action_timeout, exchange_timeout, str(policy),
-                            listeners=int(record is not None))  # the recorder must hear every topic from step 0
+                            listeners=int(record is not None),  # the recorder must hear every topic from step 0
+                            radio=hosts)
     params = out / "params.yaml"
     from dmarl_msgs_py.fileio import atomic_write
 
     atomic_write(params, params_yaml(nodes).encode())
-    for stale in ["metrics.json", "final.png", *(f"agent_{k}.json" for k in range(n))]:
+    for stale in ["metrics.json", "final.png", "hosts.json", *(f"agent_{k}.json" for k in range(n))]:
         (out / stale).unlink(missing_ok=True)
-    env = ros.loopback_environment(domain=domain)
-    os.environ.update({k: env[k] for k in (ros.DISCOVERY_ENV, "RMW_IMPLEMENTATION")})
+    network = None
+    netns = None
+    try:
+        if hosts:
+            from . import hosts as hostnet
+
+            network, plan, env = _host_plan(nodes, out, policy, domain)
+            netns = hostnet.NetnsThread()
+            netns.enter(network.hosts[hostnet.SIM].netns)  # the launcher's node (and recorder) on the simulator's host
+        else:
+            plan, env = _loopback_plan(nodes, out, ros.loopback_environment(domain=domain))
+        saved = dict(os.environ)
+        os.environ.update(env)  # the launcher's own node: as the simulator's (on its host, with --hosts)
+        try:
+            metrics = _run(plan, out, n, record, domain, progress, network, netns, drop_rate, params)
+        finally:
+            os.environ.clear()
+            os.environ.update(saved)
+    finally:
+        if netns is not None:
+            netns.leave()
+        if network is not None:
+            network.remove()
+        if claim is not None:
+            claim.release()
+    return metrics
+
+
+def _loopback_plan(nodes: dict[str, dict], out: Path, env: dict) -> dict[str, tuple]:
+    """{process: (command, log, working folder, environment)} of a deployment on this machine: every node reads
+    OUT/params.yaml."""
+    params = str(out / "params.yaml")
+    plan = {"sim": ([sys.executable, "-m", "dmarl_sim.sim_node", "--ros-args", "--params-file", params],
+                    out / "sim.log", None, env)}
+    for name in nodes:
+        if name != "/dmarl_sim":
+            k = int(nodes[name]["agent_id"])
+            plan[f"agent_{k}"] = ([sys.executable, "-m", "dmarl_agent.agent_node", "--ros-args", "--params-file",
+                                   params, "-r", f"__ns:={topics.agent_ns(k)}"], out / f"agent_{k}.log", None, env)
+    return plan
+
+
+def _host_plan(nodes: dict[str, dict], out: Path, policy: Path, domain: int):
+    """The network of a run on hosts, and each host's process as `ros2 run` starts it: the installed executable
+    with `--ros-args --params-file` of the host's own params.yaml, in the host's own folder OUT/hosts/<host>/
+    (a robot's holds its copy of the model, its log and its result). Removes what a SIGKILLed run left first."""
+    import shutil
+
+    from . import hosts as hostnet
+
+    hostnet.check_tools()
+    hostnet.remove_stale(report=lambda line: print(f"dmarl launch: {line}", file=sys.stderr))
+    num_agents = len(nodes) - 1
+    network = hostnet.HostNetwork(num_agents).create()
+    try:
+        plan = {}
+        for name, params in nodes.items():
+            is_sim = name == "/dmarl_sim"
+            k = None if is_sim else int(params["agent_id"])
+            role = hostnet.SIM if is_sim else hostnet.robot_role(k)
+            process = "sim" if is_sim else f"agent_{k}"
+            folder = out / "hosts" / role
+            folder.mkdir(parents=True, exist_ok=True)
+            own = dict(params)
+            if is_sim:
+                own["out"] = str(folder / "metrics.json")
+                for stale in ("metrics.json", "final.png"):
+                    (folder / stale).unlink(missing_ok=True)
+            else:
+                shutil.copytree(policy, folder / "model", dirs_exist_ok=True)  # the robot's own copy
+                own["policy"] = str(folder / "model")
+                own["out"] = str(folder / f"agent_{k}.json")
+                (folder / f"agent_{k}.json").unlink(missing_ok=True)
+            (folder / "params.yaml").write_text(params_yaml({name: own}))
+            exe = installed_executable("dmarl_sim" if is_sim else "dmarl_agent")
+            command = [*network.exec_prefix(role), str(exe), "--ros-args", "--params-file", str(folder / "params.yaml")]
+            if not is_sim:
+                command += ["-r", f"__ns:={topics.agent_ns(k)}"]
+            (folder / "fastdds.xml").write_text(hostnet.FASTDDS_PROFILE)
+            env = {**ros.hosts_environment(domain), "FASTRTPS_DEFAULT_PROFILES_FILE": str(folder / "fastdds.xml")}
+            plan[process] = (command, folder / f"{process}.log", folder, env)
+        from dmarl_msgs_py.fileio import atomic_write_json
+
+        atomic_write_json(out / "hosts.json", network.describe())
+    except BaseException:
+        network.remove()
+        raise
+    return network, plan, plan["sim"][3]
+
+
+def _gather(out: Path, network, n: int) -> None:
+    """Each host's results and log, copied from its folder into OUT (the layout of a run on this machine)."""
+    import shutil
+
+    from . import hosts as hostnet
+
+    folders = {"sim": out / "hosts" / hostnet.SIM, **{f"agent_{k}": out / "hosts" / hostnet.robot_role(k)
+                                                      for k in range(n)}}
+    for process, folder in folders.items():
+        names = ["metrics.json", "final.png", "sim.log"] if process == "sim" else [f"{process}.json", f"{process}.log"]
+        for name in names:
+            if (folder / name).is_file():
+                shutil.copyfile(folder / name, out / name)
+
+
+def _run(plan: dict, out: Path, n: int, record: Path | None, domain: int, progress: bool, network, netns,
+         drop_rate: float, params: Path) -> dict:
+    """Start the processes of `plan`, follow the run to its end, stop them, and return the metrics."""
     stopper = ros.Stopper().install()
     context = ros.init(["dmarl_launch"], domain)
     watcher = Watcher(context, n, record)
-    procs = {"sim": _spawn("dmarl_sim.sim_node", ["--params-file", str(params)], out / "sim.log", env)}
-    for k in range(n):
-        procs[f"agent_{k}"] = _spawn("dmarl_agent.agent_node", ["--params-file", str(params), "-r",
-                                     f"__ns:={topics.agent_ns(k)}"], out / f"agent_{k}.log", env)
+    radio = None
+    counters_before = None
+    if network is not None:
+        from . import hosts as hostnet
+
+        radio = hostnet.Radio(network)
+        watcher.follow_radio(radio, n)
+        watcher.follow_actions(n)
+    procs = {}
+    stopped_after_end: list[str] = []
+    process_netns: dict[str, str] = {}
     died: dict[str, int] = {}
     start = time.monotonic()
     shown = -1
     tty = sys.stderr.isatty()
     try:
+        if network is not None:
+            counters_before = netns.at_home(hostnet.machine_counters)
+        for name, (command, log, cwd, env) in plan.items():
+            procs[name] = _spawn(command, log, env, cwd)
         while procs["sim"].poll() is None and not stopper.stopping:
             watcher.executor.spin_once(timeout_sec=0.1)
             status = watcher.status
@@ -201,8 +335,10 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
                 if name != "sim" and p.poll() not in (None, 0) and name not in died and not status.get("done"):
                     died[name] = p.returncode
                     watcher.get_logger().warning(f"{name} exited with code {p.returncode} at step "
-                                                 f"{status.get('step')}: {_tail(out / (name + '.log'))}")
+                                                 f"{status.get('step')}: {_tail(plan[name][1])}")
             step = status.get("step", -1)
+            if network is not None and not process_netns and step >= 0:  # every node runs by now: where is each
+                process_netns = {name: _netns_of(p.pid) for name, p in procs.items()}
             if progress and step != shown and (tty or step % 50 == 0 or status.get("done")):
                 shown = step
                 recorded = f"  recorded {watcher.recorded}" if record is not None else ""
@@ -211,15 +347,21 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
                 sys.stderr.write(f"\r{line} " if tty else line + "\n")
                 sys.stderr.flush()
         ros.spin_until(watcher.executor, None, 0.3)  # the final status
+        if network is not None and watcher.status.get("done") and not stopper.stopping:
+            stopped_after_end = _stop_after_end(watcher, procs)
     finally:
-        _stop_all(procs, grace=0 if stopper.stopping else 10.0)
+        gone = [f"agent_{k}" for k in watcher.status.get("absent", [])] if watcher.status.get("done") else []
+        _stop_all(procs, grace=0 if stopper.stopping else 10.0, not_waited=gone)  # absent at the end: none waited
         watcher.close()
         import rclpy
 
         rclpy.shutdown(context=context)
         stopper.restore()
-        if claim is not None:
-            claim.release()
+        host_record = _host_record(network, radio, netns, counters_before) if network is not None else None
+        if radio is not None:
+            radio.close()
+        if network is not None:
+            _gather(out, network, n)
     if progress:
         sys.stderr.write("\n")
     if stopper.stopping:
@@ -230,7 +372,7 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
     if procs["sim"].returncode == RESULT_NOT_WRITTEN:
         raise LaunchError(_results_lost(out, n, procs, watcher.status))
     if procs["sim"].returncode != 0:
-        raise LaunchError(f"the simulator exited with code {procs['sim'].returncode}: {_tail(out / 'sim.log')}")
+        raise LaunchError(f"the simulator exited with code {procs['sim'].returncode}: {_tail(plan['sim'][1])}")
     metrics = json.loads((out / "metrics.json").read_text())
     agents_out = [json.loads((out / f"agent_{k}.json").read_text()) for k in range(n)
                   if (out / f"agent_{k}.json").exists()]
@@ -239,7 +381,11 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
     metrics["launch"] = {"died": died, "drop_rate": drop_rate, "wall_s": round(time.monotonic() - start, 2),
                          "domain": domain, "params": str(params),
                          "agent_exit_codes": {k: p.returncode for k, p in procs.items() if k != "sim"},
-                         "recorded_messages": watcher.recorded}
+                         "recorded_messages": watcher.recorded,
+                         **({"stopped_after_end": stopped_after_end} if network is not None else {})}
+    if host_record is not None:
+        metrics["hosts"] = {**host_record, "process_netns": process_netns,
+                            "unreachable": _unreachable(metrics, procs)}
     metrics["disturbed"] = disturbances(metrics, {a["agent"]: a for a in agents_out})
     if watcher.recording_cut:
         metrics["launch"]["recording_cut"] = watcher.recording_cut
@@ -253,12 +399,65 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
                           f"disturbed the run ({sorted(metrics['disturbed']) or 'nothing'})") from None
     if any(c == RESULT_NOT_WRITTEN for c in metrics["launch"]["agent_exit_codes"].values()):
         raise LaunchError(_results_lost(out, n, procs, watcher.status))
-    failed = {k: c for k, c in metrics["launch"]["agent_exit_codes"].items() if c != 0}
+    failed = {k: c for k, c in metrics["launch"]["agent_exit_codes"].items()
+              if c != 0 and not (k in stopped_after_end and c == 130)}
     missing = [f"agent_{k}.json" for k in range(n) if not (out / f"agent_{k}.json").exists()]
+    unreachable = metrics.get("hosts", {}).get("unreachable", {})  # named there; their files are gathered too
+    failed = {k: c for k, c in failed.items() if k.removeprefix("agent_") not in unreachable}
     if failed or missing:
         raise LaunchError(f"the run finished but agents failed (exit codes {failed}, missing {missing}); "
                           f"metrics are in {out / 'metrics.json'}")
     return metrics
+
+
+def _stop_after_end(watcher: Watcher, procs: dict[str, subprocess.Popen], grace: float = 10.0) -> list[str]:
+    """On hosts, where a robot waits long for a silent simulator (a radio dropout is not the end, and no message
+    may order it to stop): once each present agent has acted on the final observation (it holds the final map),
+    the launcher stops it, as an operator would. Returns the agents it stopped."""
+    final = int(watcher.status["step"])
+    present = [f"agent_{k}" for k in range(len(procs) - 1) if k not in watcher.status.get("absent", [])]
+    waiting = lambda name: procs[name].poll() is None and watcher.acted.get(name, -1) < final  # noqa: E731
+    ros.spin_until(watcher.executor, lambda: not any(waiting(name) for name in present), grace)
+    stopped = []
+    for name in present:
+        if procs[name].poll() is None and not waiting(name):
+            procs[name].send_signal(signal.SIGTERM)
+            stopped.append(name)
+    return stopped
+
+
+def _netns_of(pid: int) -> str:
+    try:
+        return os.readlink(f"/proc/{pid}/ns/net")
+    except OSError:
+        return "gone"
+
+
+def _host_record(network, radio, netns, before: dict | None) -> dict:
+    """What the network did: every host, what each bridge port carried, what the machine's own interfaces saw
+    meanwhile, and the radio: packets dropped out of range, how long each change of the links took."""
+    from . import hosts as hostnet
+
+    after = netns.at_home(hostnet.machine_counters)
+    applied = radio.apply_s if radio is not None else []
+    return {**network.describe(), "ports": network.port_counters(),
+            "machine_interfaces": {k: after[k] - before[k] for k in after} if before else None,
+            "radio_dropped_packets": radio.dropped() if radio is not None else {},
+            "radio_apply_ms": {"changes": len(applied),
+                               "mean": round(1e3 * sum(applied) / len(applied), 2) if applied else None,
+                               "max": round(1e3 * max(applied), 2) if applied else None}}
+
+
+def _unreachable(metrics: dict, procs: dict) -> dict[str, str]:
+    """{agent: why} for each robot whose host was still unreachable at the end: absent to the last step."""
+    last = metrics["per_map"][0]["n_steps"] - 1
+    out = {}
+    for k, runs in metrics["deployed"]["absent_steps"].items():
+        if runs and runs[-1][1] >= last:
+            code = procs[f"agent_{k}"].returncode
+            out[k] = (f"agent {k}'s host did not answer from step {runs[-1][0]} to the end (its process exited "
+                      f"with code {code})")
+    return out
 
 
 def _results_lost(out: Path, n: int, procs: dict[str, subprocess.Popen], status: dict) -> str:
@@ -293,6 +492,7 @@ def disturbances(metrics: dict, agents: dict[int, dict]) -> dict[str, Any]:
         "stale_actions": deployed["stale_actions"],
         "crowded_action_topics": deployed["crowded_action_topics"],
         "died": metrics["launch"]["died"],
+        "unreachable_hosts": metrics.get("hosts", {}).get("unreachable", {}),
     }
     return {kind: value for kind, value in found.items() if value}
 
@@ -315,6 +515,7 @@ class Watcher:
         self.node = Node("dmarl_launch", context=context)
         self.status: dict = {}
         self.recorded = 0
+        self.acted: dict[str, int] = {}
         self.recorder = None
         self.node.create_subscription(String, topics.STATUS, self._on_status, qos.MAP)
         if record is not None:
@@ -332,6 +533,37 @@ class Watcher:
 
     def get_logger(self):
         return self.node.get_logger()
+
+    def follow_actions(self, num_agents: int) -> None:
+        """The newest step each agent acted on (`acted`), from its action topic."""
+        action = topics.AGENT_TOPICS["action"]
+
+        def on_action(name: str, msg) -> None:
+            try:
+                step = topics.parse_action(msg)[0]
+            except ValueError:
+                return
+            self.acted[name] = max(self.acted.get(name, -1), step)
+
+        for k in range(num_agents):
+            self.node.create_subscription(action.msg_type, action.full_name(k),
+                                          lambda m, name=f"agent_{k}": on_action(name, m), action.qos)
+
+    def follow_radio(self, radio, num_agents: int) -> None:
+        """Put the simulator's links in force on the network as they come (`hosts.Radio`), and say so."""
+        links, applied = topics.RADIO_TOPICS[topics.RADIO_LINKS], topics.RADIO_TOPICS[topics.RADIO_APPLIED]
+        publisher = self.node.create_publisher(applied.msg_type, applied.name, applied.qos)
+
+        def on_links(msg) -> None:
+            try:
+                step, pairs = topics.parse_links(msg, num_agents)
+            except ValueError as exc:
+                self.get_logger().warning(f"ignored on {links.name}: {exc}")
+                return
+            radio.apply(pairs)
+            publisher.publish(topics.step_msg(step))
+
+        self.node.create_subscription(links.msg_type, links.name, on_links, links.qos)
 
     def _on_status(self, msg) -> None:
         status = parse_status(msg.data)
@@ -355,12 +587,11 @@ class Watcher:
         self.node.destroy_node()
 
 
-def _stop_all(procs: dict[str, subprocess.Popen], grace: float) -> None:
-    import signal
-
+def _stop_all(procs: dict[str, subprocess.Popen], grace: float, not_waited: list[str] = ()) -> None:
+    """Give each process `grace` seconds to end on its own (none to those `not_waited`), then SIGTERM, SIGKILL."""
     end = time.monotonic() + grace
-    for p in procs.values():
-        while p.poll() is None and time.monotonic() < end:
+    for name, p in procs.items():
+        while name not in not_waited and p.poll() is None and time.monotonic() < end:
             time.sleep(0.05)
     for p in procs.values():
         if p.poll() is None:

@@ -84,6 +84,16 @@ def loopback_environment(base: Mapping[str, str] | None = None, domain: int | No
     return env
 
 
+def hosts_environment(domain: int, base: Mapping[str, str] | None = None) -> dict[str, str]:
+    """The environment of a node on a host of `dmarl launch --hosts`: SUBNET discovery (the host's one subnet is
+    the run's bridge), UDP only (a robot's computer shares no memory with another's), Fast DDS, `domain`."""
+    env = loopback_environment(base, domain)
+    env[DISCOVERY_ENV] = "SUBNET"
+    env["FASTDDS_BUILTIN_TRANSPORTS"] = "UDPv4"
+    env.pop("ROS_STATIC_PEERS", None)
+    return env
+
+
 def ensure_loopback() -> None:
     """Apply `loopback_environment` to this process (before rclpy.init)."""
     rng = os.environ.setdefault(DISCOVERY_ENV, "LOCALHOST")

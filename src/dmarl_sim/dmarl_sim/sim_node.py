@@ -89,6 +89,9 @@ class SimNode(Node):
             check_writable(self.out, "parameter out")  # named at start, not after the whole run
         self.listeners = declare(self, "listeners", 0, "subscribers beyond the team (a recorder) that every "
                                  "topic must reach before step 0")
+        self.radio = declare(self, "radio", False, "a network enforces the radio range (dmarl launch --hosts): "
+                             "publish the direct links on /radio/links when they change and wait for /radio/applied "
+                             "before naming partners, so a map can only arrive where the radio carries it")
         self.case, self.origin = choose_world(self.cfg, test_map, map_file, map_seed, seed,
                                               report=self.get_logger().info)
         self.N = self.cfg.num_agents
@@ -119,13 +122,53 @@ class SimNode(Node):
         self.announced_absent: set[int] = set()  # the absent set the last status carried
         self.crowded: dict[str, int] = {}  # action topic -> status periods with more than one publisher
         # heartbeat while waiting for actions, on the wall clock (the node's own clock is simulation time)
-        self.create_timer(0.5, lambda: self.publish_status(False), clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.final_status: dict | None = None  # once the run has ended, the heartbeat repeats its final status
+        self.create_timer(0.5, lambda: self.publish_status(**(self.final_status or {"done": False})),
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.trajectory = [self.env.pos[0].copy()]
         self.coverage = [float(self.env.coverage[0])]
         self.step_times: list[float] = []
         self.step_had_absent: list[bool] = []  # an agent was absent (not waited for) at that step
         self.action_counts = np.zeros(3, dtype=np.int64)  # moves, stay, comm (a missing action counts as stay)
+        self.radio_pairs: list[tuple[int, int]] | None = None  # the links last put in force
+        self.radio_applied = -1  # the last step whose links the radio reported in force
+        self.radio_waits: list[float] = []  # seconds waited for each change of the links
+        self.radio_late = 0  # changes not reported in force within action_timeout
+        if self.radio:
+            links, applied = topics.RADIO_TOPICS[topics.RADIO_LINKS], topics.RADIO_TOPICS[topics.RADIO_APPLIED]
+            self.links_pub = self.create_publisher(links.msg_type, links.name, links.qos)
+            self.create_subscription(applied.msg_type, applied.name,
+                                     self.rejections.guard(applied.name, self._on_radio_applied), applied.qos)
         self.executor_ = ros.executor_for(self)
+
+    def _on_radio_applied(self, msg) -> None:
+        step = topics.parse_step(msg)
+        if not 0 <= step <= int(self.env.t[0]):
+            raise ValueError(f"radio step out of range: {step}")
+        self.radio_applied = max(self.radio_applied, step)
+
+    def sync_radio(self, t: int) -> None:
+        """With `radio`: when the direct links of step t differ from those in force, publish them and wait (up to
+        action_timeout, sending again every OBSERVATION_RESEND_S) until the radio reports them in force. Called once
+        every present agent acted at t, so every exchange of t - 1 is over before a link goes away."""
+        upper = np.triu(self.env.within[0], 1)
+        pairs = [(int(i), int(j)) for i, j in zip(*np.nonzero(upper), strict=True)]
+        if not self.radio or pairs == self.radio_pairs:
+            return
+        self.radio_pairs = pairs
+        start = time.monotonic()
+        end = start + self.action_timeout
+        while True:
+            self.links_pub.publish(topics.links_msg(t, pairs))
+            wait = max(0.0, min(timing.OBSERVATION_RESEND_S, end - time.monotonic()))
+            if self.spin_until(lambda: self.radio_applied >= t, wait) or self.stopper.stopping:
+                break
+            if time.monotonic() >= end:
+                self.radio_late += 1
+                self.get_logger().warning(f"the radio did not report the links of step {t} in force within "
+                                          f"{self.action_timeout} s; naming partners all the same")
+                break
+        self.radio_waits.append(time.monotonic() - start)
 
     def _on_action(self, k: int, msg) -> None:
         step, agent, action = topics.parse_action(msg)
@@ -236,6 +279,8 @@ class SimNode(Node):
             self.agent_pubs["comm_partners"][k].publish(topics.partners_msg(t, []))
 
     def publish_status(self, done: bool, **extra) -> None:
+        if done:
+            self.final_status = {"done": True, **extra}
         self.announced_absent = set(self.absent)
         status = {"step": int(self.env.t[0]), "coverage": float(self.env.coverage[0]), "done": done,
                   "absent": sorted(self.absent), **extra}
@@ -267,6 +312,7 @@ class SimNode(Node):
                         self.absent.add(k)
                         self.get_logger().warning(f"no action from agent {k} for step {t} within "
                                                   f"{self.action_timeout} s: it stays until it answers again")
+            self.sync_radio(t)
             self.publish_partners(t, acts[0], late)
             self.action_counts += action_counts(acts)
             _, _, term, trunc, info = self.env.step(acts)
@@ -307,6 +353,11 @@ class SimNode(Node):
                 "steps_per_s": float(len(steps) / steps.sum()) if steps.size else None,
                 "steps_per_s_all_present": rate(~had_absent),
                 "steps_per_s_with_absent": rate(had_absent),  # a dead robot must not slow the team
+                **({"radio": {"link_changes": len(self.radio_waits), "late": self.radio_late,
+                              "wait_ms_mean": round(1e3 * float(np.mean(self.radio_waits)), 2),
+                              "wait_ms_max": round(1e3 * float(np.max(self.radio_waits)), 2),
+                              "wait_ms_per_step": round(1e3 * float(np.sum(self.radio_waits)) / max(1, len(steps)), 2)}}
+                   if self.radio_waits else {}),
             },
             "trajectories_yx": np.stack(self.trajectory, axis=1).tolist(),  # (N, T+1, 2)
             "global_maps": self.env.maps[0, :, 1].tolist(),

@@ -117,6 +117,10 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--domain", type=int, default=None,
                     help="ROS domain id (default: ROS_DOMAIN_ID if set, else a free one in 1..100 held for this run)")
     la.add_argument("--drop-rate", type=float, default=0.0, help="lossy radio: share of exchanged maps lost")
+    la.add_argument("--hosts", action="store_true",
+                    help="every node on a network host of its own (a network namespace per robot and one for the "
+                         "simulator, on a bridge of the run's own; needs root, ip and nft), the radio range "
+                         "enforced by nftables rules; docs/deployment.md, 'One host per robot'")
 
     lf = sub.add_parser("launch-files", help="write the params YAML and a ROS 2 launch file of a deployment")
     lfw = lf.add_mutually_exclusive_group(required=True)
@@ -372,13 +376,14 @@ LAUNCH_DISTURBED = 3  # `dmarl launch`: 0 a clean run, 1 no run (refused, interr
 
 def cmd_launch(args: argparse.Namespace) -> int:
     from dmarl_agent.checkpoint import CheckpointError
+    from dmarl_agent.hosts import HostsError
     from dmarl_agent.launch import LaunchError, launch
 
     try:
         metrics = launch(args.policy, args.out, agents=args.agents, test_map=args.test_map, map_file=args.map,
                          map_seed=args.map_seed, record=args.record, domain=args.domain, horizon=args.horizon,
-                         seed=args.seed, drop_rate=args.drop_rate)
-    except (LaunchError, CheckpointError) as exc:
+                         seed=args.seed, drop_rate=args.drop_rate, hosts=args.hosts)
+    except (LaunchError, CheckpointError, HostsError) as exc:
         print(f"dmarl launch: error: {exc}", file=sys.stderr)
         return 1
     m = metrics["per_map"][0]

@@ -1,0 +1,194 @@
+"""`dmarl launch --hosts`: every node on a network host of its own (a network namespace per robot and one for the
+simulator, on a bridge of the run's own), the radio range enforced by nftables rules in each robot's namespace.
+
+These tests build network namespaces, which needs root, `ip` and `nft` (scripts/setup.sh installs both); where
+one is missing they fail and say so: they are never skipped."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from ros_domains import fresh_domain
+
+from dmarl_agent import hosts
+from dmarl_agent.launch import launch
+from dmarl_agent.policy import load_policy
+from dmarl_msgs_py import ros
+from dmarl_sim.evaluation import evaluate
+from dmarl_sim.testmaps import load_testset
+
+pytestmark = pytest.mark.ros
+
+ROOT = Path(__file__).resolve().parents[1]
+MODEL = ROOT / "models" / "case4_frontier"
+PRIMITIVE = ROOT / "models" / "case4"
+
+
+def run_namespaces() -> list[str]:
+    return [n for n in hosts.namespaces() if hosts.NAMESPACE_RE.match(n)]
+
+
+@pytest.fixture(scope="module")
+def hosted(tmp_path_factory):
+    hosts.check_tools()  # root, ip, nft: a machine without them fails here, naming what is missing
+    out = tmp_path_factory.mktemp("hosts")
+    metrics = launch(MODEL, out, test_map=0, domain=fresh_domain(), progress=False, exchange_timeout=3.0,
+                     hosts=True)
+    return out, metrics
+
+
+def test_a_run_across_hosts_equals_eval_step_for_step(hosted):
+    out, metrics = hosted
+    policy = load_policy(MODEL)
+    ref = evaluate(policy, policy.cfg, load_testset(limit=1))
+    np.testing.assert_array_equal(np.array(metrics["trajectories_yx"]), ref["_recorded"]["trajectories"])
+    assert metrics["per_map"][0] == ref["per_map"][0]  # n_steps, coverage, Jaccard, IG, collisions
+    np.testing.assert_array_equal(np.array(metrics["global_maps"]), ref["_recorded"]["global_maps"])
+    assert metrics["disturbed"] == {} and metrics["exchanges"]["timeouts"] == 0
+    assert metrics["exchanges"]["received"] > 0  # maps did travel between the robots' hosts
+    for k in range(4):  # each robot's own result, written on its host and gathered
+        mine = json.loads((out / "hosts" / f"a{k}" / f"agent_{k}.json").read_text())
+        assert mine == json.loads((out / f"agent_{k}.json").read_text())
+        np.testing.assert_array_equal(np.array(mine["global_map"]), np.array(metrics["global_maps"][k]))
+
+
+def test_every_node_ran_in_its_own_namespace_from_its_own_folder(hosted):
+    out, metrics = hosted
+    h = metrics["hosts"]
+    own = os.readlink("/proc/self/ns/net")
+    where = h["process_netns"]
+    assert where["sim"] == h["hosts"]["sim"]["netns_id"] != own
+    for k in range(4):
+        assert where[f"agent_{k}"] == h["hosts"][f"a{k}"]["netns_id"] != own
+    assert len(set(where.values())) == 5
+    for k in range(4):
+        folder = out / "hosts" / f"a{k}"
+        params = (folder / "params.yaml").read_text()  # its own section only, pointing into its own folder
+        assert f"/agent_{k}/agent" in params and "/dmarl_sim" not in params and str(folder / "model") in params
+        assert (folder / "model" / "config.json").is_file() and (folder / f"agent_{k}.log").is_file()
+    assert run_namespaces() == []  # every namespace (and with them every link and rule) is gone
+
+
+def test_the_network_not_the_agents_keeps_maps_from_out_of_range(hosted):
+    _, metrics = hosted
+    h = metrics["hosts"]
+    # the hosts dropped user data from robots out of range, so no out-of-range map ever reached an agent
+    assert sum(h["radio_dropped_packets"].values()) > 0, h["radio_dropped_packets"]
+    assert metrics["exchanges"]["out_of_range"] == 0
+    radio = metrics["deployed"]["radio"]
+    assert radio["link_changes"] == h["radio_apply_ms"]["changes"] > 1 and radio["late"] == 0
+    # the run's traffic went over the bridge; the machine's own interfaces saw (next to) none of it
+    bridged = sum(p["rx_bytes"] for p in h["ports"].values())
+    assert bridged > 1_000_000, h["ports"]
+    machine = h["machine_interfaces"]
+    assert machine["rx_bytes"] < bridged / 20, (machine, bridged)
+
+
+def _follow(out: Path, domain: int, timeout: float = 120.0):
+    """A status follower on the simulator's host, once the launch has built it; yields each status."""
+    end = time.monotonic() + timeout
+    while not (out / "hosts.json").exists():
+        assert time.monotonic() < end, "the launch built no hosts"
+        time.sleep(0.1)
+    net = json.loads((out / "hosts.json").read_text())
+    follower = subprocess.Popen(["ip", "netns", "exec", net["hosts"]["sim"]["netns"], sys.executable,
+                                 str(Path(__file__).with_name("ros_peer.py")), "status"],
+                                env=ros.hosts_environment(domain), stdout=subprocess.PIPE, text=True)
+    return net, follower
+
+
+def test_a_link_down_for_5_s_rejoins_and_a_host_that_never_returns_is_named(tmp_path):
+    hosts.check_tools()
+    domain = fresh_domain()
+    out = tmp_path / "run"
+    seen: dict = {}
+
+    def radio_faults() -> None:
+        net, follower = _follow(out, domain)
+        switch = net["switch"]
+        try:
+            for line in follower.stdout:
+                status = json.loads(line)
+                step = status["step"]
+                if step >= 10 and "down_at" not in seen:
+                    subprocess.run(["ip", "-n", switch, "link", "set", "a1", "down"], check=True)
+                    seen["down_at"], seen["down_t"] = step, time.monotonic()
+                if "down_t" in seen and "up_at" not in seen and time.monotonic() - seen["down_t"] >= 5.0:
+                    subprocess.run(["ip", "-n", switch, "link", "set", "a1", "up"], check=True)
+                    seen["up_at"] = step
+                if "up_at" in seen and 1 not in status.get("absent", [1]) and "back_at" not in seen:
+                    seen["back_at"] = step
+                    subprocess.run(["ip", "-n", switch, "link", "set", "a2", "down"], check=True)  # for good
+                    seen["a2_down_at"] = step
+                if status.get("done"):
+                    break
+        finally:
+            follower.send_signal(signal.SIGTERM)
+            follower.wait(timeout=10)
+
+    faults = threading.Thread(target=radio_faults)
+    faults.start()
+    metrics = launch(PRIMITIVE, out, test_map=0, domain=domain, horizon=600, progress=False, action_timeout=1.0,
+                     hosts=True)
+    faults.join(timeout=30)
+    assert {"down_at", "up_at", "back_at", "a2_down_at"} <= set(seen), seen
+    absent = metrics["deployed"]["absent_steps"]
+    # robot 1: gone while its link was down, then back and waited for again
+    assert absent["1"][0][0] >= seen["down_at"] and absent["1"][0][1] < seen["a2_down_at"], (absent, seen)
+    log = (out / "agent_1.log").read_text()
+    assert "fell behind: skipping" in log and "it is gone" not in log
+    assert "agent 1 is back" in (out / "sim.log").read_text()
+    # robot 2: its host never came back; named, and its files are there all the same
+    assert "2" in metrics["hosts"]["unreachable"], metrics["hosts"]
+    assert metrics["disturbed"]["unreachable_hosts"] == metrics["hosts"]["unreachable"]
+    assert metrics["per_map"][0]["n_steps"] > seen["a2_down_at"]
+    for k in range(4):
+        assert (out / f"agent_{k}.json").is_file()
+    assert (out / "metrics.json").is_file() and (out / "final.png").is_file()
+    assert run_namespaces() == []
+
+
+def test_what_a_killed_launcher_left_is_removed_by_the_next_start(tmp_path):
+    hosts.check_tools()
+    launcher = subprocess.Popen([sys.executable, "-m", "dmarl_tools.cli", "launch", "--hosts", "--policy", str(MODEL),
+                                 "--out", str(tmp_path / "run"), "--domain", str(fresh_domain())],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    end = time.monotonic() + 60
+    while len([n for n in run_namespaces() if n.startswith(f"dmarl-{launcher.pid}-")]) < 6:
+        assert time.monotonic() < end and launcher.poll() is None, launcher.stderr.read() if launcher.poll() else ""
+        time.sleep(0.1)
+    time.sleep(2.0)  # the nodes run inside
+    launcher.send_signal(signal.SIGKILL)
+    launcher.wait()
+    left = [n for n in run_namespaces() if n.startswith(f"dmarl-{launcher.pid}-")]
+    assert len(left) == 6
+    inside = [int(p) for n in left for p in hosts._ip("netns", "pids", n).stdout.split()]
+    assert inside, "no node ran inside the hosts"
+    removed = hosts.remove_stale()  # what `dmarl launch --hosts` does first
+    assert sorted(removed) == sorted(left) and run_namespaces() == []
+    time.sleep(0.5)
+    assert not [p for p in inside if Path(f"/proc/{p}").exists() and
+                b"zombie" not in Path(f"/proc/{p}/status").read_bytes().lower()]
+
+
+def test_ctrl_c_removes_every_namespace(tmp_path):
+    hosts.check_tools()
+    launcher = subprocess.Popen([sys.executable, "-m", "dmarl_tools.cli", "launch", "--hosts", "--policy", str(MODEL),
+                                 "--out", str(tmp_path / "run"), "--domain", str(fresh_domain())],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    end = time.monotonic() + 60
+    while len([n for n in run_namespaces() if n.startswith(f"dmarl-{launcher.pid}-")]) < 6:
+        assert time.monotonic() < end and launcher.poll() is None
+        time.sleep(0.1)
+    time.sleep(3.0)
+    launcher.send_signal(signal.SIGINT)
+    _, err = launcher.communicate(timeout=60)
+    assert launcher.returncode == 1 and "interrupted" in err, err
+    assert [n for n in run_namespaces() if n.startswith(f"dmarl-{launcher.pid}-")] == []
