@@ -117,16 +117,15 @@ def test_a_link_down_for_5_s_rejoins_and_a_host_that_never_returns_is_named(tmp_
             for line in follower.stdout:
                 status = json.loads(line)
                 step = status["step"]
-                if step >= 10 and "down_at" not in seen:
-                    subprocess.run(["ip", "-n", switch, "link", "set", "a1", "down"], check=True)
+                if step >= 10 and "down_at" not in seen:  # robot 1 for 5 s, robot 2 for good
+                    for port in ("a1", "a2"):
+                        subprocess.run(["ip", "-n", switch, "link", "set", port, "down"], check=True)
                     seen["down_at"], seen["down_t"] = step, time.monotonic()
                 if "down_t" in seen and "up_at" not in seen and time.monotonic() - seen["down_t"] >= 5.0:
                     subprocess.run(["ip", "-n", switch, "link", "set", "a1", "up"], check=True)
                     seen["up_at"] = step
                 if "up_at" in seen and 1 not in status.get("absent", [1]) and "back_at" not in seen:
                     seen["back_at"] = step
-                    subprocess.run(["ip", "-n", switch, "link", "set", "a2", "down"], check=True)  # for good
-                    seen["a2_down_at"] = step
                 if status.get("done"):
                     break
         finally:
@@ -135,20 +134,21 @@ def test_a_link_down_for_5_s_rejoins_and_a_host_that_never_returns_is_named(tmp_
 
     faults = threading.Thread(target=radio_faults)
     faults.start()
-    metrics = launch(PRIMITIVE, out, test_map=0, domain=domain, horizon=600, progress=False, action_timeout=1.0,
+    metrics = launch(PRIMITIVE, out, test_map=11, domain=domain, horizon=700, progress=False, action_timeout=1.0,
                      hosts=True)
     faults.join(timeout=30)
-    assert {"down_at", "up_at", "back_at", "a2_down_at"} <= set(seen), seen
+    assert {"down_at", "up_at", "back_at"} <= set(seen), seen
     absent = metrics["deployed"]["absent_steps"]
-    # robot 1: gone while its link was down, then back and waited for again
-    assert absent["1"][0][0] >= seen["down_at"] and absent["1"][0][1] < seen["a2_down_at"], (absent, seen)
+    # robot 1: gone while its link was down, then back and waited for again to the end
+    assert len(absent["1"]) == 1 and seen["down_at"] <= absent["1"][0][0] and absent["1"][0][1] <= seen["back_at"]
+    assert metrics["per_map"][0]["n_steps"] > seen["back_at"] + 1, (absent, seen)
     log = (out / "agent_1.log").read_text()
     assert "fell behind: skipping" in log and "it is gone" not in log
     assert "agent 1 is back" in (out / "sim.log").read_text()
     # robot 2: its host never came back; named, and its files are there all the same
     assert "2" in metrics["hosts"]["unreachable"], metrics["hosts"]
     assert metrics["disturbed"]["unreachable_hosts"] == metrics["hosts"]["unreachable"]
-    assert metrics["per_map"][0]["n_steps"] > seen["a2_down_at"]
+    assert absent["2"][0][0] >= seen["down_at"]
     for k in range(4):
         assert (out / f"agent_{k}.json").is_file()
     assert (out / "metrics.json").is_file() and (out / "final.png").is_file()

@@ -20,13 +20,11 @@ topic's samples, and their acknowledgements) on the odd ones, so the rules gate 
 
 from __future__ import annotations
 
-import ctypes
 import json
 import os
 import re
 import signal
 import subprocess
-import threading
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
@@ -45,7 +43,6 @@ PREFIX_LEN = 24
 SIM_ADDRESS = f"{NETWORK}.1"
 RADIO_TABLE = "dmarl_radio"
 NAMESPACE_RE = re.compile(rf"^{PREFIX}-(\d+)-([a-z0-9]+)$")
-CLONE_NEWNET = 0x40000000
 _TOOL_ENV = ros.loopback_environment()  # ip and nft are no DDS processes, but every child gets the project's rules
 
 
@@ -151,7 +148,8 @@ class HostNetwork:
     """The namespaces, links and bridge of one run (`create`), removed by `remove` (idempotent)."""
 
     def __init__(self, num_agents: int, run_id: int | None = None):
-        self.run = f"{PREFIX}-{os.getpid() if run_id is None else run_id}"
+        self.run_id = os.getpid() if run_id is None else run_id
+        self.run = f"{PREFIX}-{self.run_id}"
         self.switch = f"{self.run}-{SWITCH}"
         self.hosts = {SIM: Host(SIM, f"{self.run}-{SIM}", SIM_ADDRESS)}
         for k in range(num_agents):
@@ -229,53 +227,13 @@ def _netns_id(name: str) -> str:
 def machine_counters() -> dict[str, int]:
     """This namespace's interface byte counters (summed) and UDP datagrams, read from /proc."""
     rx = tx = 0
-    for line in Path("/proc/net/dev").read_text().splitlines()[2:]:
+    for line in Path("/proc/thread-self/net/dev").read_text().splitlines()[2:]:
         fields = line.split(":", 1)[1].split()
         rx, tx = rx + int(fields[0]), tx + int(fields[8])
-    udp = [line.split() for line in Path("/proc/net/snmp").read_text().splitlines() if line.startswith("Udp:")]
+    snmp = Path("/proc/thread-self/net/snmp").read_text().splitlines()
+    udp = [line.split() for line in snmp if line.startswith("Udp:")]
     values = dict(zip(udp[0][1:], (int(v) for v in udp[1][1:]), strict=True))
     return {"rx_bytes": rx, "tx_bytes": tx, "udp_in": values["InDatagrams"], "udp_out": values["OutDatagrams"]}
-
-
-class NetnsThread:
-    """Move this thread into a namespace and back: `enter(netns)` before any DDS thread is started, `leave()` at
-    the end. Threads started in between (DDS's) live in that namespace."""
-
-    def __init__(self) -> None:
-        self.home = os.open("/proc/thread-self/ns/net", os.O_RDONLY)
-
-    @staticmethod
-    def _setns(fd: int, what: str) -> None:
-        libc = ctypes.CDLL(None, use_errno=True)
-        if libc.setns(fd, CLONE_NEWNET) != 0:
-            err = ctypes.get_errno()
-            raise HostsError(f"cannot enter {what}: {os.strerror(err)}")
-
-    def enter(self, netns: str) -> None:
-        fd = os.open(f"/run/netns/{netns}", os.O_RDONLY)
-        try:
-            self._setns(fd, f"network namespace {netns}")
-        finally:
-            os.close(fd)
-
-    def at_home(self, fn: Callable[[], object]):
-        """fn() run in this machine's own namespace, on a thread of its own (this one may be elsewhere)."""
-        result: list = []
-
-        def run() -> None:
-            self._setns(self.home, "this machine's own network namespace")
-            result.append(fn())
-
-        thread = threading.Thread(target=run)
-        thread.start()
-        thread.join()
-        if not result:
-            raise HostsError("could not read in this machine's own network namespace")
-        return result[0]
-
-    def leave(self) -> None:
-        self._setns(self.home, "this machine's own network namespace")
-        os.close(self.home)
 
 
 def radio_ruleset(others: list[str], in_range: list[str]) -> str:

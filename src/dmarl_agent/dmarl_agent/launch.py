@@ -197,32 +197,77 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
     atomic_write(params, params_yaml(nodes).encode())
     for stale in ["metrics.json", "final.png", "hosts.json", *(f"agent_{k}.json" for k in range(n))]:
         (out / stale).unlink(missing_ok=True)
-    network = None
-    netns = None
+    if hosts:
+        return _launch_on_hosts(nodes, out, policy, domain, n, record, progress, drop_rate, params)
+    env = ros.loopback_environment(domain=domain)
+    saved = dict(os.environ)
+    os.environ.update(env)  # the launcher's own node
     try:
-        if hosts:
-            from . import hosts as hostnet
-
-            network, plan, env = _host_plan(nodes, out, policy, domain)
-            netns = hostnet.NetnsThread()
-            netns.enter(network.hosts[hostnet.SIM].netns)  # the launcher's node (and recorder) on the simulator's host
-        else:
-            plan, env = _loopback_plan(nodes, out, ros.loopback_environment(domain=domain))
-        saved = dict(os.environ)
-        os.environ.update(env)  # the launcher's own node: as the simulator's (on its host, with --hosts)
-        try:
-            metrics = _run(plan, out, n, record, domain, progress, network, netns, drop_rate, params)
-        finally:
-            os.environ.clear()
-            os.environ.update(saved)
+        return _run(_loopback_plan(nodes, out, env), out, n, record, domain, progress, None, drop_rate, params)
     finally:
-        if netns is not None:
-            netns.leave()
-        if network is not None:
-            network.remove()
+        os.environ.clear()
+        os.environ.update(saved)
         if claim is not None:
             claim.release()
+
+
+def _launch_on_hosts(nodes: dict, out: Path, policy: Path, domain: int, n: int, record: Path | None,
+                     progress: bool, drop_rate: float, params: Path) -> dict:
+    """Build the hosts, run the launcher's own node (progress, radio, recorder) as a station process on the
+    simulator's host, and remove every namespace at the end, whatever happened. This process does no DDS: a
+    participant remembers the interfaces of the namespace where its process first used DDS."""
+    from . import hosts as hostnet
+
+    network, plan, env = _host_plan(nodes, out, policy, domain)
+    station = out / "hosts" / hostnet.SIM / "station.json"
+    result = station.with_name("station_result.json")
+    result.unlink(missing_ok=True)
+    stopper = ros.Stopper().install()
+    try:
+        station.write_text(json.dumps({"plan": {k: [c, str(log), str(cwd), e] for k, (c, log, cwd, e) in plan.items()},
+                                       "out": str(out), "num_agents": n, "run_id": network.run_id,
+                                       "record": str(record) if record is not None else None, "domain": domain,
+                                       "progress": progress, "drop_rate": drop_rate, "params": str(params)}))
+        before = hostnet.machine_counters()
+        child = subprocess.Popen([*network.exec_prefix(hostnet.SIM), sys.executable, "-m", "dmarl_agent.launch",
+                                  str(station)], env=env)
+        while child.poll() is None:
+            if stopper.stopping:
+                child.send_signal(signal.SIGINT)
+                child.wait()
+            time.sleep(0.1)
+        after = hostnet.machine_counters()
+    finally:
+        stopper.restore()
+        network.remove()
+    outcome = json.loads(result.read_text()) if result.is_file() else {
+        "error": f"the launcher's station process exited with code {child.returncode} and said nothing"}
+    if outcome.get("error"):
+        raise LaunchError(outcome["error"])
+    metrics = json.loads((out / "metrics.json").read_text())
+    metrics["hosts"]["machine_interfaces"] = {k: after[k] - before[k] for k in after}
+    from dmarl_msgs_py.fileio import atomic_write_json
+
+    atomic_write_json(out / "metrics.json", metrics)
     return metrics
+
+
+def station_main(station: Path) -> int:
+    """The launcher's own node on the simulator's host (`_launch_on_hosts`): run the plan written there."""
+    from . import hosts as hostnet
+
+    spec = json.loads(Path(station).read_text())
+    plan = {k: (c, Path(log), Path(cwd), e) for k, (c, log, cwd, e) in spec["plan"].items()}
+    network = hostnet.HostNetwork(spec["num_agents"], run_id=spec["run_id"])
+    result = Path(station).with_name("station_result.json")
+    try:
+        _run(plan, Path(spec["out"]), spec["num_agents"], Path(spec["record"]) if spec["record"] else None,
+             spec["domain"], spec["progress"], network, spec["drop_rate"], Path(spec["params"]))
+    except LaunchError as exc:
+        result.write_text(json.dumps({"error": str(exc)}))
+        return 1
+    result.write_text(json.dumps({"error": None}))
+    return 0
 
 
 def _loopback_plan(nodes: dict[str, dict], out: Path, env: dict) -> dict[str, tuple]:
@@ -302,14 +347,13 @@ def _gather(out: Path, network, n: int) -> None:
                 shutil.copyfile(folder / name, out / name)
 
 
-def _run(plan: dict, out: Path, n: int, record: Path | None, domain: int, progress: bool, network, netns,
+def _run(plan: dict, out: Path, n: int, record: Path | None, domain: int, progress: bool, network,
          drop_rate: float, params: Path) -> dict:
     """Start the processes of `plan`, follow the run to its end, stop them, and return the metrics."""
     stopper = ros.Stopper().install()
     context = ros.init(["dmarl_launch"], domain)
     watcher = Watcher(context, n, record)
     radio = None
-    counters_before = None
     if network is not None:
         from . import hosts as hostnet
 
@@ -324,8 +368,6 @@ def _run(plan: dict, out: Path, n: int, record: Path | None, domain: int, progre
     shown = -1
     tty = sys.stderr.isatty()
     try:
-        if network is not None:
-            counters_before = netns.at_home(hostnet.machine_counters)
         for name, (command, log, cwd, env) in plan.items():
             procs[name] = _spawn(command, log, env, cwd)
         while procs["sim"].poll() is None and not stopper.stopping:
@@ -357,7 +399,7 @@ def _run(plan: dict, out: Path, n: int, record: Path | None, domain: int, progre
 
         rclpy.shutdown(context=context)
         stopper.restore()
-        host_record = _host_record(network, radio, netns, counters_before) if network is not None else None
+        host_record = _host_record(network, radio) if network is not None else None
         if radio is not None:
             radio.close()
         if network is not None:
@@ -433,15 +475,11 @@ def _netns_of(pid: int) -> str:
         return "gone"
 
 
-def _host_record(network, radio, netns, before: dict | None) -> dict:
-    """What the network did: every host, what each bridge port carried, what the machine's own interfaces saw
-    meanwhile, and the radio: packets dropped out of range, how long each change of the links took."""
-    from . import hosts as hostnet
-
-    after = netns.at_home(hostnet.machine_counters)
+def _host_record(network, radio) -> dict:
+    """What the network did: every host, what each bridge port carried, and the radio: packets dropped out of
+    range, how long each change of the links took (the launcher adds what the machine's own interfaces saw)."""
     applied = radio.apply_s if radio is not None else []
     return {**network.describe(), "ports": network.port_counters(),
-            "machine_interfaces": {k: after[k] - before[k] for k in after} if before else None,
             "radio_dropped_packets": radio.dropped() if radio is not None else {},
             "radio_apply_ms": {"changes": len(applied),
                                "mean": round(1e3 * sum(applied) / len(applied), 2) if applied else None,
@@ -603,3 +641,7 @@ def _stop_all(procs: dict[str, subprocess.Popen], grace: float, not_waited: list
         except subprocess.TimeoutExpired:
             p.kill()
             p.wait()
+
+
+if __name__ == "__main__":
+    sys.exit(station_main(Path(sys.argv[1])))

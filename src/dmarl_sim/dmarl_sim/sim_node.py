@@ -41,6 +41,7 @@ from .params import declare, declare_config
 from .rollout import action_counts, action_shares
 from .testmaps import MapCase, generated_case, load_testset
 
+BACK_WINDOW = 20  # an absent agent's action for one of the last this many steps says it is back
 STATUS_EVERY = 10  # steps between two /exploration_status messages (besides changes, the heartbeat and the end)
 
 
@@ -180,8 +181,10 @@ class SimNode(Node):
         if not 0 <= action < NUM_ACTIONS:
             raise ValueError(f"action out of range: {action}")
         t = int(self.env.t[0])
-        if k in self.absent and t - 1 <= step <= t:
-            self.absent.discard(k)  # it is back: wait for it again from the next step on
+        if k in self.absent and t - BACK_WINDOW <= step <= t:
+            # it is back: wait for it again from the next step on. Its action is for a recent step, not only the
+            # current one: a team that does not wait for it runs ahead by its round trip, so it may never match t
+            self.absent.discard(k)
             self.get_logger().info(f"agent {k} is back at step {t}")
         if step != t:
             self.stale += 1  # an action for another step: too late or from the future

@@ -222,10 +222,12 @@ def bench_frontier(num_worlds: int = 16, num_agents: int = 4, warmup_steps: int 
     }
 
 
-def bench_launch(policy, steps: int = 300) -> dict[str, Any]:
+def bench_launch(policy, steps: int = 300, hosts: bool = False) -> dict[str, Any]:
     """Steps/s of the deployed system (simulator + one rclpy process per agent, loopback) as a user runs it, of
     the same deployment recorded (`--record`: one more reader on every topic), and of the in-process env with the
-    same actors on the same map; bytes on the wire per step from the recording."""
+    same actors on the same map; bytes on the wire per step from the recording. `hosts`: the same run on one
+    network host per robot as well (`dmarl launch --hosts`), with what its bridge carried and what the radio
+    rules cost."""
     import tempfile
     from pathlib import Path
 
@@ -236,6 +238,7 @@ def bench_launch(policy, steps: int = 300) -> dict[str, Any]:
 
     with tempfile.TemporaryDirectory() as tmp:
         plain = launch(Path(policy), Path(tmp) / "plain", horizon=steps, progress=False)
+        hosted = launch(Path(policy), Path(tmp) / "hosts", horizon=steps, progress=False, hosts=True) if hosts else None
         rec = Path(tmp) / "bag"
         metrics = launch(Path(policy), Path(tmp) / "out", horizon=steps, record=rec, progress=False)
         from mcap.reader import make_reader
@@ -256,7 +259,22 @@ def bench_launch(policy, steps: int = 300) -> dict[str, Any]:
     start = time.perf_counter()
     evaluate(policy_obj, policy_obj.cfg.replace(horizon=steps), load_testset(limit=1))
     inproc = n / (time.perf_counter() - start)
+    across = {}
+    if hosted is not None:
+        h, hn = hosted["hosts"], hosted["per_map"][0]["n_steps"]
+        wire = sum(port["rx_bytes"] for port in h["ports"].values())  # every frame a host put on the bridge
+        packets = sum(port["rx_packets"] for port in h["ports"].values())
+        across = {"hosts_steps_per_s": round(hosted["deployed"]["steps_per_s"], 1),
+                  "hosts_wire_bytes_per_step": round(wire / max(hn, 1)),
+                  "hosts_packets_per_step": round(packets / max(hn, 1), 1),
+                  "hosts_same_run": hosted["trajectories_yx"] == plain["trajectories_yx"],
+                  "radio_link_changes": hosted["deployed"]["radio"]["link_changes"],
+                  "radio_apply_ms_mean": h["radio_apply_ms"]["mean"], "radio_apply_ms_max": h["radio_apply_ms"]["max"],
+                  "radio_wait_ms_per_step": hosted["deployed"]["radio"]["wait_ms_per_step"],
+                  "radio_dropped_packets": sum(h["radio_dropped_packets"].values()),
+                  "machine_interface_bytes_during_hosts_run": h["machine_interfaces"]["rx_bytes"]}
     return {
+        **across,
         "deployed_steps_per_s": round(plain["deployed"]["steps_per_s"], 1),
         "deployed_recorded_steps_per_s": round(metrics["deployed"]["steps_per_s"], 1),
         "inprocess_steps_per_s": round(inproc, 1),
@@ -265,7 +283,8 @@ def bench_launch(policy, steps: int = 300) -> dict[str, Any]:
         "steps": n,
         "agents": len(metrics["global_maps"]),
         "note": "deployed: without recording; bytes and messages: payload of every topic but /map (CDR), from the "
-        "MCAP recording of the recorded run",
+        "MCAP recording of the recorded run" + ("; hosts_wire_bytes: Ethernet frames into the bridge (RTPS headers, "
+                                                "acknowledgements and discovery included)" if hosts else ""),
     }
 
 

@@ -176,6 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
     bl2.add_argument("--out", type=Path, default=None)
     bl2.add_argument("--policy", type=Path, default=Path("models/case4"))
     bl2.add_argument("--steps", type=_positive_int, default=300)
+    bl2.add_argument("--hosts", action="store_true", help="the same run on one network host per robot too "
+                     "(dmarl launch --hosts: root, ip, nft): its steps/s, bytes per step and the radio rules' cost")
 
     bf = bsub.add_parser("flood", help="deployed run alone vs flooded by an outsider: steps/s, agent memory, parity")
     bf.add_argument("--out", type=Path, default=None)
@@ -296,7 +298,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     elif args.what == "launch":
         from .bench import bench_launch
 
-        result = bench_launch(args.policy, steps=args.steps)
+        result = bench_launch(args.policy, steps=args.steps, hosts=args.hosts)
     elif args.what == "flood":
         from .bench import bench_flood
 
