@@ -224,7 +224,10 @@ def _launch_on_hosts(nodes: dict, out: Path, policy: Path, domain: int, n: int, 
     result.unlink(missing_ok=True)
     stopper = ros.Stopper().install()
     try:
-        station.write_text(json.dumps({"plan": {k: [c, str(log), str(cwd), e] for k, (c, log, cwd, e) in plan.items()},
+        # the plan without the environments (they hold the user's); the station builds each from its own
+        profiles = {k: e["FASTRTPS_DEFAULT_PROFILES_FILE"] for k, (_c, _log, _cwd, e) in plan.items()}
+        station.write_text(json.dumps({"plan": {k: [c, str(log), str(cwd), profiles[k]]
+                                                for k, (c, log, cwd, _e) in plan.items()},
                                        "out": str(out), "num_agents": n, "run_id": network.run_id,
                                        "record": str(record) if record is not None else None, "domain": domain,
                                        "progress": progress, "drop_rate": drop_rate, "params": str(params)}))
@@ -257,7 +260,9 @@ def station_main(station: Path) -> int:
     from . import hosts as hostnet
 
     spec = json.loads(Path(station).read_text())
-    plan = {k: (c, Path(log), Path(cwd), e) for k, (c, log, cwd, e) in spec["plan"].items()}
+    plan = {k: (c, Path(log), Path(cwd), {**ros.hosts_environment(spec["domain"]),
+                                          "FASTRTPS_DEFAULT_PROFILES_FILE": profile})
+            for k, (c, log, cwd, profile) in spec["plan"].items()}
     network = hostnet.HostNetwork(spec["num_agents"], run_id=spec["run_id"])
     result = Path(station).with_name("station_result.json")
     try:
