@@ -426,7 +426,12 @@ class AgentNode(Node):
         """Relay rounds 0..N-2 with the in-range agents that chose comm at t."""
         # the simulator names the partners once it has every present agent's action for t (after the run's final
         # observation it names none: the run is over, which is no timeout)
-        if not self.spin_until(lambda: t in self.partners, self.sim_timeout) and not self.run_ended():
+        # an observation two steps past t says the simulator left this agent behind (it was late or cut off): the
+        # partners of t were sent while it could not hear them and will not come again (a status says nothing
+        # here: anyone can send one)
+        passed = lambda: any(s > t + 1 for s in self._complete_steps())  # noqa: E731
+        self.spin_until(lambda: t in self.partners or passed(), self.sim_timeout)
+        if t not in self.partners and not self.run_ended():
             self.exchanges["timeouts"] += 1
         partners = self.partners.get(t, [])
         if not partners:
