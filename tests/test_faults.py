@@ -261,7 +261,7 @@ def test_an_agent_stopped_catches_up_and_rejoins(tmp_path):
 def test_an_agent_that_never_starts_is_named(tmp_path):
     domain = fresh_domain()
     procs = {"sim": start("dmarl_sim.sim_node", ["--params-file", write_params(tmp_path, 100), "-p",
-                          "startup_timeout:=18.0"], tmp_path / "sim.log", domain)}
+                          "startup_timeout:=12.0"], tmp_path / "sim.log", domain)}
     for k in (0, 2, 3):  # agent 1 is never started
         procs[k] = agent(k, domain, tmp_path)
     assert procs["sim"].wait(timeout=60) == 3

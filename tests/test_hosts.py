@@ -156,40 +156,38 @@ def test_a_link_down_for_5_s_rejoins_and_a_host_that_never_returns_is_named(tmp_
     assert run_namespaces() == []
 
 
-def test_what_a_killed_launcher_left_is_removed_by_the_next_start(tmp_path):
-    hosts.check_tools()
+def _start_hosts_launch(out: Path) -> subprocess.Popen:
+    """`dmarl launch --hosts` as a user starts it, once its six namespaces (bridge, simulator, 4 robots) exist."""
     launcher = subprocess.Popen([sys.executable, "-m", "dmarl_tools.cli", "launch", "--hosts", "--policy", str(MODEL),
-                                 "--out", str(tmp_path / "run"), "--domain", str(fresh_domain())],
+                                 "--out", str(out), "--domain", str(fresh_domain())],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     end = time.monotonic() + 60
-    while len([n for n in run_namespaces() if n.startswith(f"dmarl-{launcher.pid}-")]) < 6:
+    while len(_namespaces_of(launcher)) < 6:
         assert time.monotonic() < end and launcher.poll() is None, launcher.stderr.read() if launcher.poll() else ""
         time.sleep(0.1)
     time.sleep(2.0)  # the nodes run inside
-    launcher.send_signal(signal.SIGKILL)
-    launcher.wait()
-    left = [n for n in run_namespaces() if n.startswith(f"dmarl-{launcher.pid}-")]
+    return launcher
+
+
+def _namespaces_of(launcher: subprocess.Popen) -> list[str]:
+    return [n for n in run_namespaces() if n.startswith(f"dmarl-{launcher.pid}-")]
+
+
+def test_a_killed_launchers_hosts_go_at_the_next_start_and_ctrl_c_leaves_nothing(tmp_path):
+    hosts.check_tools()
+    killed = _start_hosts_launch(tmp_path / "killed")
+    killed.send_signal(signal.SIGKILL)
+    killed.wait()
+    left = _namespaces_of(killed)
     assert len(left) == 6
     inside = [int(p) for n in left for p in hosts._ip("netns", "pids", n).stdout.split()]
     assert inside, "no node ran inside the hosts"
-    removed = hosts.remove_stale()  # what `dmarl launch --hosts` does first
-    assert sorted(removed) == sorted(left) and run_namespaces() == []
-    time.sleep(0.5)
+    launcher = _start_hosts_launch(tmp_path / "next")  # removes what the killed one left, then builds its own
+    assert _namespaces_of(killed) == []
     assert not [p for p in inside if Path(f"/proc/{p}").exists() and
                 b"zombie" not in Path(f"/proc/{p}/status").read_bytes().lower()]
-
-
-def test_ctrl_c_removes_every_namespace(tmp_path):
-    hosts.check_tools()
-    launcher = subprocess.Popen([sys.executable, "-m", "dmarl_tools.cli", "launch", "--hosts", "--policy", str(MODEL),
-                                 "--out", str(tmp_path / "run"), "--domain", str(fresh_domain())],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    end = time.monotonic() + 60
-    while len([n for n in run_namespaces() if n.startswith(f"dmarl-{launcher.pid}-")]) < 6:
-        assert time.monotonic() < end and launcher.poll() is None
-        time.sleep(0.1)
-    time.sleep(3.0)
     launcher.send_signal(signal.SIGINT)
     _, err = launcher.communicate(timeout=60)
     assert launcher.returncode == 1 and "interrupted" in err, err
-    assert [n for n in run_namespaces() if n.startswith(f"dmarl-{launcher.pid}-")] == []
+    assert "removing what a stopped run left" in err and all(n in err for n in left), err
+    assert run_namespaces() == []
