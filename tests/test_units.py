@@ -420,3 +420,22 @@ def test_a_world_too_large_for_memory_is_refused_before_anything_is_allocated():
     EnvConfig(grid_size=1000)  # the largest world: 10^6 cells
     with pytest.raises(ConfigError, match="grid_size must be at most 1000 .*got 100000"):
         EnvConfig(grid_size=100000)  # 10^10 cells: numpy would ask for 112 GiB for the observation buffer
+
+
+def test_radio_links_round_trip_and_bad_ones_are_named():
+    import pytest
+
+    from dmarl_agent.hosts import radio_ruleset, range_update
+    from dmarl_msgs_py import topics
+
+    assert topics.parse_links(topics.links_msg(7, [(0, 2), (1, 3)]), 4) == (7, [(0, 2), (1, 3)])
+    assert topics.parse_links(topics.links_msg(0, []), 4) == (0, [])
+    for bad in ([(2, 1)], [(0, 4)], [(0, 1), (0, 1)]):
+        with pytest.raises(ValueError, match="bad links"):
+            topics.parse_links(topics.links_msg(1, bad), 4)
+    rules = radio_ruleset(["198.18.0.11", "198.18.0.12"], [])
+    # user data (odd RTPS ports) from another robot out of range is dropped; discovery and the simulator pass
+    assert "ip saddr @robots ip saddr != @in_range udp dport & 1 == 1 counter drop" in rules
+    assert "elements = { 198.18.0.11, 198.18.0.12 }" in rules
+    assert range_update([]) == "flush set inet dmarl_radio in_range\n"
+    assert "add element inet dmarl_radio in_range { 198.18.0.12 }" in range_update(["198.18.0.12"])

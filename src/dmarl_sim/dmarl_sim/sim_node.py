@@ -152,9 +152,11 @@ class SimNode(Node):
         """With `radio`: when the direct links of step t differ from those in force, publish them and wait (up to
         action_timeout, sending again every OBSERVATION_RESEND_S) until the radio reports them in force. Called once
         every present agent acted at t, so every exchange of t - 1 is over before a link goes away."""
+        if not self.radio:
+            return
         upper = np.triu(self.env.within[0], 1)
         pairs = [(int(i), int(j)) for i, j in zip(*np.nonzero(upper), strict=True)]
-        if not self.radio or pairs == self.radio_pairs:
+        if pairs == self.radio_pairs:
             return
         self.radio_pairs = pairs
         start = time.monotonic()
