@@ -96,7 +96,7 @@ class Status:
 def test_agent_killed_then_restarted(tmp_path):
     domain = fresh_domain()
     # the team never finishes (coverage target 1.0), so the run lasts the whole horizon while agent 2 restarts
-    procs, status = start_system(domain, tmp_path, 1000, coverage_target=1.0)
+    procs, status = start_system(domain, tmp_path, 400, coverage_target=1.0)  # it rejoins near step 90
     procs["again"] = gated_agent(2, domain, tmp_path, tmp_path / "agent_2_again.log")
     alive_at = status.wait_step(10)  # agent 2 answered every step before this one
     procs[2].send_signal(signal.SIGKILL)
@@ -240,7 +240,7 @@ def test_an_agent_stopped_catches_up_and_rejoins(tmp_path):
     """SIGSTOP one agent past its 3 s simulator timeout while the team runs on: on SIGCONT it drains what was
     queued for it, sees the simulator is alive, skips to the current step and is waited for again."""
     domain = fresh_domain()
-    procs, status = start_system(domain, tmp_path, 900, coverage_target=1.0)  # long enough to outlast the stop
+    procs, status = start_system(domain, tmp_path, 600, coverage_target=1.0)  # outlasts the stop (back near 260)
     status.wait_step(10)
     procs[1].send_signal(signal.SIGSTOP)
     stopped = time.monotonic()
@@ -254,7 +254,7 @@ def test_an_agent_stopped_catches_up_and_rejoins(tmp_path):
     assert "fell behind: skipping" in log and "it is gone" not in log
     assert "agent 1 is back" in (tmp_path / "sim.log").read_text()
     runs = json.loads((tmp_path / "metrics.json").read_text())["deployed"]["absent_steps"]["1"]
-    assert runs[-1][1] < 899, runs  # it answered again before the end
+    assert runs[-1][1] < 599, runs  # it answered again before the end
     status.close()
 
 
