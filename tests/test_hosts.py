@@ -165,7 +165,10 @@ def _start_hosts_launch(out: Path) -> subprocess.Popen:
     while len(_namespaces_of(launcher)) < 6:
         assert time.monotonic() < end and launcher.poll() is None, launcher.stderr.read() if launcher.poll() else ""
         time.sleep(0.1)
-    time.sleep(2.0)  # the nodes run inside
+    sim_log = out / "hosts" / "sim" / "sim.log"
+    while not (sim_log.is_file() and "running" in sim_log.read_text()):  # the nodes run inside
+        assert time.monotonic() < end and launcher.poll() is None, launcher.stderr.read() if launcher.poll() else ""
+        time.sleep(0.1)
     return launcher
 
 
@@ -175,19 +178,18 @@ def _namespaces_of(launcher: subprocess.Popen) -> list[str]:
 
 def test_a_killed_launchers_hosts_go_at_the_next_start_and_ctrl_c_leaves_nothing(tmp_path):
     hosts.check_tools()
-    killed = _start_hosts_launch(tmp_path / "killed")
-    killed.send_signal(signal.SIGKILL)
-    killed.wait()
-    left = _namespaces_of(killed)
-    assert len(left) == 6
-    inside = [int(p) for n in left for p in hosts._ip("netns", "pids", n).stdout.split()]
-    assert inside, "no node ran inside the hosts"
+    # what a SIGKILLed launcher leaves: its hosts, named by its PID (gone now), with processes still inside
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    left = hosts.HostNetwork(4, run_id=gone.pid).create()
+    inside = [subprocess.Popen([*left.exec_prefix(role), "sleep", "600"]) for role in left.hosts]
+    names = [h.netns for h in left.hosts.values()] + [left.switch]
+    assert set(names) <= set(run_namespaces())
     launcher = _start_hosts_launch(tmp_path / "next")  # removes what the killed one left, then builds its own
-    assert _namespaces_of(killed) == []
-    assert not [p for p in inside if Path(f"/proc/{p}").exists() and
-                b"zombie" not in Path(f"/proc/{p}/status").read_bytes().lower()]
+    assert not set(names) & set(run_namespaces())
+    assert all(p.wait(timeout=10) == -signal.SIGKILL for p in inside)  # the processes inside went with them
     launcher.send_signal(signal.SIGINT)
     _, err = launcher.communicate(timeout=60)
     assert launcher.returncode == 1 and "interrupted" in err, err
-    assert "removing what a stopped run left" in err and all(n in err for n in left), err
+    assert "removing what a stopped run left" in err and all(n in err for n in names), err
     assert run_namespaces() == []

@@ -29,8 +29,6 @@ from dmarl_msgs_py.validate import parse_status
 from dmarl_sim.config import EnvConfig, config_leaves
 from dmarl_sim.evaluation import EVAL_HORIZON
 
-from .checkpoint import resolve_model, verify_model
-
 
 class LaunchError(RuntimeError):
     """A launch that could not run or finish; the message says which process and why."""
@@ -140,6 +138,8 @@ def check_launch_values(policy: Path, out: Path, agents: int | None, test_map: i
         domain_id = ros.domain_id(domain) if domain is not None or os.environ.get("ROS_DOMAIN_ID") else None
     except ValueError as exc:
         raise LaunchError(str(exc)) from None
+    from .checkpoint import verify_model  # torch: not at import, so a station process starts fast
+
     meta = verify_model(policy)  # every weights file whole (raises CheckpointError naming the problem)
     n = meta["num_agents"]
     if meta.get("action_space") == "frontier":  # one shared actor: any team size
@@ -177,6 +177,8 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
            exchange_timeout: float = timing.EXCHANGE_TIMEOUT_S, hosts: bool = False) -> dict:
     """Run one deployment to its end and return its metrics (also in OUT/metrics.json). `hosts`: every node on a
     network host of its own (`hosts.HostNetwork`), the radio range enforced by the network."""
+    from .checkpoint import resolve_model
+
     policy, out = resolve_model(policy).resolve(), Path(out).resolve()  # paths a node started anywhere can use
     meta, domain = check_launch_values(policy, out, agents, test_map, map_file, map_seed, record, domain, horizon,
                                        seed, drop_rate)
@@ -243,8 +245,12 @@ def _launch_on_hosts(nodes: dict, out: Path, policy: Path, domain: int, n: int, 
     finally:
         stopper.restore()
         network.remove()
-    outcome = json.loads(result.read_text()) if result.is_file() else {
-        "error": f"the launcher's station process exited with code {child.returncode} and said nothing"}
+    if result.is_file():
+        outcome = json.loads(result.read_text())
+    elif stopper.stopping:  # stopped before the station could say anything: the hosts, with every node, are gone
+        outcome = {"error": "interrupted; every process was stopped"}
+    else:
+        outcome = {"error": f"the launcher's station process exited with code {child.returncode} and said nothing"}
     if outcome.get("error"):
         raise LaunchError(outcome["error"])
     metrics = json.loads((out / "metrics.json").read_text())
