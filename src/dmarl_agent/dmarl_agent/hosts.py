@@ -196,10 +196,6 @@ class HostNetwork:
         """The command prefix that runs a program on host `role`."""
         return ["ip", "netns", "exec", self.hosts[role].netns]
 
-    def set_link(self, role: str, up: bool) -> None:
-        """Take host `role`'s link to the bridge down or up (its radio drops out or comes back)."""
-        _ip("-n", self.switch, "link", "set", self.hosts[role].port, "up" if up else "down")
-
     def port_counters(self) -> dict[str, dict[str, int]]:
         """{role: bytes and packets the bridge port carried}, from the switch namespace's counters."""
         links = json.loads(_ip("-n", self.switch, "-j", "-s", "link", "show").stdout)
@@ -258,14 +254,16 @@ def range_update(in_range: list[str]) -> str:
     return f"flush set inet {RADIO_TABLE} in_range\n{add}"
 
 
-def _nft(netns: str, script: str) -> None:
+def _nft(netns: str, *args: str, script: str | None = None) -> str:
+    """`nft ARGS` inside namespace `netns` (`-f -` reads `script`); its output, or HostsError naming the failure."""
     try:
-        r = subprocess.run(["ip", "netns", "exec", netns, "nft", "-f", "-"], input=script, capture_output=True,
+        r = subprocess.run(["ip", "netns", "exec", netns, "nft", *args], input=script, capture_output=True,
                            text=True, timeout=30, env=_TOOL_ENV)
     except FileNotFoundError:
         raise HostsError("`nft` (nftables) is not installed: scripts/setup.sh installs it") from None
     if r.returncode != 0:
         raise HostsError(f"nft in {netns} failed: {r.stderr.strip()}")
+    return r.stdout
 
 
 class Radio:
@@ -279,7 +277,7 @@ class Radio:
         self.apply_s: list[float] = []  # seconds each change took to be in force on every host
         addrs = [h.address for h in self.robots]
         for k, host in enumerate(self.robots):
-            _nft(host.netns, radio_ruleset([a for j, a in enumerate(addrs) if j != k], []))
+            _nft(host.netns, "-f", "-", script=radio_ruleset([a for j, a in enumerate(addrs) if j != k], []))
             self.in_range[k] = frozenset()
 
     def apply(self, pairs: Iterable[tuple[int, int]]) -> None:
@@ -291,8 +289,8 @@ class Radio:
             wanted[i].add(j)
             wanted[j].add(i)
         changed = {k: frozenset(v) for k, v in wanted.items() if frozenset(v) != self.in_range[k]}
-        jobs = [self.pool.submit(_nft, self.robots[k].netns,
-                                 range_update([self.robots[j].address for j in sorted(v)]))
+        jobs = [self.pool.submit(_nft, self.robots[k].netns, "-f", "-",
+                                 script=range_update([self.robots[j].address for j in sorted(v)]))
                 for k, v in changed.items()]
         for job in jobs:
             job.result()
@@ -303,14 +301,12 @@ class Radio:
         """{robot role: packets of user data its host dropped from robots out of range}."""
         out = {}
         for host in self.robots:
-            r = subprocess.run(["ip", "netns", "exec", host.netns, "nft", "-j", "list", "table", "inet", RADIO_TABLE],
-                               capture_output=True, text=True, timeout=30, env=_TOOL_ENV)
-            packets = 0
-            if r.returncode == 0:
-                for item in json.loads(r.stdout)["nftables"]:
-                    for expr in item.get("rule", {}).get("expr", []):
-                        packets += expr.get("counter", {}).get("packets", 0)
-            out[host.role] = packets
+            try:
+                table = json.loads(_nft(host.netns, "-j", "list", "table", "inet", RADIO_TABLE))["nftables"]
+            except HostsError:  # a host already gone: nothing to count, and the run's record is still written
+                table = []
+            out[host.role] = sum(expr.get("counter", {}).get("packets", 0)
+                                 for item in table for expr in item.get("rule", {}).get("expr", []))
         return out
 
     def close(self) -> None:
