@@ -29,6 +29,9 @@ def test_colcon_build_and_run_installed_script(tmp_path):
     for pkg in ("dmarl_msgs_py", "dmarl_sim", "dmarl_agent", "dmarl_tools"):
         assert (install / pkg / "share" / "ament_index" / "resource_index" / "packages" / pkg).exists()
         assert (install / pkg / "share" / pkg / "package.xml").exists()
+    # the Fast DDS profile every node loads (ros.FASTDDS_PROFILE_FILE) is installed beside the module that names it
+    profile = "lib/python3*/site-packages/dmarl_msgs_py/fastdds_profile.xml"
+    assert len(list((install / "dmarl_msgs_py").glob(profile))) == 1
     script = install / "dmarl_tools" / "lib" / "dmarl_tools" / "dmarl"
     assert script.exists()
     assert (install / "dmarl_agent" / "lib" / "dmarl_agent" / "dmarl_agent").exists()  # the agent node

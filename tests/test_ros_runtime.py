@@ -133,6 +133,24 @@ def test_every_child_process_is_started_with_the_loopback_environment():
     assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"  # this test process (conftest)
 
 
+def test_the_projects_fast_dds_profile_is_the_default_and_a_users_own_is_kept(tmp_path, monkeypatch):
+    import xml.etree.ElementTree as ET
+
+    fastdds = "{http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles}"
+    writer = ET.parse(ros.FASTDDS_PROFILE_FILE).getroot().find(f"{fastdds}data_writer")
+    assert writer.get("is_default_profile") == "true"
+    period = writer.find(f"{fastdds}times/{fastdds}heartbeatPeriod")
+    assert (period.findtext(f"{fastdds}sec"), period.findtext(f"{fastdds}nanosec")) == ("0", "50000000")
+    monkeypatch.chdir(tmp_path)
+    clean = {k: v for k, v in os.environ.items() if k not in ros.PROFILE_ENVS}
+    assert ros.loopback_environment(clean)["FASTRTPS_DEFAULT_PROFILES_FILE"] == str(ros.FASTDDS_PROFILE_FILE)
+    for name in ros.PROFILE_ENVS:  # a profile the user set is theirs
+        env = ros.loopback_environment({**clean, name: "/robot/fastdds.xml"})
+        assert env[name] == "/robot/fastdds.xml" and not (set(ros.PROFILE_ENVS) - {name}) & set(env)
+    (tmp_path / "DEFAULT_FASTRTPS_PROFILES.xml").write_text("<profiles/>")  # so is one Fast DDS finds in the cwd
+    assert not set(ros.PROFILE_ENVS) & set(ros.loopback_environment(clean))
+
+
 def test_bench_ros_keys(tmp_path):
     import json
 

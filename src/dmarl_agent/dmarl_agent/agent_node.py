@@ -466,7 +466,7 @@ class AgentNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    from .checkpoint import CheckpointError
+    from .model_folder import CheckpointError
 
     torch.set_num_threads(1)
     started = ros.start_node("dmarl_agent", args, AgentNode, (CheckpointError, ValueError, OSError))

@@ -12,7 +12,6 @@ models/NAME/
   checkpoints/LATEST        name of the newest complete one, replaced atomically after it is complete
 """
 
-import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -23,21 +22,24 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save
 
 from dmarl_msgs_py.fileio import atomic_write, atomic_write_json, fsync_dir
-from dmarl_sim.config import ConfigError, EnvConfig
+from dmarl_sim.config import EnvConfig
 
 from .features import ObsLayout, critic_dim
+from .model_folder import (
+    CODE_VERSION,
+    FIT_FIELDS,
+    FORMAT,
+    FRONTIER_FIT_FIELDS,
+    MAX_WEIGHTS_BYTES,
+    CheckpointError,
+    check_env_fits,
+    check_frontier_layout,
+    file_sha256,
+    read_config,
+    regular_file,
+    resolve_model,
+)
 from .networks import Actor, Critic
-
-FORMAT = "dmarl-checkpoint-1"
-CODE_VERSION = "0.1.0"
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that is missing, corrupt, or does not fit the environment; the message names it."""
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _save_tensors(path: Path, tensors: dict[str, torch.Tensor]) -> None:
@@ -61,9 +63,9 @@ def write_model(out: Path, actors: list[Actor], critic: Critic, meta: dict[str, 
     for k, actor in enumerate(actors):
         path = folder / f"actor_{k}.safetensors"
         _save_tensors(path, actor.state_dict())
-        hashes[path.name] = _sha256(path)
+        hashes[path.name] = file_sha256(path)
     _save_tensors(folder / "critic.safetensors", critic.state_dict())
-    hashes["critic.safetensors"] = _sha256(folder / "critic.safetensors")
+    hashes["critic.safetensors"] = file_sha256(folder / "critic.safetensors")
     fsync_dir(folder)
     atomic_write_json(out / "config.json", {**meta, "format": FORMAT, "code_version": CODE_VERSION,
                                             "weights_dir": name, "files": hashes})
@@ -82,85 +84,10 @@ def _weights_dir_name(model_dir: Path) -> str | None:
     return meta.get("weights_dir", ".") if isinstance(meta, dict) else None
 
 
-MAX_CONFIG_BYTES = 4 << 20  # a config.json is a few kilobytes
-MAX_WEIGHTS_BYTES = 1 << 30  # one weights file of a model this project trains is a few megabytes
-
-
-def _regular_file(path: Path, root: Path, limit: int) -> Path:
-    """`path` if it is a regular file inside `root` (symlinks resolved) of at most `limit` bytes, else
-    CheckpointError: never a device, a FIFO, a folder or a file elsewhere on the machine is read."""
-    if not path.exists():
-        raise CheckpointError(f"{path}: missing")
-    real = path.resolve()
-    if not real.is_relative_to(root.resolve()):
-        raise CheckpointError(f"{path}: points outside the model folder {root}")
-    if not real.is_file():
-        raise CheckpointError(f"{path}: not a regular file")
-    if real.stat().st_size > limit:
-        raise CheckpointError(f"{path}: {real.stat().st_size} bytes, more than the {limit} such a file may have")
-    return real
-
-
-PACKAGE = "dmarl_agent"  # the shipped models are installed in its share folder: share/dmarl_agent/models/<name>
-SOURCE_MODELS = Path(__file__).resolve().parents[3] / "models"  # the same models in a source checkout
-
-
-def model_roots() -> list[Path]:
-    """Where a model named without a path is looked up: the installed package's share folder (as colcon
-    installs it, found through the ament index), then the source tree's models/ (a checkout used in place)."""
-    roots = []
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        roots.append(Path(get_package_share_directory(PACKAGE)) / "models")
-    except (ImportError, LookupError, OSError):
-        pass  # not installed in an ament prefix (no AMENT_PREFIX_PATH, or the package is not in it)
-    return [*roots, SOURCE_MODELS]
-
-
-def resolve_model(spec: str | Path) -> Path:
-    """The model folder a user names: a path to a folder (absolute, or relative to the working folder), or the
-    name of a shipped model (`case4_frontier`), found in `model_roots()`. CheckpointError says where it looked."""
-    path = Path(spec)
-    if path.is_dir() or len(path.parts) != 1 or not str(spec):
-        return path  # a path: read_config names it if it is not a model folder
-    for root in model_roots():
-        if (root / path / "config.json").is_file():
-            return root / path
-    raise CheckpointError(f"{spec}: no such model folder, nor a shipped model of that name (looked in "
-                          f"{', '.join(str(r) for r in model_roots())})")
-
-
-def read_config(model_dir: Path) -> dict[str, Any]:
-    path = model_dir / "config.json"
-    if not model_dir.is_dir():
-        raise CheckpointError(f"{model_dir}: no such model folder")
-    try:
-        meta = json.loads(_regular_file(path, model_dir, MAX_CONFIG_BYTES).read_text())
-    except FileNotFoundError:
-        raise CheckpointError(f"{path}: missing") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CheckpointError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(meta, dict):
-        raise CheckpointError(f"{path}: expected a JSON object, got {type(meta).__name__}")
-    if meta.get("format") != FORMAT:
-        raise CheckpointError(f"{path}: format {meta.get('format')!r}, expected {FORMAT!r}")
-    for key in ("env", "layout", "num_agents", "hidden", "files"):
-        if key not in meta:
-            raise CheckpointError(f"{path}: missing key {key!r}")
-    for key, kind in (("env", dict), ("layout", dict), ("files", dict), ("num_agents", int), ("hidden", int)):
-        if not isinstance(meta[key], kind) or isinstance(meta[key], bool):
-            raise CheckpointError(f"{path}: {key} must be a {kind.__name__}, got {meta[key]!r}")
-    weights = meta.get("weights_dir", ".")
-    if not isinstance(weights, str) or "/" in weights or weights in ("", ".."):
-        raise CheckpointError(f"{path}: weights_dir must name a folder inside the model, got {weights!r}")
-    return meta
-
-
 def _load_tensors(path: Path, expected_sha: str | None, root: Path) -> dict[str, torch.Tensor]:
     """The tensors of a weights file inside `root`, checked: its sha256 (when given), then every value finite."""
-    real = _regular_file(path, root, MAX_WEIGHTS_BYTES)
-    if expected_sha is not None and _sha256(real) != expected_sha:
+    real = regular_file(path, root, MAX_WEIGHTS_BYTES)
+    if expected_sha is not None and file_sha256(real) != expected_sha:
         raise CheckpointError(f"{path}: contents differ from the sha256 in config.json (truncated or replaced)")
     try:
         tensors = load_file(str(real))  # safetensors: tensors only, no code is ever executed
@@ -186,28 +113,6 @@ def _load_into(module: torch.nn.Module, tensors: dict[str, torch.Tensor], path: 
     module.load_state_dict(tensors)
 
 
-FIT_FIELDS = ("num_agents", "reward_case", "cell_size", "detection_range", "comm_range", "grid_size")
-FRONTIER_FIT_FIELDS = ("cell_size", "detection_range", "comm_range")  # what a frontier model's features assume
-
-
-def check_env_fits(meta: dict[str, Any], env_cfg: EnvConfig | None, path: Path,
-                   fields: tuple[str, ...] = FIT_FIELDS) -> EnvConfig:
-    """The checkpoint's env config; if `env_cfg` is given, every field of `fields` (those that shape the
-    observations or rewards the policy was trained on) must match, else CheckpointError names the field."""
-    try:
-        saved = EnvConfig.from_dict(meta["env"])
-    except (ConfigError, TypeError) as exc:
-        raise CheckpointError(f"{path}/config.json: bad env config ({exc})") from None
-    if meta["num_agents"] != saved.num_agents:
-        raise CheckpointError(f"{path}/config.json: num_agents {meta['num_agents']} but env has {saved.num_agents}")
-    if env_cfg is not None:
-        for name in fields:
-            a, b = getattr(saved, name), getattr(env_cfg, name)
-            if a != b:
-                raise CheckpointError(f"{path}: checkpoint was trained with {name}={a!r}, the environment has {b!r}")
-    return saved
-
-
 def load_model(model_dir: str | Path, env_cfg: EnvConfig | None = None) -> tuple[list[torch.nn.Module], torch.nn.Module,
                                                                             dict]:
     """Actors, critic and config of a model folder, verified; raises CheckpointError naming the problem.
@@ -230,27 +135,6 @@ def load_model(model_dir: str | Path, env_cfg: EnvConfig | None = None) -> tuple
     return [a.eval() for a in actors], critic.eval(), meta
 
 
-def verify_model(model_dir: str | Path) -> dict[str, Any]:
-    """The config of a model folder after checking, without building its networks, that every weights file it
-    names is there and has the sha256 config.json records (what a launcher checks before it starts processes
-    that each load the model). Raises CheckpointError naming the problem. `model_dir` may be a shipped model's
-    name."""
-    model_dir = resolve_model(model_dir)
-    meta = read_config(model_dir)
-    check_env_fits(meta, None, model_dir)
-    if meta.get("action_space") == "frontier":
-        _frontier_networks(meta, model_dir)  # the layout of this version
-    weights = model_dir / meta.get("weights_dir", ".")
-    needed = ["actor_0.safetensors", "critic.safetensors"] if meta.get("action_space") == "frontier" else [
-        *(f"actor_{k}.safetensors" for k in range(meta["num_agents"])), "critic.safetensors"]
-    for name in needed:
-        path = weights / name
-        real = _regular_file(path, model_dir, MAX_WEIGHTS_BYTES)
-        if name not in meta["files"] or _sha256(real) != meta["files"][name]:
-            raise CheckpointError(f"{path}: contents differ from the sha256 in config.json (truncated or replaced)")
-    return meta
-
-
 def _primitive_networks(meta: dict, saved: EnvConfig, model_dir: Path) -> tuple[list[Actor], Critic]:
     try:
         layout = ObsLayout(**meta["layout"])
@@ -262,14 +146,9 @@ def _primitive_networks(meta: dict, saved: EnvConfig, model_dir: Path) -> tuple[
 
 
 def _frontier_networks(meta: dict, model_dir: Path) -> tuple[list[torch.nn.Module], torch.nn.Module]:
-    from .frontier import CANDIDATE_FEATURES, MAX_CANDIDATES, FrontierActor, FrontierCritic, TeamCritic
+    from .frontier import FrontierActor, FrontierCritic, TeamCritic
 
-    layout = meta["layout"]
-    if (layout.get("candidates"), layout.get("features")) != (MAX_CANDIDATES, CANDIDATE_FEATURES):
-        raise CheckpointError(
-            f"{model_dir}/config.json: trained on {layout.get('candidates')} candidates with "
-            f"{layout.get('features', 10)} features each; this version offers {MAX_CANDIDATES} with "
-            f"{CANDIDATE_FEATURES} (retrain with `dmarl train --action-space frontier`)")
+    check_frontier_layout(meta, model_dir)
     critic = TeamCritic(meta["hidden"]) if meta.get("critic") == "team" else FrontierCritic(meta["hidden"])
     return [FrontierActor(meta["hidden"])], critic
 
@@ -289,7 +168,7 @@ def save_training_state(out: Path, iteration: int, tensors: dict[str, torch.Tens
     try:
         _save_tensors(tmp / "state.safetensors", tensors)
         atomic_write_json(tmp / "state.json", {**state, "iteration": iteration,
-                                               "sha256": _sha256(tmp / "state.safetensors")})
+                                               "sha256": file_sha256(tmp / "state.safetensors")})
     except OSError as exc:  # a full disk: this iteration's state is lost, the complete ones before it are not
         shutil.rmtree(tmp, ignore_errors=True)
         latest = root / "LATEST"

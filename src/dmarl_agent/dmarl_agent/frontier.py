@@ -27,27 +27,27 @@ from torch import nn
 from dmarl_sim.actions import ACTION_DELTAS, COMM, NUM_MOVES, STAY
 from dmarl_sim.baselines import GAIN_WEIGHT
 from dmarl_sim.cells import AGENT_IN_RANGE, FREE, UNKNOWN
-from dmarl_sim.config import EnvConfig
 
+from .frontier_layout import (  # noqa: F401  (the layout is part of this module's interface)
+    BLOCK,
+    CANDIDATE_FEATURES,
+    COMM_CHOICE,
+    COMM_PHASES,
+    CONTEXT_FEATURES,
+    DIST_SCALE,
+    HOLD_CHOICE,
+    MAX_CANDIDATES,
+    NUM_CHOICES,
+    SENSE_RADIUS,
+    SENSE_SIDE,
+    SIGHT_DECAY,
+    STAY_CHOICE,
+    TILE_CANDIDATES,
+    UTILITY_SLOT,
+    WIDE_RADIUS,
+)
 from .networks import MASKED_LOGIT
 
-# The features assume the world of the paper's sensor (EnvConfig's defaults): a model is only loaded into a world
-# with the same detection_range and cell_size (checkpoint.FRONTIER_FIT_FIELDS), so these follow from them.
-SENSE_RADIUS = EnvConfig().sense_pad  # cells; the sensing window a target's unknown count is taken over
-SENSE_SIDE = 2 * SENSE_RADIUS + 1  # 5: the paper's 5 x 5 view
-WIDE_RADIUS = 3 * SENSE_SIDE // 2  # 7: the 15 x 15 neighbourhood of a target (three sensing windows across)
-BLOCK = SENSE_SIDE  # tile side in cells: one candidate per tile, a tile the size of the sensing window
-TILE_CANDIDATES = 16  # the nearest tiles offered per step
-MAX_CANDIDATES = TILE_CANDIDATES + 1  # K: frontier targets offered per step (the last: the utility pick)
-UTILITY_SLOT = TILE_CANDIDATES
-DIST_SCALE = 50.0  # cells; distances enter features divided by this (a fixed scale, not the map size)
-SIGHT_DECAY = 30.0  # steps; a teammate seen `age` steps ago weighs exp(-age / SIGHT_DECAY)
-COMM_PHASES = 10  # the shared clock modulo this (agents that both choose comm must do so in the same step)
-CANDIDATE_FEATURES = 11
-CONTEXT_FEATURES = 7 + COMM_PHASES
-NUM_CHOICES = MAX_CANDIDATES + 2  # K targets, then stay, then comm
-STAY_CHOICE, COMM_CHOICE = MAX_CANDIDATES, MAX_CANDIDATES + 1
-HOLD_CHOICE = NUM_CHOICES  # not a choice of the actor: the agent keeps going to the target it holds
 _NEVER = -1_000_000  # "never happened" step
 MOVE_DELTAS = ACTION_DELTAS[:NUM_MOVES]  # (8, 2) [dy, dx]
 MOVE_PREFERENCE = np.array([0, 4, 1, 5, 2, 6, 3, 7])  # planner ties: straight moves first, then diagonals

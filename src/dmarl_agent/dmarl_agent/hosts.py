@@ -46,21 +46,6 @@ NAMESPACE_RE = re.compile(rf"^{PREFIX}-(\d+)-([a-z0-9]+)$")
 _TOOL_ENV = ros.loopback_environment()  # ip and nft are no DDS processes, but every child gets the project's rules
 
 
-# Each host's Fast DDS profile (FASTRTPS_DEFAULT_PROFILES_FILE). A reliable reader delivers in order: after a
-# stretch out of range it holds a new map until the samples it missed are resent or given up, which the writer does
-# on its next heartbeat, 3 s apart by default, far past a relay round's wait. Measured: 11 of 45 exchanges timed out
-# on test map 0 with the default, none with 50 ms.
-FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
-<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <data_writer profile_name="dmarl_host_writer" is_default_profile="true">
-    <times>
-      <heartbeatPeriod><sec>0</sec><nanosec>50000000</nanosec></heartbeatPeriod>
-    </times>
-  </data_writer>
-</profiles>
-"""
-
-
 class HostsError(RuntimeError):
     """The hosts could not be built or removed; the message says which command failed and why."""
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -138,7 +139,7 @@ def check_launch_values(policy: Path, out: Path, agents: int | None, test_map: i
         domain_id = ros.domain_id(domain) if domain is not None or os.environ.get("ROS_DOMAIN_ID") else None
     except ValueError as exc:
         raise LaunchError(str(exc)) from None
-    from .checkpoint import verify_model  # torch: not at import, so a station process starts fast
+    from .model_folder import verify_model  # no torch: the launcher starts its nodes 2 s sooner
 
     meta = verify_model(policy)  # every weights file whole (raises CheckpointError naming the problem)
     n = meta["num_agents"]
@@ -177,7 +178,7 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
            exchange_timeout: float = timing.EXCHANGE_TIMEOUT_S, hosts: bool = False) -> dict:
     """Run one deployment to its end and return its metrics (also in OUT/metrics.json). `hosts`: every node on a
     network host of its own (`hosts.HostNetwork`), the radio range enforced by the network."""
-    from .checkpoint import resolve_model
+    from .model_folder import resolve_model
 
     policy, out = resolve_model(policy).resolve(), Path(out).resolve()  # paths a node started anywhere can use
     meta, domain = check_launch_values(policy, out, agents, test_map, map_file, map_seed, record, domain, horizon,
@@ -299,7 +300,6 @@ def _host_plan(nodes: dict[str, dict], out: Path, policy: Path, domain: int):
     """The network of a run on hosts, and each host's process as `ros2 run` starts it: the installed executable
     with `--ros-args --params-file` of the host's own params.yaml, in the host's own folder OUT/hosts/<host>/
     (a robot's holds its copy of the model, its log and its result). Removes what a SIGKILLed run left first."""
-    import shutil
 
     from . import hosts as hostnet
 
@@ -331,7 +331,7 @@ def _host_plan(nodes: dict[str, dict], out: Path, policy: Path, domain: int):
             command = [*network.exec_prefix(role), str(exe), "--ros-args", "--params-file", str(folder / "params.yaml")]
             if not is_sim:
                 command += ["-r", f"__ns:={topics.agent_ns(k)}"]
-            (folder / "fastdds.xml").write_text(hostnet.FASTDDS_PROFILE)
+            shutil.copyfile(ros.FASTDDS_PROFILE_FILE, folder / "fastdds.xml")  # a host shares no file
             env = {**ros.hosts_environment(domain), "FASTRTPS_DEFAULT_PROFILES_FILE": str(folder / "fastdds.xml")}
             plan[process] = (command, folder / f"{process}.log", folder, env)
         from dmarl_msgs_py.fileio import atomic_write_json
@@ -345,7 +345,6 @@ def _host_plan(nodes: dict[str, dict], out: Path, policy: Path, domain: int):
 
 def _gather(out: Path, network, n: int) -> None:
     """Each host's results and log, copied from its folder into OUT (the layout of a run on this machine)."""
-    import shutil
 
     from . import hosts as hostnet
 

@@ -100,7 +100,7 @@ def check_resumable(tc: TrainConfig, saved: dict) -> None:
 
 def model_meta(tc: TrainConfig, layout: dict, iteration: int, steps: int, wall: float, eval_mode: str,
                **extra) -> dict:
-    """config.json of a trained model (checkpoint.read_config checks it): the world, the observation layout, the
+    """config.json of a trained model (model_folder.read_config checks it): the world, the observation layout, the
     network size, how it was trained (every TrainConfig field, iterations, steps, wall-clock) and the seed;
     `extra`: what one action space adds."""
     cfg = tc.env

@@ -13,6 +13,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable, Mapping
+from pathlib import Path
 
 DISCOVERY_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 DISCOVERY_RANGES = ("LOCALHOST", "SUBNET", "OFF", "SYSTEM_DEFAULT")
@@ -73,12 +74,20 @@ def claim_run_domain(candidates: range = RUN_DOMAINS) -> DomainClaim:
                            "test") from None
 
 
+FASTDDS_PROFILE_FILE = Path(__file__).with_name("fastdds_profile.xml")  # 50 ms writer heartbeat (the file says why)
+PROFILE_ENVS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+PROFILE_DEFAULT_FILES = ("DEFAULT_FASTRTPS_PROFILES.xml", "DEFAULT_FASTDDS_PROFILES.xml")  # read from the cwd
+
+
 def loopback_environment(base: Mapping[str, str] | None = None, domain: int | None = None) -> dict[str, str]:
     """The environment for a child ROS process: the caller's, with LOCALHOST discovery unless a range was set,
-    Fast DDS as middleware, and `domain` as ROS_DOMAIN_ID when given."""
+    Fast DDS as middleware, the project's Fast DDS profile unless one is set or in the working folder, and
+    `domain` as ROS_DOMAIN_ID when given."""
     env = dict(os.environ if base is None else base)
     env.setdefault(DISCOVERY_ENV, "LOCALHOST")
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    if not any(env.get(name) for name in PROFILE_ENVS) and not any(Path(f).is_file() for f in PROFILE_DEFAULT_FILES):
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(FASTDDS_PROFILE_FILE)
     if domain is not None:
         env["ROS_DOMAIN_ID"] = str(domain_id(domain))
     return env
@@ -96,10 +105,10 @@ def hosts_environment(domain: int, base: Mapping[str, str] | None = None) -> dic
 
 def ensure_loopback() -> None:
     """Apply `loopback_environment` to this process (before rclpy.init)."""
-    rng = os.environ.setdefault(DISCOVERY_ENV, "LOCALHOST")
+    rng = os.environ.get(DISCOVERY_ENV, "LOCALHOST")
     if rng not in DISCOVERY_RANGES:
         raise ValueError(f"{DISCOVERY_ENV} must be one of {DISCOVERY_RANGES}, got {rng!r}")
-    os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    os.environ.update(loopback_environment())
 
 
 class Stopper:

@@ -377,9 +377,9 @@ LAUNCH_DISTURBED = 3  # `dmarl launch`: 0 a clean run, 1 no run (refused, interr
 
 
 def cmd_launch(args: argparse.Namespace) -> int:
-    from dmarl_agent.checkpoint import CheckpointError
     from dmarl_agent.hosts import HostsError
     from dmarl_agent.launch import LaunchError, launch
+    from dmarl_agent.model_folder import CheckpointError
 
     try:
         metrics = launch(args.policy, args.out, agents=args.agents, test_map=args.test_map, map_file=args.map,
@@ -405,8 +405,8 @@ def cmd_launch(args: argparse.Namespace) -> int:
 
 
 def cmd_launch_files(args: argparse.Namespace) -> int:
-    from dmarl_agent.checkpoint import SOURCE_MODELS, model_roots, read_config, resolve_model
     from dmarl_agent.launch import launch_file_text, node_parameters, params_yaml
+    from dmarl_agent.model_folder import SOURCE_MODELS, model_roots, read_config, resolve_model
 
     if args.all:
         folders = sorted(p for p in SOURCE_MODELS.iterdir() if (p / "config.json").is_file())

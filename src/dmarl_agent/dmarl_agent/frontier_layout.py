@@ -1,0 +1,25 @@
+"""What a frontier-selection model's inputs and outputs are: the sizes of its candidate set, features and choices.
+
+Kept apart from `frontier` (the torch networks and the per-step candidates) so that a model folder can be checked
+against them without importing torch (`model_folder.verify_model`, which a launcher runs before any node starts).
+"""
+
+from dmarl_sim.config import EnvConfig
+
+# The features assume the world of the paper's sensor (EnvConfig's defaults): a model is only loaded into a world
+# with the same detection_range and cell_size (model_folder.FRONTIER_FIT_FIELDS), so these follow from them.
+SENSE_RADIUS = EnvConfig().sense_pad  # cells; the sensing window a target's unknown count is taken over
+SENSE_SIDE = 2 * SENSE_RADIUS + 1  # 5: the paper's 5 x 5 view
+WIDE_RADIUS = 3 * SENSE_SIDE // 2  # 7: the 15 x 15 neighbourhood of a target (three sensing windows across)
+BLOCK = SENSE_SIDE  # tile side in cells: one candidate per tile, a tile the size of the sensing window
+TILE_CANDIDATES = 16  # the nearest tiles offered per step
+MAX_CANDIDATES = TILE_CANDIDATES + 1  # K: frontier targets offered per step (the last: the utility pick)
+UTILITY_SLOT = TILE_CANDIDATES
+DIST_SCALE = 50.0  # cells; distances enter features divided by this (a fixed scale, not the map size)
+SIGHT_DECAY = 30.0  # steps; a teammate seen `age` steps ago weighs exp(-age / SIGHT_DECAY)
+COMM_PHASES = 10  # the shared clock modulo this (agents that both choose comm must do so in the same step)
+CANDIDATE_FEATURES = 11
+CONTEXT_FEATURES = 7 + COMM_PHASES
+NUM_CHOICES = MAX_CANDIDATES + 2  # K targets, then stay, then comm
+STAY_CHOICE, COMM_CHOICE = MAX_CANDIDATES, MAX_CANDIDATES + 1
+HOLD_CHOICE = NUM_CHOICES  # not a choice of the actor: the agent keeps going to the target it holds
