@@ -1,7 +1,25 @@
 #!/usr/bin/env bash
-# Set up (if needed), lint, and run the whole test suite.
+# Set up (if needed), lint, and run the whole test suite. With arguments, one pytest run with them (e.g. -m "not ros").
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 .venv/bin/ruff check .
-.venv/bin/python -m pytest -q "$@"
+if [ $# -gt 0 ]; then
+  exec .venv/bin/python -m pytest -q "$@"
+fi
+# The whole suite as two pytest processes at once: the tests that start DDS processes (marker `ros`) one after
+# another in one, as they run alone (a launch's timeouts allow one other busy core beside it), and the pure cores in
+# the other. A launch mostly waits (discovery, lockstep, timeouts), so the second core is otherwise idle.
+half() {
+  local name=$1
+  shift
+  .venv/bin/python -m pytest -q "$@" 2>&1 | sed -u "s/^/[$name] /"
+}
+half ros -m ros &
+ros=$!
+half cores -m "not ros" &
+cores=$!
+status=0
+wait "$ros" || status=1
+wait "$cores" || status=1
+exit "$status"

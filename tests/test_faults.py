@@ -114,7 +114,9 @@ def test_agent_killed_then_restarted(tmp_path):
     runs = metrics["deployed"]["absent_steps"]
     assert list(runs) == ["2"], runs
     first, last = runs["2"][0]
-    assert alive_at - 1 <= first <= noticed_at and noticed_at + 15 <= last < back_at  # absent from the kill on
+    # absent from the kill on, up to the step whose status first said it was back (a late answer to that very
+    # step counts it absent there, and the status of that step, published once it answered, says it is back)
+    assert alive_at - 1 <= first <= noticed_at and noticed_at + 15 <= last <= back_at
     assert len(runs["2"]) == 1 and last < metrics["per_map"][0]["n_steps"] - 1, "the restarted agent never rejoined"
     assert "joined a running simulation" in (tmp_path / "agent_2_again.log").read_text()
     assert "agent 2 is back" in (tmp_path / "sim.log").read_text()

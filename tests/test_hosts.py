@@ -176,20 +176,48 @@ def _namespaces_of(launcher: subprocess.Popen) -> list[str]:
     return [n for n in run_namespaces() if n.startswith(f"dmarl-{launcher.pid}-")]
 
 
+# a launcher that builds its hosts, starts a process on each and is then SIGKILLed (its PIDs, then it waits)
+LEFT_BEHIND = """import subprocess, sys
+from dmarl_agent import hosts
+net = hosts.HostNetwork(4).create()
+inside = [subprocess.Popen([*net.exec_prefix(role), "sleep", "600"], env=hosts._TOOL_ENV) for role in net.hosts]
+print(" ".join(str(p.pid) for p in inside), flush=True)
+sys.stdin.read()
+"""
+
+
+def _running(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"  # a zombie has ended
+    except OSError:
+        return False
+
+
 def test_a_killed_launchers_hosts_go_at_the_next_start_and_ctrl_c_leaves_nothing(tmp_path):
     hosts.check_tools()
     # what a SIGKILLed launcher leaves: its hosts, named by its PID (gone now), with processes still inside
-    gone = subprocess.Popen(["true"])
-    gone.wait()
-    left = hosts.HostNetwork(4, run_id=gone.pid).create()
-    inside = [subprocess.Popen([*left.exec_prefix(role), "sleep", "600"]) for role in left.hosts]
-    names = [h.netns for h in left.hosts.values()] + [left.switch]
-    assert set(names) <= set(run_namespaces())
-    launcher = _start_hosts_launch(tmp_path / "next")  # removes what the killed one left, then builds its own
-    assert not set(names) & set(run_namespaces())
-    assert all(p.wait(timeout=10) == -signal.SIGKILL for p in inside)  # the processes inside went with them
-    launcher.send_signal(signal.SIGINT)
-    _, err = launcher.communicate(timeout=60)
-    assert launcher.returncode == 1 and "interrupted" in err, err
-    assert "removing what a stopped run left" in err and all(n in err for n in names), err
-    assert run_namespaces() == []
+    killed = subprocess.Popen([sys.executable, "-c", LEFT_BEHIND], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                              text=True)
+    inside = [int(pid) for pid in killed.stdout.readline().split()]
+    killed.kill()
+    killed.wait()
+    names = [n for n in run_namespaces() if n.startswith(f"dmarl-{killed.pid}-")]
+    assert len(names) == 6 and all(_running(pid) for pid in inside)
+    # a live run's hosts stay, whatever program holds them (here this test's process, not a `dmarl` command)
+    alive = hosts.HostNetwork(1).create()
+    try:
+        launcher = _start_hosts_launch(tmp_path / "next")  # removes what the killed one left, then builds its own
+        assert not set(names) & set(run_namespaces())
+        end = time.monotonic() + 10
+        while any(_running(pid) for pid in inside):  # the processes inside went with them
+            assert time.monotonic() < end, inside
+            time.sleep(0.05)
+        assert set(alive.created) <= set(run_namespaces())
+        launcher.send_signal(signal.SIGINT)
+        _, err = launcher.communicate(timeout=60)
+        assert launcher.returncode == 1 and "interrupted" in err, err
+        assert "removing what a stopped run left" in err and all(n in err for n in names), err
+        assert f"dmarl-{os.getpid()}-" not in err
+    finally:
+        alive.remove()
+    assert run_namespaces() == [] and not (hosts.RUN_LOCKS / f"{killed.pid}.lock").exists()

@@ -9,8 +9,10 @@
 
 The bridge lives in a namespace of its own, so the machine's own namespace gets no interface, address or rule:
 its interfaces never see a packet of the run. Addresses are from 198.18.0.0/15 (the range set aside for network
-tests) and exist only inside the run's namespaces. Each run is named by its launcher's PID; `remove_stale`
-removes what a launcher that was SIGKILLed left (every namespace, with the processes still inside).
+tests) and exist only inside the run's namespaces. Each run is named by its launcher's PID, and the launcher holds
+a lock (`RUN_LOCKS`/<pid>.lock, flock) while its hosts exist; the kernel drops the lock when the launcher dies,
+however it dies, so `remove_stale` removes exactly what dead launchers left (every namespace, with the processes
+still inside), whatever program the launcher was and whoever has its PID now.
 
 The radio range is enforced in each robot's namespace by an nftables table (`radio_ruleset`): user data from
 another robot's address passes only while that robot is in range (`in_range`, updated by `Radio.apply`).
@@ -20,6 +22,7 @@ topic's samples, and their acknowledgements) on the odd ones, so the rules gate 
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import re
@@ -87,12 +90,22 @@ def namespaces() -> list[str]:
     return [line.split()[0] for line in out.splitlines() if line.strip()]
 
 
-def _alive_launcher(pid: int) -> bool:
+RUN_LOCKS = Path("/run/dmarl-hosts")  # root's runtime folder: building hosts needs root anyway
+
+
+def _alive_launcher(run_id: int) -> bool:
+    """Whether the process that built run `run_id` still holds its lock (a dead one's lock is free or gone)."""
     try:
-        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+        fd = os.open(RUN_LOCKS / f"{run_id}.lock", os.O_RDWR)
     except OSError:
         return False
-    return b"dmarl" in cmdline
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)
+    return False
 
 
 def _remove_namespaces(names: Iterable[str]) -> None:
@@ -115,6 +128,8 @@ def remove_stale(report: Callable[[str], None] = lambda _line: None) -> list[str
     if stale:
         report(f"removing what a stopped run left: namespaces {', '.join(stale)} and the processes inside")
         _remove_namespaces(stale)
+        for run_id in {NAMESPACE_RE.match(n).group(1) for n in stale}:
+            (RUN_LOCKS / f"{run_id}.lock").unlink(missing_ok=True)
     return stale
 
 
@@ -141,12 +156,21 @@ class HostNetwork:
             role = robot_role(k)
             self.hosts[role] = Host(role, f"{self.run}-{role}", robot_address(k))
         self.created: list[str] = []
+        self._lock: int | None = None  # the flock held while the run's namespaces exist
 
     def robots(self) -> list[Host]:
         return [h for role, h in self.hosts.items() if role != SIM]
 
     def create(self) -> HostNetwork:
         """Build the bridge and every host; on a failure what was built is removed and the failure named."""
+        RUN_LOCKS.mkdir(parents=True, exist_ok=True)
+        self._lock = os.open(RUN_LOCKS / f"{self.run_id}.lock", os.O_RDWR | os.O_CREAT, 0o600)  # not inherited
+        try:
+            fcntl.flock(self._lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(self._lock)
+            self._lock = None
+            raise HostsError(f"run {self.run} exists and its launcher is alive: one run per process") from None
         try:
             self._add_netns(self.switch)
             sw = ["-n", self.switch]
@@ -176,6 +200,10 @@ class HostNetwork:
     def remove(self) -> None:
         _remove_namespaces(reversed(self.created))
         self.created = []
+        if self._lock is not None:  # the namespaces are gone: the lock goes last
+            (RUN_LOCKS / f"{self.run_id}.lock").unlink(missing_ok=True)
+            os.close(self._lock)
+            self._lock = None
 
     def exec_prefix(self, role: str) -> list[str]:
         """The command prefix that runs a program on host `role`."""
