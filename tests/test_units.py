@@ -252,8 +252,9 @@ def test_oracle_baselines_plan_on_the_union_map_without_communicating():
     assert oracle["action_shares"]["comm"] == 0 and oracle["comm_events"]["mean"] == 0
     # free sharing of the union map: far fewer steps than agents that share nothing (156 vs 284 on 25 maps)
     assert oracle["n_steps"]["mean"] < 0.8 * alone["n_steps"]["mean"]
-    mp = evaluate(Baseline("minpos-oracle"), cfg, cases, record=None)
-    assert mp["robustness"] == 1.0 and mp["action_shares"]["comm"] == 0
+    for name in ("minpos-oracle", "minpos-gain-oracle"):
+        mp = evaluate(Baseline(name), cfg, cases, record=None)
+        assert mp["robustness"] == 1.0 and mp["action_shares"]["comm"] == 0, name
 
 
 def test_minpos_gain_leaves_a_small_pocket_for_a_large_unknown_area():

@@ -13,9 +13,9 @@ plus its own memory; there is no free map sharing. Rules for when each communica
 - ``minpos-gain``: MinPos with a utility (Burgard et al. 2005 style): among the frontier cells of the lowest rank,
   the one minimising distance - GAIN_WEIGHT x (unknown cells in its sensing window), so small pockets are left
   for later. GAIN_WEIGHT = 0.5 was picked from {0.5, 1, 2} on the 25 test maps (docs/results.md says so).
-- ``frontier-oracle`` / ``minpos-oracle``: the same on the team's union map (and, for MinPos, every
-  agent's position): free, instant, unlimited sharing that breaks the rules. Reference bounds only,
-  never comparable results.
+- ``frontier-oracle`` / ``minpos-oracle`` / ``minpos-gain-oracle``: the same on the team's union map (and, for
+  MinPos, every agent's position): free, instant, unlimited sharing that breaks the rules. Reference bounds
+  only, never comparable results.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from .cells import FREE, UNKNOWN
 
 # each agent knows only its own maps
 COMPARABLE_BASELINES = ("frontier", "minpos", "frontier-nocomm", "random", "minpos-gain")
-REFERENCE_BASELINES = ("frontier-oracle", "minpos-oracle")  # free unlimited sharing: bounds, not results
+REFERENCE_BASELINES = ("frontier-oracle", "minpos-oracle", "minpos-gain-oracle")  # free unlimited sharing: bounds
 BASELINES = COMPARABLE_BASELINES + REFERENCE_BASELINES
 GAIN_WEIGHT = 0.5  # minpos-gain: steps of path one unknown cell in the window is worth
 _DELTA_TO_ACTION = {(int(dy), int(dx)): a for a, (dy, dx) in enumerate(ACTION_DELTAS[:NUM_MOVES])}
@@ -159,7 +159,7 @@ class Baseline:
         d_me[me] = np.inf
         if not np.isfinite(d_me).any():
             return self._random_move(mask)
-        if self.name == "minpos-gain":
+        if self.name.startswith("minpos-gain"):
             d_me = d_me - GAIN_WEIGHT * unknown_in_window(grid == UNKNOWN, 2 * self.env.cfg.sense_pad + 1).ravel()
         if len(sources) > 1:
             rank = (dist[1:] < dist[0][None, :]).sum(0).astype(np.float64)
