@@ -12,7 +12,6 @@ from dmarl_agent.checkpoint import CheckpointError
 from dmarl_agent.frontier import (
     CANDIDATE_FEATURES,
     MAX_CANDIDATES,
-    NUM_CHOICES,
     PREFERENCE_GAIN,
     PREFERENCE_NAMES,
     PREFERENCE_SIZE,
@@ -24,6 +23,7 @@ from dmarl_agent.frontier import (
     choice_mask,
     first_steps,
 )
+from dmarl_agent.frontier_layout import NUM_CHOICES
 from dmarl_agent.frontier_scan import wavefront
 from dmarl_agent.policy import FrontierPolicy, load_policy
 from dmarl_agent.train_config import TrainConfig

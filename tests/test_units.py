@@ -109,7 +109,8 @@ def test_correction_factor_is_the_clamped_product_of_the_updated_agents_ratios()
 
 
 def test_held_macro_action_samples_change_nothing_in_the_happo_update():
-    from dmarl_agent.frontier import CANDIDATE_FEATURES, CONTEXT_FEATURES, MAX_CANDIDATES, NUM_CHOICES, FrontierActor
+    from dmarl_agent.frontier import FrontierActor
+    from dmarl_agent.frontier_layout import CANDIDATE_FEATURES, CONTEXT_FEATURES, MAX_CANDIDATES, NUM_CHOICES
     from dmarl_agent.happo import AgentSamples
 
     g = torch.Generator().manual_seed(0)

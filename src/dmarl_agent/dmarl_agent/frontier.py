@@ -28,7 +28,7 @@ from dmarl_sim.actions import ACTION_DELTAS, COMM, NUM_MOVES, STAY
 from dmarl_sim.baselines import GAIN_WEIGHT
 from dmarl_sim.cells import AGENT_IN_RANGE, FREE, UNKNOWN
 
-from .frontier_layout import (  # noqa: F401  (the layout is part of this module's interface)
+from .frontier_layout import (
     BLOCK,
     CANDIDATE_FEATURES,
     COMM_CHOICE,
@@ -37,11 +37,9 @@ from .frontier_layout import (  # noqa: F401  (the layout is part of this module
     DIST_SCALE,
     HOLD_CHOICE,
     MAX_CANDIDATES,
-    NUM_CHOICES,
     SENSE_RADIUS,
     SENSE_SIDE,
     SIGHT_DECAY,
-    STAY_CHOICE,
     TILE_CANDIDATES,
     UTILITY_SLOT,
     WIDE_RADIUS,

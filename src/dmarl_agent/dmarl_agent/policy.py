@@ -19,14 +19,13 @@ from dmarl_sim.batch_env import BatchEnv, BatchObs
 from dmarl_sim.cells import UNKNOWN
 from dmarl_sim.config import EnvConfig
 
-from .checkpoint import CheckpointError, load_model, read_config, resolve_model
+from .checkpoint import load_model
 from .features import ObsLayout, actor_features
 from .frontier import (
     COMM_CHOICE,
     COMM_PHASES,
     HOLD_CHOICE,
     MAX_CANDIDATES,
-    STAY_CHOICE,
     Candidates,
     FrontierActor,
     FrontierMemory,
@@ -35,6 +34,8 @@ from .frontier import (
     choices_to_actions,
     held_targets,
 )
+from .frontier_layout import STAY_CHOICE
+from .model_folder import CheckpointError, read_config, resolve_model
 from .networks import Actor
 
 EVAL_MODES = ("sample", "greedy")

@@ -40,7 +40,6 @@ from .frontier import (
     CANDIDATE_FEATURES,
     HOLD_CHOICE,
     MAX_CANDIDATES,
-    STAY_CHOICE,
     FrontierActor,
     FrontierCritic,
     FrontierMemory,
@@ -48,6 +47,7 @@ from .frontier import (
     candidates,
     choice_mask,
 )
+from .frontier_layout import STAY_CHOICE
 from .happo import AgentSamples, ValueNorm, critic_update, gae, happo_actor_updates, macro_gae
 from .policy import FrontierPolicy, act_frontier_batch
 from .run import (
