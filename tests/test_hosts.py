@@ -86,9 +86,12 @@ def test_the_network_not_the_agents_keeps_maps_from_out_of_range(hosted):
     assert radio["link_changes"] == h["radio_apply_ms"]["changes"] > 1 and radio["late"] == 0
     # the run's traffic went over the bridge; the machine's own interfaces saw (next to) none of it
     bridged = sum(p["rx_bytes"] for p in h["ports"].values())
-    assert bridged > 1_000_000, h["ports"]
+    datagrams = sum(p["rx_packets"] for p in h["ports"].values())
+    assert bridged > 1_000_000 and datagrams > 5_000, h["ports"]
+    # RTPS is UDP, so a leak would show in the machine's UDP counters. Its byte counters are not checked: the
+    # other half of the suite runs beside this one (in CI its loopback TCP made 360 kB in one run, 2 datagrams)
     machine = h["machine_interfaces"]
-    assert machine["rx_bytes"] < bridged / 20, (machine, bridged)
+    assert machine["udp_in"] + machine["udp_out"] < datagrams / 100, (machine, datagrams)
 
 
 def _follow(out: Path, domain: int, timeout: float = 120.0):

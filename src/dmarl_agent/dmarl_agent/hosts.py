@@ -234,15 +234,21 @@ def _netns_id(name: str) -> str:
 
 
 def machine_counters() -> dict[str, int]:
-    """This namespace's interface byte counters (summed) and UDP datagrams, read from /proc."""
-    rx = tx = 0
+    """This namespace's UDP datagrams and interface bytes (loopback apart from the others), read from /proc.
+
+    RTPS travels over UDP, so the UDP counters are what a leak of the run's DDS traffic would raise; the byte
+    counters also count whatever else the machine carries meanwhile (another program's TCP on loopback)."""
+    counts = {"rx_bytes": 0, "tx_bytes": 0, "loopback_rx_bytes": 0, "loopback_tx_bytes": 0}
     for line in Path("/proc/thread-self/net/dev").read_text().splitlines()[2:]:
-        fields = line.split(":", 1)[1].split()
-        rx, tx = rx + int(fields[0]), tx + int(fields[8])
+        name, rest = line.split(":", 1)
+        fields = rest.split()
+        prefix = "loopback_" if name.strip() == "lo" else ""
+        counts[prefix + "rx_bytes"] += int(fields[0])
+        counts[prefix + "tx_bytes"] += int(fields[8])
     snmp = Path("/proc/thread-self/net/snmp").read_text().splitlines()
     udp = [line.split() for line in snmp if line.startswith("Udp:")]
     values = dict(zip(udp[0][1:], (int(v) for v in udp[1][1:]), strict=True))
-    return {"rx_bytes": rx, "tx_bytes": tx, "udp_in": values["InDatagrams"], "udp_out": values["OutDatagrams"]}
+    return {**counts, "udp_in": values["InDatagrams"], "udp_out": values["OutDatagrams"]}
 
 
 def radio_ruleset(others: list[str], in_range: list[str]) -> str:

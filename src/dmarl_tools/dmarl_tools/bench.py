@@ -272,7 +272,10 @@ def bench_launch(policy, steps: int = 300, hosts: bool = False) -> dict[str, Any
                   "radio_apply_ms_mean": h["radio_apply_ms"]["mean"], "radio_apply_ms_max": h["radio_apply_ms"]["max"],
                   "radio_wait_ms_per_step": hosted["deployed"]["radio"]["wait_ms_per_step"],
                   "radio_dropped_packets": sum(h["radio_dropped_packets"].values()),
-                  "machine_interface_bytes_during_hosts_run": h["machine_interfaces"]["rx_bytes"]}
+                  "machine_interface_bytes_during_hosts_run": (h["machine_interfaces"]["rx_bytes"]
+                                                               + h["machine_interfaces"]["loopback_rx_bytes"]),
+                  "machine_udp_datagrams_during_hosts_run": (h["machine_interfaces"]["udp_in"]
+                                                             + h["machine_interfaces"]["udp_out"])}
     return {
         **across,
         "deployed_steps_per_s": round(plain["deployed"]["steps_per_s"], 1),
