@@ -9,7 +9,9 @@ from pathlib import Path
 import pytest
 from ros_domains import fresh_domain
 
-pytestmark = pytest.mark.ros  # real DDS processes (or a colcon build): `pytest -m "not ros"` skips them
+# a colcon build (and a few short-lived nodes): `pytest -m "not ros"` skips it; scripts/test.sh runs it beside the
+# pure cores, since it mostly computes and the launches of the other process mostly wait
+pytestmark = [pytest.mark.ros, pytest.mark.colcon]
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -88,10 +88,11 @@ def test_the_network_not_the_agents_keeps_maps_from_out_of_range(hosted):
     bridged = sum(p["rx_bytes"] for p in h["ports"].values())
     datagrams = sum(p["rx_packets"] for p in h["ports"].values())
     assert bridged > 1_000_000 and datagrams > 5_000, h["ports"]
-    # RTPS is UDP, so a leak would show in the machine's UDP counters. Its byte counters are not checked: the
-    # other half of the suite runs beside this one (in CI its loopback TCP made 360 kB in one run, 2 datagrams)
+    # RTPS is UDP, so a leak would show in the machine's UDP counters as a share of the run's datagrams. Its byte
+    # counters are not checked, nor a handful of datagrams: the other half of the suite runs beside this one (in
+    # CI its loopback TCP made 360 kB in one run, with 2 datagrams; the colcon test starts a few short-lived nodes)
     machine = h["machine_interfaces"]
-    assert machine["udp_in"] + machine["udp_out"] < datagrams / 100, (machine, datagrams)
+    assert machine["udp_in"] + machine["udp_out"] < datagrams / 10, (machine, datagrams)
 
 
 def _follow(out: Path, domain: int, timeout: float = 120.0):
