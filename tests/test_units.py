@@ -253,9 +253,28 @@ def test_oracle_baselines_plan_on_the_union_map_without_communicating():
     assert oracle["action_shares"]["comm"] == 0 and oracle["comm_events"]["mean"] == 0
     # free sharing of the union map: far fewer steps than agents that share nothing (156 vs 284 on 25 maps)
     assert oracle["n_steps"]["mean"] < 0.8 * alone["n_steps"]["mean"]
-    for name in ("minpos-oracle", "minpos-gain-oracle"):
+    for name in ("minpos-oracle", "minpos-gain-oracle", "minpos-gain-range-oracle"):
         mp = evaluate(Baseline(name), cfg, cases, record=None)
         assert mp["robustness"] == 1.0 and mp["action_shares"]["comm"] == 0, name
+
+
+def test_the_range_oracle_merges_the_maps_of_a_chain_within_r_c_and_no_others():
+    """Agents 0-1 and 1-2 within r_c (10 cells), 0-2 not: a chain, so 0, 1, 2 share one map; agent 3 far away
+    keeps its own. Each agent's own sensing is all it had: the merge is the cell-wise union of the four views."""
+    cfg = EnvConfig(grid_size=40, num_agents=4)
+    env = BatchEnv(cfg, 1, autoreset=False)
+    starts = np.array([[5, 5], [5, 13], [5, 21], [35, 35]])
+    obs = env.reset(maps=[np.zeros((40, 40), np.int8)], starts=[starts])
+    policy = Baseline("minpos-gain-range-oracle")
+    policy.reset(env)
+    policy.act(obs)
+    known = policy._mem.known[0]
+    own = obs.maps[0, :, 1]
+    chain = own[:3].min(0)
+    for k in range(3):
+        np.testing.assert_array_equal(known[k], chain)
+    np.testing.assert_array_equal(known[3], own[3])
+    assert (chain == FREE).sum() == 3 * 25 and (own[0] == FREE).sum() == 25
 
 
 def test_minpos_gain_leaves_a_small_pocket_for_a_large_unknown_area():

@@ -16,6 +16,9 @@ plus its own memory; there is no free map sharing. Rules for when each communica
 - ``frontier-oracle`` / ``minpos-oracle`` / ``minpos-gain-oracle``: the same on the team's union map (and, for
   MinPos, every agent's position): free, instant, unlimited sharing that breaks the rules. Reference bounds
   only, never comparable results.
+- ``minpos-gain-range-oracle``: minpos-gain with the radio's reach but not its cost: the agents linked by chains
+  within r_c merge their maps every step without spending a comm step, and rank against the agents in range only.
+  A reference bound too: what perfect use of the comm action could at most be worth (it is never free).
 """
 
 from __future__ import annotations
@@ -34,7 +37,8 @@ from .cells import FREE, UNKNOWN
 
 # each agent knows only its own maps
 COMPARABLE_BASELINES = ("frontier", "minpos", "frontier-nocomm", "random", "minpos-gain")
-REFERENCE_BASELINES = ("frontier-oracle", "minpos-oracle", "minpos-gain-oracle")  # free unlimited sharing: bounds
+# free sharing (unlimited, or within r_c at no cost): bounds, never comparable results
+REFERENCE_BASELINES = ("frontier-oracle", "minpos-oracle", "minpos-gain-oracle", "minpos-gain-range-oracle")
 BASELINES = COMPARABLE_BASELINES + REFERENCE_BASELINES
 GAIN_WEIGHT = 0.5  # minpos-gain: steps of path one unknown cell in the window is worth
 _DELTA_TO_ACTION = {(int(dy), int(dx)): a for a, (dy, dx) in enumerate(ACTION_DELTAS[:NUM_MOVES])}
@@ -87,6 +91,7 @@ def frontier_cells(grid: np.ndarray) -> np.ndarray:
 class _Memory:
     t: np.ndarray  # (B,) shared clock
     collided: np.ndarray  # (B, N) last move failed
+    known: np.ndarray | None = None  # (B, N, H, W) int8 maps merged for free (the range oracle only)
 
 
 class Baseline:
@@ -127,11 +132,34 @@ class Baseline:
                 for k in range(N):
                     actions[b, k] = self.rng.choice(np.flatnonzero(obs.action_mask[b, k]))
             return actions
+        if self.name == "minpos-gain-range-oracle":
+            return self._act_in_range(obs)
         oracle = self.name.endswith("-oracle")
         state = self.env.state() if oracle else None
         for b in range(B):
             for k in range(N):
                 actions[b, k] = self._act_one(obs, b, k, None if state is None else state[b])
+        return actions
+
+    def _act_in_range(self, obs: BatchObs) -> np.ndarray:
+        """The range oracle: each cluster of agents linked within r_c (as Eq. 1 links them, but every step and
+        whatever they chose) merges the maps it has merged so far; each agent plans on its cluster's map."""
+        B, N = obs.position.shape[:2]
+        own = obs.maps[:, :, 1]
+        known = own.copy() if self._mem.known is None else np.minimum(self._mem.known, own)  # cell-wise union
+        b_ix = np.arange(B)[:, None, None]
+        y, x = obs.position[:, None, :, 0], obs.position[:, None, :, 1]
+        linked = obs.maps[b_ix, np.arange(N)[None, :, None], 2, y, x] > 0  # (B, N, N): j in k's transmission map
+        cluster = linked.copy()
+        for _ in range(N - 1):  # chains of links: the transitive closure
+            cluster = cluster | (cluster.astype(np.int64) @ linked.astype(np.int64) > 0)
+        merged = np.stack([np.stack([known[b][cluster[b, k]].min(0) for k in range(N)]) for b in range(B)])
+        self._mem.known = merged
+        actions = np.full((B, N), STAY, dtype=np.int64)
+        for b in range(B):
+            for k in range(N):  # the oracle path, with the cluster's map and the agents in range as its state
+                state = np.stack([merged[b, k], obs.maps[b, k, 2]])
+                actions[b, k] = self._act_one(obs, b, k, state)
         return actions
 
     def _act_one(self, obs: BatchObs, b: int, k: int, oracle_state: np.ndarray | None) -> int:

@@ -147,7 +147,7 @@ def baseline_report(out: Path, maps: int, log=print) -> str:
         log(f"{name}: mean steps {result['n_steps']['mean']:.1f}, robustness {result['robustness']:.2f}")
     text = table(results)
     atomic_write(out / "baselines_table.txt", (text + "\n").encode())
-    log(f"\n{text}\n(reference only, free unlimited sharing: {', '.join(REFERENCE_BASELINES)})")
+    log(f"\n{text}\n(reference only, free sharing: {', '.join(REFERENCE_BASELINES)})")
     log(f"wrote {out}/baselines_table.txt, baseline_*.json and baseline_*_{cases[0].name}.png")
     return text
 
