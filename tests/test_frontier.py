@@ -320,3 +320,25 @@ def test_happo_over_held_targets_with_the_team_critic_trains_resumes_and_keeps_i
     assert load_policy(tmp_path / "whole").hold_steps == 3  # the team critic loads with it (never deployed)
     with pytest.raises(ValueError, match="--critic must be"):
         TrainConfig(action_space="frontier", critic="global").validate()
+
+
+def test_the_warm_start_teacher_communicates_on_its_own_period():
+    """Two agents within r_c on an empty map: at clock 5 the teacher with period 5 chooses comm for both, the
+    default teacher (period 10) does not; at clock 10 both do. A period that the clock phases cannot follow is
+    named."""
+    from dmarl_agent.policy import act_frontier_batch
+    from dmarl_sim.actions import COMM
+
+    cfg = EnvConfig(grid_size=20, num_agents=2)
+    env = BatchEnv(cfg, 1, autoreset=False)
+    obs = env.reset(maps=[np.zeros((20, 20), np.int8)], starts=[np.array([[10, 5], [10, 9]])])
+    chose = {}
+    for clock, period in ((5, 5), (5, 10), (10, 5), (10, 10)):
+        memory = FrontierMemory(2, 20, 20)
+        memory.t[:] = clock
+        d = act_frontier_batch(FrontierActor(16), memory, obs, None, np.zeros(2), cfg.comm_cells, teacher=True,
+                               teacher_comm_period=period)
+        chose[clock, period] = (d.actions == COMM).tolist()
+    assert chose == {(5, 5): [True, True], (5, 10): [False, False], (10, 5): [True, True], (10, 10): [True, True]}
+    with pytest.raises(ValueError, match="--teacher-comm-period must divide 10"):
+        TrainConfig(action_space="frontier", teacher_comm_period=4).validate()

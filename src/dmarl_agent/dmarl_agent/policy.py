@@ -191,12 +191,13 @@ class FrontierDecision:
 def act_frontier(actor: FrontierActor, memory: FrontierMemory, global_map: np.ndarray, trans: np.ndarray,
                  position: np.ndarray, action_mask: np.ndarray, uniforms: np.ndarray | None, move_uniforms: np.ndarray,
                  comm_cells: float, teacher: bool = False, allow_comm: bool = True,
-                 preference: torch.Tensor | None = None, hold_steps: int = 0) -> FrontierDecision:
+                 preference: torch.Tensor | None = None, hold_steps: int = 0,
+                 teacher_comm_period: int = COMM_PHASES) -> FrontierDecision:
     """M agents choose a frontier target, stay or comm, and the planner turns it into a primitive action.
     global_map, trans: (M, H, W); position: (M, 2); action_mask: (M, 10); uniforms: (M,) for the choice (argmax
     when None); move_uniforms: (M,) for the planner's random move after a failed one. `teacher`: take MinPos's
-    target and the heuristics' comm rule (every COMM_PHASES steps when a teammate is in range) instead of the
-    actor's choice, for the imitation warm start. `allow_comm=False` masks comm out (an ablation). `preference`:
+    target and the heuristics' comm rule (every `teacher_comm_period` steps, COMM_PHASES by default, when a
+    teammate is in range) instead of the actor's choice, for the imitation warm start. `allow_comm=False` masks comm out (an ablation). `preference`:
     (M, F+2) per-row preference terms in place of the actor's own (`FrontierActor`). `hold_steps` > 0: a chosen
     target is kept (HOLD_CHOICE) until it is reached, is no longer a frontier cell, or hold_steps steps have
     passed; comm stays the actor's choice at every step (a held target survives a comm). Records the choice in
@@ -209,7 +210,7 @@ def act_frontier(actor: FrontierActor, memory: FrontierMemory, global_map: np.nd
     if teacher:
         choices = cand.minpos_choice.copy()
         choices[~cand.valid.any(1).numpy()] = STAY_CHOICE
-        choices[comm_allowed & (memory.t % COMM_PHASES == 0)] = COMM_CHOICE
+        choices[comm_allowed & (memory.t % teacher_comm_period == 0)] = COMM_CHOICE
     else:
         choices = choose(log_probs.exp().double().numpy(), uniforms)
     choices = choices.astype(np.int64)

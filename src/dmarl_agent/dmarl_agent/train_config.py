@@ -44,6 +44,9 @@ class TrainConfig:
     es_search: str = ""
     """es only: comma-separated coordinates of the preference term that ES perturbs and moves (names in
     dmarl_agent.frontier.PREFERENCE_NAMES, e.g. is_nearest,is_minpos,is_utility_pick,stay,comm); empty: all"""
+    teacher_comm_period: int = 10
+    """frontier only: steps of the shared clock between the warm start teacher's comm decisions (a divisor of
+    dmarl_agent.frontier_layout.COMM_PHASES = 10, so that the actor's clock-phase inputs can follow it)"""
     hold_steps: int = 0
     """frontier only: a chosen target is kept until reached, no longer a frontier, or this many steps (a
     macro-action; comm stays a choice at every step; HAPPO's advantages then run over decisions); 0: a target is
@@ -142,6 +145,11 @@ class TrainConfig:
             raise ValueError(f"--critic must be 'local' or 'team', got {self.critic!r}")
         if self.critic == "team" and self.action_space != "frontier":
             raise ValueError("--critic team needs --action-space frontier")
+        from .frontier_layout import COMM_PHASES
+
+        if self.teacher_comm_period < 1 or COMM_PHASES % self.teacher_comm_period:
+            raise ValueError(f"--teacher-comm-period must divide {COMM_PHASES} (the actor's clock phases), got "
+                             f"{self.teacher_comm_period}")
         if self.hold_steps < 0:
             raise ValueError(f"--hold-steps must be >= 0, got {self.hold_steps}")
         if self.hold_steps and self.action_space != "frontier":

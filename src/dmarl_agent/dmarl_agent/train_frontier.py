@@ -8,7 +8,7 @@ and the critic. The actor is shared, so updating for agent k moves every agent's
 ratios of the agents updated before k, as in the heterogeneous case (docs/training.md).
 
 The first `imitation_iterations` iterations are a warm start: the teacher (MinPos over the candidates, comm every
-COMM_PHASES steps when a teammate is in range) acts, and the actor learns its choices by cross-entropy while the
+`teacher_comm_period` steps when a teammate is in range) acts, and the actor learns its choices by cross-entropy while the
 critic learns the teacher's returns. Without it HAPPO starts from a uniform choice of target every step, which
 only dithers. Everything after it is HAPPO on the reward case of `env`, or, with `frontier_learner="es"`,
 evolution strategies on the actor's linear preference term (`es_update`): each iteration scores antithetic
@@ -157,7 +157,7 @@ def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: to
     def decide(obs: BatchObs, _t: int) -> np.ndarray:
         u = shard.rows(torch.rand(shard.total * N, 2, generator=gen, dtype=torch.float64), N).numpy()
         d = act_frontier_batch(actor, memory, obs, u[:, 0], u[:, 1], env.cfg.comm_cells, teacher=teacher,
-                               hold_steps=tc.hold_steps)
+                               hold_steps=tc.hold_steps, teacher_comm_period=tc.teacher_comm_period)
         feats.append(d.candidates.features.view(B, N, MAX_CANDIDATES, -1))
         context.append(d.candidates.context.view(B, N, -1))
         masks.append(d.mask.view(B, N, -1))
