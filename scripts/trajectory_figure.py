@@ -1,15 +1,14 @@
 """One map, two policies: the team map at the end with every agent's trajectory, side by side, as one PNG.
 
-    .venv/bin/python scripts/trajectory_figure.py --policy models/case5_frontier --with minpos-gain \
-        --map 17 --out docs/figures/learned_vs_minpos_gain.png
+    .venv/bin/python scripts/trajectory_figure.py --policy case5_frontier --with minpos-gain \
+        --out docs/figures/learned_vs_minpos_gain.png
 
-`--map I` is map I of the `paired` set (`dmarl compare`'s maps, same starts); without it, the map where the policy
-needs the fewest steps relative to the reference, from a `dmarl compare --out` JSON given by `--from`. The figure
-says which map it shows and both runs' steps."""
+Both policies run on the first `--maps` maps of the `paired` set in one batch each, exactly as `dmarl compare`
+runs them (same maps, starts and random streams), and the figure shows one of those runs: map `--map I`, or by
+default the typical map, the one whose paired difference of steps is nearest the mean difference over all maps
+(the map with the largest difference would mostly show one policy's bad luck). It prints what it picked."""
 
 import argparse
-import json
-from pathlib import Path
 
 import numpy as np
 
@@ -23,29 +22,33 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--policy", required=True, help="a baseline, a model folder or a shipped model's name")
     parser.add_argument("--with", dest="reference", default="minpos-gain", help="the policy beside it")
-    parser.add_argument("--map", type=int, help="index of the map in the paired set")
-    parser.add_argument("--from", dest="comparison", type=Path, help="a `dmarl compare --out` JSON to pick from")
-    parser.add_argument("--out", type=Path, required=True, help="the PNG to write")
+    parser.add_argument("--maps", type=int, default=100, help="maps of the paired set both run on")
+    parser.add_argument("--map", type=int, help="the map to show (default: the typical one)")
+    parser.add_argument("--out", required=True, help="the PNG to write")
     args = parser.parse_args()
-    if (args.map is None) == (args.comparison is None):
-        parser.error("give exactly one of --map I and --from COMPARE.json")
-    if args.map is None:
-        steps = json.loads(args.comparison.read_text())["per_map_steps"]
-        gain = np.array(steps["policy"], float) - np.array(steps["reference"], float)
-        args.map = int(gain.argmin())
-    if args.map < 0:
-        parser.error(f"--map must be >= 0, got {args.map}")
-    policy, cfg = make_policy(args.policy, 0, "random", native_config(args.policy))  # as `dmarl compare` runs them
-    reference, _ = make_policy(args.reference, 0, "random", cfg)
+    if args.maps < 1 or (args.map is not None and not 0 <= args.map < args.maps):
+        parser.error(f"need --maps >= 1 and --map in 0..{args.maps - 1}, got {args.maps}, {args.map}")
+    _, cfg = make_policy(args.policy, 0, "random", native_config(args.policy))
     cfg = cfg.replace(horizon=EVAL_HORIZON)
-    case = eval_set_maps("paired", args.map + 1, cfg)[args.map]
+    names = (args.policy, args.reference)
+
+    def fresh(name: str):  # a new policy each run: a baseline's random stream goes on from run to run
+        return make_policy(name, 0, "random", cfg)[0]  # as `dmarl compare` makes them
+
+    cases = eval_set_maps("paired", args.maps, cfg)
+    runs = [evaluate(fresh(name), cfg, cases, record=None) for name in names]
+    steps = [np.array(run["n_steps"]["per_map"], dtype=float) for run in runs]
+    difference = steps[0] - steps[1]
+    pick = args.map if args.map is not None else int(np.abs(difference - difference.mean()).argmin())
+    print(f"paired difference over {args.maps} maps {difference.mean():+.2f}; showing {cases[pick].name}: "
+          f"{steps[0][pick]:.0f} against {steps[1][pick]:.0f} steps")
     images = []
-    for name, run_policy in ((args.policy, policy), (args.reference, reference)):
-        run = evaluate(run_policy, cfg, [case], record=0)
+    for name in names:
+        run = evaluate(fresh(name), cfg, cases, record=pick)  # the same runs again, now keeping map `pick`
         rec = run["_recorded"]
+        assert run["n_steps"]["per_map"][pick] == steps[len(images)][pick], "the rerun differs from the first run"
         images.append(run_figure(rec["truth"], rec["team_map"], rec["trajectories"], None, cfg.cell_size,
-                                 title=f"{case.name}: {name}, {run['per_map'][0]['n_steps']} steps"))
-        print(f"{name}: {run['per_map'][0]['n_steps']} steps on {case.name}")
+                                 title=f"{cases[pick].name}: {name}, {run['n_steps']['per_map'][pick]} steps"))
     height = max(image.shape[0] for image in images)
     images = [np.pad(image, ((0, height - image.shape[0]), (0, 0), (0, 0)), constant_values=255) for image in images]
     save_png(args.out, join(images, gap=12))
