@@ -197,8 +197,9 @@ def act_frontier(actor: FrontierActor, memory: FrontierMemory, global_map: np.nd
     global_map, trans: (M, H, W); position: (M, 2); action_mask: (M, 10); uniforms: (M,) for the choice (argmax
     when None); move_uniforms: (M,) for the planner's random move after a failed one. `teacher`: take MinPos's
     target and the heuristics' comm rule (every `teacher_comm_period` steps, COMM_PHASES by default, when a
-    teammate is in range) instead of the actor's choice, for the imitation warm start. `allow_comm=False` masks comm out (an ablation). `preference`:
-    (M, F+2) per-row preference terms in place of the actor's own (`FrontierActor`). `hold_steps` > 0: a chosen
+    teammate is in range) instead of the actor's choice, for the imitation warm start. `allow_comm=False` masks
+    comm out (an ablation). `preference`: (M, F+2) per-row preference terms in place of the actor's own
+    (`FrontierActor`). `hold_steps` > 0: a chosen
     target is kept (HOLD_CHOICE) until it is reached, is no longer a frontier cell, or hold_steps steps have
     passed; comm stays the actor's choice at every step (a held target survives a comm). Records the choice in
     `memory`."""
