@@ -342,3 +342,22 @@ def test_the_warm_start_teacher_communicates_on_its_own_period():
     assert chose == {(5, 5): [True, True], (5, 10): [False, False], (10, 5): [True, True], (10, 10): [True, True]}
     with pytest.raises(ValueError, match="--teacher-comm-period must divide 10"):
         TrainConfig(action_space="frontier", teacher_comm_period=4).validate()
+
+
+def test_the_utility_teacher_takes_the_utility_candidate_and_a_wrong_teacher_is_named():
+    from dmarl_agent.policy import act_frontier_batch
+
+    cfg = EnvConfig(grid_size=20, num_agents=2)
+    env = BatchEnv(cfg, 1, autoreset=False)
+    obs = env.reset(maps=[random_maps(5, 1, 20)[0]], starts=[np.array([[3, 3], [16, 16]])])
+    for target, expected in (("utility", lambda d: np.full(2, UTILITY_SLOT)), ("minpos", lambda d:
+                                                                                 d.candidates.minpos_choice)):
+        memory = FrontierMemory(2, 20, 20)
+        memory.t[:] = 1  # not a comm phase
+        d = act_frontier_batch(FrontierActor(16), memory, obs, None, np.zeros(2), cfg.comm_cells, teacher=True,
+                               teacher_target=target)
+        assert d.candidates.valid[:, UTILITY_SLOT].all()
+        assert (d.candidates.minpos_choice != UTILITY_SLOT).any(), "the two teachers differ here"
+        np.testing.assert_array_equal(d.choices, expected(d))
+    with pytest.raises(ValueError, match="--teacher-target must be 'minpos' or 'utility'"):
+        TrainConfig(action_space="frontier", teacher_target="nearest").validate()

@@ -10,7 +10,11 @@ kept. One more slot holds the frontier cell a utility heuristic would take over 
 rank, then distance - GAIN_WEIGHT x unknown cells in its sensing window, the `minpos-gain` baseline's rule): what a
 heuristic computes is a fair feature (issue #12), and the policy learns whether to follow it.
 Everything an agent uses is its own: its global map, its transmission map (teammates within r_c now),
-what it saw of teammates before (sightings, aged) and its own clock. No agent index and no team size enters a
+what it saw of teammates before (sightings, aged) and its own clock. A model trained with ghosts (`ghost_steps`)
+also simulates, for that many steps, each teammate that left its range, moving on its own map as the utility rule
+would; the unknown cells such a ghost would see count as claimed (not offered, not counted as gain) until a comm
+brings the real maps or CLAIM_STEPS pass: without them an agent walks into areas a teammate it lost sight of is
+already mapping, the largest waste docs/training.md measured. No agent index and no team size enters a
 feature, so one network runs for any team and any map size. All worlds and agents are computed in one call over
 the (M, H, W) stack, M = worlds x agents; the per-cell work (BFS, tiles, the utility pick) is compiled
 (`frontier_scan`).
@@ -31,6 +35,7 @@ from dmarl_sim.cells import AGENT_IN_RANGE, FREE, UNKNOWN
 from .frontier_layout import (
     BLOCK,
     CANDIDATE_FEATURES,
+    CLAIM_STEPS,
     COMM_CHOICE,
     COMM_PHASES,
     CONTEXT_FEATURES,
@@ -67,9 +72,11 @@ class Candidates:
 
 class FrontierMemory:
     """What each of M agents remembers: its clock, its last action and cell, its last comm, where it saw
-    teammates (the step of the latest sighting per cell), and the target it holds (a macro-action, `hold_steps`)."""
+    teammates (the step of the latest sighting per cell), the target it holds (a macro-action, `hold_steps`), and
+    with `ghost_steps` > 0 the teammates that left its range (ghosts) and the unknown cells they claimed; and how
+    its utility pick breaks ties (`random_ties`)."""
 
-    def __init__(self, num: int, height: int, width: int):
+    def __init__(self, num: int, height: int, width: int, ghost_steps: int = 0, random_ties: bool = False):
         self.t = np.zeros(num, dtype=np.int64)
         self.last_action = np.full(num, -1, dtype=np.int64)
         self.last_position = np.full((num, 2), -1, dtype=np.int64)
@@ -78,6 +85,35 @@ class FrontierMemory:
         self.sighted = np.full((num, height, width), _NEVER, dtype=np.int64)
         self.target = np.full((num, 2), -1, dtype=np.int64)  # [y, x] of the held target, -1: none
         self.target_age = np.zeros(num, dtype=np.int64)  # steps since the target was chosen
+        if ghost_steps < 0:
+            raise ValueError(f"ghost_steps must be >= 0, got {ghost_steps}")
+        self.ghost_steps = ghost_steps
+        self.random_ties = random_ties  # the utility pick breaks ties at random (`candidates`' tie_uniforms)
+        if ghost_steps:
+            self.ghosts = np.full((num, 4, 3), -1, dtype=np.int64)  # (M, G, 3) [y, x, step it left], -1: empty
+            self.claimed_at = np.full((num, height, width), _NEVER, dtype=np.int64)  # step a ghost claimed a cell
+            self.seen_mates = np.zeros((num, 1, 2), dtype=np.int64)  # teammates in range last step, padded
+            self.seen_mates_valid = np.zeros((num, 1), dtype=bool)
+
+    def follow_ghosts(self, mates: np.ndarray, mates_valid: np.ndarray, position: np.ndarray, comm_cells: float,
+                      unknown_now: np.ndarray) -> None:
+        """Before a decision: drop the claims of agents whose last comm brought cells (the maps now say what is
+        known), turn each teammate seen last step with none within one cell of it now into a ghost there, and
+        drop the ghosts that would be in range (the real ones would be seen) or older than ghost_steps."""
+        news = (self.last_action == COMM) & (unknown_now < self.unknown_at_comm)
+        self.claimed_at[news] = _NEVER
+        prev, prev_valid = self.seen_mates, self.seen_mates_valid
+        near = np.abs(prev[:, :, None, :] - mates[:, None, :, :]).max(-1) <= 1  # (M, P_prev, P_now)
+        for m, p in zip(*np.nonzero(prev_valid & ~(near & mates_valid[:, None, :]).any(-1))):
+            free_slots = np.flatnonzero(self.ghosts[m, :, 2] < 0)
+            if free_slots.size == 0:
+                self.ghosts = np.concatenate([self.ghosts, np.full_like(self.ghosts[:, :1], -1)], 1)
+                free_slots = [self.ghosts.shape[1] - 1]
+            self.ghosts[m, free_slots[0]] = (prev[m, p, 0], prev[m, p, 1], self.t[m])
+        self.seen_mates, self.seen_mates_valid = mates.copy(), mates_valid.copy()
+        offset = self.ghosts[:, :, :2] - position[:, None, :]
+        gone = ((offset**2).sum(-1) <= comm_cells**2) | (self.t[:, None] - self.ghosts[:, :, 2] >= self.ghost_steps)
+        self.ghosts[gone & (self.ghosts[:, :, 2] >= 0)] = -1
 
     def collided(self, position: np.ndarray) -> np.ndarray:
         """(M,) bool: the agent chose a move last step and is still on the same cell."""
@@ -101,21 +137,48 @@ def teammates(trans: np.ndarray, position: np.ndarray) -> tuple[np.ndarray, np.n
 
 
 def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, memory: FrontierMemory,
-               comm_allowed: np.ndarray, comm_cells: float) -> Candidates:
-    """The choice set of M agents. global_map, trans: (M, H, W) int8; position: (M, 2); comm_allowed: (M,) bool.
-    Updates the sightings of `memory` with what the transmission maps show now."""
+               comm_allowed: np.ndarray, comm_cells: float, tie_uniforms: np.ndarray | None = None) -> Candidates:
+    """The choice set of M agents. global_map, trans: (M, H, W) int8; position: (M, 2); comm_allowed: (M,) bool;
+    tie_uniforms: (M,) in [0, 1), which of the cells tied for the utility pick it is where `memory.random_ties`
+    (else the lowest index). Updates the sightings (and the ghosts) of `memory` with what the maps show now."""
     M, H, W = global_map.shape
     mates, mates_valid = teammates(trans, position)
     mm, pp = np.nonzero(mates_valid)
     memory.sighted[mm, mates[mm, pp, 0], mates[mm, pp, 1]] = memory.t[mm]
 
-    from .frontier_scan import scan_candidates
+    from .frontier_scan import advance_ghosts, scan_candidates
 
     free, unknown = global_map == FREE, global_map == UNKNOWN
-    dist, cells, cand_d, near, wide, seen_at = scan_candidates(
-        free, unknown, position.astype(np.int64), mates, mates_valid, memory.sighted, BLOCK, TILE_CANDIDATES,
-        MAX_CANDIDATES, SENSE_RADIUS, WIDE_RADIUS, int(comm_cells), GAIN_WEIGHT)
+    unknown_now = unknown.reshape(M, -1).sum(1)
+    open_unknown = unknown  # the unknown cells no ghost claims: what the candidates are about
+    if memory.ghost_steps:
+        memory.follow_ghosts(mates, mates_valid, position, comm_cells, unknown_now)
+        claim_after = memory.t - CLAIM_STEPS + 1
+        advance_ghosts(free, unknown, memory.claimed_at, memory.ghosts, memory.t, claim_after, SENSE_RADIUS,
+                       GAIN_WEIGHT)
+        open_unknown = unknown & (memory.claimed_at < claim_after[:, None, None])
+
+    ties = np.full(M, -1.0)  # < 0: the lowest index, as every model before random ties was trained
+    if memory.random_ties and tie_uniforms is not None:
+        ties = np.asarray(tie_uniforms, dtype=np.float64)
+
+    def scan(rows: np.ndarray | slice, unknown_cells: np.ndarray) -> list[np.ndarray]:
+        return list(scan_candidates(
+            free[rows], unknown_cells[rows], position[rows].astype(np.int64), mates[rows], mates_valid[rows],
+            memory.sighted[rows], BLOCK, TILE_CANDIDATES, MAX_CANDIDATES, SENSE_RADIUS, WIDE_RADIUS, int(comm_cells),
+            GAIN_WEIGHT, ties[rows]))
+
+    scanned = scan(slice(None), open_unknown)
     none = H * W + 1  # "no frontier cell" distance
+    if memory.ghost_steps:  # where the ghosts claimed every frontier, the agent goes on with all of them
+        rows = np.flatnonzero((scanned[2] >= none).all(1))
+        if rows.size:
+            for out, part in zip(scanned, scan(rows, unknown)):
+                out[rows] = part
+            open_unknown = open_unknown.copy()
+            open_unknown[rows] = unknown[rows]
+    dist, cells, cand_d, near, wide, seen_at = scanned
+    unknown = open_unknown
     valid = cand_d < none
     d = np.where(valid, cand_d, 0).astype(np.float64)
     pick = cells[:, UTILITY_SLOT]
@@ -154,7 +217,6 @@ def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, 
     ], -1)
     features = np.where(valid[:, :, None], features, 0.0).astype(np.float32)
 
-    unknown_now = unknown.reshape(M, -1).sum(1)
     new_since_comm = np.where(memory.unknown_at_comm >= 0, memory.unknown_at_comm - unknown_now, unknown_now)
     since_comm = np.minimum(memory.t - memory.last_comm, 20) / 20.0
     phase = np.eye(COMM_PHASES)[memory.t % COMM_PHASES]

@@ -17,6 +17,7 @@ MAX_CANDIDATES = TILE_CANDIDATES + 1  # K: frontier targets offered per step (th
 UTILITY_SLOT = TILE_CANDIDATES
 DIST_SCALE = 50.0  # cells; distances enter features divided by this (a fixed scale, not the map size)
 SIGHT_DECAY = 30.0  # steps; a teammate seen `age` steps ago weighs exp(-age / SIGHT_DECAY)
+CLAIM_STEPS = 80  # steps a ghost's claim on an unknown cell lasts (`FrontierMemory`), unless a comm brings news first
 COMM_PHASES = 10  # the shared clock modulo this (agents that both choose comm must do so in the same step)
 CANDIDATE_FEATURES = 11
 CONTEXT_FEATURES = 7 + COMM_PHASES

@@ -5,6 +5,7 @@ pass over the whole (M, H, W) stack per BFS level.
 its known free cells, the reachable frontier cells, the nearest frontier cell of every BLOCK x BLOCK tile and the
 nearest tiles, the `minpos-gain` rule's pick over every frontier cell, and the counts the features read at each
 candidate (unknown cells in the sensing window and a wider one; the latest teammate sighting within r_c).
+`advance_ghosts` moves the teammates an agent remembers but no longer sees (`FrontierMemory`'s ghosts).
 `steps_toward` gives the planner what it reads around an agent: a BFS from its target, as far as the agent, and
 the unknown cells each neighbouring move would show. Every tie is broken as the numpy version of docs/training.md
 broke it (lowest cell index), so the shipped models act exactly as before (`scripts/check_shipped_evals.py`).
@@ -83,12 +84,13 @@ def wavefront(passable, sources):
 
 @numba.njit(cache=True)
 def scan_candidates(free, unknown, position, mates, mates_valid, sighted, block, tile_count, slots, sense_radius,
-                    wide_radius, sight_radius, gain_weight):
+                    wide_radius, sight_radius, gain_weight, tie_uniforms):
     """Per row m of (M, H, W) `free`/`unknown` with the agent at position[m] and teammates mates[m][mates_valid[m]]:
     dist (M, H, W) float32, BFS from the agent over free cells;
     cells (M, slots, 2): the frontier cells of the `tile_count` nearest tiles (nearest first, ties: lower tile
       index; a tile's cell is its nearest reachable frontier cell, ties: lowest index in the tile), then in the
-      last slot the `minpos-gain` pick; (0, 0) where a slot has none;
+      last slot the `minpos-gain` pick (ties: the lowest index where tie_uniforms[m] < 0, else the one at that
+      share of the tied cells in row-major order); (0, 0) where a slot has none;
     cand_d (M, slots): BFS distance of each cell, H * W + 1 where a slot has none;
     near (M, slots), wide (M, slots): unknown cells within sense_radius and wide_radius of each cell (clipped);
     seen_at (M, slots): the latest step in `sighted` within sight_radius of each cell."""
@@ -109,6 +111,7 @@ def scan_candidates(free, unknown, position, mates, mates_valid, sighted, block,
     tile_key = np.empty(n_tiles, dtype=np.int64)
     walk = np.empty((H, W), dtype=np.bool_)
     here_y, here_x = np.empty(1, dtype=np.int64), np.empty(1, dtype=np.int64)
+    keys = np.empty((H, W), dtype=np.float64)
     for m in range(M):
         py, px = position[m, 0], position[m, 1]
         walk[:, :] = free[m]
@@ -119,6 +122,7 @@ def scan_candidates(free, unknown, position, mates, mates_valid, sighted, block,
         _integral(unknown[m], integral)
         tile_key[:] = none * in_tile
         best_key, pick_y, pick_x = np.inf, -1, -1
+        keys[:, :] = np.inf
         for y in range(H):
             for x in range(W):
                 if not free[m, y, x] or d[y, x] == np.inf or (y == py and x == px):
@@ -135,8 +139,21 @@ def scan_candidates(free, unknown, position, mates, mates_valid, sighted, block,
                     if mates_valid[m, p] and max(abs(y - mates[m, p, 0]), abs(x - mates[m, p, 1])) < d[y, x]:
                         closer += 1
                 utility = float(closer * 4 * H * W + di) - gain_weight * _box(integral, y, x, sense_radius)
+                keys[y, x] = utility
                 if utility < best_key:
                     best_key, pick_y, pick_x = utility, y, x
+        if pick_y >= 0 and tie_uniforms[m] >= 0:
+            ties = 0
+            for y in range(H):
+                for x in range(W):
+                    ties += keys[y, x] == best_key
+            skip = min(np.int64(tie_uniforms[m] * ties), ties - 1)
+            for y in range(H):
+                for x in range(W):
+                    if keys[y, x] == best_key:
+                        if skip == 0:
+                            pick_y, pick_x = y, x
+                        skip -= 1
         tile_d = tile_key // in_tile
         order = np.argsort(tile_d * n_tiles + np.arange(n_tiles))[:k]
         for s in range(k):
@@ -159,6 +176,60 @@ def scan_candidates(free, unknown, position, mates, mates_valid, sighted, block,
                     latest = max(latest, sighted[m, yy, xx])
             seen_at[m, s] = latest
     return dist, cells, cand_d, near, wide, seen_at
+
+
+@numba.njit(cache=True)
+def advance_ghosts(free, unknown, claimed_at, ghosts, t, claim_after, sense_radius, gain_weight):
+    """One step of each row's ghosts: a teammate that left range, simulated on the agent's own map as the
+    `minpos-gain` rule would move it, claiming the unknown cells of its sensing window as it goes.
+    free, unknown: (M, H, W) bool, the agent's map; claimed_at: (M, H, W) int64, the step a ghost claimed a cell
+    (claims made at or after step claim_after[m] count), updated in place; t: (M,) each row's step;
+    ghosts: (M, G, 3) int64 [y, x, born], born < 0 for an empty slot, moved in place.
+    A ghost walks known free and claimed cells (unknown ones, taken as free: it stands for a teammate that sees
+    them) to the cell of that walk next to an unclaimed unknown cell with the least BFS distance - gain_weight x
+    unclaimed unknown cells within sense_radius (ties: lowest index), one step a call, then claims its window at
+    step t[m]. Ghosts of one row move in slot order, each after the claims of the last."""
+    M, H, W = free.shape
+    dist = np.empty((H, W), dtype=np.float32)
+    queue = np.empty(H * W, dtype=np.int64)
+    integral = np.empty((H + 1, W + 1), dtype=np.int64)
+    walk = np.empty((H, W), dtype=np.bool_)
+    unseen = np.empty((H, W), dtype=np.bool_)
+    gy, gx = np.empty(1, dtype=np.int64), np.empty(1, dtype=np.int64)
+    for m in range(M):
+        for g in range(ghosts.shape[1]):
+            if ghosts[m, g, 2] < 0:
+                continue
+            for y in range(H):
+                for x in range(W):
+                    claimed = claimed_at[m, y, x] >= claim_after[m]
+                    walk[y, x] = free[m, y, x] or (unknown[m, y, x] and claimed)
+                    unseen[y, x] = unknown[m, y, x] and not claimed
+            gy[0], gx[0] = ghosts[m, g, 0], ghosts[m, g, 1]
+            walk[gy[0], gx[0]] = True
+            _bfs(walk, gy, gx, np.inf, dist, queue)
+            _integral(unseen, integral)
+            best, ty, tx = np.inf, -1, -1
+            for y in range(H):
+                for x in range(W):
+                    if dist[y, x] == np.inf or dist[y, x] == 0 or _box(integral, y, x, 1) == 0:
+                        continue
+                    key = dist[y, x] - gain_weight * _box(integral, y, x, sense_radius)
+                    if key < best:
+                        best, ty, tx = key, y, x
+            if ty < 0:
+                continue
+            while dist[ty, tx] > 1:  # back along the BFS to the first step from the ghost
+                for n in range(8):
+                    ny, nx = ty + _NEIGHBOURS[n, 0], tx + _NEIGHBOURS[n, 1]
+                    if 0 <= ny < H and 0 <= nx < W and dist[ny, nx] == dist[ty, tx] - 1:
+                        ty, tx = ny, nx
+                        break
+            ghosts[m, g, 0], ghosts[m, g, 1] = ty, tx
+            for y in range(max(ty - sense_radius, 0), min(ty + sense_radius + 1, H)):
+                for x in range(max(tx - sense_radius, 0), min(tx + sense_radius + 1, W)):
+                    if unknown[m, y, x] and claimed_at[m, y, x] < claim_after[m]:
+                        claimed_at[m, y, x] = t[m]
 
 
 @numba.njit(cache=True)
@@ -225,7 +296,9 @@ def compile_kernels() -> None:
     wavefront(free, unknown)
     teammate_cells(np.zeros((1, 6, 6), dtype=np.int8), here, 1)
     scan_candidates(free, unknown, here, np.zeros((1, 1, 2), dtype=np.int64), np.zeros((1, 1), dtype=np.bool_),
-                    np.zeros((1, 6, 6), dtype=np.int64), 5, 16, 17, 2, 7, 10, 0.5)
+                    np.zeros((1, 6, 6), dtype=np.int64), 5, 16, 17, 2, 7, 10, 0.5, np.zeros(1))
+    advance_ghosts(free, unknown, np.zeros((1, 6, 6), dtype=np.int64), np.array([[[1, 1, 0]]], dtype=np.int64),
+                   np.ones(1, dtype=np.int64), np.zeros(1, dtype=np.int64), 2, 0.5)
     steps_toward(free, unknown, here, np.array([[4, 4]], dtype=np.int64), np.array([2.0], dtype=np.float32),
                  _NEIGHBOURS, 2)
 

@@ -44,6 +44,9 @@ class TrainConfig:
     es_search: str = ""
     """es only: comma-separated coordinates of the preference term that ES perturbs and moves (names in
     dmarl_agent.frontier.PREFERENCE_NAMES, e.g. is_nearest,is_minpos,is_utility_pick,stay,comm); empty: all"""
+    teacher_target: str = "minpos"
+    """frontier only: the target the warm start teacher takes: 'minpos' (MinPos over the candidates) or 'utility'
+    (the utility candidate, the minpos-gain rule over every frontier cell)"""
     teacher_comm_period: int = 10
     """frontier only: steps of the shared clock between the warm start teacher's comm decisions (a divisor of
     dmarl_agent.frontier_layout.COMM_PHASES = 10, so that the actor's clock-phase inputs can follow it)"""
@@ -51,6 +54,12 @@ class TrainConfig:
     """frontier only: a chosen target is kept until reached, no longer a frontier, or this many steps (a
     macro-action; comm stays a choice at every step; HAPPO's advantages then run over decisions); 0: a target is
     chosen anew every step"""
+    ghost_steps: int = 0
+    """frontier only: each agent simulates a teammate that left its range for this many steps and leaves the unknown
+    cells it would see to it (`dmarl_agent.frontier.FrontierMemory`; the model keeps doing so when deployed); 0: off"""
+    random_ties: bool = False
+    """frontier only: the utility candidate is one of the cells tied for the best utility drawn at random (as the
+    minpos-gain baseline breaks ties), not the lowest-index one; the model keeps doing so when deployed"""
     critic: str = "local"
     """frontier only: 'local' (each agent's candidates, the team's mean embedding, coverage and clock) or 'team'
     (also the team's union map with every agent's cell and held target: a centralized critic, training only)"""
@@ -147,6 +156,8 @@ class TrainConfig:
             raise ValueError("--critic team needs --action-space frontier")
         from .frontier_layout import COMM_PHASES
 
+        if self.teacher_target not in ("minpos", "utility"):
+            raise ValueError(f"--teacher-target must be 'minpos' or 'utility', got {self.teacher_target!r}")
         if self.teacher_comm_period < 1 or COMM_PHASES % self.teacher_comm_period:
             raise ValueError(f"--teacher-comm-period must divide {COMM_PHASES} (the actor's clock phases), got "
                              f"{self.teacher_comm_period}")
@@ -154,6 +165,12 @@ class TrainConfig:
             raise ValueError(f"--hold-steps must be >= 0, got {self.hold_steps}")
         if self.hold_steps and self.action_space != "frontier":
             raise ValueError("--hold-steps needs --action-space frontier (a held target is a frontier choice)")
+        if self.ghost_steps < 0:
+            raise ValueError(f"--ghost-steps must be >= 0, got {self.ghost_steps}")
+        if self.ghost_steps and self.action_space != "frontier":
+            raise ValueError("--ghost-steps needs --action-space frontier (ghosts shape the frontier candidates)")
+        if self.random_ties and self.action_space != "frontier":
+            raise ValueError("--random-ties needs --action-space frontier (it is a rule of the frontier candidates)")
         if self.workers < 0:
             raise ValueError(f"--workers must be >= 0, got {self.workers}")
         if self.ray_address and not self.workers:

@@ -7,7 +7,8 @@ update (`happo.happo_actor_updates`: a random agent order, the correction factor
 and the critic. The actor is shared, so updating for agent k moves every agent's policy; M still carries the
 ratios of the agents updated before k, as in the heterogeneous case (docs/training.md).
 
-The first `imitation_iterations` iterations are a warm start: the teacher (MinPos over the candidates, comm every
+The first `imitation_iterations` iterations are a warm start: the teacher (MinPos over the candidates, or the utility
+candidate with `teacher_target="utility"`; comm every
 `teacher_comm_period` steps when a teammate is in range) acts, and the actor learns its choices by cross-entropy
 while the critic learns the teacher's returns. Without it HAPPO starts from a uniform choice of target every step, which
 only dithers. Everything after it is HAPPO on the reward case of `env`, or, with `frontier_learner="es"`,
@@ -144,7 +145,7 @@ def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: to
     shard = shard or Shard.whole(B)
     env.reset(maps=[c.grid for c in cases], starts=[c.starts for c in cases])
     M = B * N
-    memory = FrontierMemory(M, env.height, env.width)
+    memory = FrontierMemory(M, env.height, env.width, tc.ghost_steps, tc.random_ties)
     feats, context, masks, world = [], [], [], []
     choices, logp, rewards, alive, terminal = [], [], [], [], []
     team: tuple[list, list, list] = ([], [], [])  # the team critic's inputs (tc.critic == "team")
@@ -157,7 +158,8 @@ def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: to
     def decide(obs: BatchObs, _t: int) -> np.ndarray:
         u = shard.rows(torch.rand(shard.total * N, 2, generator=gen, dtype=torch.float64), N).numpy()
         d = act_frontier_batch(actor, memory, obs, u[:, 0], u[:, 1], env.cfg.comm_cells, teacher=teacher,
-                               hold_steps=tc.hold_steps, teacher_comm_period=tc.teacher_comm_period)
+                               hold_steps=tc.hold_steps, teacher_comm_period=tc.teacher_comm_period,
+                               teacher_target=tc.teacher_target)
         feats.append(d.candidates.features.view(B, N, MAX_CANDIDATES, -1))
         context.append(d.candidates.context.view(B, N, -1))
         masks.append(d.mask.view(B, N, -1))
@@ -207,8 +209,8 @@ def agent_samples(r: FrontierRollout, adv: torch.Tensor, k: int) -> AgentSamples
 
 
 def es_scores(env: BatchEnv, actor: FrontierActor, preferences: torch.Tensor, cases, num_maps: int,
-              gen: torch.Generator, gamma: float, hold_steps: int = 0,
-              shard: Shard | None = None) -> tuple[np.ndarray, np.ndarray]:
+              gen: torch.Generator, gamma: float, hold_steps: int = 0, shard: Shard | None = None,
+              ghost_steps: int = 0, random_ties: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Whole greedy episodes of the worlds of an ES iteration (or of a shard of them): world w runs with the
     preference term preferences[w] on cases[w]. The iteration's worlds are members x `num_maps` maps, member-major,
     and every member sees the same planner uniforms on the same map (common random numbers, so a pair's
@@ -217,7 +219,7 @@ def es_scores(env: BatchEnv, actor: FrontierActor, preferences: torch.Tensor, ca
     N = env.num_agents
     shard = shard or Shard.whole(env.num_worlds)
     env.reset(maps=[c.grid for c in cases], starts=[c.starts for c in cases])
-    memory = FrontierMemory(env.num_worlds * N, env.height, env.width)
+    memory = FrontierMemory(env.num_worlds * N, env.height, env.width, ghost_steps, random_ties)
     rows = preferences.repeat_interleave(N, 0)  # agent rows inside each world
 
     def decide(obs: BatchObs, _t: int) -> np.ndarray:
@@ -236,7 +238,8 @@ def es_shard(cache: dict, tc: TrainConfig, cfg, weights: dict, gen_state: torch.
     """`es_scores` of one shard, in whichever process the pool runs it (`workers.ShardFn`)."""
     actor = shard_network(lambda: FrontierActor(tc.hidden), weights)
     return es_scores(shard_env(cache, cfg, shard.count), actor, preferences, cases, num_maps,
-                     shard_generator(gen_state), tc.gamma, tc.hold_steps, shard)
+                     shard_generator(gen_state), tc.gamma, tc.hold_steps, shard, tc.ghost_steps,
+                     tc.random_ties)
 
 
 def collect_shard(cache: dict, tc: TrainConfig, cfg, weights: dict, gen_state: torch.Tensor, cases, shard: Shard,
@@ -423,7 +426,8 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
                             "charts/worker_restarts": pool.restarts, "charts/worker_bytes_out": pool.bytes_out,
                             "charts/worker_bytes_in": pool.bytes_in})
             if (it + 1) % tc.eval_interval == 0 or it + 1 == iterations:
-                policy = FrontierPolicy(actor, cfg, mode="greedy", seed=0, hold_steps=tc.hold_steps)
+                policy = FrontierPolicy(actor, cfg, mode="greedy", seed=0, hold_steps=tc.hold_steps,
+                                        ghost_steps=tc.ghost_steps, random_ties=tc.random_ties)
                 res = evaluate(policy, cfg.replace(horizon=tc.eval_horizon), val_cases, record=None)
                 metrics.update({"eval/robustness": res["robustness"], "eval/mean_steps": res["n_steps"]["mean"],
                                 "eval/share_comm": res["action_shares"]["comm"]})
@@ -434,7 +438,8 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
             if (it + 1) % tc.checkpoint_interval == 0 or it + 1 == iterations:
                 meta = model_meta(tc, FRONTIER_LAYOUT, it + 1, env_steps, wall, "greedy", action_space="frontier",
                                   team_sizes=tc.sizes("team_sizes"), grid_sizes=tc.sizes("grid_sizes"),
-                                  hold_steps=tc.hold_steps, critic=tc.critic)
+                                  hold_steps=tc.hold_steps, ghost_steps=tc.ghost_steps,
+                                  random_ties=tc.random_ties, critic=tc.critic)
                 save_training_state(out, it, training_tensors([actor], critic, [learner_optim], critic_optim, vnorm),
                                     {"wall_clock_s": wall, "config": asdict(tc)})
                 write_model(out, [actor], critic, meta)

@@ -1,0 +1,68 @@
+"""What the frontier candidates' own rules are worth, without any learning: every agent takes the utility candidate
+(the minpos-gain rule over its frontier cells, `dmarl_agent.frontier`) every step and communicates every P steps
+of the shared clock when a teammate is in range, with or without random ties and ghosts, on the trainers'
+validation maps (never the test or paired maps: these rules are picked here).
+
+    .venv/bin/python scripts/candidate_rules.py --maps 400
+    .venv/bin/python scripts/candidate_rules.py --maps 400 --random-ties --ghost-steps 20
+
+A measurement for docs/training.md (issue 21), not a policy: the learned actors start from these candidates."""
+
+import argparse
+
+import numpy as np
+
+from dmarl_agent.frontier import FrontierMemory, candidates, choices_to_actions
+from dmarl_agent.frontier_layout import COMM_CHOICE, COMM_PHASES, STAY_CHOICE, UTILITY_SLOT
+from dmarl_agent.policy import FrontierPolicy
+from dmarl_agent.run import validation_maps
+from dmarl_sim.actions import COMM
+from dmarl_sim.cells import UNKNOWN
+from dmarl_sim.config import EnvConfig
+from dmarl_sim.evaluation import EVAL_HORIZON, evaluate
+
+
+class UtilityRule(FrontierPolicy):
+    """The utility candidate every step, comm every `period` steps: a FrontierPolicy with no actor."""
+
+    def __init__(self, cfg: EnvConfig, period: int, seed: int, ghost_steps: int, random_ties: bool):
+        super().__init__(None, cfg, name="utility rule", mode="greedy", seed=seed, ghost_steps=ghost_steps,
+                         random_ties=random_ties)
+        self.period = period
+
+    def act(self, obs):
+        B, N = obs.position.shape[:2]
+        M = B * N
+        u = np.array([r.random(2) for r in self.rngs])  # the draws a FrontierPolicy makes: choice, planner
+        maps = obs.maps.reshape(M, 3, *obs.maps.shape[-2:])
+        position, mask = obs.position.reshape(M, 2), obs.action_mask.reshape(M, -1)
+        comm_allowed = mask[:, COMM].astype(bool)
+        memory: FrontierMemory = self.memory
+        c = candidates(maps[:, 1], maps[:, 2], position, memory, comm_allowed, self.env.cfg.comm_cells, u[:, 1])
+        choice = np.where(c.valid[:, UTILITY_SLOT].numpy(), UTILITY_SLOT, STAY_CHOICE)
+        choice[comm_allowed & (memory.t % self.period == 0)] = COMM_CHOICE
+        actions = choices_to_actions(c, choice, position, mask, memory.collided(position), u[:, 1], memory.target)
+        memory.remember(actions, position, (maps[:, 1] == UNKNOWN).reshape(M, -1).sum(1))
+        return actions.reshape(B, N)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--maps", type=int, default=400, help="validation maps")
+    parser.add_argument("--period", type=int, default=5, help="steps of the shared clock between comm decisions")
+    parser.add_argument("--ghost-steps", type=int, default=0, help="how long a teammate out of range is simulated")
+    parser.add_argument("--random-ties", action="store_true", help="the utility pick breaks ties at random")
+    parser.add_argument("--seed", type=int, default=0, help="the agents' random streams")
+    args = parser.parse_args()
+    if args.period < 1 or COMM_PHASES % args.period:
+        parser.error(f"--period must divide {COMM_PHASES}, got {args.period}")
+    cfg = EnvConfig().replace(horizon=EVAL_HORIZON)
+    rule = UtilityRule(cfg, args.period, args.seed, args.ghost_steps, args.random_ties)
+    result = evaluate(rule, cfg, validation_maps(cfg, args.maps), record=None)
+    print(f"utility rule, comm every {args.period}, ghost_steps {args.ghost_steps}, random ties {args.random_ties}, "
+          f"seed {args.seed}: {result['n_steps']['mean']:.2f} steps on {args.maps} validation maps, robustness "
+          f"{result['robustness']:.2f}, comm share {result['action_shares']['comm']:.3f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,149 @@
+"""What a frontier agent assumes about teammates it no longer sees (ghosts and their claims), and how its utility
+candidate breaks ties: the rules themselves, and that the deployed brain follows them step for step."""
+
+import json
+
+import numpy as np
+import pytest
+
+from dmarl_agent.frontier import UTILITY_SLOT, FrontierMemory, candidates
+from dmarl_agent.frontier_layout import CLAIM_STEPS
+from dmarl_agent.policy import FrontierPolicy, load_policy
+from dmarl_agent.train_config import TrainConfig
+from dmarl_agent.train_frontier import train_frontier as train
+from dmarl_sim.actions import COMM, STAY
+from dmarl_sim.baselines import GAIN_WEIGHT, GridGraph
+from dmarl_sim.batch_env import BatchEnv
+from dmarl_sim.cells import AGENT_IN_RANGE, FREE, UNKNOWN
+from dmarl_sim.config import EnvConfig
+from dmarl_sim.testmaps import eval_set_maps
+
+SIZE = 30
+
+
+def open_room() -> np.ndarray:
+    """A 30 x 30 map known free in rows 10-19 and columns 0-19, unknown elsewhere."""
+    grid = np.full((1, SIZE, SIZE), UNKNOWN, dtype=np.int8)
+    grid[0, 10:20, :20] = FREE
+    return grid
+
+
+def trans_with(*cells: tuple[int, int]) -> np.ndarray:
+    trans = np.zeros((1, SIZE, SIZE), dtype=np.int8)
+    for y, x in cells:
+        trans[0, y, x] = AGENT_IN_RANGE
+    return trans
+
+
+def decide_step(grid, trans, position, memory, **kw):
+    c = candidates(grid, trans, position, memory, np.zeros(1, bool), 10.0, **kw)
+    memory.remember(np.array([STAY]), position, (grid == UNKNOWN).reshape(1, -1).sum(1))
+    return c
+
+
+def test_a_teammate_that_leaves_range_becomes_a_ghost_whose_claims_the_candidates_leave_out():
+    grid, me = open_room(), np.array([[15, 1]])
+    memory = FrontierMemory(1, SIZE, SIZE, ghost_steps=12)
+    decide_step(grid, trans_with((15, 2), (15, 12)), np.array([[15, 2]]), memory)  # in range: 10 cells
+    assert not (memory.ghosts[..., 2] >= 0).any(), "a teammate in range is no ghost"
+    claimed_seen = []
+    for _ in range(8):  # then it is out of sight: a ghost where it was last seen walks on for it
+        c = decide_step(grid, trans_with((15, 1)), me, memory)  # both moved apart: it is out of range
+        live = memory.ghosts[0][memory.ghosts[0, :, 2] >= 0]
+        assert len(live) == 1 and live[0, 2] == 1, "one ghost, born the step the teammate was gone"
+        claimed = memory.claimed_at[0] > memory.t[0] - CLAIM_STEPS
+        assert not (claimed & (grid[0] != UNKNOWN)).any(), "a ghost claims unknown cells only"
+        assert not (c.unknown[0] & claimed).any(), "claimed cells are not the agent's to explore"
+        claimed_seen.append(int(claimed.sum()))
+    assert claimed_seen[-1] > 0 and claimed_seen == sorted(claimed_seen), "the claims grow as the ghost walks"
+    ys, xs = np.nonzero(claimed)
+    assert np.maximum(np.abs(ys - 15), np.abs(xs - 12)).max() <= 8 + 2, "within its walk and sensing window"
+    pick = tuple(c.cells[0, UTILITY_SLOT].tolist())
+    window = c.unknown[0, max(pick[0] - 1, 0):pick[0] + 2, max(pick[1] - 1, 0):pick[1] + 2]
+    assert window.any(), "the utility pick borders an unclaimed unknown cell"
+
+    # a comm that brought cells: the claims go (the maps now say what the team knows), the ghost stays
+    memory.last_action[:] = COMM
+    memory.unknown_at_comm[:] = int((grid == UNKNOWN).sum()) + 5
+    decide_step(grid, trans_with((15, 1)), me, memory)
+    assert (memory.claimed_at[0] >= memory.t[0] - 1).sum() <= 25, "only the ghost's step after the comm claims"
+    for _ in range(12):
+        decide_step(grid, trans_with((15, 1)), me, memory)
+    assert not (memory.ghosts[..., 2] >= 0).any(), "a ghost lasts ghost_steps steps"
+
+
+def test_a_ghost_that_would_be_in_range_is_dropped():
+    grid, me = open_room(), np.array([[15, 8]])
+    memory = FrontierMemory(1, SIZE, SIZE, ghost_steps=30)
+    decide_step(grid, trans_with((15, 8), (15, 17)), me, memory)
+    decide_step(grid, trans_with((15, 8)), me, memory)  # gone from sight while 9 cells away: it would be seen
+    assert not (memory.ghosts[..., 2] >= 0).any()
+    with pytest.raises(ValueError, match="ghost_steps must be >= 0"):
+        FrontierMemory(1, SIZE, SIZE, ghost_steps=-1)
+
+
+def test_random_ties_draw_among_the_cells_tied_for_the_utility_and_old_models_keep_the_lowest_index():
+    grid = np.full((1, SIZE, SIZE), UNKNOWN, dtype=np.int8)
+    grid[0, 10:21, 10:21] = FREE  # a known square in the unknown: its rim cells tie in pairs and more
+    me = np.array([[15, 15]])
+    d, _ = GridGraph(SIZE, SIZE).distances(grid[0], np.array([15 * SIZE + 15]))
+    unknown = grid[0] == UNKNOWN
+    keys = {}
+    for y, x in np.ndindex(SIZE, SIZE):
+        if grid[0, y, x] == FREE and unknown[max(0, y - 1):y + 2, max(0, x - 1):x + 2].any():
+            keys[y, x] = d[0, y * SIZE + x] - GAIN_WEIGHT * unknown[max(0, y - 2):y + 3, max(0, x - 2):x + 3].sum()
+    best = min(keys.values())
+    tied = sorted(cell for cell, key in keys.items() if key == best)  # row-major
+    assert len(tied) == 4, "the four corners of the square"
+
+    def pick(u: float, random_ties: bool) -> tuple[int, int]:
+        memory = FrontierMemory(1, SIZE, SIZE, random_ties=random_ties)
+        c = candidates(grid, trans_with((15, 15)), me, memory, np.zeros(1, bool), 10.0, np.array([u]))
+        return tuple(c.cells[0, UTILITY_SLOT].tolist())
+
+    assert [pick(u, True) for u in (0.0, 0.3, 0.6, 0.99)] == tied
+    assert {pick(u, False) for u in (0.0, 0.6, 0.99)} == {tied[0]}, "without random ties: the lowest index"
+
+
+def test_a_model_with_ghosts_and_random_ties_records_them_and_the_deployed_brains_decide_as_evaluation(tmp_path):
+    from dmarl_agent.agent_node import AgentBrain
+
+    tc = TrainConfig(env=EnvConfig(grid_size=16, horizon=40), action_space="frontier", team_sizes="3",
+                     imitation_iterations=1, ghost_steps=6, random_ties=True, total_steps=2 * 4 * 40 * 3,
+                     num_worlds=4, hidden=16, epochs=1, eval_interval=10, eval_maps=1, eval_horizon=40,
+                     checkpoint_interval=1, out=str(tmp_path / "m"), log_tensorboard=False, threads=1,
+                     eval_at_end=False)
+    train(tc, log=lambda *_: None)
+    meta = json.loads((tmp_path / "m" / "config.json").read_text())
+    assert meta["ghost_steps"] == 6 and meta["random_ties"] is True
+    loaded = load_policy(tmp_path / "m")
+    assert (loaded.ghost_steps, loaded.random_ties) == (6, True)
+
+    cfg = EnvConfig(num_agents=3, grid_size=30, horizon=120)
+    case = eval_set_maps("rect", 1, cfg)[0]
+    policy = FrontierPolicy(loaded.actor, cfg, mode="greedy", ghost_steps=6, random_ties=True)
+    env = BatchEnv(cfg, 1, autoreset=False)
+    obs = env.reset(maps=[case.grid], starts=[case.starts])
+    policy.reset(env)
+    brains = [AgentBrain(FrontierPolicy(loaded.actor, cfg, mode="greedy", ghost_steps=6, random_ties=True), k)
+              for k in range(3)]
+    ghosts_seen = 0
+    for _ in range(cfg.horizon):
+        mine = []
+        for k, brain in enumerate(brains):
+            maps = obs.maps[0, k]
+            brain.observe(maps[0], maps[2], tuple(obs.position[0, k]))
+            brain.merge(maps[1])  # what the radio brought (the env's global map holds every merge)
+            brain.note_position()
+            mine.append(brain.decide())
+        actions = policy.act(obs)
+        assert mine == actions[0].tolist(), "the deployed brains decide as evaluation does"
+        ghosts_seen += int((policy.memory.ghosts[..., 2] >= 0).sum())
+        obs, _, term, trunc, _ = env.step(actions)
+        if term[0] or trunc[0]:
+            break
+    assert ghosts_seen > 0, "the run had teammates out of range"
+    with pytest.raises(ValueError, match="--ghost-steps needs --action-space frontier"):
+        TrainConfig(ghost_steps=4).validate()
+    with pytest.raises(ValueError, match="--random-ties needs --action-space frontier"):
+        TrainConfig(random_ties=True).validate()
