@@ -11,10 +11,11 @@ rank, then distance - GAIN_WEIGHT x unknown cells in its sensing window, the `mi
 heuristic computes is a fair feature (issue #12), and the policy learns whether to follow it.
 Everything an agent uses is its own: its global map, its transmission map (teammates within r_c now),
 what it saw of teammates before (sightings, aged) and its own clock. A model trained with ghosts (`ghost_steps`)
-also simulates, for that many steps, each teammate that left its range, moving on its own map as the utility rule
-would; the unknown cells such a ghost would see count as claimed (not offered, not counted as gain) until a comm
-brings the real maps or CLAIM_STEPS pass: without them an agent walks into areas a teammate it lost sight of is
-already mapping, the largest waste docs/training.md measured. No agent index and no team size enters a
+also simulates, for that many steps, each teammate that left its range, moving on its own map to the frontier
+cell of least distance - GAIN_WEIGHT x unknown cells in its window; the unknown cells such a ghost would see
+count as claimed (not offered, not counted as gain) until a comm brings the real maps or CLAIM_STEPS pass:
+without them an agent walks into areas a teammate it lost sight of is already mapping, the largest waste
+docs/training.md measured. No agent index and no team size enters a
 feature, so one network runs for any team and any map size. All worlds and agents are computed in one call over
 the (M, H, W) stack, M = worlds x agents; the per-cell work (BFS, tiles, the utility pick) is compiled
 (`frontier_scan`).

@@ -181,7 +181,8 @@ def scan_candidates(free, unknown, position, mates, mates_valid, sighted, block,
 @numba.njit(cache=True)
 def advance_ghosts(free, unknown, claimed_at, ghosts, t, claim_after, sense_radius, gain_weight):
     """One step of each row's ghosts: a teammate that left range, simulated on the agent's own map as the
-    `minpos-gain` rule would move it, claiming the unknown cells of its sensing window as it goes.
+    utility of the `minpos-gain` rule (without its rank) would move it, claiming the unknown cells of its sensing
+    window as it goes.
     free, unknown: (M, H, W) bool, the agent's map; claimed_at: (M, H, W) int64, the step a ghost claimed a cell
     (claims made at or after step claim_after[m] count), updated in place; t: (M,) each row's step;
     ghosts: (M, G, 3) int64 [y, x, born], born < 0 for an empty slot, moved in place.
