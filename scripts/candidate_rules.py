@@ -12,38 +12,29 @@ import argparse
 
 import numpy as np
 
-from dmarl_agent.frontier import FrontierMemory, candidates, choices_to_actions
-from dmarl_agent.frontier_layout import COMM_CHOICE, COMM_PHASES, STAY_CHOICE, UTILITY_SLOT
-from dmarl_agent.policy import FrontierPolicy
+from dmarl_agent.frontier import FrontierActor
+from dmarl_agent.frontier_layout import COMM_PHASES
+from dmarl_agent.policy import FrontierPolicy, act_frontier_batch
 from dmarl_agent.run import validation_maps
-from dmarl_sim.actions import COMM
-from dmarl_sim.cells import UNKNOWN
 from dmarl_sim.config import EnvConfig
 from dmarl_sim.evaluation import EVAL_HORIZON, evaluate
 
 
 class UtilityRule(FrontierPolicy):
-    """The utility candidate every step, comm every `period` steps: a FrontierPolicy with no actor."""
+    """The utility candidate every step, comm every `period` steps: the `--teacher-target utility` warm start's
+    teacher, acting on its own (an untrained actor; its logits are not used)."""
 
     def __init__(self, cfg: EnvConfig, period: int, seed: int, ghost_steps: int, random_ties: bool):
-        super().__init__(None, cfg, name="utility rule", mode="greedy", seed=seed, ghost_steps=ghost_steps,
-                         random_ties=random_ties)
+        super().__init__(FrontierActor(), cfg, name="utility rule", mode="greedy", seed=seed, teacher=True,
+                         ghost_steps=ghost_steps, random_ties=random_ties)
         self.period = period
 
     def act(self, obs):
         B, N = obs.position.shape[:2]
-        M = B * N
         u = np.array([r.random(2) for r in self.rngs])  # the draws a FrontierPolicy makes: choice, planner
-        maps = obs.maps.reshape(M, 3, *obs.maps.shape[-2:])
-        position, mask = obs.position.reshape(M, 2), obs.action_mask.reshape(M, -1)
-        comm_allowed = mask[:, COMM].astype(bool)
-        memory: FrontierMemory = self.memory
-        c = candidates(maps[:, 1], maps[:, 2], position, memory, comm_allowed, self.env.cfg.comm_cells, u[:, 1])
-        choice = np.where(c.valid[:, UTILITY_SLOT].numpy(), UTILITY_SLOT, STAY_CHOICE)
-        choice[comm_allowed & (memory.t % self.period == 0)] = COMM_CHOICE
-        actions = choices_to_actions(c, choice, position, mask, memory.collided(position), u[:, 1], memory.target)
-        memory.remember(actions, position, (maps[:, 1] == UNKNOWN).reshape(M, -1).sum(1))
-        return actions.reshape(B, N)
+        d = act_frontier_batch(self.actor, self.memory, obs, None, u[:, 1], self.env.cfg.comm_cells, teacher=True,
+                               teacher_target="utility", teacher_comm_period=self.period)
+        return d.actions.reshape(B, N)
 
 
 def main() -> None:
