@@ -1,10 +1,12 @@
 """What the frontier candidates' own rules are worth, without any learning: every agent takes the utility candidate
 (the minpos-gain rule over its frontier cells, `dmarl_agent.frontier`) every step and communicates every P steps
-of the shared clock when a teammate is in range, with or without random ties and ghosts, on the trainers'
-validation maps (never the test or paired maps: these rules are picked here).
+of the shared clock when a teammate is in range (or, with P = 0, when a teammate arrives in range), with or without
+random ties, ghosts and teammates' windows, on the trainers' validation maps (never the test or paired maps: these
+rules are picked here).
 
     .venv/bin/python scripts/candidate_rules.py --maps 400
     .venv/bin/python scripts/candidate_rules.py --maps 400 --random-ties --ghost-steps 20
+    .venv/bin/python scripts/candidate_rules.py --maps 400 --random-ties --ghost-steps 20 --mate-windows --period 0
 
 A measurement for docs/training.md (issue 21), not a policy: the learned actors start from these candidates."""
 
@@ -13,7 +15,7 @@ import argparse
 import numpy as np
 
 from dmarl_agent.frontier import FrontierActor
-from dmarl_agent.frontier_layout import COMM_PHASES
+from dmarl_agent.frontier_layout import COMM_PHASES, CandidateRules
 from dmarl_agent.policy import FrontierPolicy, act_frontier_batch
 from dmarl_agent.run import validation_maps
 from dmarl_sim.config import EnvConfig
@@ -24,9 +26,9 @@ class UtilityRule(FrontierPolicy):
     """The utility candidate every step, comm every `period` steps: the `--teacher-target utility` warm start's
     teacher, acting on its own (an untrained actor; its logits are not used)."""
 
-    def __init__(self, cfg: EnvConfig, period: int, seed: int, ghost_steps: int, random_ties: bool):
+    def __init__(self, cfg: EnvConfig, period: int, seed: int, rules: CandidateRules):
         super().__init__(FrontierActor(), cfg, name="utility rule", mode="greedy", seed=seed, teacher=True,
-                         ghost_steps=ghost_steps, random_ties=random_ties)
+                         rules=rules)
         self.period = period
 
     def act(self, obs):
@@ -40,17 +42,22 @@ class UtilityRule(FrontierPolicy):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--maps", type=int, default=400, help="validation maps")
-    parser.add_argument("--period", type=int, default=5, help="steps of the shared clock between comm decisions")
+    parser.add_argument("--period", type=int, default=5,
+                        help="steps of the shared clock between comm decisions; 0: when a teammate arrives in range")
     parser.add_argument("--ghost-steps", type=int, default=0, help="how long a teammate out of range is simulated")
     parser.add_argument("--random-ties", action="store_true", help="the utility pick breaks ties at random")
+    parser.add_argument("--mate-windows", action="store_true",
+                        help="the sensing windows of teammates seen in range count as known to the team")
     parser.add_argument("--seed", type=int, default=0, help="the agents' random streams")
     args = parser.parse_args()
-    if args.period < 1 or COMM_PHASES % args.period:
-        parser.error(f"--period must divide {COMM_PHASES}, got {args.period}")
+    if args.period < 0 or (args.period and COMM_PHASES % args.period):
+        parser.error(f"--period must be 0 or divide {COMM_PHASES}, got {args.period}")
     cfg = EnvConfig().replace(horizon=EVAL_HORIZON)
-    rule = UtilityRule(cfg, args.period, args.seed, args.ghost_steps, args.random_ties)
+    rules = CandidateRules(args.ghost_steps, args.random_ties, args.mate_windows)
+    rule = UtilityRule(cfg, args.period, args.seed, rules)
     result = evaluate(rule, cfg, validation_maps(cfg, args.maps), record=None)
-    print(f"utility rule, comm every {args.period}, ghost_steps {args.ghost_steps}, random ties {args.random_ties}, "
+    comm = f"every {args.period} steps" if args.period else "on arrival"
+    print(f"utility rule, comm {comm}, {rules}, "
           f"seed {args.seed}: {result['n_steps']['mean']:.2f} steps on {args.maps} validation maps, robustness "
           f"{result['robustness']:.2f}, comm share {result['action_shares']['comm']:.3f}")
 

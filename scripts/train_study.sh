@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The training runs behind models/: the four reward cases (seed 0), case 4 with seeds 1 and 2, the plain
-# variant and the frontier-selection seeds (case 4, case 5 and case 5 with ghosts, three each), each with the same budget, two at a time with one torch thread each (2 cores). Resumable: a run
+# variant and the frontier-selection seeds (case 4, case 5, case 5 with ghosts and with teammates' windows, three
+# each), each with the same budget, two at a time with one torch thread each (2 cores). Resumable: a run
 # whose model folder has a checkpoint continues with --resume.
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -49,3 +50,15 @@ frontier5g() {  # name, seed
 }
 frontier5g case5_ghosts 0 & frontier5g case5_ghosts_seed1 1 & wait
 frontier5g case5_ghosts_seed2 2
+# the same, where the cells in the sensing window of a teammate seen in range count as the team's and the teacher
+# communicates when a teammate arrives in range (the actor's arrival input; both picked with
+# scripts/candidate_rules.py on the validation maps)
+frontier5m() {  # name, seed
+  STEPS=633600 run "$1" --seed "$2" --action-space frontier --team-sizes 2,4,8 --imitation-iterations 6 \
+    --num-worlds 8 --horizon 400 --no-comm-without-gain-is-stay --hidden 64 --lr 2e-4 --critic-lr 5e-4 \
+    --case 5 --gamma 1.0 --hold-steps 8 --teacher-comm-period 0 --teacher-target utility --ghost-steps 20 \
+    --random-ties --mate-windows --frontier-learner es --es-pairs 4 --es-sigma 0.5 --es-lr 0.15 \
+    --es-search is_nearest,is_minpos,is_utility_pick,stay,comm --eval-interval 4 --checkpoint-interval 2
+}
+frontier5m case5_mates 0 & frontier5m case5_mates_seed1 1 & wait
+frontier5m case5_mates_seed2 2

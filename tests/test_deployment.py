@@ -165,7 +165,7 @@ def test_a_map_from_an_agent_out_of_range_never_enters(tmp_path):
     close(node)
 
 
-FRONTIER_MODEL = ROOT / "models" / "case5_ghosts"  # the main job's model: held targets, ghosts, random ties
+FRONTIER_MODEL = ROOT / "models" / "case5_mates"  # the main job's model: held targets, ghosts, ties, mate windows
 
 
 def test_a_frontier_model_deploys_for_another_team_size_and_equals_eval(tmp_path):

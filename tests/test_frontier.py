@@ -2,6 +2,7 @@
 and map size, and a real (tiny) training run with its checkpoint."""
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +24,7 @@ from dmarl_agent.frontier import (
     choice_mask,
     first_steps,
 )
-from dmarl_agent.frontier_layout import NUM_CHOICES
+from dmarl_agent.frontier_layout import CONTEXT_FEATURES, NUM_CHOICES
 from dmarl_agent.frontier_scan import wavefront
 from dmarl_agent.policy import FrontierPolicy, load_policy
 from dmarl_agent.train_config import TrainConfig
@@ -133,7 +134,7 @@ def test_actor_is_equivariant_to_the_order_of_candidates():
     torch.manual_seed(0)
     actor = FrontierActor(32).eval()
     feats = torch.randn(3, MAX_CANDIDATES, CANDIDATE_FEATURES)
-    context = torch.randn(3, 17)
+    context = torch.randn(3, CONTEXT_FEATURES)
     mask = torch.ones(3, NUM_CHOICES, dtype=torch.bool)
     mask[1, 5:MAX_CANDIDATES] = False
     perm = torch.randperm(MAX_CANDIDATES)
@@ -149,7 +150,7 @@ def test_the_preference_term_adds_to_the_logits_per_row():
     actor = FrontierActor(16).eval()
     with torch.no_grad():
         actor.preference.copy_(torch.linspace(-1, 1, PREFERENCE_SIZE))
-    feats, context = torch.rand(3, MAX_CANDIDATES, CANDIDATE_FEATURES), torch.randn(3, 17)
+    feats, context = torch.rand(3, MAX_CANDIDATES, CANDIDATE_FEATURES), torch.randn(3, CONTEXT_FEATURES)
     mask = torch.ones(3, NUM_CHOICES, dtype=torch.bool)
     rows = actor.preference.detach().expand(3, -1).clone()
     rows[1, 2] += 4.0  # row 1 weighs feature 2 (the unknown share of a target's window) 4 more
@@ -213,10 +214,18 @@ def test_a_tiny_frontier_training_run_writes_a_model_any_team_can_load(tmp_path)
     for f in out.iterdir():
         if f.is_file():
             (older / f.name).write_bytes(f.read_bytes())
-    (older / meta["weights_dir"]).symlink_to(out / meta["weights_dir"])
+    shutil.copytree(out / meta["weights_dir"], older / meta["weights_dir"])
     meta["layout"] = {"kind": "frontier", "block": 5, "candidates": 16}
     (older / "config.json").write_text(json.dumps(meta))
     with pytest.raises(CheckpointError, match="16 candidates with 10 features.*retrain"):
+        load_policy(older)
+    meta["layout"] = {"kind": "frontier", "block": 5, "candidates": 17, "features": 11, "context": 12}
+    (older / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="layout.context is 12; this version reads 17 or 18"):
+        load_policy(older)
+    del meta["layout"]["context"]  # a model from before the arrival input reads 17: these weights take 18
+    (older / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match=r"ctx.0.weight has shape \(16, 18\), the network needs \(16, 17\)"):
         load_policy(older)
 
 
@@ -340,7 +349,7 @@ def test_the_warm_start_teacher_communicates_on_its_own_period():
                                teacher_comm_period=period)
         chose[clock, period] = (d.actions == COMM).tolist()
     assert chose == {(5, 5): [True, True], (5, 10): [False, False], (10, 5): [True, True], (10, 10): [True, True]}
-    with pytest.raises(ValueError, match="--teacher-comm-period must divide 10"):
+    with pytest.raises(ValueError, match="--teacher-comm-period must be 0 \\(on arrival\\) or divide 10"):
         TrainConfig(action_space="frontier", teacher_comm_period=4).validate()
 
 

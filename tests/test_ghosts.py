@@ -1,5 +1,6 @@
-"""What a frontier agent assumes about teammates it no longer sees (ghosts and their claims), and how its utility
-candidate breaks ties: the rules themselves, and that the deployed brain follows them step for step."""
+"""What a frontier agent assumes about teammates it sees (the cells their sensing windows covered, their arrival in
+range) and no longer sees (ghosts and their claims), and how its utility candidate breaks ties: the rules
+themselves (`CandidateRules`), and that the deployed brain follows them step for step."""
 
 import json
 
@@ -7,7 +8,7 @@ import numpy as np
 import pytest
 
 from dmarl_agent.frontier import UTILITY_SLOT, FrontierMemory, candidates
-from dmarl_agent.frontier_layout import CLAIM_STEPS
+from dmarl_agent.frontier_layout import CLAIM_STEPS, CONTEXT_FEATURES, CandidateRules
 from dmarl_agent.policy import FrontierPolicy, load_policy
 from dmarl_agent.train_config import TrainConfig
 from dmarl_agent.train_frontier import train_frontier as train
@@ -43,7 +44,7 @@ def decide_step(grid, trans, position, memory, **kw):
 
 def test_a_teammate_that_leaves_range_becomes_a_ghost_whose_claims_the_candidates_leave_out():
     grid, me = open_room(), np.array([[15, 1]])
-    memory = FrontierMemory(1, SIZE, SIZE, ghost_steps=12)
+    memory = FrontierMemory(1, SIZE, SIZE, CandidateRules(ghost_steps=12))
     decide_step(grid, trans_with((15, 2), (15, 12)), np.array([[15, 2]]), memory)  # in range: 10 cells
     assert not (memory.ghosts[..., 2] >= 0).any(), "a teammate in range is no ghost"
     claimed_seen = []
@@ -74,12 +75,12 @@ def test_a_teammate_that_leaves_range_becomes_a_ghost_whose_claims_the_candidate
 
 def test_a_ghost_that_would_be_in_range_is_dropped():
     grid, me = open_room(), np.array([[15, 8]])
-    memory = FrontierMemory(1, SIZE, SIZE, ghost_steps=30)
+    memory = FrontierMemory(1, SIZE, SIZE, CandidateRules(ghost_steps=30))
     decide_step(grid, trans_with((15, 8), (15, 17)), me, memory)
     decide_step(grid, trans_with((15, 8)), me, memory)  # gone from sight while 9 cells away: it would be seen
     assert not (memory.ghosts[..., 2] >= 0).any()
     with pytest.raises(ValueError, match="ghost_steps must be >= 0"):
-        FrontierMemory(1, SIZE, SIZE, ghost_steps=-1)
+        CandidateRules(ghost_steps=-1)
 
 
 def test_random_ties_draw_among_the_cells_tied_for_the_utility_and_old_models_keep_the_lowest_index():
@@ -97,7 +98,7 @@ def test_random_ties_draw_among_the_cells_tied_for_the_utility_and_old_models_ke
     assert len(tied) == 4, "the four corners of the square"
 
     def pick(u: float, random_ties: bool) -> tuple[int, int]:
-        memory = FrontierMemory(1, SIZE, SIZE, random_ties=random_ties)
+        memory = FrontierMemory(1, SIZE, SIZE, CandidateRules(random_ties=random_ties))
         c = candidates(grid, trans_with((15, 15)), me, memory, np.zeros(1, bool), 10.0, np.array([u]))
         return tuple(c.cells[0, UTILITY_SLOT].tolist())
 
@@ -105,27 +106,79 @@ def test_random_ties_draw_among_the_cells_tied_for_the_utility_and_old_models_ke
     assert {pick(u, False) for u in (0.0, 0.6, 0.99)} == {tied[0]}, "without random ties: the lowest index"
 
 
-def test_a_model_with_ghosts_and_random_ties_records_them_and_the_deployed_brains_decide_as_evaluation(tmp_path):
+def test_the_windows_of_teammates_seen_in_range_are_left_to_them_and_remembered():
+    grid, me = open_room(), np.array([[15, 5]])
+    memory = FrontierMemory(1, SIZE, SIZE, CandidateRules(mate_windows=True))
+    plain = decide_step(grid, trans_with((15, 5), (11, 18)), me, FrontierMemory(1, SIZE, SIZE))
+    c = decide_step(grid, trans_with((15, 5), (11, 18)), me, memory)  # a teammate near the room's top right corner
+    window = np.zeros((SIZE, SIZE), dtype=bool)
+    window[9:14, 16:21] = True
+    assert (plain.unknown[0] & window).sum() == 5 + 4, "row 9 and column 20 of its window are unknown to me"
+    assert not (c.unknown[0] & window).any(), "the cells its window covers are known to the team"
+    assert (c.unknown[0] == (plain.unknown[0] & ~window)).all(), "and no other cell"
+    assert not (c.valid[0] & (c.cells[0, :, 0] <= 10) & (c.cells[0, :, 1] >= 17)).any(), "no target beside them"
+    c = decide_step(grid, trans_with((15, 5)), me, memory)  # it left range: what it sensed stays the team's
+    assert not (c.unknown[0] & window).any()
+    shut = grid.copy()
+    held = FrontierMemory(1, SIZE, SIZE, CandidateRules(mate_windows=True))
+    shut[0, 10:20, :] = FREE  # a band across the map
+    held.mate_sensed[0] = shut[0] == UNKNOWN  # every unknown cell is in a teammate's windows
+    c = decide_step(shut, trans_with((15, 5)), me, held)
+    assert c.valid[0].any(), "where teammates hold every frontier, the agent goes on with all of them"
+
+
+def test_a_teammate_arriving_in_range_is_an_input_both_agents_see_and_the_teacher_comms_on_it():
+    from dmarl_agent.frontier import FrontierActor
+    from dmarl_agent.policy import act_frontier
+
+    grid = open_room()
+    memory = FrontierMemory(2, SIZE, SIZE)
+    me = np.array([[15, 2], [15, 10]])
+    far, near = np.zeros((2, SIZE, SIZE), np.int8), np.zeros((2, SIZE, SIZE), np.int8)
+    near[0, 15, 10] = near[1, 15, 2] = AGENT_IN_RANGE  # each sees the other
+    arrived = []
+    for trans in (far, near, near, far, near):
+        c = candidates(np.repeat(grid, 2, 0), trans, me, memory, np.ones(2, bool), 10.0)
+        arrived.append(c.arrived.tolist())
+        assert (c.context[:, CONTEXT_FEATURES - 1].numpy() == c.arrived).all(), "the actor's last context input"
+    assert arrived == [[False, False], [True, True], [False, False], [False, False], [True, True]]
+
+    mask = np.ones((2, 10), dtype=bool)
+    teacher = FrontierMemory(2, SIZE, SIZE)
+    comms = []
+    for trans in (far, near, near):
+        d = act_frontier(FrontierActor(16), teacher, np.repeat(grid, 2, 0), trans, me, mask, None, np.zeros(2),
+                         10.0, teacher=True, teacher_target="utility", teacher_comm_period=0)
+        comms.append((d.actions == COMM).tolist())
+    assert comms == [[False, False], [True, True], [False, False]], "comm on arrival only"
+    with pytest.raises(ValueError, match="--teacher-comm-period must be 0"):
+        TrainConfig(action_space="frontier", teacher_comm_period=-1).validate()
+
+
+def test_a_model_with_its_candidate_rules_records_them_and_the_deployed_brains_decide_as_evaluation(tmp_path):
     from dmarl_agent.agent_node import AgentBrain
 
     tc = TrainConfig(env=EnvConfig(grid_size=16, horizon=40), action_space="frontier", team_sizes="3",
-                     imitation_iterations=1, ghost_steps=6, random_ties=True, total_steps=2 * 4 * 40 * 3,
+                     imitation_iterations=1, ghost_steps=6, random_ties=True, mate_windows=True,
+                     teacher_comm_period=0, total_steps=2 * 4 * 40 * 3,
                      num_worlds=4, hidden=16, epochs=1, eval_interval=10, eval_maps=1, eval_horizon=40,
                      checkpoint_interval=1, out=str(tmp_path / "m"), log_tensorboard=False, threads=1,
                      eval_at_end=False)
     train(tc, log=lambda *_: None)
     meta = json.loads((tmp_path / "m" / "config.json").read_text())
-    assert meta["ghost_steps"] == 6 and meta["random_ties"] is True
+    assert (meta["ghost_steps"], meta["random_ties"], meta["mate_windows"]) == (6, True, True)
+    assert meta["layout"]["context"] == CONTEXT_FEATURES
     loaded = load_policy(tmp_path / "m")
-    assert (loaded.ghost_steps, loaded.random_ties) == (6, True)
+    rules = CandidateRules(ghost_steps=6, random_ties=True, mate_windows=True)
+    assert loaded.rules == rules
 
     cfg = EnvConfig(num_agents=3, grid_size=30, horizon=120)
     case = eval_set_maps("rect", 1, cfg)[0]
-    policy = FrontierPolicy(loaded.actor, cfg, mode="greedy", ghost_steps=6, random_ties=True)
+    policy = FrontierPolicy(loaded.actor, cfg, mode="greedy", rules=rules)
     env = BatchEnv(cfg, 1, autoreset=False)
     obs = env.reset(maps=[case.grid], starts=[case.starts])
     policy.reset(env)
-    brains = [AgentBrain(FrontierPolicy(loaded.actor, cfg, mode="greedy", ghost_steps=6, random_ties=True), k)
+    brains = [AgentBrain(FrontierPolicy(loaded.actor, cfg, mode="greedy", rules=rules), k)
               for k in range(3)]
     ghosts_seen = 0
     for _ in range(cfg.horizon):
@@ -147,3 +200,5 @@ def test_a_model_with_ghosts_and_random_ties_records_them_and_the_deployed_brain
         TrainConfig(ghost_steps=4).validate()
     with pytest.raises(ValueError, match="--random-ties needs --action-space frontier"):
         TrainConfig(random_ties=True).validate()
+    with pytest.raises(ValueError, match="--mate-windows needs --action-space frontier"):
+        TrainConfig(mate_windows=True).validate()

@@ -147,10 +147,12 @@ def _primitive_networks(meta: dict, saved: EnvConfig, model_dir: Path) -> tuple[
 
 def _frontier_networks(meta: dict, model_dir: Path) -> tuple[list[torch.nn.Module], torch.nn.Module]:
     from .frontier import FrontierActor, FrontierCritic, TeamCritic
+    from .frontier_layout import LEGACY_CONTEXT_FEATURES
 
     check_frontier_layout(meta, model_dir)
-    critic = TeamCritic(meta["hidden"]) if meta.get("critic") == "team" else FrontierCritic(meta["hidden"])
-    return [FrontierActor(meta["hidden"])], critic
+    hidden, context = meta["hidden"], meta["layout"].get("context", LEGACY_CONTEXT_FEATURES)
+    critic = TeamCritic(hidden, context) if meta.get("critic") == "team" else FrontierCritic(hidden, context)
+    return [FrontierActor(hidden, context)], critic
 
 
 # ----------------------------------------------------------------- training states for --resume

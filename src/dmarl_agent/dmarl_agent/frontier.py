@@ -15,10 +15,13 @@ also simulates, for that many steps, each teammate that left its range, moving o
 cell of least distance - GAIN_WEIGHT x unknown cells in its window; the unknown cells such a ghost would see
 count as claimed (not offered, not counted as gain) until a comm brings the real maps or CLAIM_STEPS pass:
 without them an agent walks into areas a teammate it lost sight of is already mapping, the largest waste
-docs/training.md measured. No agent index and no team size enters a
-feature, so one network runs for any team and any map size. All worlds and agents are computed in one call over
-the (M, H, W) stack, M = worlds x agents; the per-cell work (BFS, tiles, the utility pick) is compiled
-(`frontier_scan`).
+docs/training.md measured. A model with `mate_windows` counts the unknown cells in the sensing window of every
+teammate it sees in range as the team's (that teammate sensed them; coverage counts the union) and leaves them out
+the same way. The last context input says a teammate just arrived in range (none was within one cell of it the
+step before): both ends of a new link see it in the same step, so both can choose comm then. No agent index and no
+team size enters a feature, so one network runs for any team and any map size. All worlds and agents are computed
+in one call over the (M, H, W) stack, M = worlds x agents; the per-cell work (BFS, tiles, the utility pick) is
+compiled (`frontier_scan`).
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from dmarl_sim.actions import ACTION_DELTAS, COMM, NUM_MOVES, STAY
+from dmarl_sim.actions import ACTION_DELTAS, COMM, NUM_MOVES, STAY, window_offsets
 from dmarl_sim.baselines import GAIN_WEIGHT
 from dmarl_sim.cells import AGENT_IN_RANGE, FREE, UNKNOWN
 
@@ -40,6 +43,7 @@ from .frontier_layout import (
     COMM_CHOICE,
     COMM_PHASES,
     CONTEXT_FEATURES,
+    DEFAULT_RULES,
     DIST_SCALE,
     HOLD_CHOICE,
     MAX_CANDIDATES,
@@ -49,11 +53,13 @@ from .frontier_layout import (
     TILE_CANDIDATES,
     UTILITY_SLOT,
     WIDE_RADIUS,
+    CandidateRules,
 )
 from .networks import MASKED_LOGIT
 
 _NEVER = -1_000_000  # "never happened" step
 MOVE_DELTAS = ACTION_DELTAS[:NUM_MOVES]  # (8, 2) [dy, dx]
+SENSE_OFFSETS = window_offsets(SENSE_RADIUS)  # (25, 2) [dy, dx] of a sensing window
 MOVE_PREFERENCE = np.array([0, 4, 1, 5, 2, 6, 3, 7])  # planner ties: straight moves first, then diagonals
 
 
@@ -69,15 +75,23 @@ class Candidates:
     free: np.ndarray  # (M, H, W) bool, known free cells of the agent's global map
     unknown: np.ndarray  # (M, H, W) bool, unknown cells
     minpos_choice: np.ndarray  # (M,) index of the candidate MinPos would pick (for the warm start)
+    arrived: np.ndarray  # (M,) bool, a teammate came into range this step (`FrontierMemory.arrivals`)
+
+
+def unmatched(cells: np.ndarray, valid: np.ndarray, others: np.ndarray, others_valid: np.ndarray) -> np.ndarray:
+    """(M, P) bool: the valid cells[m, p] (M, P, 2) with none of others[m] (M, Q, 2) within one cell (a teammate
+    that was not there a step before, or is no longer)."""
+    near = np.abs(cells[:, :, None, :] - others[:, None, :, :]).max(-1) <= 1  # (M, P, Q)
+    return valid & ~(near & others_valid[:, None, :]).any(-1)
 
 
 class FrontierMemory:
     """What each of M agents remembers: its clock, its last action and cell, its last comm, where it saw
     teammates (the step of the latest sighting per cell), the target it holds (a macro-action, `hold_steps`), and
-    with `ghost_steps` > 0 the teammates that left its range (ghosts) and the unknown cells they claimed; and how
-    its utility pick breaks ties (`random_ties`)."""
+    with `rules.ghost_steps` > 0 the teammates that left its range (ghosts) and the unknown cells they claimed, with
+    `rules.mate_windows` the cells teammates in range sensed; and how its utility pick breaks ties."""
 
-    def __init__(self, num: int, height: int, width: int, ghost_steps: int = 0, random_ties: bool = False):
+    def __init__(self, num: int, height: int, width: int, rules: CandidateRules = DEFAULT_RULES):
         self.t = np.zeros(num, dtype=np.int64)
         self.last_action = np.full(num, -1, dtype=np.int64)
         self.last_position = np.full((num, 2), -1, dtype=np.int64)
@@ -86,15 +100,32 @@ class FrontierMemory:
         self.sighted = np.full((num, height, width), _NEVER, dtype=np.int64)
         self.target = np.full((num, 2), -1, dtype=np.int64)  # [y, x] of the held target, -1: none
         self.target_age = np.zeros(num, dtype=np.int64)  # steps since the target was chosen
-        if ghost_steps < 0:
-            raise ValueError(f"ghost_steps must be >= 0, got {ghost_steps}")
-        self.ghost_steps = ghost_steps
-        self.random_ties = random_ties  # the utility pick breaks ties at random (`candidates`' tie_uniforms)
-        if ghost_steps:
+        self.rules = rules
+        self.seen_mates = np.zeros((num, 1, 2), dtype=np.int64)  # teammates in range last step, padded
+        self.seen_mates_valid = np.zeros((num, 1), dtype=bool)
+        self.ghost_steps = rules.ghost_steps
+        self.random_ties = rules.random_ties  # the utility pick breaks ties at random (`candidates`' tie_uniforms)
+        if rules.ghost_steps:
             self.ghosts = np.full((num, 4, 3), -1, dtype=np.int64)  # (M, G, 3) [y, x, step it left], -1: empty
             self.claimed_at = np.full((num, height, width), _NEVER, dtype=np.int64)  # step a ghost claimed a cell
-            self.seen_mates = np.zeros((num, 1, 2), dtype=np.int64)  # teammates in range last step, padded
-            self.seen_mates_valid = np.zeros((num, 1), dtype=bool)
+        if rules.mate_windows:
+            self.mate_sensed = np.zeros((num, height, width), dtype=bool)  # cells a teammate in range sensed
+
+    def note_mate_windows(self, mates: np.ndarray, mates_valid: np.ndarray) -> None:
+        """Mark the sensing window around every teammate seen now: those cells are on the teammate's map, so known
+        to the team (coverage counts the union), even before a comm brings what they hold."""
+        mm, pp = np.nonzero(mates_valid)
+        H, W = self.mate_sensed.shape[1:]
+        y = mates[mm, pp, 0][:, None] + SENSE_OFFSETS[None, :, 0]
+        x = mates[mm, pp, 1][:, None] + SENSE_OFFSETS[None, :, 1]
+        inside = (y >= 0) & (y < H) & (x >= 0) & (x < W)
+        rows = np.broadcast_to(mm[:, None], y.shape)
+        self.mate_sensed[rows[inside], y[inside], x[inside]] = True
+
+    def arrivals(self, mates: np.ndarray, mates_valid: np.ndarray) -> np.ndarray:
+        """(M,) bool: a teammate is in range now with none within one cell of it last step (it just came into
+        range, or back: what it carries is new). Symmetric for two agents, so both can choose comm at once."""
+        return unmatched(mates, mates_valid, self.seen_mates, self.seen_mates_valid).any(1)
 
     def follow_ghosts(self, mates: np.ndarray, mates_valid: np.ndarray, position: np.ndarray, comm_cells: float,
                       unknown_now: np.ndarray) -> None:
@@ -103,15 +134,13 @@ class FrontierMemory:
         drop the ghosts that would be in range (the real ones would be seen) or older than ghost_steps."""
         news = (self.last_action == COMM) & (unknown_now < self.unknown_at_comm)
         self.claimed_at[news] = _NEVER
-        prev, prev_valid = self.seen_mates, self.seen_mates_valid
-        near = np.abs(prev[:, :, None, :] - mates[:, None, :, :]).max(-1) <= 1  # (M, P_prev, P_now)
-        for m, p in zip(*np.nonzero(prev_valid & ~(near & mates_valid[:, None, :]).any(-1))):
+        prev = self.seen_mates
+        for m, p in zip(*np.nonzero(unmatched(prev, self.seen_mates_valid, mates, mates_valid))):
             free_slots = np.flatnonzero(self.ghosts[m, :, 2] < 0)
             if free_slots.size == 0:
                 self.ghosts = np.concatenate([self.ghosts, np.full_like(self.ghosts[:, :1], -1)], 1)
                 free_slots = [self.ghosts.shape[1] - 1]
             self.ghosts[m, free_slots[0]] = (prev[m, p, 0], prev[m, p, 1], self.t[m])
-        self.seen_mates, self.seen_mates_valid = mates.copy(), mates_valid.copy()
         offset = self.ghosts[:, :, :2] - position[:, None, :]
         gone = ((offset**2).sum(-1) <= comm_cells**2) | (self.t[:, None] - self.ghosts[:, :, 2] >= self.ghost_steps)
         self.ghosts[gone & (self.ghosts[:, :, 2] >= 0)] = -1
@@ -151,13 +180,18 @@ def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, 
 
     free, unknown = global_map == FREE, global_map == UNKNOWN
     unknown_now = unknown.reshape(M, -1).sum(1)
-    open_unknown = unknown  # the unknown cells no ghost claims: what the candidates are about
+    open_unknown = unknown  # the unknown cells no teammate holds or claims: what the candidates are about
+    if memory.rules.mate_windows:
+        memory.note_mate_windows(mates, mates_valid)
+        open_unknown = unknown & ~memory.mate_sensed
+    arrived = memory.arrivals(mates, mates_valid)
     if memory.ghost_steps:
         memory.follow_ghosts(mates, mates_valid, position, comm_cells, unknown_now)
         claim_after = memory.t - CLAIM_STEPS + 1
         advance_ghosts(free, unknown, memory.claimed_at, memory.ghosts, memory.t, claim_after, SENSE_RADIUS,
                        GAIN_WEIGHT)
-        open_unknown = unknown & (memory.claimed_at < claim_after[:, None, None])
+        open_unknown = open_unknown & (memory.claimed_at < claim_after[:, None, None])
+    memory.seen_mates, memory.seen_mates_valid = mates.copy(), mates_valid.copy()
 
     ties = np.full(M, -1.0)  # < 0: the lowest index, as every model before random ties was trained
     if memory.random_ties and tie_uniforms is not None:
@@ -171,7 +205,7 @@ def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, 
 
     scanned = scan(slice(None), open_unknown)
     none = H * W + 1  # "no frontier cell" distance
-    if memory.ghost_steps:  # where the ghosts claimed every frontier, the agent goes on with all of them
+    if open_unknown is not unknown:  # where teammates hold every frontier, the agent goes on with all of them
         rows = np.flatnonzero((scanned[2] >= none).all(1))
         if rows.size:
             for out, part in zip(scanned, scan(rows, unknown)):
@@ -229,9 +263,9 @@ def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, 
         memory.collided(position),
         valid.sum(1) / MAX_CANDIDATES,
         np.minimum(np.maximum(new_since_comm, 0), 200) / 200.0,
-    ], 1), phase], 1).astype(np.float32)
+    ], 1), phase, arrived[:, None]], 1).astype(np.float32)
     return Candidates(torch.from_numpy(cells), torch.from_numpy(valid), torch.from_numpy(features),
-                      torch.from_numpy(context), dist, free, unknown, minpos_choice)
+                      torch.from_numpy(context), dist, free, unknown, minpos_choice, arrived)
 
 
 def choice_mask(c: Candidates, comm_allowed: np.ndarray) -> torch.Tensor:
@@ -308,14 +342,15 @@ class CandidateEncoder(nn.Module):
     """Candidates and context -> per-candidate embeddings (one self-attention layer, padding masked) and a
     pooled agent embedding. Permutation-equivariant over candidates; no agent index anywhere."""
 
-    def __init__(self, hidden: int):
+    def __init__(self, hidden: int, context_features: int = CONTEXT_FEATURES):
         super().__init__()
+        self.context_features = context_features  # a model trained before an input was added reads the first ones
         self.cand = _mlp(CANDIDATE_FEATURES, hidden, hidden)
-        self.ctx = _mlp(CONTEXT_FEATURES, hidden, hidden)
+        self.ctx = _mlp(context_features, hidden, hidden)
         self.attn = nn.MultiheadAttention(hidden, 4, batch_first=True)
 
     def forward(self, feats: torch.Tensor, context: torch.Tensor, valid: torch.Tensor):
-        ctx = self.ctx(context)
+        ctx = self.ctx(context[..., :self.context_features])
         e = torch.relu(self.cand(feats) + ctx[:, None])
         pad = ~valid
         pad = pad & ~(pad.all(1, keepdim=True) & (torch.arange(pad.shape[1]) == 0))  # a row with none keeps one key
@@ -344,9 +379,9 @@ class FrontierActor(nn.Module):
     of `train_frontier` learns (the coordinates `es_search` names); a caller may pass one preference per row
     instead (the ES population, evaluated in one batch)."""
 
-    def __init__(self, hidden: int = 64):
+    def __init__(self, hidden: int = 64, context_features: int = CONTEXT_FEATURES):
         super().__init__()
-        self.encoder = CandidateEncoder(hidden)
+        self.encoder = CandidateEncoder(hidden, context_features)
         self.point = _mlp(hidden, hidden, 1, 0.01)
         self.fixed = _mlp(2 * hidden, hidden, 2, 0.01)
         self.preference = nn.Parameter(torch.zeros(PREFERENCE_SIZE))
@@ -366,9 +401,9 @@ class FrontierCritic(nn.Module):
     """V_k for each agent of a team of any size: its own embedding, the team's mean embedding and the world's
     coverage and clock. feats: (B, N, K, F), context: (B, N, C), valid: (B, N, K), world: (B, 2) -> (B, N)."""
 
-    def __init__(self, hidden: int = 64):
+    def __init__(self, hidden: int = 64, context_features: int = CONTEXT_FEATURES):
         super().__init__()
-        self.encoder = CandidateEncoder(hidden)
+        self.encoder = CandidateEncoder(hidden, context_features)
         self.head = _mlp(4 * hidden + 2, hidden, 1, 1.0)
 
     def forward(self, feats, context, valid, world) -> torch.Tensor:
@@ -403,9 +438,9 @@ class TeamCritic(nn.Module):
     feats (B, N, K, F), context (B, N, C), valid (B, N, K), world (B, 2), state (B, 2, H, W) int8,
     positions (B, N, 2), targets (B, N, 2) -> (B, N)."""
 
-    def __init__(self, hidden: int = 64):
+    def __init__(self, hidden: int = 64, context_features: int = CONTEXT_FEATURES):
         super().__init__()
-        self.encoder = CandidateEncoder(hidden)
+        self.encoder = CandidateEncoder(hidden, context_features)
         self.maps = nn.Sequential(nn.Conv2d(TEAM_MAP_CHANNELS, 16, 3, stride=2, padding=1), nn.ReLU(),
                                   nn.Conv2d(16, 32, 3, stride=2, padding=1), nn.ReLU(),
                                   nn.AdaptiveAvgPool2d(TEAM_POOL), nn.Flatten(),

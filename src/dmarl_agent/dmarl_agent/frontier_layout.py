@@ -4,6 +4,10 @@ Kept apart from `frontier` (the torch networks and the per-step candidates) so t
 against them without importing torch (`model_folder.verify_model`, which a launcher runs before any node starts).
 """
 
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
 from dmarl_sim.config import EnvConfig
 
 # The features assume the world of the paper's sensor (EnvConfig's defaults): a model is only loaded into a world
@@ -20,7 +24,34 @@ SIGHT_DECAY = 30.0  # steps; a teammate seen `age` steps ago weighs exp(-age / S
 CLAIM_STEPS = 80  # steps a ghost's claim on an unknown cell lasts (`FrontierMemory`), unless a comm brings news first
 COMM_PHASES = 10  # the shared clock modulo this (agents that both choose comm must do so in the same step)
 CANDIDATE_FEATURES = 11
-CONTEXT_FEATURES = 7 + COMM_PHASES
+CONTEXT_FEATURES = 8 + COMM_PHASES  # ..., the clock's phase (one-hot), a teammate arrived in range
+LEGACY_CONTEXT_FEATURES = 7 + COMM_PHASES  # a model whose layout names no "context" reads the first 17 (no arrival)
 NUM_CHOICES = MAX_CANDIDATES + 2  # K targets, then stay, then comm
 STAY_CHOICE, COMM_CHOICE = MAX_CANDIDATES, MAX_CANDIDATES + 1
 HOLD_CHOICE = NUM_CHOICES  # not a choice of the actor: the agent keeps going to the target it holds
+
+
+@dataclass(frozen=True)
+class CandidateRules:
+    """How a frontier model's agents build their candidates from what they know, recorded in its config.json (a
+    model keeps its rules when deployed; the defaults are those of every model trained before a rule existed)."""
+
+    ghost_steps: int = 0  # > 0: a teammate that left range is simulated this many steps; its cells are left to it
+    random_ties: bool = False  # the utility candidate breaks ties at random (the planner's uniform), not lowest index
+    mate_windows: bool = False  # the sensing window of a teammate seen in range counts as known to the team
+
+    def __post_init__(self) -> None:
+        if self.ghost_steps < 0:
+            raise ValueError(f"ghost_steps must be >= 0, got {self.ghost_steps}")
+
+    @classmethod
+    def from_meta(cls, meta: dict) -> CandidateRules:
+        """The rules a model folder's config.json records (absent keys: the defaults)."""
+        return cls(int(meta.get("ghost_steps", 0)), bool(meta.get("random_ties", False)),
+                   bool(meta.get("mate_windows", False)))
+
+    def as_meta(self) -> dict:
+        return asdict(self)
+
+
+DEFAULT_RULES = CandidateRules()  # the rules of a model that records none

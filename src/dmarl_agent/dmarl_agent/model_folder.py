@@ -11,7 +11,7 @@ from typing import Any
 
 from dmarl_sim.config import ConfigError, EnvConfig
 
-from .frontier_layout import CANDIDATE_FEATURES, MAX_CANDIDATES
+from .frontier_layout import CANDIDATE_FEATURES, CONTEXT_FEATURES, LEGACY_CONTEXT_FEATURES, MAX_CANDIDATES
 
 FORMAT = "dmarl-checkpoint-1"
 CODE_VERSION = "0.1.0"
@@ -151,3 +151,7 @@ def check_frontier_layout(meta: dict[str, Any], model_dir: Path) -> None:
             f"{model_dir}/config.json: trained on {layout.get('candidates')} candidates with "
             f"{layout.get('features', 10)} features each; this version offers {MAX_CANDIDATES} with "
             f"{CANDIDATE_FEATURES} (retrain with `dmarl train --action-space frontier`)")
+    context = layout.get("context", LEGACY_CONTEXT_FEATURES)
+    if context not in (LEGACY_CONTEXT_FEATURES, CONTEXT_FEATURES):
+        raise CheckpointError(f"{model_dir}/config.json: layout.context is {context!r}; this version reads "
+                              f"{LEGACY_CONTEXT_FEATURES} or {CONTEXT_FEATURES} context features")

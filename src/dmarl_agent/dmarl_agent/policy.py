@@ -34,7 +34,7 @@ from .frontier import (
     choices_to_actions,
     held_targets,
 )
-from .frontier_layout import STAY_CHOICE, UTILITY_SLOT
+from .frontier_layout import DEFAULT_RULES, STAY_CHOICE, UTILITY_SLOT, CandidateRules
 from .model_folder import CheckpointError, read_config, resolve_model
 from .networks import Actor
 
@@ -198,11 +198,12 @@ def act_frontier(actor: FrontierActor, memory: FrontierMemory, global_map: np.nd
     None); move_uniforms: (M,) for the planner's random move after a failed one (and the utility candidate's
     tie-break, where the memory breaks ties at random). `teacher`: take MinPos's target (or with
     teacher_target="utility" the utility candidate) and the heuristics' comm rule (every `teacher_comm_period`
-    steps, COMM_PHASES by default, when a teammate is in range) instead of the actor's choice, for the imitation
-    warm start. `allow_comm=False` masks comm out (an ablation). `preference`: (M, F+2) per-row preference terms in
-    place of the actor's own (`FrontierActor`). `hold_steps` > 0: a chosen target is kept (HOLD_CHOICE) until it is
-    reached, is no longer a frontier cell, or hold_steps steps have passed; comm stays the actor's choice at every
-    step (a held target survives a comm). Records the choice in `memory`."""
+    steps, COMM_PHASES by default, when a teammate is in range; 0: when a teammate arrives in range) instead of
+    the actor's choice, for the imitation warm start. `allow_comm=False` masks comm out (an ablation).
+    `preference`: (M, F+2) per-row preference terms in place of the actor's own (`FrontierActor`). `hold_steps` >
+    0: a chosen target is kept (HOLD_CHOICE) until it is reached, is no longer a frontier cell, or hold_steps steps
+    have passed; comm stays the actor's choice at every step (a held target survives a comm). Records the choice in
+    `memory`."""
     comm_allowed = np.asarray(action_mask[:, COMM]).astype(bool) & allow_comm
     cand = candidates(global_map, trans, position, memory, comm_allowed, comm_cells, move_uniforms)
     mask = choice_mask(cand, comm_allowed)
@@ -214,7 +215,8 @@ def act_frontier(actor: FrontierActor, memory: FrontierMemory, global_map: np.nd
         else:
             choices = cand.minpos_choice.copy()
             choices[~cand.valid.any(1).numpy()] = STAY_CHOICE
-        choices[comm_allowed & (memory.t % teacher_comm_period == 0)] = COMM_CHOICE
+        due = cand.arrived if teacher_comm_period == 0 else memory.t % teacher_comm_period == 0
+        choices[comm_allowed & due] = COMM_CHOICE
     else:
         choices = choose(log_probs.exp().double().numpy(), uniforms)
     choices = choices.astype(np.int64)
@@ -260,19 +262,18 @@ class FrontierPolicy(_PolicyBase):
 
     def __init__(self, actor: FrontierActor, cfg: EnvConfig, name: str = "frontier", mode: str = "sample",
                  seed: int = 0, teacher: bool = False, allow_comm: bool = True, hold_steps: int = 0,
-                 ghost_steps: int = 0, random_ties: bool = False):
+                 rules: CandidateRules = DEFAULT_RULES):
         super().__init__(cfg, name, mode, seed)
         self.actor = actor
         self.hold_steps = hold_steps  # > 0: a chosen target lasts up to this many steps (`act_frontier`)
-        self.ghost_steps = ghost_steps  # > 0: teammates that left range are simulated this long (`FrontierMemory`)
-        self.random_ties = random_ties  # the utility candidate's ties are broken at random (`candidates`)
+        self.rules = rules  # how the candidates are built (ghosts, random ties, teammates' windows): `FrontierMemory`
         self.teacher = teacher  # act as the imitation teacher (MinPos over the candidates), not the actor
         self.allow_comm = allow_comm  # False: comm is never chosen (the ablation of docs/results_discussion.md)
 
     def reset(self, env: BatchEnv) -> None:
         self.env = env
         B, N = env.num_worlds, env.num_agents
-        self.memory = FrontierMemory(B * N, env.height, env.width, self.ghost_steps, self.random_ties)
+        self.memory = FrontierMemory(B * N, env.height, env.width, self.rules)
         self.rngs = [self.agent_rng(b, k) for b in range(B) for k in range(N)]
 
     def act(self, obs: BatchObs) -> np.ndarray:
@@ -292,7 +293,7 @@ class FrontierPolicy(_PolicyBase):
         return self.cfg.num_agents
 
     def agent_memory(self, height: int, width: int) -> FrontierMemory:
-        return FrontierMemory(1, height, width, self.ghost_steps, self.random_ties)
+        return FrontierMemory(1, height, width, self.rules)
 
     def moved(self, memory: FrontierMemory, position: np.ndarray) -> None:
         pass  # the frontier memory is updated when the agent decides
@@ -317,8 +318,7 @@ def load_policy(model_dir: str | Path, env_cfg: EnvConfig | None = None, seed: i
         cfg = env_cfg or EnvConfig.from_dict(meta["env"])
         policy = FrontierPolicy(actors[0], cfg, name=str(model_dir), mode=mode or meta.get("eval_mode", "greedy"),
                                 seed=seed, hold_steps=int(meta.get("hold_steps", 0)),
-                                ghost_steps=int(meta.get("ghost_steps", 0)),
-                                random_ties=bool(meta.get("random_ties", False)))
+                                rules=CandidateRules.from_meta(meta))
     else:
         policy = LearnedPolicy(actors, ObsLayout(**meta["layout"]), EnvConfig.from_dict(meta["env"]),
                                name=str(model_dir), mode=mode or meta.get("eval_mode", "sample"), seed=seed,

@@ -5,10 +5,14 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from dmarl_sim.config import EnvConfig
 
 from .features import ObsLayout
+
+if TYPE_CHECKING:
+    from .frontier_layout import CandidateRules
 
 
 @dataclass
@@ -49,7 +53,8 @@ class TrainConfig:
     (the utility candidate, the minpos-gain rule over every frontier cell)"""
     teacher_comm_period: int = 10
     """frontier only: steps of the shared clock between the warm start teacher's comm decisions (a divisor of
-    dmarl_agent.frontier_layout.COMM_PHASES = 10, so that the actor's clock-phase inputs can follow it)"""
+    dmarl_agent.frontier_layout.COMM_PHASES = 10, so that the actor's clock-phase inputs can follow it); 0: when a
+    teammate arrives in range (none was within one cell of it the step before: the actor's arrival input)"""
     hold_steps: int = 0
     """frontier only: a chosen target is kept until reached, no longer a frontier, or this many steps (a
     macro-action; comm stays a choice at every step; HAPPO's advantages then run over decisions); 0: a target is
@@ -60,6 +65,10 @@ class TrainConfig:
     random_ties: bool = False
     """frontier only: the utility candidate is one of the cells tied for the best utility drawn at random (as the
     minpos-gain baseline breaks ties), not the lowest-index one; the model keeps doing so when deployed"""
+    mate_windows: bool = False
+    """frontier only: the unknown cells in the sensing window of a teammate an agent sees in range (its
+    transmission map) count as known to the team, so they are not offered nor counted as gain; the model keeps
+    doing so when deployed"""
     critic: str = "local"
     """frontier only: 'local' (each agent's candidates, the team's mean embedding, coverage and clock) or 'team'
     (also the team's union map with every agent's cell and held target: a centralized critic, training only)"""
@@ -158,9 +167,9 @@ class TrainConfig:
 
         if self.teacher_target not in ("minpos", "utility"):
             raise ValueError(f"--teacher-target must be 'minpos' or 'utility', got {self.teacher_target!r}")
-        if self.teacher_comm_period < 1 or COMM_PHASES % self.teacher_comm_period:
-            raise ValueError(f"--teacher-comm-period must divide {COMM_PHASES} (the actor's clock phases), got "
-                             f"{self.teacher_comm_period}")
+        if self.teacher_comm_period < 0 or (self.teacher_comm_period and COMM_PHASES % self.teacher_comm_period):
+            raise ValueError(f"--teacher-comm-period must be 0 (on arrival) or divide {COMM_PHASES} (the actor's "
+                             f"clock phases), got {self.teacher_comm_period}")
         if self.hold_steps < 0:
             raise ValueError(f"--hold-steps must be >= 0, got {self.hold_steps}")
         if self.hold_steps and self.action_space != "frontier":
@@ -169,8 +178,9 @@ class TrainConfig:
             raise ValueError(f"--ghost-steps must be >= 0, got {self.ghost_steps}")
         if self.ghost_steps and self.action_space != "frontier":
             raise ValueError("--ghost-steps needs --action-space frontier (ghosts shape the frontier candidates)")
-        if self.random_ties and self.action_space != "frontier":
-            raise ValueError("--random-ties needs --action-space frontier (it is a rule of the frontier candidates)")
+        for flag, on in (("--random-ties", self.random_ties), ("--mate-windows", self.mate_windows)):
+            if on and self.action_space != "frontier":
+                raise ValueError(f"{flag} needs --action-space frontier (it is a rule of the frontier candidates)")
         if self.workers < 0:
             raise ValueError(f"--workers must be >= 0, got {self.workers}")
         if self.ray_address and not self.workers:
@@ -202,3 +212,9 @@ class TrainConfig:
             return [int(v) for v in text.split(",")]
         except ValueError:
             raise ValueError(f"--{name.replace('_', '-')} must be comma-separated integers, got {text!r}") from None
+
+    def candidate_rules(self) -> CandidateRules:
+        """The rules of the frontier candidates this run trains with (`frontier_layout.CandidateRules`)."""
+        from .frontier_layout import CandidateRules
+
+        return CandidateRules(self.ghost_steps, self.random_ties, self.mate_windows)

@@ -48,7 +48,7 @@ from .frontier import (
     candidates,
     choice_mask,
 )
-from .frontier_layout import STAY_CHOICE
+from .frontier_layout import CONTEXT_FEATURES, DEFAULT_RULES, STAY_CHOICE, CandidateRules
 from .happo import AgentSamples, ValueNorm, critic_update, gae, happo_actor_updates, macro_gae
 from .policy import FrontierPolicy, act_frontier_batch
 from .run import (
@@ -72,7 +72,8 @@ from .workers import make_pool, shard_env, shard_generator, shard_network
 IMITATION_SMOOTHING = 0.1  # keeps the warm-started policy stochastic enough for HAPPO to explore other choices
 IMITATION_LR = 1e-3  # the warm start's own Adam (supervised: a larger step than HAPPO's)
 IMITATION_EPOCHS = 8
-FRONTIER_LAYOUT = {"kind": "frontier", "block": BLOCK, "candidates": MAX_CANDIDATES, "features": CANDIDATE_FEATURES}
+FRONTIER_LAYOUT = {"kind": "frontier", "block": BLOCK, "candidates": MAX_CANDIDATES, "features": CANDIDATE_FEATURES,
+                   "context": CONTEXT_FEATURES}
 
 
 @dataclass
@@ -145,7 +146,7 @@ def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: to
     shard = shard or Shard.whole(B)
     env.reset(maps=[c.grid for c in cases], starts=[c.starts for c in cases])
     M = B * N
-    memory = FrontierMemory(M, env.height, env.width, tc.ghost_steps, tc.random_ties)
+    memory = FrontierMemory(M, env.height, env.width, tc.candidate_rules())
     feats, context, masks, world = [], [], [], []
     choices, logp, rewards, alive, terminal = [], [], [], [], []
     team: tuple[list, list, list] = ([], [], [])  # the team critic's inputs (tc.critic == "team")
@@ -210,7 +211,7 @@ def agent_samples(r: FrontierRollout, adv: torch.Tensor, k: int) -> AgentSamples
 
 def es_scores(env: BatchEnv, actor: FrontierActor, preferences: torch.Tensor, cases, num_maps: int,
               gen: torch.Generator, gamma: float, hold_steps: int = 0, shard: Shard | None = None,
-              ghost_steps: int = 0, random_ties: bool = False) -> tuple[np.ndarray, np.ndarray]:
+              rules: CandidateRules = DEFAULT_RULES) -> tuple[np.ndarray, np.ndarray]:
     """Whole greedy episodes of the worlds of an ES iteration (or of a shard of them): world w runs with the
     preference term preferences[w] on cases[w]. The iteration's worlds are members x `num_maps` maps, member-major,
     and every member sees the same planner uniforms on the same map (common random numbers, so a pair's
@@ -219,7 +220,7 @@ def es_scores(env: BatchEnv, actor: FrontierActor, preferences: torch.Tensor, ca
     N = env.num_agents
     shard = shard or Shard.whole(env.num_worlds)
     env.reset(maps=[c.grid for c in cases], starts=[c.starts for c in cases])
-    memory = FrontierMemory(env.num_worlds * N, env.height, env.width, ghost_steps, random_ties)
+    memory = FrontierMemory(env.num_worlds * N, env.height, env.width, rules)
     rows = preferences.repeat_interleave(N, 0)  # agent rows inside each world
 
     def decide(obs: BatchObs, _t: int) -> np.ndarray:
@@ -238,8 +239,7 @@ def es_shard(cache: dict, tc: TrainConfig, cfg, weights: dict, gen_state: torch.
     """`es_scores` of one shard, in whichever process the pool runs it (`workers.ShardFn`)."""
     actor = shard_network(lambda: FrontierActor(tc.hidden), weights)
     return es_scores(shard_env(cache, cfg, shard.count), actor, preferences, cases, num_maps,
-                     shard_generator(gen_state), tc.gamma, tc.hold_steps, shard, tc.ghost_steps,
-                     tc.random_ties)
+                     shard_generator(gen_state), tc.gamma, tc.hold_steps, shard, tc.candidate_rules())
 
 
 def collect_shard(cache: dict, tc: TrainConfig, cfg, weights: dict, gen_state: torch.Tensor, cases, shard: Shard,
@@ -427,7 +427,7 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
                             "charts/worker_bytes_in": pool.bytes_in})
             if (it + 1) % tc.eval_interval == 0 or it + 1 == iterations:
                 policy = FrontierPolicy(actor, cfg, mode="greedy", seed=0, hold_steps=tc.hold_steps,
-                                        ghost_steps=tc.ghost_steps, random_ties=tc.random_ties)
+                                        rules=tc.candidate_rules())
                 res = evaluate(policy, cfg.replace(horizon=tc.eval_horizon), val_cases, record=None)
                 metrics.update({"eval/robustness": res["robustness"], "eval/mean_steps": res["n_steps"]["mean"],
                                 "eval/share_comm": res["action_shares"]["comm"]})
@@ -438,8 +438,7 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
             if (it + 1) % tc.checkpoint_interval == 0 or it + 1 == iterations:
                 meta = model_meta(tc, FRONTIER_LAYOUT, it + 1, env_steps, wall, "greedy", action_space="frontier",
                                   team_sizes=tc.sizes("team_sizes"), grid_sizes=tc.sizes("grid_sizes"),
-                                  hold_steps=tc.hold_steps, ghost_steps=tc.ghost_steps,
-                                  random_ties=tc.random_ties, critic=tc.critic)
+                                  hold_steps=tc.hold_steps, critic=tc.critic, **tc.candidate_rules().as_meta())
                 save_training_state(out, it, training_tensors([actor], critic, [learner_optim], critic_optim, vnorm),
                                     {"wall_clock_s": wall, "config": asdict(tc)})
                 write_model(out, [actor], critic, meta)

@@ -207,7 +207,8 @@ def brief(r: dict) -> dict:
 
 
 # the shipped frontier models, the best first (the transfer settings run it alone)
-FRONTIER_SEEDS = ("case5_ghosts", "case5_ghosts_seed1", "case5_ghosts_seed2",
+FRONTIER_SEEDS = ("case5_mates", "case5_mates_seed1", "case5_mates_seed2",
+                  "case5_ghosts", "case5_ghosts_seed1", "case5_ghosts_seed2",
                   "case5_frontier", "case5_frontier_seed1", "case5_frontier_seed2",
                   "case4_frontier", "case4_frontier_seed1", "case4_frontier_seed2")
 FRONTIER_BEGIN, FRONTIER_END = "<!-- frontier:begin -->", "<!-- frontier:end -->"
