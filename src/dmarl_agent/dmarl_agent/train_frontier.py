@@ -10,12 +10,13 @@ ratios of the agents updated before k, as in the heterogeneous case (docs/traini
 The first `imitation_iterations` iterations are a warm start: the teacher (MinPos over the candidates, or the utility
 candidate with `teacher_target="utility"`; comm every `teacher_comm_period` steps when a teammate is in range, or
 with 0 when a teammate arrives in range) acts, and the actor learns its choices by cross-entropy while the critic
-learns the teacher's returns. The candidates follow the run's `CandidateRules` (ghosts, random ties, teammates'
-windows), which the model records and keeps when deployed. Without it HAPPO starts from a uniform choice of target every step, which
+learns the teacher's returns. Without the warm start HAPPO starts from a uniform choice of target every step, which
 only dithers. Everything after it is HAPPO on the reward case of `env`, or, with `frontier_learner="es"`,
 evolution strategies on the actor's linear preference term (`es_update`): each iteration scores antithetic
 perturbations by whole greedy episodes of the reward case on shared maps, so a change that only pays when it is
-kept for a whole episode (prefer the larger unknown area, every step) is credited as a whole.
+kept for a whole episode (prefer the larger unknown area, every step) is credited as a whole. The candidates follow
+the run's `CandidateRules` (ghosts, random ties, teammates' windows), which the model records and keeps when
+deployed.
 """
 
 from __future__ import annotations
