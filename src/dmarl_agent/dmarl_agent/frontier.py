@@ -103,8 +103,6 @@ class FrontierMemory:
         self.rules = rules
         self.seen_mates = np.zeros((num, 1, 2), dtype=np.int64)  # teammates in range last step, padded
         self.seen_mates_valid = np.zeros((num, 1), dtype=bool)
-        self.ghost_steps = rules.ghost_steps
-        self.random_ties = rules.random_ties  # the utility pick breaks ties at random (`candidates`' tie_uniforms)
         if rules.ghost_steps:
             self.ghosts = np.full((num, 4, 3), -1, dtype=np.int64)  # (M, G, 3) [y, x, step it left], -1: empty
             self.claimed_at = np.full((num, height, width), _NEVER, dtype=np.int64)  # step a ghost claimed a cell
@@ -142,7 +140,8 @@ class FrontierMemory:
                 free_slots = [self.ghosts.shape[1] - 1]
             self.ghosts[m, free_slots[0]] = (prev[m, p, 0], prev[m, p, 1], self.t[m])
         offset = self.ghosts[:, :, :2] - position[:, None, :]
-        gone = ((offset**2).sum(-1) <= comm_cells**2) | (self.t[:, None] - self.ghosts[:, :, 2] >= self.ghost_steps)
+        aged = self.t[:, None] - self.ghosts[:, :, 2] >= self.rules.ghost_steps
+        gone = ((offset**2).sum(-1) <= comm_cells**2) | aged
         self.ghosts[gone & (self.ghosts[:, :, 2] >= 0)] = -1
 
     def collided(self, position: np.ndarray) -> np.ndarray:
@@ -169,7 +168,7 @@ def teammates(trans: np.ndarray, position: np.ndarray) -> tuple[np.ndarray, np.n
 def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, memory: FrontierMemory,
                comm_allowed: np.ndarray, comm_cells: float, tie_uniforms: np.ndarray | None = None) -> Candidates:
     """The choice set of M agents. global_map, trans: (M, H, W) int8; position: (M, 2); comm_allowed: (M,) bool;
-    tie_uniforms: (M,) in [0, 1), which of the cells tied for the utility pick it is where `memory.random_ties`
+    tie_uniforms: (M,) in [0, 1), which of the cells tied for the utility pick it is where `memory.rules.random_ties`
     (else the lowest index). Updates the sightings (and the ghosts) of `memory` with what the maps show now."""
     M, H, W = global_map.shape
     mates, mates_valid = teammates(trans, position)
@@ -185,7 +184,7 @@ def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, 
         memory.note_mate_windows(mates, mates_valid)
         open_unknown = unknown & ~memory.mate_sensed
     arrived = memory.arrivals(mates, mates_valid)
-    if memory.ghost_steps:
+    if memory.rules.ghost_steps:
         memory.follow_ghosts(mates, mates_valid, position, comm_cells, unknown_now)
         claim_after = memory.t - CLAIM_STEPS + 1
         advance_ghosts(free, unknown, memory.claimed_at, memory.ghosts, memory.t, claim_after, SENSE_RADIUS,
@@ -194,7 +193,7 @@ def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, 
     memory.seen_mates, memory.seen_mates_valid = mates.copy(), mates_valid.copy()
 
     ties = np.full(M, -1.0)  # < 0: the lowest index, as every model before random ties was trained
-    if memory.random_ties and tie_uniforms is not None:
+    if memory.rules.random_ties and tie_uniforms is not None:
         ties = np.asarray(tie_uniforms, dtype=np.float64)
 
     def scan(rows: np.ndarray | slice, unknown_cells: np.ndarray) -> list[np.ndarray]:
