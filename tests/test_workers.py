@@ -34,11 +34,30 @@ def weights(model: Path) -> dict[str, bytes]:
     return {f.name: f.read_bytes() for f in sorted((model / meta["weights_dir"]).iterdir())}
 
 
+@pytest.fixture(scope="module", autouse=True)
+def empty_home(tmp_path_factory):
+    """Every test here runs as on a fresh machine: HOME an empty folder (no ~/.ray/auth_token), and none is left."""
+    home, before = tmp_path_factory.mktemp("home"), os.environ.get("HOME")
+    os.environ["HOME"] = str(home)
+    try:
+        yield home
+    finally:
+        os.environ["HOME"] = before or ""
+    assert not (home / ".ray").exists(), "a Ray token or state was written to HOME"
+
+
 @pytest.fixture(scope="module")
 def cluster():
     """Two raylets (one CPU each) of one cluster on 127.0.0.1."""
     with LoopbackCluster(nodes=2, cpus=1) as c:
         yield c
+
+
+def test_the_cluster_token_is_its_own_and_private(cluster):
+    token = Path(cluster.token_path)
+    assert token.parent == Path(cluster.temp_dir) and len(token.read_text()) == 64
+    assert token.stat().st_mode & 0o777 == 0o600
+    assert os.environ["RAY_AUTH_TOKEN_PATH"] == str(token)  # what the drivers of this process join with
 
 
 def train_in_one_process(*runs: list[str]) -> str:

@@ -23,18 +23,51 @@ from types import SimpleNamespace
 
 from dmarl_msgs_py.ros import loopback_environment
 
-from .workers import RAY_ENVIRONMENT
+from .workers import RAY_ENVIRONMENT, TOKEN_VARIABLES, cluster_token
+
+DEFAULT_TEMP_DIR = "/tmp/ray"  # Ray's own default --temp-dir
+
+
+def option_value(args: list[str], name: str) -> str | None:
+    """The value of `--name VALUE` or `--name=VALUE` in a command line, else None."""
+    for i, arg in enumerate(args):
+        if arg == name and i + 1 < len(args):
+            return args[i + 1]
+        if arg.startswith(name + "="):
+            return arg.split("=", 1)[1]
+    return None
+
+
+def provide_token(args: list[str]) -> None:
+    """`ray start` under token auth needs the cluster's token, which Ray does not make: a head makes it in its
+    temp folder (mode 0600) unless RAY_AUTH_TOKEN(_PATH) names one; a node that joins takes the one in the same
+    temp folder on this machine, or the one RAY_AUTH_TOKEN(_PATH) names."""
+    if not args or args[0] != "start" or any(os.environ.get(name) for name in TOKEN_VARIABLES):
+        return
+    folder = Path(option_value(args, "--temp-dir") or DEFAULT_TEMP_DIR)
+    if "--head" in args:
+        path = cluster_token(folder)
+        os.environ["RAY_AUTH_TOKEN_PATH"] = str(path)
+        print(f"dmarl ray: the cluster's token is {path}; every process that joins needs "
+              f"RAY_AUTH_TOKEN_PATH={path} (or its content in RAY_AUTH_TOKEN)", file=sys.stderr)
+    elif (folder / "auth_token").is_file():
+        os.environ["RAY_AUTH_TOKEN_PATH"] = str(folder / "auth_token")
+    else:
+        raise SystemExit(f"dmarl ray start: no cluster token in {folder}; set RAY_AUTH_TOKEN_PATH to the file the "
+                         "head printed (`dmarl ray start --head`), or RAY_AUTH_TOKEN to its content")
 
 
 def main(argv: list[str] | None = None) -> int:
     for key, value in RAY_ENVIRONMENT.items():
         os.environ.setdefault(key, value)
+    args = sys.argv[1:] if argv is None else argv
+    provide_token(args)
     from ray._private import ray_constants
     from ray.scripts import scripts
 
     constants = {k: v for k, v in vars(ray_constants).items() if not k.startswith("__")}
     scripts.ray_constants = SimpleNamespace(**{**constants, "ENABLE_RAY_CLUSTER": True})
-    sys.argv = ["ray", *(sys.argv[1:] if argv is None else argv)]
+    sys.argv = ["ray", *args]
     try:
         scripts.main()
     except SystemExit as done:
@@ -99,17 +132,22 @@ class LoopbackCluster:
         self.nodes, self.cpus, self.object_store_bytes = nodes, cpus, object_store_bytes
         self.temp_dir = tempfile.mkdtemp(prefix="dmarl-ray-")
         self.address = f"127.0.0.1:{free_port()}"
+        self.token_path = cluster_token(self.temp_dir)  # its own token; a driver joins with RAY_AUTH_TOKEN_PATH
+        self.token_before: str | None = None
 
     def _ray_start(self, *args: str) -> None:
         command = [sys.executable, "-m", "dmarl_agent.ray_node", "start", "--node-ip-address", "127.0.0.1",
                    "--num-cpus", str(self.cpus), "--temp-dir", self.temp_dir,
                    "--object-store-memory", str(self.object_store_bytes), "--disable-usage-stats", *args]
         done = subprocess.run(command, capture_output=True, text=True, timeout=120,
-                              env={**loopback_environment(), **RAY_ENVIRONMENT})
+                              env={**loopback_environment(), **RAY_ENVIRONMENT,
+                                   "RAY_AUTH_TOKEN_PATH": str(self.token_path)})
         if done.returncode != 0:
             raise RuntimeError(f"ray start {' '.join(args)} failed:\n{done.stdout[-2000:]}{done.stderr[-2000:]}")
 
     def __enter__(self) -> LoopbackCluster:
+        self.token_before = os.environ.get("RAY_AUTH_TOKEN_PATH")
+        os.environ["RAY_AUTH_TOKEN_PATH"] = str(self.token_path)  # this process's drivers join with it
         try:
             self._ray_start("--head", "--port", self.address.split(":")[1], "--include-dashboard", "false",
                             "--ray-client-server-port", str(free_port()))
@@ -121,6 +159,10 @@ class LoopbackCluster:
         return self
 
     def __exit__(self, *_exc) -> None:
+        if self.token_before is None:
+            os.environ.pop("RAY_AUTH_TOKEN_PATH", None)
+        else:
+            os.environ["RAY_AUTH_TOKEN_PATH"] = self.token_before
         left = stop_cluster(self.temp_dir, self.address)
         if left:
             raise RuntimeError(f"the Ray cluster at {self.address} left processes {left} running")

@@ -13,9 +13,14 @@ killed, its node gone) starts a new one and gives it the dead one's shard again.
 
 from __future__ import annotations
 
+import atexit
 import os
+import secrets
+import shutil
+import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields, is_dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -28,8 +33,33 @@ RAY_ENVIRONMENT = {
     # Ray turns a node IP of 127.0.0.1 into the machine's first interface unless clusters are "unsupported";
     # with this it keeps loopback (and binds nothing else). `dmarl ray` (ray_node.py) starts nodes the same way.
     "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",
-    "RAY_AUTH_MODE": "token",  # the cluster's token (~/.ray/auth_token) is asked of every process that joins
+    "RAY_AUTH_MODE": "token",  # every process that joins must hold the cluster's token (`cluster_token`)
 }
+TOKEN_VARIABLES = ("RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH")  # where Ray looks for the token before ~/.ray
+
+
+def cluster_token(folder: str | Path) -> Path:
+    """The token file of the cluster whose temp folder is `folder` (mode 0600: Ray opens its temp folder to every
+    user, the file stays its owner's), made if missing.
+    Processes are handed it as RAY_AUTH_TOKEN_PATH; Ray itself would look in ~/.ray/auth_token, which a fresh
+    machine lacks and which an earlier ray.init() leaves world-readable."""
+    folder = Path(folder)
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    path = folder / "auth_token"
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:
+        pass
+    else:
+        with os.fdopen(fd, "w") as token:
+            token.write(secrets.token_hex(32))  # 256 bits, as Ray's own generator
+    return path
+
+
+def has_token() -> bool:
+    """Whether this process can name a cluster's token (an environment variable or the file Ray reads)."""
+    named = os.environ.get("RAY_AUTH_TOKEN") or Path(os.environ.get("RAY_AUTH_TOKEN_PATH") or "/nonexistent").is_file()
+    return bool(named) or (Path.home() / ".ray" / "auth_token").is_file()
 
 
 def payload_bytes(obj: Any) -> int:
@@ -150,8 +180,15 @@ def ray_init(address: str = "", num_cpus: int | None = None):
         return ray
     options = {"include_dashboard": False, "log_to_driver": False, "_node_ip_address": "127.0.0.1"}
     if address:
+        if not has_token():
+            raise RuntimeError(f"--ray-address {address}: the cluster asks for its token; set RAY_AUTH_TOKEN_PATH to "
+                               "the token file its head printed (`dmarl ray start --head`) or RAY_AUTH_TOKEN")
         ray.init(address=address, **options)
     else:
+        if not has_token():
+            folder = tempfile.mkdtemp(prefix="dmarl-ray-token-")
+            os.environ["RAY_AUTH_TOKEN_PATH"] = str(cluster_token(folder))  # this local cluster's own token
+            atexit.register(shutil.rmtree, folder, ignore_errors=True)
         ray.init(num_cpus=num_cpus, object_store_memory=512 * 2**20, **options)
     return ray
 
