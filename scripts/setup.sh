@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Create .venv with the pinned requirements and the three workspace packages (editable). Idempotent:
+# Create .venv with the pinned requirements and the seven workspace packages (editable). Idempotent:
 # a stamp keyed on requirements.txt and the setup files skips the work when nothing changed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -24,7 +24,8 @@ if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
 fi
 .venv/bin/python -m pip install --quiet -r requirements.txt >>"$log" 2>&1 || { cat "$log"; exit 1; }
 .venv/bin/python -m pip install --quiet --no-deps --no-build-isolation \
-  -e src/dmarl_msgs_py -e src/dmarl_sim -e src/dmarl_agent -e src/dmarl_tools >>"$log" 2>&1 || { cat "$log"; exit 1; }
+  -e src/dmarl_core -e src/dmarl_msgs_py -e src/dmarl_sim -e src/dmarl_agent -e src/dmarl_train \
+  -e src/dmarl_bringup -e src/dmarl_tools >>"$log" 2>&1 || { cat "$log"; exit 1; }
 # the compiled frontier kernels (numba caches them beside the source): no later run pays the compilation
 .venv/bin/python -m dmarl_agent.frontier_scan >>"$log" 2>&1 || { cat "$log"; exit 1; }
 echo "$want" > "$stamp"

@@ -11,8 +11,8 @@ import pytest
 from ros_agents import agent_node, close
 from ros_domains import fresh_domain
 
-from dmarl_agent.launch import launch
 from dmarl_agent.policy import load_policy
+from dmarl_bringup.launch import launch
 from dmarl_msgs_py import ros
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import load_testset

@@ -4,13 +4,13 @@ import json
 
 import numpy as np
 import pytest
+from dmarl_core.config import EnvConfig
+from dmarl_core.maps import generate_map, write_map_yaml
 from dmarl_tools.cli import main
 from dmarl_tools.compare import paired_difference
 
 from dmarl_sim.baselines import Baseline
-from dmarl_sim.config import EnvConfig
 from dmarl_sim.evaluation import evaluate
-from dmarl_sim.maps import generate_map, write_map_yaml
 from dmarl_sim.testmaps import eval_set_maps, load_testset
 
 

@@ -14,7 +14,7 @@ from rclpy.node import Node
 from ros_domains import fresh_domain
 from std_msgs.msg import String
 
-from dmarl_agent.launch import node_parameters, params_yaml
+from dmarl_bringup.launch import node_parameters, params_yaml
 from dmarl_msgs_py import qos, ros, topics
 
 pytestmark = pytest.mark.ros  # real DDS processes (or a colcon build): `pytest -m "not ros"` skips them

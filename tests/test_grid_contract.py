@@ -5,6 +5,7 @@ from array import array
 
 import numpy as np
 import pytest
+from dmarl_core.config import EnvConfig
 from nav_msgs.msg import OccupancyGrid
 from rclpy.serialization import deserialize_message, serialize_message
 
@@ -19,7 +20,6 @@ from dmarl_msgs_py.grid import (
     transmission_to_msg,
 )
 from dmarl_sim.batch_env import BatchEnv
-from dmarl_sim.config import EnvConfig
 
 
 def test_values_layout_and_metadata():

@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 from ros_domains import fresh_domain
 
-from dmarl_agent import hosts
-from dmarl_agent.launch import launch
 from dmarl_agent.policy import load_policy
+from dmarl_bringup import hosts
+from dmarl_bringup.launch import launch
 from dmarl_msgs_py import ros
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import load_testset
@@ -182,7 +182,7 @@ def _namespaces_of(launcher: subprocess.Popen) -> list[str]:
 
 # a launcher that builds its hosts, starts a process on each and is then SIGKILLed (its PIDs, then it waits)
 LEFT_BEHIND = """import subprocess, sys
-from dmarl_agent import hosts
+from dmarl_bringup import hosts
 net = hosts.HostNetwork(4).create()
 inside = [subprocess.Popen([*net.exec_prefix(role), "sleep", "600"], env=hosts._TOOL_ENV) for role in net.hosts]
 print(" ".join(str(p.pid) for p in inside), flush=True)

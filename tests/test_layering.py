@@ -1,13 +1,25 @@
-"""The tree imports downward only: no import circle under src/, module-level or inside functions, and the robot
-runtime (msgs, sim, agent) never imports the workstation tools."""
+"""The tree imports downward only: no import circle under src/, module-level or inside functions; a package imports
+only the packages below it (core < msgs < sim, agent < train, bringup < tools), and the robot's package none of the
+world's, the trainer's or the bringup's."""
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src"
-PACKAGES = ("dmarl_msgs_py", "dmarl_sim", "dmarl_agent", "dmarl_tools")
+PACKAGES = ("dmarl_core", "dmarl_msgs_py", "dmarl_sim", "dmarl_agent", "dmarl_train", "dmarl_bringup", "dmarl_tools")
+ALLOWED = {  # package: the project packages it may import
+    "dmarl_core": set(),
+    "dmarl_msgs_py": {"dmarl_core"},
+    "dmarl_sim": {"dmarl_core", "dmarl_msgs_py"},
+    "dmarl_agent": {"dmarl_core", "dmarl_msgs_py"},
+    "dmarl_train": {"dmarl_core", "dmarl_msgs_py", "dmarl_sim", "dmarl_agent"},
+    "dmarl_bringup": {"dmarl_core", "dmarl_msgs_py", "dmarl_sim", "dmarl_agent"},
+    "dmarl_tools": set(PACKAGES) - {"dmarl_tools"},
+}
 
 
 def module_imports() -> dict[str, set[str]]:
@@ -70,18 +82,46 @@ def test_no_import_circle_under_src():
     assert find_cycle(graph) is None, f"import circle: {' -> '.join(find_cycle(graph))}"
 
 
-@pytest.mark.parametrize("lower,upper", [("dmarl_msgs_py", "dmarl_sim"), ("dmarl_sim", "dmarl_agent"),
-                                         ("dmarl_agent", "dmarl_tools"), ("dmarl_msgs_py", "dmarl_agent")])
-def test_layers_import_downward(lower, upper):
+@pytest.mark.parametrize("package", PACKAGES)
+def test_each_package_imports_only_the_packages_below_it(package):
     graph = module_imports()
-    up = [(m, t) for m, targets in graph.items() if m.startswith(lower + ".") for t in targets
-          if t.startswith(upper + ".") or t == upper]
-    assert not up, f"{lower} imports {upper}: {up}"
+    wrong = sorted((m, t) for m, targets in graph.items() if m.split(".")[0] == package for t in targets
+                   if t.split(".")[0] not in ALLOWED[package] | {package})
+    assert not wrong, f"{package} imports what it must not: {wrong}"
 
 
 def test_each_trainer_imports_the_shared_parts_not_the_other():
     graph = module_imports()
-    assert "dmarl_agent.train_frontier" not in graph["dmarl_agent.train_primitive"]
-    assert "dmarl_agent.train_primitive" not in graph["dmarl_agent.train_frontier"]
-    for trainer in ("dmarl_agent.train_primitive", "dmarl_agent.train_frontier"):
-        assert {"dmarl_agent.happo", "dmarl_agent.run", "dmarl_sim.rollout"} <= graph[trainer]
+    assert "dmarl_train.train_frontier" not in graph["dmarl_train.train_primitive"]
+    assert "dmarl_train.train_primitive" not in graph["dmarl_train.train_frontier"]
+    for trainer in ("dmarl_train.train_primitive", "dmarl_train.train_frontier"):
+        assert {"dmarl_train.happo", "dmarl_train.run", "dmarl_sim.rollout"} <= graph[trainer]
+
+
+ROBOT_FORBIDDEN = ("dmarl_sim", "dmarl_train", "dmarl_bringup", "dmarl_tools", "ray", "tensorboard", "pettingzoo",
+                   "gymnasium", "matplotlib", "pytest", "colcon", "ruff")
+
+
+def closure(graph: dict[str, set[str]], start: str) -> set[str]:
+    seen, todo = {start}, [start]
+    while todo:
+        for nxt in graph[todo.pop()] - seen:
+            seen.add(nxt)
+            todo.append(nxt)
+    return seen
+
+
+def test_the_agent_executable_imports_nothing_of_the_world_the_trainer_or_the_workstation():
+    """The console script `dmarl_agent` runs dmarl_agent.agent_node:main; every project module it can reach (lazy
+    imports included) and every module loaded once it is imported stay out of ROBOT_FORBIDDEN."""
+    setup = (SRC / "dmarl_agent" / "setup.py").read_text()
+    assert '"dmarl_agent = dmarl_agent.agent_node:main"' in setup
+    reached = closure(module_imports(), "dmarl_agent.agent_node")
+    assert {"dmarl_agent.policy", "dmarl_agent.frontier_scan", "dmarl_core.masks"} <= reached
+    assert not [m for m in reached if m.split(".")[0] in ROBOT_FORBIDDEN], sorted(reached)
+    code = ("import sys, dmarl_agent.agent_node, dmarl_agent.policy, dmarl_agent.frontier_scan; "
+            "print(' '.join(sorted({m.split('.')[0] for m in sys.modules})))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    loaded = set(done.stdout.split())
+    assert {"rclpy", "torch", "numba"} <= loaded and not loaded & set(ROBOT_FORBIDDEN), sorted(loaded)

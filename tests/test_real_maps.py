@@ -9,9 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from dmarl_sim.cells import FREE, OCCUPIED, UNKNOWN
-from dmarl_sim.maps import MapFileError, free_regions, read_map_file, read_map_yaml, resample
+from dmarl_core.cells import FREE, OCCUPIED, UNKNOWN
+from dmarl_core.maps import MapFileError, free_regions, read_map_file, read_map_yaml, resample
 
 REAL_MAPS = Path(__file__).with_name("data") / "real_maps"
 DMARL = [sys.executable, "-m", "dmarl_tools.cli"]
@@ -76,7 +75,7 @@ def test_eval_explores_a_folder_of_real_maps_of_different_sizes(tmp_path):
 def test_the_world_is_checked_before_any_process_starts_with_the_launchers_flags(tmp_path):
     """The launcher builds the world the simulator will build before it starts anything: a map that cannot hold
     the team, or a test map with starts for another team size, is named in the launcher's own terms."""
-    from dmarl_sim.maps import write_map_yaml
+    from dmarl_core.maps import write_map_yaml
 
     write_map_yaml(tmp_path / "tiny.yaml", np.zeros((30, 30), np.int8), 0.05)  # 1.5 m: 3 x 3 cells of 0.5 m
     for args, message in ((["--agents", "3"], "test map 0 has starts for 4 agents, the world has --agents 3; use "

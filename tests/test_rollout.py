@@ -6,13 +6,13 @@ import json
 
 import numpy as np
 import pytest
+from dmarl_core.actions import COMM, NUM_MOVES, STAY
+from dmarl_core.config import EnvConfig
+from dmarl_core.maps import MapFileError, generate_map, read_map_yaml, write_map_yaml
 
-from dmarl_sim.actions import COMM, NUM_MOVES, STAY
 from dmarl_sim.baselines import Baseline
 from dmarl_sim.batch_env import BatchEnv
-from dmarl_sim.config import EnvConfig
 from dmarl_sim.evaluation import table
-from dmarl_sim.maps import MapFileError, generate_map, read_map_yaml, write_map_yaml
 from dmarl_sim.metrics import PER_MAP_FIELDS, summarize
 from dmarl_sim.rollout import Rollout, action_counts
 from dmarl_sim.testmaps import load_testset
@@ -167,7 +167,7 @@ def test_the_simulator_takes_a_map_file_with_the_starts_eval_gives_its_first_map
 def test_the_launch_file_starts_the_simulator_and_one_namespaced_agent_each():
     import ast
 
-    from dmarl_agent.launch import launch_file_text
+    from dmarl_bringup.launch import launch_file_text
 
     text = launch_file_text(3, "x.params.yaml")
     tree = ast.parse(text)  # valid Python
@@ -198,9 +198,8 @@ def test_results_regenerate_from_a_models_folder(tmp_path):
 
 def test_the_frontier_section_regenerates_in_place_from_a_frontier_model(tmp_path):
     from dmarl_tools.results import FRONTIER_BEGIN, FRONTIER_END, frontier_report
-
-    from dmarl_agent.train_config import TrainConfig
-    from dmarl_agent.train_frontier import train_frontier
+    from dmarl_train.train_config import TrainConfig
+    from dmarl_train.train_frontier import train_frontier
 
     models, docs = tmp_path / "models", tmp_path / "docs"
     tc = TrainConfig(env=EnvConfig(grid_size=16, horizon=20), action_space="frontier", imitation_iterations=1,

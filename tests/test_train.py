@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from dmarl_core.config import EnvConfig
+from dmarl_train.train_config import TrainConfig
+from dmarl_train.train_primitive import train_primitive as train
 
 from dmarl_agent.checkpoint import CheckpointError, load_model
 from dmarl_agent.policy import load_policy
-from dmarl_agent.train_config import TrainConfig
-from dmarl_agent.train_primitive import train_primitive as train
-from dmarl_sim.config import EnvConfig
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import MapCase
 

@@ -10,17 +10,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from dmarl_core.actions import NUM_ACTIONS
+from dmarl_core.cells import AGENT_IN_RANGE, FREE, OCCUPIED, UNKNOWN
+from dmarl_core.config import EnvConfig, RewardConstants
+from dmarl_train.happo import ValueNorm, correction_factor, gae, happo_actor_updates, macro_gae
+from dmarl_train.train_config import TrainConfig
+from dmarl_train.train_primitive import agent_samples, collect
 
 from dmarl_agent.features import ObsLayout, actor_features
-from dmarl_agent.happo import ValueNorm, correction_factor, gae, happo_actor_updates, macro_gae
 from dmarl_agent.policy import load_policy
-from dmarl_agent.train_config import TrainConfig
-from dmarl_agent.train_primitive import agent_samples, collect
-from dmarl_sim.actions import NUM_ACTIONS
 from dmarl_sim.baselines import Baseline
 from dmarl_sim.batch_env import BatchEnv
-from dmarl_sim.cells import AGENT_IN_RANGE, FREE, OCCUPIED, UNKNOWN
-from dmarl_sim.config import EnvConfig, RewardConstants
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import MapCase, load_testset
 
@@ -109,9 +109,10 @@ def test_correction_factor_is_the_clamped_product_of_the_updated_agents_ratios()
 
 
 def test_held_macro_action_samples_change_nothing_in_the_happo_update():
+    from dmarl_train.happo import AgentSamples
+
     from dmarl_agent.frontier import FrontierActor
     from dmarl_agent.frontier_layout import CANDIDATE_FEATURES, CONTEXT_FEATURES, MAX_CANDIDATES, NUM_CHOICES
-    from dmarl_agent.happo import AgentSamples
 
     g = torch.Generator().manual_seed(0)
     S, extra = 24, 16
@@ -206,13 +207,6 @@ def test_train_flags_reach_the_nested_env_config():
     tc = config_from_args(TrainConfig, args)
     assert (tc.env.reward_case, tc.env.comm_range, tc.env.num_agents, tc.env.obstacle_density) == (2, 3.5, 3, 0.3)
     assert tc.env.rewards.r_col == -5 and tc.lr == 0.001 and tc.masks is False
-
-
-def test_import_of_the_agent_node_pulls_in_neither_matplotlib_nor_the_trainer():
-    code = ("import sys, dmarl_agent.agent_node; bad = [m for m in ('matplotlib', 'dmarl_agent.train', "
-            "'dmarl_tools') if m in sys.modules]; assert not bad, bad")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
 
 
 def _trajectories(policy, cfg, cases, horizon=60):
@@ -416,7 +410,7 @@ def test_a_domain_held_by_another_ros_tool_is_never_handed_out():
 
 
 def test_a_run_is_disturbed_by_anything_it_rejected_missed_or_lost():
-    from dmarl_agent.launch import disturbances
+    from dmarl_bringup.launch import disturbances
 
     clean = {"deployed": {"rejected": {}, "missing_actions": [], "absent_steps": {}, "stale_actions": 0,
                           "crowded_action_topics": {}}, "launch": {"died": {}}}
@@ -436,7 +430,7 @@ def test_a_run_is_disturbed_by_anything_it_rejected_missed_or_lost():
 
 
 def test_a_world_too_large_for_memory_is_refused_before_anything_is_allocated():
-    from dmarl_sim.config import ConfigError
+    from dmarl_core.config import ConfigError
 
     EnvConfig(grid_size=1000)  # the largest world: 10^6 cells
     with pytest.raises(ConfigError, match="grid_size must be at most 1000 .*got 100000"):
@@ -445,8 +439,8 @@ def test_a_world_too_large_for_memory_is_refused_before_anything_is_allocated():
 
 def test_radio_links_round_trip_and_bad_ones_are_named():
     import pytest
+    from dmarl_bringup.hosts import radio_ruleset, range_update
 
-    from dmarl_agent.hosts import radio_ruleset, range_update
     from dmarl_msgs_py import topics
 
     assert topics.parse_links(topics.links_msg(7, [(0, 2), (1, 3)]), 4) == (7, [(0, 2), (1, 3)])

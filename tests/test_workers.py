@@ -13,8 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-
-from dmarl_agent.ray_node import LoopbackCluster, cluster_processes
+from dmarl_train.ray_node import LoopbackCluster, cluster_processes
 
 ROOT = Path(__file__).resolve().parents[1]
 ES_ITERATIONS = 4  # after one imitation iteration; each scores 2 x 2 members on 4 maps: 16 worlds, 4 shards
@@ -134,11 +133,11 @@ def test_a_worker_killed_mid_run_is_replaced_and_training_ends_with_the_same_wei
 
 
 def test_eval_and_results_with_workers_give_the_same_json_as_in_process(tmp_path, cluster):
+    from dmarl_core.config import EnvConfig
     from dmarl_tools.cli import main
     from dmarl_tools.results import run_groups
+    from dmarl_train.workers import EvalJob, LocalPool, RayPool
 
-    from dmarl_agent.workers import EvalJob, LocalPool, RayPool
-    from dmarl_sim.config import EnvConfig
     from dmarl_sim.evaluation import public
     from dmarl_sim.testmaps import EVAL_SETS, eval_set_maps, load_testset
 
@@ -180,8 +179,7 @@ def test_the_cluster_listens_on_loopback_only_and_stops_whole(cluster):
 def test_the_cluster_file_for_ray_up_is_valid_for_ray():
     """docs/ray-cluster.yaml passes Ray's own cluster-file schema (what `ray up` checks before it connects)."""
     import yaml
-
-    from dmarl_agent.workers import import_ray
+    from dmarl_train.workers import import_ray
 
     import_ray()
     from ray.autoscaler._private.util import prepare_config, validate_config

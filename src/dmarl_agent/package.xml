@@ -3,11 +3,11 @@
 <package format="3">
   <name>dmarl_agent</name>
   <version>0.1.0</version>
-  <description>D-MARL policies, HAPPO trainer, checkpoints, the agent node and the launcher</description>
+  <description>What a D-MARL robot runs: the agent node, its brain, policy inference, frontier candidates, checkpoint loading, and the deployable models</description>
   <maintainer email="dev@dmarl.invalid">D-MARL developers</maintainer>
   <license>Apache-2.0</license>
   <exec_depend>dmarl_msgs_py</exec_depend>
-  <exec_depend>dmarl_sim</exec_depend>
+  <exec_depend>dmarl_core</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
@@ -17,7 +17,7 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <!-- pip-only (no rosdep key; requirements.txt pins them, README "Dependencies"): torch==2.13.0 (CPU build); numba==0.68.1 (the frontier candidates, compiled); ray==2.60.0 (the training workers, imported only when asked for); safetensors==0.8.0; tensorboard==2.22.0 (training logs, optional) -->
+  <!-- pip-only (no rosdep key; requirements.txt pins them, README "Dependencies"): torch==2.13.0 (CPU build); numba==0.68.1 (the frontier candidates, compiled); safetensors==0.8.0 -->
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -21,14 +21,13 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/launch", sorted(str(p) for p in Path("launch").glob("*"))),
         *shipped_models(),
     ],
     install_requires=["setuptools"],
     zip_safe=False,
     maintainer="D-MARL developers",
     maintainer_email="dev@dmarl.invalid",
-    description="D-MARL policies, HAPPO trainer, checkpoints, the agent node and the launcher",
+    description="What a D-MARL robot runs: the agent node, policy inference, candidates, checkpoint loading, models",
     license="Apache-2.0",
     entry_points={"console_scripts": ["dmarl_agent = dmarl_agent.agent_node:main"]},
 )

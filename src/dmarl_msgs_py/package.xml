@@ -3,10 +3,12 @@
 <package format="3">
   <name>dmarl_msgs_py</name>
   <version>0.1.0</version>
-  <description>What the D-MARL nodes share on top of rclpy: loopback start-up, topic names, QoS profiles, the grid contract (numpy to OccupancyGrid), message validation, MCAP recording</description>
+  <description>What the D-MARL nodes share on top of rclpy: loopback start-up, topic names, QoS profiles, the grid contract (numpy to OccupancyGrid), message validation, typed ROS parameters from the world config, exit codes</description>
   <maintainer email="dev@dmarl.invalid">D-MARL developers</maintainer>
   <license>Apache-2.0</license>
+  <exec_depend>dmarl_core</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
@@ -14,7 +16,7 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>domain_coordinator</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <!-- pip-only (no rosdep key; requirements.txt pins them, README "Dependencies"): mcap==1.6.0 (recording); rosbags==0.11.9 (message definitions for recordings) -->
+  <!-- pip-only (no rosdep key; requirements.txt pins them, README "Dependencies"): none -->
   <test_depend>python3-pytest</test_depend>
 
   <export>

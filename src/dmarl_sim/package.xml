@@ -6,6 +6,7 @@
   <description>The D-MARL world: config, maps and map_server files, dynamics, sensing, clusters, rewards, metrics, PettingZoo and batch envs, baselines, evaluation, and the simulator node</description>
   <maintainer email="dev@dmarl.invalid">D-MARL developers</maintainer>
   <license>Apache-2.0</license>
+  <exec_depend>dmarl_core</exec_depend>
   <exec_depend>dmarl_msgs_py</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>

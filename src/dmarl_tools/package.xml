@@ -9,6 +9,9 @@
   <exec_depend>dmarl_msgs_py</exec_depend>
   <exec_depend>dmarl_sim</exec_depend>
   <exec_depend>dmarl_agent</exec_depend>
+  <exec_depend>dmarl_train</exec_depend>
+  <exec_depend>dmarl_bringup</exec_depend>
+  <exec_depend>dmarl_core</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>

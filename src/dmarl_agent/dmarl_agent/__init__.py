@@ -1,1 +1,1 @@
-"""D-MARL policies, trainer, checkpoints, evaluation, agent node and the dmarl command line."""
+"""What a D-MARL robot runs: the agent node, its brain, policy inference, frontier candidates, checkpoint loading."""

@@ -26,13 +26,17 @@ import time
 
 import numpy as np
 import torch
+from dmarl_core.actions import COMM
+from dmarl_core.config import EVAL_HORIZON, EnvConfig
+from dmarl_core.fileio import RESULT_NOT_WRITTEN, check_writable, write_result
+from dmarl_core.masks import action_mask
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid
 from rclpy.node import Node
 from std_msgs.msg import Int32MultiArray, String
 
+from dmarl_core import seeds
 from dmarl_msgs_py import ros, timing, topics
-from dmarl_msgs_py.fileio import RESULT_NOT_WRITTEN, check_writable, write_result
 from dmarl_msgs_py.grid import (
     FRAME_ID,
     STEP_PERIOD,
@@ -47,13 +51,8 @@ from dmarl_msgs_py.grid import (
     transmission_from_msg,
     wire_stamp_ns,
 )
+from dmarl_msgs_py.params import declare, declare_config
 from dmarl_msgs_py.validate import Rejections, finite_pose, parse_status
-from dmarl_sim import seeds
-from dmarl_sim.actions import COMM
-from dmarl_sim.config import EnvConfig
-from dmarl_sim.evaluation import EVAL_HORIZON
-from dmarl_sim.masks import action_mask
-from dmarl_sim.params import declare, declare_config
 
 from .policy import EVAL_MODES, DeployedPolicy, FrontierPolicy, load_policy
 

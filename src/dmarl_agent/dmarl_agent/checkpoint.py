@@ -18,11 +18,10 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from dmarl_core.config import EnvConfig
+from dmarl_core.fileio import atomic_write, atomic_write_json, fsync_dir
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save
-
-from dmarl_msgs_py.fileio import atomic_write, atomic_write_json, fsync_dir
-from dmarl_sim.config import EnvConfig
 
 from .features import ObsLayout, critic_dim
 from .model_folder import (

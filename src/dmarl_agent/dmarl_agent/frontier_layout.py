@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-from dmarl_sim.config import EnvConfig
+from dmarl_core.config import EnvConfig
 
 # The features assume the world of the paper's sensor (EnvConfig's defaults): a model is only loaded into a world
 # with the same detection_range and cell_size (model_folder.FRONTIER_FIT_FIELDS), so these follow from them.

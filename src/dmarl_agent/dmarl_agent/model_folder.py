@@ -9,7 +9,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from dmarl_sim.config import ConfigError, EnvConfig
+from dmarl_core.config import ConfigError, EnvConfig
 
 from .frontier_layout import CANDIDATE_FEATURES, CONTEXT_FEATURES, LEGACY_CONTEXT_FEATURES, MAX_CANDIDATES
 

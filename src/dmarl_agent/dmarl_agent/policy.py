@@ -12,12 +12,12 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import torch
+from dmarl_core.actions import COMM
+from dmarl_core.cells import UNKNOWN
+from dmarl_core.config import EnvConfig
+from dmarl_core.observation import BatchObs
 
-from dmarl_sim import seeds
-from dmarl_sim.actions import COMM
-from dmarl_sim.batch_env import BatchEnv, BatchObs
-from dmarl_sim.cells import UNKNOWN
-from dmarl_sim.config import EnvConfig
+from dmarl_core import seeds
 
 from .checkpoint import load_model
 from .features import ObsLayout, actor_features
@@ -35,15 +35,25 @@ from .frontier import (
     held_targets,
 )
 from .frontier_layout import DEFAULT_RULES, STAY_CHOICE, UTILITY_SLOT, CandidateRules
-from .model_folder import CheckpointError, read_config, resolve_model
 from .networks import Actor
 
 EVAL_MODES = ("sample", "greedy")
 
 
+class Worlds(Protocol):
+    """What a policy reads of the batch of worlds it is reset in (the simulator's BatchEnv has it)."""
+
+    cfg: EnvConfig
+    num_worlds: int
+    num_agents: int
+    height: int
+    width: int
+    pos: np.ndarray  # (B, N, 2) [y, x]
+
+
 @runtime_checkable
 class DeployedPolicy(Protocol):
-    """A policy as evaluation runs it (`reset`, `act`, `observe` over a BatchEnv: `evaluation.Policy`) and as one
+    """A policy as evaluation runs it (`reset`, `act`, `observe` over a batch of worlds: `evaluation.Policy`) and as one
     deployed agent runs it (`AgentBrain`): agent k of world b draws from `agent_rng(b, k)`, keeps the memory
     `agent_memory` gives, is told where it stands (`moved`) and chooses one action (`decide_one`) from the same
     features as in evaluation, so a deployed run equals `dmarl eval` step for step. `LearnedPolicy` (an actor per
@@ -58,7 +68,7 @@ class DeployedPolicy(Protocol):
 
     def agent_rng(self, world: int, agent: int) -> np.random.Generator: ...
 
-    def reset(self, env: BatchEnv) -> None: ...
+    def reset(self, env: Worlds) -> None: ...
 
     def act(self, obs: BatchObs) -> np.ndarray: ...
 
@@ -138,7 +148,7 @@ class LearnedPolicy(_PolicyBase):
         super().__init__(cfg, name, mode, seed)
         self.actors, self.layout, self.use_masks = actors, layout, use_masks
 
-    def reset(self, env: BatchEnv) -> None:
+    def reset(self, env: Worlds) -> None:
         self.env = env
         B, N = env.num_worlds, env.num_agents
         self.memory = [AgentMemory(B, env.height, env.width) for _ in range(N)]
@@ -270,7 +280,7 @@ class FrontierPolicy(_PolicyBase):
         self.teacher = teacher  # act as the imitation teacher (MinPos over the candidates), not the actor
         self.allow_comm = allow_comm  # False: comm is never chosen (the ablation of docs/results_discussion.md)
 
-    def reset(self, env: BatchEnv) -> None:
+    def reset(self, env: Worlds) -> None:
         self.env = env
         B, N = env.num_worlds, env.num_agents
         self.memory = FrontierMemory(B * N, env.height, env.width, self.rules)
@@ -325,33 +335,3 @@ def load_policy(model_dir: str | Path, env_cfg: EnvConfig | None = None, seed: i
                                use_masks=meta.get("masks", True))
     policy.meta = meta  # the checkpoint's config.json, for callers that report or check it
     return policy
-
-
-def native_config(name: str) -> EnvConfig:
-    """The world a baseline (the paper's) or a model folder (its checkpoint's) runs in, without loading weights."""
-    from dmarl_sim.baselines import BASELINES
-
-    if name in BASELINES:
-        return EnvConfig()
-    try:
-        folder = resolve_model(name)
-    except CheckpointError:
-        return EnvConfig()  # make_policy names the problem
-    return EnvConfig.from_dict(read_config(folder)["env"]) if folder.is_dir() else EnvConfig()
-
-
-def make_policy(name: str, seed: int = 0, tie_break: str = "random", env_cfg: EnvConfig | None = None):
-    """A baseline by name or a model folder, and the env config to run it in (the model's, or the paper's)."""
-    from dmarl_sim.baselines import BASELINES, Baseline
-
-    if name in BASELINES:
-        return Baseline(name, seed=seed, tie_break=tie_break), env_cfg or EnvConfig()
-    try:
-        folder = resolve_model(name)
-    except CheckpointError:
-        folder = Path(name)
-    if folder.is_dir():
-        policy = load_policy(folder, env_cfg, seed=seed)
-        return policy, env_cfg or policy.cfg
-    raise ValueError(f"--policy {name!r} is neither a baseline ({', '.join(BASELINES)}) nor a model folder or "
-                     "shipped model's name")

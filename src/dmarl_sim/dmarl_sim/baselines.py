@@ -26,21 +26,23 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from dmarl_core.actions import ACTION_DELTAS, COMM, NUM_MOVES, STAY
+from dmarl_core.cells import FREE, UNKNOWN
+from dmarl_core.config import GAIN_WEIGHT
+from dmarl_core.observation import BatchObs
 from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from . import seeds
-from .actions import ACTION_DELTAS, COMM, NUM_MOVES, STAY
-from .batch_env import BatchEnv, BatchObs
-from .cells import FREE, UNKNOWN
+from dmarl_core import seeds
+
+from .batch_env import BatchEnv
 
 # each agent knows only its own maps
 COMPARABLE_BASELINES = ("frontier", "minpos", "frontier-nocomm", "random", "minpos-gain")
 # free sharing (unlimited, or within r_c at no cost): bounds, never comparable results
 REFERENCE_BASELINES = ("frontier-oracle", "minpos-oracle", "minpos-gain-oracle", "minpos-gain-range-oracle")
 BASELINES = COMPARABLE_BASELINES + REFERENCE_BASELINES
-GAIN_WEIGHT = 0.5  # minpos-gain: steps of path one unknown cell in the window is worth
 _DELTA_TO_ACTION = {(int(dy), int(dx)): a for a, (dy, dx) in enumerate(ACTION_DELTAS[:NUM_MOVES])}
 
 

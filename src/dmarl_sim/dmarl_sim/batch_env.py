@@ -9,28 +9,20 @@ indices into the observation buffer, which holds the world's maps themselves.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
+from dmarl_core.actions import ACTION_DELTAS, COMM, NUM_ACTIONS, NUM_MOVES, STAY, check_actions, window_offsets
+from dmarl_core.cells import AGENT_IN_RANGE, FREE, NO_AGENT, OCCUPIED, UNKNOWN
+from dmarl_core.config import EnvConfig
+from dmarl_core.maps import check_map, check_starts, generate_map, sample_starts
+from dmarl_core.observation import BatchObs
 
-from . import seeds
-from .actions import ACTION_DELTAS, COMM, NUM_ACTIONS, NUM_MOVES, STAY, check_actions, window_offsets
-from .cells import AGENT_IN_RANGE, FREE, NO_AGENT, OCCUPIED, UNKNOWN
-from .config import EnvConfig
-from .maps import check_map, check_starts, generate_map, sample_starts
+from dmarl_core import seeds
+
 from .metrics import episode_record, jaccard_of_local_maps
 from .rewards import StepCounts, near_boundary, step_rewards
 
 LOCAL, GLOBAL, TRANS = 0, 1, 2
-
-
-@dataclass
-class BatchObs:
-    """Views into the env's buffers; they change on the next step (copy what you keep)."""
-
-    maps: np.ndarray  # (B, N, 3, H, W) int8: local, global (0 free, 1 occupied, 2 unexplored), transmission
-    position: np.ndarray  # (B, N, 2) int64, [y, x]
-    action_mask: np.ndarray  # (B, N, 10) bool, actions that can succeed given what the agent knows
 
 
 class BatchEnv:

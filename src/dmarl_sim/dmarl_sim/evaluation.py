@@ -8,14 +8,13 @@ from __future__ import annotations
 from typing import Any, Protocol
 
 import numpy as np
+from dmarl_core.config import EnvConfig
+from dmarl_core.observation import BatchObs
 
-from .batch_env import BatchEnv, BatchObs
-from .config import EnvConfig
+from .batch_env import BatchEnv
 from .metrics import summarize
 from .rollout import Rollout, action_shares
 from .testmaps import MapCase
-
-EVAL_HORIZON = 1000  # steps before an evaluation run counts as failed (DESIGN.md: 1000 is a sound default)
 
 
 class Policy(Protocol):

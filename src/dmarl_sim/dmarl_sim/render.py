@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-
-from .cells import FREE, OCCUPIED, UNKNOWN
+from dmarl_core.cells import FREE, OCCUPIED, UNKNOWN
 
 AGENT_COLOURS = np.array(
     [[220, 30, 30], [30, 160, 50], [40, 80, 220], [20, 20, 20], [150, 50, 180], [230, 150, 20], [20, 170, 170]],
@@ -79,9 +78,8 @@ def save_png(path, image: np.ndarray) -> None:
     """Write an RGB image atomically as PNG."""
     import io
 
+    from dmarl_core.fileio import atomic_write
     from PIL import Image
-
-    from dmarl_msgs_py.fileio import atomic_write
 
     buf = io.BytesIO()
     Image.fromarray(image).save(buf, format="PNG")

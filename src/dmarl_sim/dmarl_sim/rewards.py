@@ -10,8 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from .config import EnvConfig
+from dmarl_core.config import EnvConfig
 
 
 @dataclass(frozen=True)

@@ -13,9 +13,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from dmarl_core.actions import COMM, NUM_MOVES, STAY
+from dmarl_core.observation import BatchObs
 
-from .actions import COMM, NUM_MOVES, STAY
-from .batch_env import BatchEnv, BatchObs
+from .batch_env import BatchEnv
 from .metrics import map_record
 
 ACTION_KINDS = ("move", "stay", "comm")

@@ -20,24 +20,24 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from dmarl_core.actions import COMM, NUM_ACTIONS, STAY
+from dmarl_core.config import EVAL_HORIZON, EnvConfig
+from dmarl_core.fileio import RESULT_NOT_WRITTEN, check_writable, write_result
+from dmarl_core.maps import read_map_yaml, sample_starts
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import String
 
+from dmarl_core import seeds
 from dmarl_msgs_py import ros, timing, topics
-from dmarl_msgs_py.fileio import RESULT_NOT_WRITTEN, check_writable, write_result
 from dmarl_msgs_py.grid import cell_to_pose, grid_to_msg, stamp_of, transmission_to_msg
+from dmarl_msgs_py.params import declare, declare_config
 from dmarl_msgs_py.validate import Rejections
 
-from . import seeds
-from .actions import COMM, NUM_ACTIONS, STAY
 from .batch_env import BatchEnv
-from .config import EnvConfig
-from .evaluation import EVAL_HORIZON, result_record
-from .maps import read_map_yaml, sample_starts
+from .evaluation import result_record
 from .metrics import map_record
-from .params import declare, declare_config
 from .rollout import action_counts, action_shares
 from .testmaps import MapCase, generated_case, load_testset
 

@@ -8,10 +8,10 @@ import time
 from typing import Any
 
 import numpy as np
+from dmarl_core.actions import COMM
+from dmarl_core.config import EnvConfig
 
-from dmarl_sim.actions import COMM
 from dmarl_sim.batch_env import BatchEnv
-from dmarl_sim.config import EnvConfig
 from dmarl_sim.env import parallel_env
 
 
@@ -84,8 +84,8 @@ def bench_train(iterations: int = 3, num_worlds: int = 16, horizon: int = 200) -
     all epochs), measured over a few real training iterations in one process."""
     import tempfile
 
-    from dmarl_agent.train_config import TrainConfig
-    from dmarl_agent.train_primitive import train_primitive
+    from dmarl_train.train_config import TrainConfig
+    from dmarl_train.train_primitive import train_primitive
 
     with tempfile.TemporaryDirectory() as tmp:
         tc = TrainConfig(env=EnvConfig(horizon=horizon), total_steps=iterations * num_worlds * horizon,
@@ -117,12 +117,12 @@ def bench_workers(workers: list[int], iterations: int = 2, num_agents: int = 4, 
     to the workers and gets back, for an ES iteration and for a frontier HAPPO rollout. Each pool scores one
     iteration first (its workers load torch and the compiled kernels), then `iterations` timed ones."""
     import torch
+    from dmarl_train.run import training_maps
+    from dmarl_train.train_config import TrainConfig
+    from dmarl_train.train_frontier import collect_shards, es_fitness
+    from dmarl_train.workers import LocalPool, RayPool, ray_init
 
     from dmarl_agent.frontier import FrontierActor
-    from dmarl_agent.run import training_maps
-    from dmarl_agent.train_config import TrainConfig
-    from dmarl_agent.train_frontier import collect_shards, es_fitness
-    from dmarl_agent.workers import LocalPool, RayPool, ray_init
 
     cfg = EnvConfig(num_agents=num_agents, horizon=400)
     tc = TrainConfig(env=cfg, action_space="frontier", frontier_learner="es", es_pairs=4, num_worlds=8, hidden=64,
@@ -231,8 +231,8 @@ def bench_launch(policy, steps: int = 300, hosts: bool = False) -> dict[str, Any
     import tempfile
     from pathlib import Path
 
-    from dmarl_agent.launch import launch
     from dmarl_agent.policy import load_policy
+    from dmarl_bringup.launch import launch
     from dmarl_sim.evaluation import evaluate
     from dmarl_sim.testmaps import load_testset
 
@@ -244,7 +244,7 @@ def bench_launch(policy, steps: int = 300, hosts: bool = False) -> dict[str, Any
         from mcap.reader import make_reader
 
         total, n_msgs = 0, 0
-        from dmarl_msgs_py.record import bag_file
+        from dmarl_bringup.record import bag_file
 
         with open(bag_file(rec), "rb") as fh:
             for _schema, channel, message in make_reader(fh).iter_messages():
@@ -310,7 +310,7 @@ def bench_flood(policy, test_map: int = 0, flood_seconds: float = 120.0) -> dict
     import tempfile
     from pathlib import Path
 
-    from dmarl_agent.launch import LaunchError, launch
+    from dmarl_bringup.launch import LaunchError, launch
     from dmarl_msgs_py import ros
 
     def run(out: Path, domain: int | None = None) -> dict:

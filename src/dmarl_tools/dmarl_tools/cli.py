@@ -7,12 +7,13 @@ import json
 import sys
 from pathlib import Path
 
-from dmarl_agent.train_config import TrainConfig
-from dmarl_msgs_py.fileio import atomic_write, atomic_write_json, check_writable
+from dmarl_core.config import EVAL_HORIZON, ConfigError, EnvConfig
+from dmarl_core.fileio import atomic_write, atomic_write_json, check_writable
+from dmarl_core.maps import MapFileError
+from dmarl_train.train_config import TrainConfig
+
 from dmarl_sim.baselines import BASELINES
-from dmarl_sim.config import ConfigError, EnvConfig
-from dmarl_sim.evaluation import EVAL_HORIZON, evaluate, public, table
-from dmarl_sim.maps import MapFileError
+from dmarl_sim.evaluation import evaluate, public, table
 from dmarl_sim.testmaps import EVAL_SETS, TESTSET_SIZE, eval_set_maps, load_map_dir, load_testset, make_testset
 
 from .config_args import add_config_arguments, config_from_args
@@ -42,7 +43,7 @@ def _add_worker_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _worker_pool(args: argparse.Namespace):
-    from dmarl_agent.workers import make_pool
+    from dmarl_train.workers import make_pool
 
     if args.workers < 0:
         raise CliError(f"--workers must be >= 0, got {args.workers}")
@@ -218,8 +219,8 @@ def _eval_cases(args: argparse.Namespace, cfg: EnvConfig):
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from dmarl_agent.policy import make_policy, native_config
-    from dmarl_agent.workers import EvalJob, evaluate_jobs
+    from dmarl_train.named_policies import make_policy, native_config
+    from dmarl_train.workers import EvalJob, evaluate_jobs
 
     if args.maps_dir is not None and (args.family or args.grid_size):
         raise CliError("--maps-dir brings its own maps: it cannot be combined with --family or --grid-size")
@@ -257,7 +258,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from dmarl_agent.policy import make_policy, native_config
+    from dmarl_train.named_policies import make_policy, native_config
 
     from .compare import compare, report
 
@@ -327,8 +328,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_maps(args: argparse.Namespace) -> int:
-    from dmarl_sim import seeds
-    from dmarl_sim.maps import generate_map, write_map_yaml
+    from dmarl_core.maps import generate_map, write_map_yaml
+
+    from dmarl_core import seeds
 
     if args.what == "make-testset":
         out = make_testset(args.out, EnvConfig())
@@ -343,10 +345,10 @@ def cmd_maps(args: argparse.Namespace) -> int:
 def trainer_for(tc: TrainConfig):
     """The trainer of the config's action space (each imports the shared HAPPO parts, never the other)."""
     if tc.action_space == "frontier":
-        from dmarl_agent.train_frontier import train_frontier
+        from dmarl_train.train_frontier import train_frontier
 
         return train_frontier
-    from dmarl_agent.train_primitive import train_primitive
+    from dmarl_train.train_primitive import train_primitive
 
     return train_primitive
 
@@ -377,9 +379,10 @@ LAUNCH_DISTURBED = 3  # `dmarl launch`: 0 a clean run, 1 no run (refused, interr
 
 
 def cmd_launch(args: argparse.Namespace) -> int:
-    from dmarl_agent.hosts import HostsError
-    from dmarl_agent.launch import LaunchError, launch
+    from dmarl_bringup.hosts import HostsError
+
     from dmarl_agent.model_folder import CheckpointError
+    from dmarl_bringup.launch import LaunchError, launch
 
     try:
         metrics = launch(args.policy, args.out, agents=args.agents, test_map=args.test_map, map_file=args.map,
@@ -405,8 +408,8 @@ def cmd_launch(args: argparse.Namespace) -> int:
 
 
 def cmd_launch_files(args: argparse.Namespace) -> int:
-    from dmarl_agent.launch import launch_file_text, node_parameters, params_yaml
     from dmarl_agent.model_folder import SOURCE_MODELS, model_roots, read_config, resolve_model
+    from dmarl_bringup.launch import launch_file_text, node_parameters, params_yaml
 
     if args.all:
         folders = sorted(p for p in SOURCE_MODELS.iterdir() if (p / "config.json").is_file())
@@ -430,7 +433,7 @@ def cmd_launch_files(args: argparse.Namespace) -> int:
 
 
 def cmd_recording(args: argparse.Namespace) -> int:
-    from dmarl_msgs_py.record import finish_partial
+    from dmarl_bringup.record import finish_partial
 
     if not args.partial.is_file():
         raise CliError(f"{args.partial}: no such recording")
@@ -485,7 +488,7 @@ def cmd_reward_check(args: argparse.Namespace) -> int:
 
 
 def cmd_ray(args: argparse.Namespace) -> int:
-    from dmarl_agent.ray_node import main as ray_main
+    from dmarl_train.ray_node import main as ray_main
 
     return ray_main(args.ray_args)
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from dmarl_sim.config import config_from_leaves, config_leaves
+from dmarl_core.config import config_from_leaves, config_leaves
 
 
 def add_config_arguments(parser: argparse.ArgumentParser, cls: type,

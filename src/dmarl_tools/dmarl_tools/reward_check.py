@@ -7,12 +7,13 @@ less return, no amount of training on that case will prefer it (docs/training.md
 
 from __future__ import annotations
 
+from dmarl_core.config import REWARD_CASES, EnvConfig
+from dmarl_train.run import training_maps
+
 from dmarl_agent.frontier import FrontierActor
 from dmarl_agent.policy import FrontierPolicy
-from dmarl_agent.run import training_maps
 from dmarl_sim.baselines import Baseline
 from dmarl_sim.batch_env import BatchEnv
-from dmarl_sim.config import REWARD_CASES, EnvConfig
 from dmarl_sim.rollout import Rollout
 
 POLICIES = ("minpos", "minpos-gain", "frontier-teacher")

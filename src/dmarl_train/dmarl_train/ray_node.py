@@ -136,7 +136,7 @@ class LoopbackCluster:
         self.token_before: str | None = None
 
     def _ray_start(self, *args: str) -> None:
-        command = [sys.executable, "-m", "dmarl_agent.ray_node", "start", "--node-ip-address", "127.0.0.1",
+        command = [sys.executable, "-m", "dmarl_train.ray_node", "start", "--node-ip-address", "127.0.0.1",
                    "--num-cpus", str(self.cpus), "--temp-dir", self.temp_dir,
                    "--object-store-memory", str(self.object_store_bytes), "--disable-usage-stats", *args]
         done = subprocess.run(command, capture_output=True, text=True, timeout=120,

@@ -17,6 +17,8 @@ MAP_FAMILIES = ("rect", "rooms")
 MAX_MAP_CELLS = 1000 * 1000  # a larger map would need hours per run and gigabytes of metrics
 START_PLACEMENTS = ("uniform", "clustered")
 REWARD_CASES = (1, 2, 3, 4, 5)  # the paper's four, then our team reward (rewards.team_reward)
+EVAL_HORIZON = 1000  # steps before an evaluation run counts as failed (DESIGN.md: 1000 is a sound default)
+GAIN_WEIGHT = 0.5  # the minpos-gain rule (baseline and frontier candidate): steps of path one unknown cell is worth
 
 
 class ConfigError(ValueError):

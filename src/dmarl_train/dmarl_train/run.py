@@ -12,13 +12,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from dmarl_core.config import EnvConfig
+from dmarl_core.fileio import atomic_write
 
-from dmarl_msgs_py.fileio import atomic_write
-from dmarl_sim import seeds
-from dmarl_sim.config import EnvConfig
+from dmarl_agent.checkpoint import CODE_VERSION, load_training_state, restore_training_tensors
+from dmarl_core import seeds
 from dmarl_sim.testmaps import MapCase, generated_case
 
-from .checkpoint import CODE_VERSION, load_training_state, restore_training_tensors
 from .happo import ValueNorm
 from .train_config import TrainConfig
 

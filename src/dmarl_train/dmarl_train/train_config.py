@@ -7,12 +7,12 @@ import os
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from dmarl_sim.config import EnvConfig
+from dmarl_core.config import EnvConfig
 
-from .features import ObsLayout
+from dmarl_agent.features import ObsLayout
 
 if TYPE_CHECKING:
-    from .frontier_layout import CandidateRules
+    from dmarl_agent.frontier_layout import CandidateRules
 
 
 @dataclass
@@ -163,7 +163,7 @@ class TrainConfig:
             raise ValueError(f"--critic must be 'local' or 'team', got {self.critic!r}")
         if self.critic == "team" and self.action_space != "frontier":
             raise ValueError("--critic team needs --action-space frontier")
-        from .frontier_layout import COMM_PHASES
+        from dmarl_agent.frontier_layout import COMM_PHASES
 
         if self.teacher_target not in ("minpos", "utility"):
             raise ValueError(f"--teacher-target must be 'minpos' or 'utility', got {self.teacher_target!r}")
@@ -194,7 +194,7 @@ class TrainConfig:
 
     def es_coordinates(self) -> list[int]:
         """Indices into the actor's preference term that the ES stage searches (`es_search`; empty: all)."""
-        from .frontier import PREFERENCE_NAMES
+        from dmarl_agent.frontier import PREFERENCE_NAMES
 
         names = [n.strip() for n in self.es_search.split(",") if n.strip()]
         unknown = [n for n in names if n not in PREFERENCE_NAMES]
@@ -215,6 +215,6 @@ class TrainConfig:
 
     def candidate_rules(self) -> CandidateRules:
         """The rules of the frontier candidates this run trains with (`frontier_layout.CandidateRules`)."""
-        from .frontier_layout import CandidateRules
+        from dmarl_agent.frontier_layout import CandidateRules
 
         return CandidateRules(self.ghost_steps, self.random_ties, self.mate_windows)

@@ -29,16 +29,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from dmarl_core.actions import COMM
+from dmarl_core.observation import BatchObs
 from torch import nn
 
-from dmarl_sim import seeds
-from dmarl_sim.actions import COMM
-from dmarl_sim.batch_env import BatchEnv, BatchObs
-from dmarl_sim.evaluation import evaluate
-from dmarl_sim.rollout import Rollout, action_shares
-
-from .checkpoint import save_training_state, training_tensors, write_model
-from .frontier import (
+from dmarl_agent.checkpoint import save_training_state, training_tensors, write_model
+from dmarl_agent.frontier import (
     BLOCK,
     CANDIDATE_FEATURES,
     HOLD_CHOICE,
@@ -50,9 +46,14 @@ from .frontier import (
     candidates,
     choice_mask,
 )
-from .frontier_layout import CONTEXT_FEATURES, DEFAULT_RULES, STAY_CHOICE, CandidateRules
+from dmarl_agent.frontier_layout import CONTEXT_FEATURES, DEFAULT_RULES, STAY_CHOICE, CandidateRules
+from dmarl_agent.policy import FrontierPolicy, act_frontier_batch
+from dmarl_core import seeds
+from dmarl_sim.batch_env import BatchEnv
+from dmarl_sim.evaluation import evaluate
+from dmarl_sim.rollout import Rollout, action_shares
+
 from .happo import AgentSamples, ValueNorm, critic_update, gae, happo_actor_updates, macro_gae
-from .policy import FrontierPolicy, act_frontier_batch
 from .run import (
     MetricsLog,
     Shard,

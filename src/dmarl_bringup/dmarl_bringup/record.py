@@ -4,7 +4,7 @@ metadata record). The MCAP has `ros2msg` schemas, `cdr` channels whose metadata 
 (so a replayed /map is latched again) and `topic_type_hash`, messages as the CDR bytes rclpy received (raw
 subscriptions) or `rclpy.serialization` produced.
 
-The MCAP is written under `<name>.part` and renamed when closed (dmarl_msgs_py.fileio.AtomicFile), so a reader
+The MCAP is written under `<name>.part` and renamed when closed (dmarl_core.fileio.AtomicFile), so a reader
 never sees half of it; a recording cut by a crash stays readable up to its last chunk under `.part`, and
 `finish_partial` makes it a complete bag again."""
 
@@ -14,12 +14,11 @@ import os
 from pathlib import Path
 
 import yaml
+from dmarl_core.fileio import AtomicFile, atomic_write
 from mcap.writer import CompressionType, Writer
 from rclpy.qos import QoSProfile
 
-from dmarl_msgs_py.fileio import AtomicFile, atomic_write
-
-from .qos import rosbag2_dict, rosbag2_yaml
+from dmarl_msgs_py.qos import rosbag2_dict, rosbag2_yaml
 
 BAG_VERSION = 9  # rosbag2's metadata version in Jazzy
 

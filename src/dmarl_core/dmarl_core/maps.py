@@ -13,7 +13,7 @@ import numpy as np
 import yaml
 from scipy import ndimage
 
-from dmarl_msgs_py.fileio import atomic_write
+from dmarl_core.fileio import atomic_write
 
 from .cells import FREE, OCCUPIED, UNKNOWN
 from .config import MAP_FAMILIES, MAX_MAP_CELLS, START_PLACEMENTS

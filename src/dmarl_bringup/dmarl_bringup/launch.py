@@ -23,12 +23,11 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from dmarl_core.config import EVAL_HORIZON, EnvConfig, config_leaves
+from dmarl_core.fileio import RESULT_NOT_WRITTEN, check_writable
 
 from dmarl_msgs_py import qos, ros, timing, topics
-from dmarl_msgs_py.fileio import RESULT_NOT_WRITTEN, check_writable
 from dmarl_msgs_py.validate import parse_status
-from dmarl_sim.config import EnvConfig, config_leaves
-from dmarl_sim.evaluation import EVAL_HORIZON
 
 
 class LaunchError(RuntimeError):
@@ -139,7 +138,7 @@ def check_launch_values(policy: Path, out: Path, agents: int | None, test_map: i
         domain_id = ros.domain_id(domain) if domain is not None or os.environ.get("ROS_DOMAIN_ID") else None
     except ValueError as exc:
         raise LaunchError(str(exc)) from None
-    from .model_folder import verify_model  # no torch: the launcher starts its nodes 2 s sooner
+    from dmarl_agent.model_folder import verify_model  # no torch: the launcher starts its nodes 2 s sooner
 
     meta = verify_model(policy)  # every weights file whole (raises CheckpointError naming the problem)
     n = meta["num_agents"]
@@ -156,8 +155,9 @@ def check_launch_values(policy: Path, out: Path, agents: int | None, test_map: i
 def check_world(meta: dict, test_map: int, map_file: Path | None, map_seed: int | None, seed: int) -> None:
     """The world the simulator will build, built here first (the same function), so that a map that does not
     load, or that has no room for the team, is named before any process starts, with the launcher's flags."""
-    from dmarl_sim.config import EnvConfig
-    from dmarl_sim.maps import MapFileError
+    from dmarl_core.config import EnvConfig
+    from dmarl_core.maps import MapFileError
+
     from dmarl_sim.sim_node import choose_world
 
     cfg = EnvConfig.from_dict(meta["env"])
@@ -178,7 +178,7 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
            exchange_timeout: float = timing.EXCHANGE_TIMEOUT_S, hosts: bool = False) -> dict:
     """Run one deployment to its end and return its metrics (also in OUT/metrics.json). `hosts`: every node on a
     network host of its own (`hosts.HostNetwork`), the radio range enforced by the network."""
-    from .model_folder import resolve_model
+    from dmarl_agent.model_folder import resolve_model
 
     policy, out = resolve_model(policy).resolve(), Path(out).resolve()  # paths a node started anywhere can use
     meta, domain = check_launch_values(policy, out, agents, test_map, map_file, map_seed, record, domain, horizon,
@@ -195,7 +195,7 @@ def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0
                             listeners=int(record is not None),  # the recorder must hear every topic from step 0
                             radio=hosts)
     params = out / "params.yaml"
-    from dmarl_msgs_py.fileio import atomic_write
+    from dmarl_core.fileio import atomic_write
 
     atomic_write(params, params_yaml(nodes).encode())
     for stale in ["metrics.json", "final.png", "hosts.json", *(f"agent_{k}.json" for k in range(n))]:
@@ -235,7 +235,7 @@ def _launch_on_hosts(nodes: dict, out: Path, policy: Path, domain: int, n: int, 
                                        "record": str(record) if record is not None else None, "domain": domain,
                                        "progress": progress, "drop_rate": drop_rate, "params": str(params)}))
         before = hostnet.machine_counters()
-        child = subprocess.Popen([*network.exec_prefix(hostnet.SIM), sys.executable, "-m", "dmarl_agent.launch",
+        child = subprocess.Popen([*network.exec_prefix(hostnet.SIM), sys.executable, "-m", "dmarl_bringup.launch",
                                   str(station)], env=env)
         while child.poll() is None:
             if stopper.stopping:
@@ -256,7 +256,7 @@ def _launch_on_hosts(nodes: dict, out: Path, policy: Path, domain: int, n: int, 
         raise LaunchError(outcome["error"])
     metrics = json.loads((out / "metrics.json").read_text())
     metrics["hosts"]["machine_interfaces"] = {k: after[k] - before[k] for k in after}
-    from dmarl_msgs_py.fileio import atomic_write_json
+    from dmarl_core.fileio import atomic_write_json
 
     atomic_write_json(out / "metrics.json", metrics)
     return metrics
@@ -334,7 +334,7 @@ def _host_plan(nodes: dict[str, dict], out: Path, policy: Path, domain: int):
             shutil.copyfile(ros.FASTDDS_PROFILE_FILE, folder / "fastdds.xml")  # a host shares no file
             env = {**ros.hosts_environment(domain), "FASTRTPS_DEFAULT_PROFILES_FILE": str(folder / "fastdds.xml")}
             plan[process] = (command, folder / f"{process}.log", folder, env)
-        from dmarl_msgs_py.fileio import atomic_write_json
+        from dmarl_core.fileio import atomic_write_json
 
         atomic_write_json(out / "hosts.json", network.describe())
     except BaseException:
@@ -441,7 +441,7 @@ def _run(plan: dict, out: Path, n: int, record: Path | None, domain: int, progre
     metrics["disturbed"] = disturbances(metrics, {a["agent"]: a for a in agents_out})
     if watcher.recording_cut:
         metrics["launch"]["recording_cut"] = watcher.recording_cut
-    from dmarl_msgs_py.fileio import atomic_write_json
+    from dmarl_core.fileio import atomic_write_json
 
     try:
         atomic_write_json(out / "metrics.json", metrics)  # with the exchanges and the launch record
@@ -567,7 +567,7 @@ class Watcher:
         self.recorder = None
         self.node.create_subscription(String, topics.STATUS, self._on_status, qos.MAP)
         if record is not None:
-            from dmarl_msgs_py.record import BagRecorder
+            from dmarl_bringup.record import BagRecorder
 
             self.recorder = BagRecorder(record)
             # every topic of the run, from the one table, and every node's log lines

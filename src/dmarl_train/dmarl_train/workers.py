@@ -121,7 +121,7 @@ class EvalJob:
     options: dict = field(default_factory=dict)
 
     def policy(self, first_world: int = 0):
-        from .policy import make_policy
+        from .named_policies import make_policy
 
         policy, _ = make_policy(self.name, self.seed, self.tie_break, self.world)
         for key, value in self.options.items():

@@ -1,0 +1,38 @@
+"""A policy by the name a user gives: a baseline of the simulator or a model folder (shipped name or path), for
+evaluation and training's end-of-run report."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from dmarl_core.config import EnvConfig
+
+from dmarl_agent.model_folder import CheckpointError, read_config, resolve_model
+from dmarl_agent.policy import load_policy
+from dmarl_sim.baselines import BASELINES, Baseline
+
+
+def native_config(name: str) -> EnvConfig:
+    """The world a baseline (the paper's) or a model folder (its checkpoint's) runs in, without loading weights."""
+    if name in BASELINES:
+        return EnvConfig()
+    try:
+        folder = resolve_model(name)
+    except CheckpointError:
+        return EnvConfig()  # make_policy names the problem
+    return EnvConfig.from_dict(read_config(folder)["env"]) if folder.is_dir() else EnvConfig()
+
+
+def make_policy(name: str, seed: int = 0, tie_break: str = "random", env_cfg: EnvConfig | None = None):
+    """A baseline by name or a model folder, and the env config to run it in (the model's, or the paper's)."""
+    if name in BASELINES:
+        return Baseline(name, seed=seed, tie_break=tie_break), env_cfg or EnvConfig()
+    try:
+        folder = resolve_model(name)
+    except CheckpointError:
+        folder = Path(name)
+    if folder.is_dir():
+        policy = load_policy(folder, env_cfg, seed=seed)
+        return policy, env_cfg or policy.cfg
+    raise ValueError(f"--policy {name!r} is neither a baseline ({', '.join(BASELINES)}) nor a model folder or "
+                     "shipped model's name")
