@@ -15,14 +15,14 @@ A measurement for docs/training.md (issue 21), not a policy: the learned actors 
 import argparse
 
 import numpy as np
-from dmarl_core.cells import UNKNOWN
-from dmarl_core.config import EVAL_HORIZON, EnvConfig
-from dmarl_train.run import validation_maps
 
 from dmarl_agent.frontier import FrontierActor
 from dmarl_agent.frontier_layout import COMM_PHASES, CandidateRules
 from dmarl_agent.policy import FrontierPolicy, act_frontier_batch, load_policy
+from dmarl_core.cells import UNKNOWN
+from dmarl_core.config import EVAL_HORIZON, EnvConfig
 from dmarl_sim.evaluation import evaluate
+from dmarl_train.run import validation_maps
 
 
 class UtilityRule(FrontierPolicy):

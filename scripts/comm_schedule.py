@@ -12,12 +12,11 @@ learner's warm start (`dmarl train --teacher-comm-period`) is picked on the vali
 import argparse
 
 from dmarl_core.config import EVAL_HORIZON
+from dmarl_sim.baselines import Baseline
+from dmarl_sim.testmaps import eval_set_maps
 from dmarl_tools.compare import compare, report
 from dmarl_train.named_policies import make_policy, native_config
 from dmarl_train.run import validation_maps
-
-from dmarl_sim.baselines import Baseline
-from dmarl_sim.testmaps import eval_set_maps
 
 
 def main() -> None:

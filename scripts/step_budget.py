@@ -9,14 +9,14 @@ A measurement for docs/training.md (issue 21): what ghosts (`dmarl train --ghost
 import argparse
 
 import numpy as np
+
 from dmarl_core.actions import COMM, NUM_MOVES
 from dmarl_core.cells import UNKNOWN
 from dmarl_core.config import EVAL_HORIZON, EnvConfig
-from dmarl_train.run import validation_maps
-
 from dmarl_sim.baselines import BASELINES, Baseline
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.rollout import Rollout
+from dmarl_train.run import validation_maps
 
 
 def main() -> None:

@@ -11,12 +11,12 @@ default the typical map, the one whose paired difference of steps is nearest the
 import argparse
 
 import numpy as np
-from dmarl_core.config import EVAL_HORIZON
-from dmarl_train.named_policies import make_policy, native_config
 
+from dmarl_core.config import EVAL_HORIZON
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.render import join, run_figure, save_png
 from dmarl_sim.testmaps import eval_set_maps
+from dmarl_train.named_policies import make_policy, native_config
 
 
 def main() -> None:

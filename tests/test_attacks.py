@@ -10,7 +10,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from dmarl_core.maps import MapFileError, read_map_yaml, write_map_yaml
 from ros_agents import MODEL, Feed, agent_node, close
 from ros_domains import fresh_domain
 from std_msgs.msg import String
@@ -18,6 +17,7 @@ from std_msgs.msg import String
 from dmarl_agent.checkpoint import CheckpointError, read_config
 from dmarl_agent.policy import load_policy
 from dmarl_bringup.launch import launch
+from dmarl_core.maps import MapFileError, read_map_yaml, write_map_yaml
 from dmarl_msgs_py import ros, topics
 from dmarl_msgs_py.grid import cell_to_pose, grid_to_msg, stamp_of, transmission_to_msg
 from dmarl_sim.evaluation import evaluate

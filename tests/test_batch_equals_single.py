@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-from dmarl_core.config import EnvConfig
 
+from dmarl_core.config import EnvConfig
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.env import parallel_env
 from dmarl_sim.metrics import PER_MAP_FIELDS, map_record

@@ -14,6 +14,7 @@ from ros_domains import fresh_domain
 pytestmark = [pytest.mark.ros, pytest.mark.colcon]
 
 ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("dmarl_core", "dmarl_msgs_py", "dmarl_sim", "dmarl_agent", "dmarl_train", "dmarl_bringup", "dmarl_tools")
 
 
 def test_colcon_build_and_run_installed_script(tmp_path):
@@ -26,9 +27,9 @@ def test_colcon_build_and_run_installed_script(tmp_path):
         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
     )
     assert build.returncode == 0, build.stdout + build.stderr
-    assert "4 packages finished" in build.stdout
+    assert f"{len(PACKAGES)} packages finished" in build.stdout
     install = tmp_path / "install"
-    for pkg in ("dmarl_msgs_py", "dmarl_sim", "dmarl_agent", "dmarl_tools"):
+    for pkg in PACKAGES:
         assert (install / pkg / "share" / "ament_index" / "resource_index" / "packages" / pkg).exists()
         assert (install / pkg / "share" / pkg / "package.xml").exists()
     # the Fast DDS profile every node loads (ros.FASTDDS_PROFILE_FILE) is installed beside the module that names it
@@ -67,20 +68,22 @@ def test_colcon_build_and_run_installed_script(tmp_path):
         node = subprocess.run(["bash", "-c", f"source {install}/setup.bash && {exe} --ros-args " + " ".join(args)],
                               env=node_env, capture_output=True, text=True, timeout=120)
         assert node.returncode == 2 and expected in node.stderr, (exe.name, node.stdout, node.stderr)
-    # every shipped model and its launch and params files are installed; the installed params file names the
-    # model by name, which the installed agent finds in its share folder when started from any folder (a primitive
-    # model: a frontier one would first compile its kernels for the installed copy, half a minute of this test)
+    # every shipped model is installed with the agent package, the one launch file and its params file with the
+    # bringup; the installed agent, given the installed params file, finds a model by name in its share folder when
+    # started from any folder (a primitive model: a frontier one would first compile its kernels for the installed
+    # copy, half a minute of this test)
     share = install / "dmarl_agent" / "share" / "dmarl_agent"
     models = sorted(p.name for p in (ROOT / "models").iterdir() if (p / "config.json").is_file())
     for name in models:
         assert (share / "models" / name / "config.json").is_file(), name
-        for generated in (f"{name}.params.yaml", f"{name}.launch.py"):
-            assert (share / "launch" / generated).is_file(), generated
+    bringup = install / "dmarl_bringup" / "share" / "dmarl_bringup"
+    assert sorted(p.name for p in (bringup / "launch").iterdir()) == ["team.launch.py"]
+    assert sorted(p.name for p in (bringup / "params").iterdir()) == ["team.params.yaml"]
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     exe = install / "dmarl_agent" / "lib" / "dmarl_agent" / "dmarl_agent"
     node = subprocess.run(["bash", "-c", f"source {install}/setup.bash && cd {elsewhere} && {exe} --ros-args "
-                           f"--params-file {share / 'launch' / 'case4.params.yaml'} -r __ns:=/agent_0 "
-                           "-p startup_timeout:=2.0"], env=node_env, capture_output=True, text=True, timeout=120)
+                           f"--params-file {bringup / 'params' / 'team.params.yaml'} -r __ns:=/agent_0 "
+                           "-p agent_id:=0 -p policy:=case4 -p startup_timeout:=2.0"],
+                          env=node_env, capture_output=True, text=True, timeout=120)
     assert node.returncode == 3 and "not matched within 2 s" in node.stderr, node.stdout + node.stderr  # loaded
-    assert (elsewhere / "dmarl_run" / "case4").is_dir()  # its relative `out` is where it runs

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
-from dmarl_core.config import EnvConfig
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 from pettingzoo.utils.conversions import parallel_to_aec
 
+from dmarl_core.config import EnvConfig
 from dmarl_sim.env import parallel_env
 
 SMALL = dict(grid_size=14, num_agents=3, horizon=60)

@@ -4,14 +4,14 @@ import json
 
 import numpy as np
 import pytest
+
 from dmarl_core.config import EnvConfig
 from dmarl_core.maps import generate_map, write_map_yaml
-from dmarl_tools.cli import main
-from dmarl_tools.compare import paired_difference
-
 from dmarl_sim.baselines import Baseline
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import eval_set_maps, load_testset
+from dmarl_tools.cli import main
+from dmarl_tools.compare import paired_difference
 
 
 def test_eval_json_keys_and_picture(tmp_path, capsys):

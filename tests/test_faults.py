@@ -14,7 +14,8 @@ from rclpy.node import Node
 from ros_domains import fresh_domain
 from std_msgs.msg import String
 
-from dmarl_bringup.launch import node_parameters, params_yaml
+from dmarl_bringup.team import run_parameters
+from dmarl_core.config import EnvConfig
 from dmarl_msgs_py import qos, ros, topics
 
 pytestmark = pytest.mark.ros  # real DDS processes (or a colcon build): `pytest -m "not ros"` skips them
@@ -30,10 +31,11 @@ def start(module, args, log, domain):
 
 
 def write_params(tmp, horizon, **world):
-    nodes = node_parameters(META, horizon, {"test_map": 0}, tmp, action_timeout=2.0, policy=str(MODEL))
-    for params in nodes.values():
-        params.update(world)
-    (tmp / "params.yaml").write_text(params_yaml(nodes))
+    cfg = EnvConfig.from_dict(META["env"]).replace(horizon=horizon, **world)
+    run = run_parameters(cfg, {"test_map": 0}, action_timeout=2.0, sim_out=str(tmp / "metrics.json"),
+                         agent_outs={k: str(tmp / f"agent_{k}.json") for k in range(cfg.num_agents)})
+    run.shared["policy"] = str(MODEL)  # every agent's (the simulator has no such parameter)
+    (tmp / "params.yaml").write_text(run.as_yaml())
     return str(tmp / "params.yaml")
 
 
@@ -43,7 +45,7 @@ def sim(domain, tmp, horizon, **world):
 
 def agent(k, domain, tmp, log=None):
     return start("dmarl_agent.agent_node", ["--params-file", str(tmp / "params.yaml"), "-r",
-                 f"__ns:=/agent_{k}"], log or tmp / f"agent_{k}.log", domain)
+                 f"__ns:=/agent_{k}", "-p", f"agent_id:={k}"], log or tmp / f"agent_{k}.log", domain)
 
 
 # an agent process that has done its slow imports (torch, rclpy, the package) and starts its node when a line
@@ -53,7 +55,8 @@ GATED = "import sys; import dmarl_agent.agent_node as node; sys.stdin.readline()
 
 def gated_agent(k, domain, tmp, log):
     return subprocess.Popen([sys.executable, "-c", GATED, "--ros-args", "--params-file", str(tmp / "params.yaml"),
-                             "-r", f"__ns:=/agent_{k}"], stdin=subprocess.PIPE, stdout=open(log, "wb"),
+                             "-r", f"__ns:=/agent_{k}", "-p", f"agent_id:={k}"], stdin=subprocess.PIPE,
+                            stdout=open(log, "wb"),
                             stderr=subprocess.STDOUT, env=ros.loopback_environment(domain=domain))
 
 

@@ -8,13 +8,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from dmarl_core.actions import ACTION_DELTAS
-from dmarl_core.cells import AGENT_IN_RANGE, FREE, OCCUPIED, UNKNOWN
-from dmarl_core.config import EnvConfig
-from dmarl_train.train_config import TrainConfig
-from dmarl_train.train_frontier import es_fitness
-from dmarl_train.train_frontier import train_frontier as train
-from dmarl_train.workers import LocalPool
 
 from dmarl_agent.checkpoint import CheckpointError
 from dmarl_agent.frontier import (
@@ -34,10 +27,17 @@ from dmarl_agent.frontier import (
 from dmarl_agent.frontier_layout import CONTEXT_FEATURES, NUM_CHOICES
 from dmarl_agent.frontier_scan import wavefront
 from dmarl_agent.policy import FrontierPolicy, load_policy
+from dmarl_core.actions import ACTION_DELTAS
+from dmarl_core.cells import AGENT_IN_RANGE, FREE, OCCUPIED, UNKNOWN
+from dmarl_core.config import EnvConfig
 from dmarl_sim.baselines import GAIN_WEIGHT, GridGraph
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import eval_set_maps
+from dmarl_train.train_config import TrainConfig
+from dmarl_train.train_frontier import es_fitness
+from dmarl_train.train_frontier import train_frontier as train
+from dmarl_train.workers import LocalPool
 
 
 def random_maps(seed: int, count: int, size: int) -> np.ndarray:
@@ -335,9 +335,8 @@ def test_the_warm_start_teacher_communicates_on_its_own_period():
     """Two agents within r_c on an empty map: at clock 5 the teacher with period 5 chooses comm for both, the
     default teacher (period 10) does not; at clock 10 both do. A period that the clock phases cannot follow is
     named."""
-    from dmarl_core.actions import COMM
-
     from dmarl_agent.policy import act_frontier_batch
+    from dmarl_core.actions import COMM
 
     cfg = EnvConfig(grid_size=20, num_agents=2)
     env = BatchEnv(cfg, 1, autoreset=False)

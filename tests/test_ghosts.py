@@ -6,18 +6,18 @@ import json
 
 import numpy as np
 import pytest
-from dmarl_core.actions import COMM, STAY
-from dmarl_core.cells import AGENT_IN_RANGE, FREE, UNKNOWN
-from dmarl_core.config import EnvConfig
-from dmarl_train.train_config import TrainConfig
-from dmarl_train.train_frontier import train_frontier as train
 
 from dmarl_agent.frontier import UTILITY_SLOT, FrontierMemory, candidates
 from dmarl_agent.frontier_layout import CLAIM_STEPS, CONTEXT_FEATURES, CandidateRules
 from dmarl_agent.policy import FrontierPolicy, load_policy
+from dmarl_core.actions import COMM, STAY
+from dmarl_core.cells import AGENT_IN_RANGE, FREE, UNKNOWN
+from dmarl_core.config import EnvConfig
 from dmarl_sim.baselines import GAIN_WEIGHT, GridGraph
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.testmaps import eval_set_maps
+from dmarl_train.train_config import TrainConfig
+from dmarl_train.train_frontier import train_frontier as train
 
 SIZE = 30
 

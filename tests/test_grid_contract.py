@@ -5,10 +5,10 @@ from array import array
 
 import numpy as np
 import pytest
-from dmarl_core.config import EnvConfig
 from nav_msgs.msg import OccupancyGrid
 from rclpy.serialization import deserialize_message, serialize_message
 
+from dmarl_core.config import EnvConfig
 from dmarl_msgs_py.grid import (
     GridError,
     grid_from_msg,

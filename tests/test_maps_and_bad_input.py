@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from dmarl_core.config import ConfigError, EnvConfig
 from dmarl_core.maps import (
     MapFileError,
@@ -14,7 +15,6 @@ from dmarl_core.maps import (
     read_map_yaml,
     write_map_yaml,
 )
-
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.env import parallel_env
 from dmarl_sim.testmaps import TESTSET_SIZE, load_testset, make_testset
@@ -149,9 +149,8 @@ def test_cli_reports_bad_values_and_exits_nonzero(capsys):
 
 
 def test_a_place_that_cannot_be_written_is_named_before_any_work(tmp_path, capsys):
-    from dmarl_tools.cli import main
-
     from dmarl_bringup.launch import LaunchError, check_launch_values
+    from dmarl_tools.cli import main
 
     blocker = tmp_path / "a_file"
     blocker.write_text("x")

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from dmarl_core.cells import FREE, OCCUPIED, UNKNOWN
 from dmarl_core.maps import MapFileError, free_regions, read_map_file, read_map_yaml, resample
 

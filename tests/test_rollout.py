@@ -6,10 +6,10 @@ import json
 
 import numpy as np
 import pytest
+
 from dmarl_core.actions import COMM, NUM_MOVES, STAY
 from dmarl_core.config import EnvConfig
 from dmarl_core.maps import MapFileError, generate_map, read_map_yaml, write_map_yaml
-
 from dmarl_sim.baselines import Baseline
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.evaluation import table
@@ -162,21 +162,6 @@ def test_the_simulator_takes_a_map_file_with_the_starts_eval_gives_its_first_map
         choose_world(EnvConfig(), 0, str(tmp_path / "odd.yaml"), -1, seed=0)
     with pytest.raises(ValueError, match="either map or map_seed"):
         choose_world(EnvConfig(), 0, str(tmp_path / "fine.yaml"), 3, seed=0)
-
-
-def test_the_launch_file_starts_the_simulator_and_one_namespaced_agent_each():
-    import ast
-
-    from dmarl_bringup.launch import launch_file_text
-
-    text = launch_file_text(3, "x.params.yaml")
-    tree = ast.parse(text)  # valid Python
-    calls = [n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "id", "") == "Node"]
-    kw = [{k.arg: ast.literal_eval(k.value) for k in c.keywords if k.arg != "parameters"} for c in calls]
-    assert kw[0] == {"package": "dmarl_sim", "executable": "dmarl_sim", "name": "dmarl_sim"}
-    assert [k.get("namespace") for k in kw[1:]] == ["agent_0", "agent_1", "agent_2"]
-    assert all(k["package"] == "dmarl_agent" and k["name"] == "agent" for k in kw[1:])
-    assert "'x.params.yaml'" in text
 
 
 def test_results_regenerate_from_a_models_folder(tmp_path):

@@ -9,14 +9,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from dmarl_core.config import EnvConfig
-from dmarl_train.train_config import TrainConfig
-from dmarl_train.train_primitive import train_primitive as train
 
 from dmarl_agent.checkpoint import CheckpointError, load_model
 from dmarl_agent.policy import load_policy
+from dmarl_core.config import EnvConfig
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import MapCase
+from dmarl_train.train_config import TrainConfig
+from dmarl_train.train_primitive import train_primitive as train
 
 SMALL = TrainConfig(env=EnvConfig(reward_case=4, horizon=40, grid_size=16), total_steps=4 * 4 * 40, num_worlds=4,
                     eval_interval=2, eval_maps=2, eval_horizon=40, checkpoint_interval=2, epochs=2, hidden=32,

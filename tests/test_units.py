@@ -10,19 +10,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from dmarl_core.actions import NUM_ACTIONS
-from dmarl_core.cells import AGENT_IN_RANGE, FREE, OCCUPIED, UNKNOWN
-from dmarl_core.config import EnvConfig, RewardConstants
-from dmarl_train.happo import ValueNorm, correction_factor, gae, happo_actor_updates, macro_gae
-from dmarl_train.train_config import TrainConfig
-from dmarl_train.train_primitive import agent_samples, collect
 
 from dmarl_agent.features import ObsLayout, actor_features
 from dmarl_agent.policy import load_policy
+from dmarl_core.actions import NUM_ACTIONS
+from dmarl_core.cells import AGENT_IN_RANGE, FREE, OCCUPIED, UNKNOWN
+from dmarl_core.config import EnvConfig, RewardConstants
 from dmarl_sim.baselines import Baseline
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import MapCase, load_testset
+from dmarl_train.happo import ValueNorm, correction_factor, gae, happo_actor_updates, macro_gae
+from dmarl_train.train_config import TrainConfig
+from dmarl_train.train_primitive import agent_samples, collect
 
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "models" / "case4"
@@ -109,10 +109,9 @@ def test_correction_factor_is_the_clamped_product_of_the_updated_agents_ratios()
 
 
 def test_held_macro_action_samples_change_nothing_in_the_happo_update():
-    from dmarl_train.happo import AgentSamples
-
     from dmarl_agent.frontier import FrontierActor
     from dmarl_agent.frontier_layout import CANDIDATE_FEATURES, CONTEXT_FEATURES, MAX_CANDIDATES, NUM_CHOICES
+    from dmarl_train.happo import AgentSamples
 
     g = torch.Generator().manual_seed(0)
     S, extra = 24, 16
@@ -330,25 +329,6 @@ def test_lossy_radio_drops_the_stated_share_of_received_maps():
     assert r.returncode == 1 and "--drop-rate must be in [0, 1), got 2.0" in r.stderr
 
 
-def test_committed_launch_files_are_what_launch_files_writes(tmp_path):
-    """src/dmarl_agent/launch/ holds generated files, a launch file and a params file for every shipped model:
-    regenerating them with the command their header names gives the same bytes (a parameter added to a node shows
-    here until the files are regenerated). They name each model by its name and write below a relative folder,
-    so they work from wherever they are installed and started."""
-    from dmarl_tools.cli import main
-
-    committed = ROOT / "src" / "dmarl_agent" / "launch"
-    models = sorted(p.name for p in (ROOT / "models").iterdir() if (p / "config.json").is_file())
-    names = sorted(p.name for p in committed.iterdir() if p.suffix in (".yaml", ".py"))
-    assert names == sorted([f"{m}.launch.py" for m in models] + [f"{m}.params.yaml" for m in models])
-    assert main(["launch-files", "--all", "--out", str(tmp_path)]) == 0
-    for name in names:
-        assert (tmp_path / name).read_text() == (committed / name).read_text(), f"{name} is stale: regenerate it"
-    params = (committed / "case4_frontier.params.yaml").read_text()
-    assert "policy: case4_frontier\n" in params and "out: dmarl_run/case4_frontier/agent_0.json" in params
-    assert str(ROOT) not in params
-
-
 def test_both_policy_kinds_state_the_deployed_interface():
     from dmarl_agent.agent_node import AgentBrain
     from dmarl_agent.frontier import FrontierActor
@@ -439,8 +419,8 @@ def test_a_world_too_large_for_memory_is_refused_before_anything_is_allocated():
 
 def test_radio_links_round_trip_and_bad_ones_are_named():
     import pytest
-    from dmarl_bringup.hosts import radio_ruleset, range_update
 
+    from dmarl_bringup.hosts import radio_ruleset, range_update
     from dmarl_msgs_py import topics
 
     assert topics.parse_links(topics.links_msg(7, [(0, 2), (1, 3)]), 4) == (7, [(0, 2), (1, 3)])

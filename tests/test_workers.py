@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+
 from dmarl_train.ray_node import LoopbackCluster, cluster_processes
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -134,12 +135,11 @@ def test_a_worker_killed_mid_run_is_replaced_and_training_ends_with_the_same_wei
 
 def test_eval_and_results_with_workers_give_the_same_json_as_in_process(tmp_path, cluster):
     from dmarl_core.config import EnvConfig
+    from dmarl_sim.evaluation import public
+    from dmarl_sim.testmaps import EVAL_SETS, eval_set_maps, load_testset
     from dmarl_tools.cli import main
     from dmarl_tools.results import run_groups
     from dmarl_train.workers import EvalJob, LocalPool, RayPool
-
-    from dmarl_sim.evaluation import public
-    from dmarl_sim.testmaps import EVAL_SETS, eval_set_maps, load_testset
 
     # `dmarl eval`: the maps split across the workers of a local cluster the command starts itself
     alone, split = tmp_path / "alone.json", tmp_path / "workers.json"
@@ -179,6 +179,7 @@ def test_the_cluster_listens_on_loopback_only_and_stops_whole(cluster):
 def test_the_cluster_file_for_ray_up_is_valid_for_ray():
     """docs/ray-cluster.yaml passes Ray's own cluster-file schema (what `ray up` checks before it connects)."""
     import yaml
+
     from dmarl_train.workers import import_ray
 
     import_ray()

@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-from dmarl_core.config import EnvConfig
 
+from dmarl_core.config import EnvConfig
 from dmarl_sim.env import parallel_env
 from dmarl_sim.metrics import jaccard_of_local_maps
 from dmarl_sim.rewards import StepCounts, step_rewards

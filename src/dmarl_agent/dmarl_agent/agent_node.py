@@ -26,16 +26,16 @@ import time
 
 import numpy as np
 import torch
-from dmarl_core.actions import COMM
-from dmarl_core.config import EVAL_HORIZON, EnvConfig
-from dmarl_core.fileio import RESULT_NOT_WRITTEN, check_writable, write_result
-from dmarl_core.masks import action_mask
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid
 from rclpy.node import Node
 from std_msgs.msg import Int32MultiArray, String
 
 from dmarl_core import seeds
+from dmarl_core.actions import COMM
+from dmarl_core.config import EVAL_HORIZON, EnvConfig
+from dmarl_core.fileio import RESULT_NOT_WRITTEN, check_writable, write_result
+from dmarl_core.masks import action_mask
 from dmarl_msgs_py import ros, timing, topics
 from dmarl_msgs_py.grid import (
     FRAME_ID,

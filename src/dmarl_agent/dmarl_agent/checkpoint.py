@@ -18,10 +18,11 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from dmarl_core.config import EnvConfig
-from dmarl_core.fileio import atomic_write, atomic_write_json, fsync_dir
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save
+
+from dmarl_core.config import EnvConfig
+from dmarl_core.fileio import atomic_write, atomic_write_json, fsync_dir
 
 from .features import ObsLayout, critic_dim
 from .model_folder import (

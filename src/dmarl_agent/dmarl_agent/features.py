@@ -14,6 +14,7 @@ deployed agent node. Layouts (docs/training.md):
 from dataclasses import dataclass
 
 import numpy as np
+
 from dmarl_core.actions import NUM_ACTIONS
 from dmarl_core.cells import AGENT_IN_RANGE, FREE, OCCUPIED, UNKNOWN
 

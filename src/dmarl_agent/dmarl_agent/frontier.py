@@ -30,10 +30,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from torch import nn
+
 from dmarl_core.actions import ACTION_DELTAS, COMM, NUM_MOVES, STAY, window_offsets
 from dmarl_core.cells import AGENT_IN_RANGE, FREE, UNKNOWN
 from dmarl_core.config import GAIN_WEIGHT
-from torch import nn
 
 from .frontier_layout import (
     BLOCK,

@@ -1,8 +1,9 @@
 """Actor (one per agent, not shared) and the shared critic with one value head per agent."""
 
 import torch
-from dmarl_core.actions import NUM_ACTIONS
 from torch import nn
+
+from dmarl_core.actions import NUM_ACTIONS
 
 from .features import ObsLayout
 

@@ -12,12 +12,12 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import torch
+
+from dmarl_core import seeds
 from dmarl_core.actions import COMM
 from dmarl_core.cells import UNKNOWN
 from dmarl_core.config import EnvConfig
 from dmarl_core.observation import BatchObs
-
-from dmarl_core import seeds
 
 from .checkpoint import load_model
 from .features import ObsLayout, actor_features

@@ -14,10 +14,10 @@ import os
 from pathlib import Path
 
 import yaml
-from dmarl_core.fileio import AtomicFile, atomic_write
 from mcap.writer import CompressionType, Writer
 from rclpy.qos import QoSProfile
 
+from dmarl_core.fileio import AtomicFile, atomic_write
 from dmarl_msgs_py.qos import rosbag2_dict, rosbag2_yaml
 
 BAG_VERSION = 9  # rosbag2's metadata version in Jazzy

@@ -8,10 +8,11 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-from dmarl_core.config import config_from_leaves, config_leaves
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
+
+from dmarl_core.config import config_from_leaves, config_leaves
 
 _KINDS = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,

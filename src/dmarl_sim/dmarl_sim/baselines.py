@@ -26,15 +26,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from dmarl_core.actions import ACTION_DELTAS, COMM, NUM_MOVES, STAY
-from dmarl_core.cells import FREE, UNKNOWN
-from dmarl_core.config import GAIN_WEIGHT
-from dmarl_core.observation import BatchObs
 from scipy import ndimage
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from dmarl_core import seeds
+from dmarl_core.actions import ACTION_DELTAS, COMM, NUM_MOVES, STAY
+from dmarl_core.cells import FREE, UNKNOWN
+from dmarl_core.config import GAIN_WEIGHT
+from dmarl_core.observation import BatchObs
 
 from .batch_env import BatchEnv
 

@@ -11,13 +11,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+
+from dmarl_core import seeds
 from dmarl_core.actions import ACTION_DELTAS, COMM, NUM_ACTIONS, NUM_MOVES, STAY, check_actions, window_offsets
 from dmarl_core.cells import AGENT_IN_RANGE, FREE, NO_AGENT, OCCUPIED, UNKNOWN
 from dmarl_core.config import EnvConfig
 from dmarl_core.maps import check_map, check_starts, generate_map, sample_starts
 from dmarl_core.observation import BatchObs
-
-from dmarl_core import seeds
 
 from .metrics import episode_record, jaccard_of_local_maps
 from .rewards import StepCounts, near_boundary, step_rewards

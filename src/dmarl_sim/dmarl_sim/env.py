@@ -25,14 +25,15 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+
 from dmarl_core.actions import ACTION_DELTAS, COMM, NUM_ACTIONS, NUM_MOVES, STAY, check_actions
 from dmarl_core.cells import AGENT_IN_RANGE, FREE, UNKNOWN
 from dmarl_core.config import EnvConfig
 from dmarl_core.maps import check_map, check_starts, generate_map, sample_starts
 from dmarl_core.masks import action_mask
-from gymnasium import spaces
-from gymnasium.utils import seeding
-from pettingzoo import ParallelEnv
 
 from .metrics import episode_record, jaccard_of_local_maps
 from .render import render_world

@@ -8,6 +8,7 @@ from __future__ import annotations
 from typing import Any, Protocol
 
 import numpy as np
+
 from dmarl_core.config import EnvConfig
 from dmarl_core.observation import BatchObs
 

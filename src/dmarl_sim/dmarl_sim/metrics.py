@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+
 from dmarl_core.cells import UNKNOWN
 
 # One map's record (an episode's end), the per_map schema of every result: field -> type. Both envs build it

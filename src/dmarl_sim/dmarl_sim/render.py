@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+
 from dmarl_core.cells import FREE, OCCUPIED, UNKNOWN
 
 AGENT_COLOURS = np.array(
@@ -78,8 +79,9 @@ def save_png(path, image: np.ndarray) -> None:
     """Write an RGB image atomically as PNG."""
     import io
 
-    from dmarl_core.fileio import atomic_write
     from PIL import Image
+
+    from dmarl_core.fileio import atomic_write
 
     buf = io.BytesIO()
     Image.fromarray(image).save(buf, format="PNG")

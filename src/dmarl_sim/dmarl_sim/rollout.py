@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
 from dmarl_core.actions import COMM, NUM_MOVES, STAY
 from dmarl_core.observation import BatchObs
 

@@ -20,16 +20,16 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from dmarl_core.actions import COMM, NUM_ACTIONS, STAY
-from dmarl_core.config import EVAL_HORIZON, EnvConfig
-from dmarl_core.fileio import RESULT_NOT_WRITTEN, check_writable, write_result
-from dmarl_core.maps import read_map_yaml, sample_starts
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import String
 
 from dmarl_core import seeds
+from dmarl_core.actions import COMM, NUM_ACTIONS, STAY
+from dmarl_core.config import EVAL_HORIZON, EnvConfig
+from dmarl_core.fileio import RESULT_NOT_WRITTEN, check_writable, write_result
+from dmarl_core.maps import read_map_yaml, sample_starts
 from dmarl_msgs_py import ros, timing, topics
 from dmarl_msgs_py.grid import cell_to_pose, grid_to_msg, stamp_of, transmission_to_msg
 from dmarl_msgs_py.params import declare, declare_config

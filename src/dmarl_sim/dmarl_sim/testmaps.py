@@ -15,11 +15,11 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
+
+from dmarl_core import seeds
 from dmarl_core.config import EnvConfig
 from dmarl_core.fileio import atomic_write_json
 from dmarl_core.maps import MapFileError, check_starts, generate_map, read_map_yaml, sample_starts, write_map_yaml
-
-from dmarl_core import seeds
 
 TESTSET_VERSION = "v1"
 TESTSET_SIZE = 25

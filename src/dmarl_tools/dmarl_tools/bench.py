@@ -8,9 +8,9 @@ import time
 from typing import Any
 
 import numpy as np
+
 from dmarl_core.actions import COMM
 from dmarl_core.config import EnvConfig
-
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.env import parallel_env
 
@@ -117,12 +117,12 @@ def bench_workers(workers: list[int], iterations: int = 2, num_agents: int = 4, 
     to the workers and gets back, for an ES iteration and for a frontier HAPPO rollout. Each pool scores one
     iteration first (its workers load torch and the compiled kernels), then `iterations` timed ones."""
     import torch
+
+    from dmarl_agent.frontier import FrontierActor
     from dmarl_train.run import training_maps
     from dmarl_train.train_config import TrainConfig
     from dmarl_train.train_frontier import collect_shards, es_fitness
     from dmarl_train.workers import LocalPool, RayPool, ray_init
-
-    from dmarl_agent.frontier import FrontierActor
 
     cfg = EnvConfig(num_agents=num_agents, horizon=400)
     tc = TrainConfig(env=cfg, action_space="frontier", frontier_learner="es", es_pairs=4, num_worlds=8, hidden=64,

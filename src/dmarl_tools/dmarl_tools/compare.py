@@ -11,9 +11,9 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from dmarl_core.config import EnvConfig
 
 from dmarl_core import seeds
+from dmarl_core.config import EnvConfig
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import MapCase
 

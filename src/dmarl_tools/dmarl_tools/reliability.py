@@ -9,10 +9,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from dmarl_bringup.launch import launch
 from dmarl_core.config import EVAL_HORIZON
 from dmarl_core.fileio import atomic_write, atomic_write_json
-
-from dmarl_bringup.launch import launch
 from dmarl_sim.metrics import summarize
 
 FAULTS = [  # (fault or attack, behaviour, what is kept, shown by)

@@ -12,15 +12,15 @@ import time
 from pathlib import Path
 
 import numpy as np
+
 from dmarl_core.cells import FREE, UNKNOWN
 from dmarl_core.config import EVAL_HORIZON, EnvConfig
 from dmarl_core.fileio import atomic_write, atomic_write_json
-from dmarl_train.named_policies import native_config
-from dmarl_train.workers import EvalJob, LocalPool, evaluate_jobs
-
 from dmarl_sim.baselines import COMPARABLE_BASELINES, REFERENCE_BASELINES, Baseline
 from dmarl_sim.evaluation import evaluate, public, table
 from dmarl_sim.testmaps import EVAL_SETS, STUDY_SETS, TESTSET_SIZE, MapCase, eval_set_maps, load_testset
+from dmarl_train.named_policies import native_config
+from dmarl_train.workers import EvalJob, LocalPool, evaluate_jobs
 
 from .compare import compare_runs
 

@@ -5,10 +5,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from dmarl_core.config import EnvConfig
-
 from dmarl_agent.model_folder import CheckpointError, read_config, resolve_model
 from dmarl_agent.policy import load_policy
+from dmarl_core.config import EnvConfig
 from dmarl_sim.baselines import BASELINES, Baseline
 
 

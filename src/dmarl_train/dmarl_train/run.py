@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from dmarl_core.config import EnvConfig
-from dmarl_core.fileio import atomic_write
 
 from dmarl_agent.checkpoint import CODE_VERSION, load_training_state, restore_training_tensors
 from dmarl_core import seeds
+from dmarl_core.config import EnvConfig
+from dmarl_core.fileio import atomic_write
 from dmarl_sim.testmaps import MapCase, generated_case
 
 from .happo import ValueNorm

@@ -7,9 +7,8 @@ import os
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from dmarl_core.config import EnvConfig
-
 from dmarl_agent.features import ObsLayout
+from dmarl_core.config import EnvConfig
 
 if TYPE_CHECKING:
     from dmarl_agent.frontier_layout import CandidateRules

@@ -29,8 +29,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from dmarl_core.actions import COMM
-from dmarl_core.observation import BatchObs
 from torch import nn
 
 from dmarl_agent.checkpoint import save_training_state, training_tensors, write_model
@@ -49,6 +47,8 @@ from dmarl_agent.frontier import (
 from dmarl_agent.frontier_layout import CONTEXT_FEATURES, DEFAULT_RULES, STAY_CHOICE, CandidateRules
 from dmarl_agent.policy import FrontierPolicy, act_frontier_batch
 from dmarl_core import seeds
+from dmarl_core.actions import COMM
+from dmarl_core.observation import BatchObs
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.rollout import Rollout, action_shares

@@ -17,13 +17,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from dmarl_core.actions import NUM_ACTIONS
-from dmarl_core.observation import BatchObs
 
 from dmarl_agent.checkpoint import save_training_state, training_tensors, write_model
 from dmarl_agent.features import ObsLayout, critic_dim, critic_features
 from dmarl_agent.networks import Actor, Critic
 from dmarl_agent.policy import AgentMemory, LearnedPolicy, act
+from dmarl_core.actions import NUM_ACTIONS
+from dmarl_core.observation import BatchObs
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.rollout import Rollout, action_shares

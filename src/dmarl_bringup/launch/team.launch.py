@@ -1,0 +1,38 @@
+"""A D-MARL team: the simulator node and `num_agents` agent nodes (namespaces /agent_0 ...), all reading one params
+file (`ros2 launch dmarl_bringup team.launch.py policy:=case5_mates num_agents:=6 map:=/path/map.yaml`).
+`dmarl launch` starts exactly these nodes with exactly these parameters (dmarl_bringup.team.team_nodes)."""
+
+import os
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch_ros.actions import Node
+
+from dmarl_bringup.team import DEFAULT_POLICY, TeamArguments, team_nodes
+
+PARAMS_FILE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "params", "team.params.yaml")
+
+
+def team(context):
+    arg = context.launch_configurations
+    nodes = team_nodes(TeamArguments(policy=arg["policy"], num_agents=int(arg["num_agents"]), map=arg["map"],
+                                     params_file=arg["params_file"],
+                                     use_sim_time=arg["use_sim_time"].lower() in ("true", "1")))
+    return [Node(package=n.package, executable=n.executable, name=n.name, namespace=n.namespace,
+                 parameters=[n.params_file, n.overrides], output="screen") for n in nodes]
+
+
+def generate_launch_description():
+    return LaunchDescription([
+        DeclareLaunchArgument("policy", default_value=DEFAULT_POLICY,
+                              description="a shipped model's name or a model folder"),
+        DeclareLaunchArgument("num_agents", default_value="4",
+                              description="agent nodes to start (a frontier model runs any team size)"),
+        DeclareLaunchArgument("map", default_value="",
+                              description="a map_server YAML for the simulator; empty: the params file's test_map"),
+        DeclareLaunchArgument("params_file", default_value=os.path.normpath(PARAMS_FILE),
+                              description="the team's params file (the world once under /**)"),
+        DeclareLaunchArgument("use_sim_time", default_value="true",
+                              description="every node on the simulator's /clock"),
+        OpaqueFunction(function=team),
+    ])
