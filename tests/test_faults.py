@@ -226,7 +226,7 @@ def test_the_launcher_reports_a_dead_simulator_and_keeps_the_files(tmp_path):
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     status = Status(domain)
     status.wait_step(10)
-    sim_pid = subprocess.run(["pgrep", "-f", "--", f"dmarl_sim.sim_node .*{out}"], capture_output=True,
+    sim_pid = subprocess.run(["pgrep", "-f", "--", f"__node:=dmarl_sim .*{out}"], capture_output=True,
                              text=True).stdout.split()
     assert len(sim_pid) == 1
     os.kill(int(sim_pid[0]), signal.SIGKILL)

@@ -34,9 +34,10 @@ from std_msgs.msg import Int32MultiArray, String
 from dmarl_core import seeds
 from dmarl_core.actions import COMM
 from dmarl_core.config import EVAL_HORIZON, EnvConfig
-from dmarl_core.fileio import RESULT_NOT_WRITTEN, check_writable, write_result
+from dmarl_core.fileio import check_writable, write_result
 from dmarl_core.masks import action_mask
 from dmarl_msgs_py import ros, timing, topics
+from dmarl_msgs_py.exit_codes import ExitCode
 from dmarl_msgs_py.grid import (
     FRAME_ID,
     STEP_PERIOD,
@@ -379,14 +380,14 @@ class AgentNode(Node):
 
     def run(self, first_timeout: float = 60.0) -> int:
         """The step loop. It ends at the horizon this agent was given (after folding in the final observation), or
-        when the simulator's observations stop: exit 0 if the simulator reported the end, else 4. No message is
-        an order to stop."""
+        when the simulator's observations stop: exit OK if the simulator reported the end, else SIMULATOR_GONE. No
+        message is an order to stop."""
         self.last_heard = time.monotonic()
         if not self._wait_for_sim(lambda: bool(self._complete_steps()), first_timeout):
             self.get_logger().error(f"no observation from the simulator within {first_timeout:.0f} s: exiting")
-            return 4
+            return ExitCode.SIMULATOR_GONE
         if self.stopping:
-            return 130
+            return ExitCode.INTERRUPTED
         self.step = self._complete_steps()[0]
         if self.step > 0:
             self.get_logger().info(f"joined a running simulation at step {self.step}; the map is rebuilt from sensing")
@@ -397,7 +398,7 @@ class AgentNode(Node):
                     return 0
                 self.get_logger().error(f"no message from the simulator for {self.sim_timeout:.0f} s at step "
                                         f"{self.step}: it is gone; exiting")
-                return 4
+                return ExitCode.SIMULATOR_GONE
             if self.stopping:
                 break
             t = self._complete_steps()[-1]  # normally self.step; later only if this agent fell behind
@@ -419,7 +420,7 @@ class AgentNode(Node):
                     del table[old]
             for key in [key for key in self.inbox if key[0] <= t]:
                 del self.inbox[key]
-        return 130
+        return ExitCode.INTERRUPTED
 
     def exchange(self, t: int) -> None:
         """Relay rounds 0..N-2 with the in-range agents that chose comm at t."""
@@ -477,11 +478,11 @@ def main(args: list[str] | None = None) -> int:
         code = agent.run(first_timeout=agent.startup_timeout)
     except TimeoutError as exc:
         agent.get_logger().error(str(exc))
-        code = 3
+        code = ExitCode.STARTUP_TIMEOUT
     except KeyboardInterrupt:
-        code = 130
-    if not agent.write_result() and code == 0:
-        code = RESULT_NOT_WRITTEN
+        code = ExitCode.INTERRUPTED
+    if not agent.write_result() and code == ExitCode.OK:
+        code = ExitCode.RESULT_NOT_WRITTEN
     return ros.close_and_exit([agent], context, code)
 
 

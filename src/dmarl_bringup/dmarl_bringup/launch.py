@@ -25,8 +25,9 @@ from typing import Any
 import yaml
 
 from dmarl_core.config import EVAL_HORIZON, EnvConfig
-from dmarl_core.fileio import RESULT_NOT_WRITTEN, check_writable
+from dmarl_core.fileio import check_writable
 from dmarl_msgs_py import qos, ros, timing, topics
+from dmarl_msgs_py.exit_codes import ExitCode
 from dmarl_msgs_py.validate import parse_status
 
 from .team import SIM_NODE, NodeSpec, RunParameters, TeamArguments, nest, run_parameters, team_nodes
@@ -367,7 +368,7 @@ def _run(plan: dict, out: Path, n: int, record: Path | None, domain: int, progre
         at = json.loads(kept.read_text()).get("interrupted", {}).get("at_step") if kept.exists() else None
         raise LaunchError("interrupted; every process was stopped" + (
             f"; the run up to step {at} is in {kept} and final.png" if at is not None else ""))
-    if procs["sim"].returncode == RESULT_NOT_WRITTEN:
+    if procs["sim"].returncode == ExitCode.RESULT_NOT_WRITTEN:
         raise LaunchError(_results_lost(out, n, procs, watcher.status))
     if procs["sim"].returncode != 0:
         raise LaunchError(f"the simulator exited with code {procs['sim'].returncode}: {_tail(plan['sim'][1])}")
@@ -395,10 +396,10 @@ def _run(plan: dict, out: Path, n: int, record: Path | None, domain: int, progre
         raise LaunchError(f"could not add the launch record to {out / 'metrics.json'} ({exc.strerror or exc}): the "
                           "simulator's metrics.json is kept; lost: the exchange counts, the exit codes and what "
                           f"disturbed the run ({sorted(metrics['disturbed']) or 'nothing'})") from None
-    if any(c == RESULT_NOT_WRITTEN for c in metrics["launch"]["agent_exit_codes"].values()):
+    if any(c == ExitCode.RESULT_NOT_WRITTEN for c in metrics["launch"]["agent_exit_codes"].values()):
         raise LaunchError(_results_lost(out, n, procs, watcher.status))
     failed = {k: c for k, c in metrics["launch"]["agent_exit_codes"].items()
-              if c != 0 and not (k in stopped_after_end and c == 130)}
+              if c != ExitCode.OK and not (k in stopped_after_end and c == ExitCode.INTERRUPTED)}
     missing = [f"agent_{k}.json" for k in range(n) if not (out / f"agent_{k}.json").exists()]
     unreachable = metrics.get("hosts", {}).get("unreachable", {})  # named there; their files are gathered too
     failed = {k: c for k, c in failed.items() if k.removeprefix("agent_") not in unreachable}
@@ -460,7 +461,7 @@ def _results_lost(out: Path, n: int, procs: dict[str, subprocess.Popen], status:
     wanted = ["metrics.json", "final.png", *(f"agent_{k}.json" for k in range(n))]
     lost = [name for name in wanted if not (out / name).exists()]
     kept = sorted(p.name for p in out.iterdir() if p.is_file() and not p.name.startswith("."))
-    writers = [name for name, p in procs.items() if p.returncode == RESULT_NOT_WRITTEN]
+    writers = [name for name, p in procs.items() if p.returncode == ExitCode.RESULT_NOT_WRITTEN]
     shown = {**status, "coverage": round(float(status.get("coverage", 0.0)), 3)}
     outcome = ", ".join(f"{key} {shown[key]}" for key in ("step", "coverage", "success") if key in status)
     return (f"the run finished ({outcome or 'no final status'}) but {', '.join(writers)} could not write "

@@ -106,7 +106,6 @@ def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:
     return atomic_write(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
 
 
-RESULT_NOT_WRITTEN = 5  # exit code of a node whose run finished but whose result file could not be written
 
 
 def write_result(path: str | os.PathLike, obj: Any, log_error, what: str) -> bool:

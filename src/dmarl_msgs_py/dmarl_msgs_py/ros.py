@@ -15,6 +15,8 @@ import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
+from .exit_codes import ExitCode
+
 DISCOVERY_ENV = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 DISCOVERY_RANGES = ("LOCALHOST", "SUBNET", "OFF", "SYSTEM_DEFAULT")
 MAX_DOMAIN_ID = 232  # ROS 2's limit for Fast DDS ports
@@ -259,7 +261,7 @@ def close_and_exit(nodes: list, context, code: int, timeout_s: float = 5.0) -> i
 
 def start_node(prog: str, args: list[str] | None, make_node: Callable, errors: tuple = (ValueError, OSError)):
     """The start of a node's main(): signal handlers, rclpy.init with the ROS arguments, then `make_node(context,
-    stopper)`. Returns (node, context, stopper), or the exit code 2 after printing `prog: error: ...` when the
+    stopper)`. Returns (node, context, stopper), or ExitCode.BAD_INPUT after printing `prog: error: ...` when the
     arguments, parameters or files are bad."""
     import sys
 
@@ -270,10 +272,10 @@ def start_node(prog: str, args: list[str] | None, make_node: Callable, errors: t
         context = init(sys.argv if args is None else args)
     except ValueError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.BAD_INPUT
     try:
         return make_node(context, stopper), context, stopper
     except errors as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         rclpy.shutdown(context=context)
-        return 2
+        return ExitCode.BAD_INPUT

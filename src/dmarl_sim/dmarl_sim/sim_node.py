@@ -28,9 +28,10 @@ from std_msgs.msg import String
 from dmarl_core import seeds
 from dmarl_core.actions import COMM, NUM_ACTIONS, STAY
 from dmarl_core.config import EVAL_HORIZON, EnvConfig
-from dmarl_core.fileio import RESULT_NOT_WRITTEN, check_writable, write_result
+from dmarl_core.fileio import check_writable, write_result
 from dmarl_core.maps import read_map_yaml, sample_starts
 from dmarl_msgs_py import ros, timing, topics
+from dmarl_msgs_py.exit_codes import ExitCode
 from dmarl_msgs_py.grid import cell_to_pose, grid_to_msg, stamp_of, transmission_to_msg
 from dmarl_msgs_py.params import declare, declare_config
 from dmarl_msgs_py.validate import Rejections
@@ -401,7 +402,7 @@ def main(args: list[str] | None = None) -> int:
         return started
     sim, context, stopper = started
     log = sim.get_logger()
-    code = 0
+    code = ExitCode.OK
     try:
         sim.wait_for_agents()
         log.info(f"{sim.N} agents ready on {sim.case.name}; running")
@@ -409,7 +410,7 @@ def main(args: list[str] | None = None) -> int:
         if sim.interrupted_at is not None:  # stopped mid-run: the steps taken so far are still written
             log.info(f"interrupted ({stopper.signal_name or 'stop'}) at step {sim.interrupted_at}")
             sim.publish_status(True, interrupted=True)
-            code = 130
+            code = ExitCode.INTERRUPTED
         else:
             log.info(f"done: n_steps {result['n_steps']}, success {result['success']}, "
                      f"{len(sim.missing)} missing actions")
@@ -418,22 +419,22 @@ def main(args: list[str] | None = None) -> int:
             if sim.interrupted_at is not None:
                 metrics["interrupted"] = {"at_step": sim.interrupted_at, "signal": stopper.signal_name or "stop"}
             if not write_result(sim.out, metrics, log.error, "the run's metrics"):
-                code = RESULT_NOT_WRITTEN
+                code = ExitCode.RESULT_NOT_WRITTEN
             else:
                 try:
                     write_picture(Path(sim.out).with_name("final.png"), metrics, sim.cfg.cell_size, sim.origin)
                 except OSError as exc:
                     log.error(f"could not write final.png ({exc.strerror or exc}): the picture is lost; "
                               f"{sim.out} holds everything it shows")
-                    code = RESULT_NOT_WRITTEN
+                    code = ExitCode.RESULT_NOT_WRITTEN
         sim.spin_until(None, 0.3)  # let the final status reach the agents
     except TimeoutError as exc:
         log.error(str(exc))
-        code = 3
+        code = ExitCode.STARTUP_TIMEOUT
     except KeyboardInterrupt:
         log.info(f"interrupted ({stopper.signal_name or 'stop'})")
         sim.publish_status(True, interrupted=True)
-        code = 130
+        code = ExitCode.INTERRUPTED
     return ros.close_and_exit([sim], context, code)
 
 

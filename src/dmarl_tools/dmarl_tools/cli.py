@@ -10,6 +10,7 @@ from pathlib import Path
 from dmarl_core.config import EVAL_HORIZON, ConfigError, EnvConfig
 from dmarl_core.fileio import atomic_write, atomic_write_json, check_writable
 from dmarl_core.maps import MapFileError
+from dmarl_msgs_py.exit_codes import ExitCode
 from dmarl_sim.baselines import BASELINES
 from dmarl_sim.evaluation import evaluate, public, table
 from dmarl_sim.testmaps import EVAL_SETS, TESTSET_SIZE, eval_set_maps, load_map_dir, load_testset, make_testset
@@ -371,9 +372,6 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-LAUNCH_DISTURBED = 3  # `dmarl launch`: 0 a clean run, 1 no run (refused, interrupted, failed), 3 finished but disturbed
-
-
 def cmd_launch(args: argparse.Namespace) -> int:
     from dmarl_agent.model_folder import CheckpointError
     from dmarl_bringup.hosts import HostsError
@@ -385,7 +383,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
                          seed=args.seed, drop_rate=args.drop_rate, hosts=args.hosts)
     except (LaunchError, CheckpointError, HostsError) as exc:
         print(f"dmarl launch: error: {exc}", file=sys.stderr)
-        return 1
+        return ExitCode.FAILED
     m = metrics["per_map"][0]
     print(f"{m['map']}: n_steps {m['n_steps']} success {m['success']} coverage {m['coverage']:.3f} "
           f"jaccard {m['jaccard']:.2f} IG {m['ig']} collisions {m['collisions']}")
@@ -398,8 +396,8 @@ def cmd_launch(args: argparse.Namespace) -> int:
     if metrics["disturbed"]:  # finished, but not the clean run it would be alone (metrics.json: "disturbed")
         print(f"dmarl launch: the run finished but was disturbed: {json.dumps(metrics['disturbed'])}",
               file=sys.stderr)
-        return LAUNCH_DISTURBED
-    return 0
+        return ExitCode.DISTURBED
+    return ExitCode.OK
 
 
 def cmd_params_file(args: argparse.Namespace) -> int:
@@ -499,10 +497,10 @@ def main(argv: list[str] | None = None) -> int:
         return COMMANDS[args.command](args)
     except (CliError, ConfigError, MapFileError, ValueError, OSError) as exc:
         print(f"dmarl {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.BAD_INPUT
     except KeyboardInterrupt:
         print(f"dmarl {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return ExitCode.INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -30,22 +30,34 @@ PAPER_TABLE_I = {  # Table I of the paper: n_steps mean/std, J mean/std, IG mean
     3: (462.29, 187.19, 0.24, 0.04, 701.50, None, 0.92),
     4: (416.39, 160.31, 0.25, 0.04, 445.23, 216.11, 0.92),
 }
-CASES = ("case1", "case2", "case3", "case4")
 
 
-def _policies(models: Path) -> dict[str, Path]:
+def shipped(models: Path, frontier: bool) -> dict[str, Path]:
+    """The model folders of `models` of one action space (frontier targets, or the paper's primitive actions), as
+    their config.json says, by name (a family's seed 0, named without a suffix, before its other seeds)."""
     out = {}
-    for name in CASES + ("case4_seed1", "case4_seed2", "case4_plain"):
-        if (models / name / "config.json").exists():
-            out[name] = models / name
+    for config in sorted(models.glob("*/config.json")):
+        meta = json.loads(config.read_text())
+        if (meta.get("action_space") == "frontier") == frontier:
+            out[config.parent.name] = config.parent
     return out
+
+
+def paper_cases(models: Path) -> dict[int, str]:
+    """{reward case of the paper (1-4): the first primitive model trained on it}: Table I's rows, Figs. 4 and 5."""
+    out: dict[int, str] = {}
+    for name, folder in shipped(models, frontier=False).items():
+        case = json.loads((folder / "config.json").read_text())["env"]["reward_case"]
+        if case in PAPER_TABLE_I:
+            out.setdefault(case, name)
+    return dict(sorted(out.items()))
 
 
 def study_jobs(models: Path, cases: list[MapCase], cfg_overrides: dict, record: int | None = 0,
                baselines: tuple[str, ...] = COMPARABLE_BASELINES) -> dict[str, EvalJob]:
     """The paper's models (each in its own world) and the baselines on `cases`, with the overrides."""
     jobs = {name: EvalJob(str(path), native_config(str(path)).replace(horizon=EVAL_HORIZON, **cfg_overrides), cases,
-                          record) for name, path in _policies(models).items()}
+                          record) for name, path in shipped(models, frontier=False).items()}
     jobs.update({name: EvalJob(name, EnvConfig(horizon=EVAL_HORIZON, **cfg_overrides), cases, record)
                  for name in baselines})
     return jobs
@@ -69,7 +81,7 @@ def fig4a(models: Path, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 3.6))
-    for name in CASES:
+    for name in paper_cases(models).values():
         log = models / name / "logs" / "metrics.csv"
         if not log.exists():
             continue
@@ -89,13 +101,13 @@ def fig4a(models: Path, path: Path) -> None:
     plt.close(fig)
 
 
-def fig4b(results: dict[str, dict], path: Path) -> None:
+def fig4b(results: dict[str, dict], cases: list[str], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = [n for n in CASES + ("frontier", "minpos") if n in results]
+    names = [n for n in [*cases, "frontier", "minpos"] if n in results]
     fig, ax = plt.subplots(figsize=(6, 3.6))
     ax.boxplot([results[n]["n_steps"]["per_map"] for n in names], tick_labels=names)
     ax.set_ylabel(f"steps to 90 % (failures at {EVAL_HORIZON})")
@@ -105,12 +117,12 @@ def fig4b(results: dict[str, dict], path: Path) -> None:
     plt.close(fig)
 
 
-def fig5(results: dict[str, dict], path: Path) -> None:
+def fig5(results: dict[str, dict], cases: list[str], path: Path) -> None:
     """Per case: final team map, each agent's trajectory over its own local map, cells received by comm."""
     from dmarl_sim.render import join, run_panels, save_png
 
     rows = []
-    for name in CASES:
+    for name in cases:
         if name not in results:
             continue
         rec = results[name]["_recorded"]
@@ -167,8 +179,9 @@ def make_results(models: Path = Path("models"), docs: Path = Path("docs"), maps:
     test = ran.pop("test")
     families = ran
     fig4a(models, fig_dir / "fig4a_training_reward.png")
-    fig4b(test, fig_dir / "fig4b_steps_boxplot.png")
-    fig5(test, fig_dir / "fig5_case_runs_map00.png")
+    cases = list(paper_cases(models).values())
+    fig4b(test, cases, fig_dir / "fig4b_steps_boxplot.png")
+    fig5(test, cases, fig_dir / "fig5_case_runs_map00.png")
     atomic_write_json(docs / "results.json", {
         "test": {k: brief(v) for k, v in test.items()},
         "families": {f: {k: brief(v) for k, v in r.items()} for f, r in families.items()},
@@ -206,11 +219,6 @@ def brief(r: dict) -> dict:
     return {k: v for k, v in public(r).items() if k != "coverage_curves"}
 
 
-# the shipped frontier models, the best first (the transfer settings run it alone)
-FRONTIER_SEEDS = ("case5_mates", "case5_mates_seed1", "case5_mates_seed2",
-                  "case5_ghosts", "case5_ghosts_seed1", "case5_ghosts_seed2",
-                  "case5_frontier", "case5_frontier_seed1", "case5_frontier_seed2",
-                  "case4_frontier", "case4_frontier_seed1", "case4_frontier_seed2")
 FRONTIER_BEGIN, FRONTIER_END = "<!-- frontier:begin -->", "<!-- frontier:end -->"
 TRANSFER_SETTINGS = ((8, 100, 2000, 10), (2, 50, 1000, 25))  # (agents, grid size, horizon, maps)
 PAIRED_MAPS = 100  # maps of the `paired` set each frontier model is compared with minpos-gain on
@@ -225,9 +233,9 @@ def frontier_report(models: Path = Path("models"), docs: Path = Path("docs"), ma
     evaluation on `pool`'s workers (default: this process). Writes docs/results_frontier.json and the section
     between FRONTIER_BEGIN and FRONTIER_END of docs/results.md (the rest of the page is kept)."""
     start = time.perf_counter()
-    seeds = [m for m in FRONTIER_SEEDS if (models / m / "config.json").exists()]
+    seeds = list(shipped(models, frontier=True))  # the first (a family's seed 0) also runs the transfer settings
     if not seeds:
-        raise FileNotFoundError(f"no frontier model in {models} (expected {', '.join(FRONTIER_SEEDS)})")
+        raise FileNotFoundError(f"no frontier model in {models} (no config.json with action_space frontier)")
     base = EnvConfig(horizon=horizon)
 
     def versus(cases, cfg: EnvConfig, names: list[str], baselines=("minpos", "minpos-gain", "frontier")
@@ -241,9 +249,10 @@ def frontier_report(models: Path = Path("models"), docs: Path = Path("docs"), ma
     # the warm start's teacher: MinPos over the same candidates, through the same planner
     groups["test"]["teacher (MinPos over the candidates)"] = EvalJob(str(models / seeds[0]), base, test_cases,
                                                                     world=base, options={"teacher": True})
-    if (models / "case4" / "config.json").exists():
-        case4 = str(models / "case4")
-        groups["test"]["case4"] = EvalJob(case4, native_config(case4).replace(horizon=horizon), test_cases)
+    primitive = paper_cases(models).get(4)  # the paper's action space beside them
+    if primitive is not None:
+        folder = str(models / primitive)
+        groups["test"][primitive] = EvalJob(folder, native_config(folder).replace(horizon=horizon), test_cases)
     groups["no_comm"] = {n: EvalJob(str(models / n), base, test_cases, world=base, options={"allow_comm": False})
                          for n in seeds}
     for f in STUDY_SETS:
