@@ -1,6 +1,6 @@
 """One map, two policies: the team map at the end with every agent's trajectory, side by side, as one PNG.
 
-    .venv/bin/python scripts/trajectory_figure.py --policy case5_frontier --with minpos-gain \
+    .venv/bin/python scripts/trajectory_figure.py --policy case5_mates --with minpos-gain \
         --out docs/figures/learned_vs_minpos_gain.png
 
 Both policies run on the first `--maps` maps of the `paired` set in one batch each, exactly as `dmarl compare`

@@ -221,11 +221,11 @@ def test_a_tiny_frontier_training_run_writes_a_model_any_team_can_load(tmp_path)
         load_policy(older)
     meta["layout"] = {"kind": "frontier", "block": 5, "candidates": 17, "features": 11, "context": 12}
     (older / "config.json").write_text(json.dumps(meta))
-    with pytest.raises(CheckpointError, match="layout.context is 12; this version reads 17 or 18"):
+    with pytest.raises(CheckpointError, match="layout.context is 12; this version reads 18 context features"):
         load_policy(older)
-    del meta["layout"]["context"]  # a model from before the arrival input reads 17: these weights take 18
+    del meta["layout"]["context"]  # a model from before the arrival input: refused, not read in part
     (older / "config.json").write_text(json.dumps(meta))
-    with pytest.raises(CheckpointError, match=r"ctx.0.weight has shape \(16, 18\), the network needs \(16, 17\)"):
+    with pytest.raises(CheckpointError, match="layout.context is None; this version reads 18.*retrain"):
         load_policy(older)
 
 

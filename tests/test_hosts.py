@@ -27,7 +27,7 @@ from dmarl_sim.testmaps import load_testset
 pytestmark = pytest.mark.ros
 
 ROOT = Path(__file__).resolve().parents[1]
-MODEL = ROOT / "models" / "case4_frontier"
+MODEL = ROOT / "models" / "case5_mates"
 PRIMITIVE = ROOT / "models" / "case4"
 
 

@@ -63,7 +63,7 @@ def test_the_resampling_rule_and_the_map_server_modes(tmp_path):
 
 def test_eval_explores_a_folder_of_real_maps_of_different_sizes(tmp_path):
     out = tmp_path / "eval.json"
-    r = subprocess.run(DMARL + ["eval", "--policy", "case4_frontier", "--maps-dir", str(REAL_MAPS), "--out", str(out)],
+    r = subprocess.run(DMARL + ["eval", "--policy", "case5_mates", "--maps-dir", str(REAL_MAPS), "--out", str(out)],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert "map depot.yaml: resampled 604 x 307 pixels of 0.05 m to 61 x 31 cells of 0.5 m" in r.stderr
@@ -83,7 +83,7 @@ def test_the_world_is_checked_before_any_process_starts_with_the_launchers_flags
                                               "--map-seed or --map"),
                           (["--map", str(tmp_path / "tiny.yaml"), "--agents", "16"],
                            "exceeds the 9 free cells of the map")):
-        r = subprocess.run(DMARL + ["launch", "--policy", "case4_frontier", "--out", str(tmp_path / "o"), *args],
+        r = subprocess.run(DMARL + ["launch", "--policy", "case5_mates", "--out", str(tmp_path / "o"), *args],
                            capture_output=True, text=True, timeout=120)
         assert r.returncode == 1 and message in r.stderr, r.stderr
         assert not (tmp_path / "o" / "sim.log").exists()  # nothing was started

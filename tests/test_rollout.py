@@ -189,7 +189,7 @@ def test_the_frontier_section_regenerates_in_place_from_a_frontier_model(tmp_pat
     models, docs = tmp_path / "models", tmp_path / "docs"
     tc = TrainConfig(env=EnvConfig(grid_size=16, horizon=20), action_space="frontier", imitation_iterations=1,
                      total_steps=2 * 2 * 20, num_worlds=2, hidden=16, epochs=1, eval_interval=10, eval_maps=1,
-                     eval_horizon=20, checkpoint_interval=10, out=str(models / "case4_frontier"),
+                     eval_horizon=20, checkpoint_interval=10, out=str(models / "tiny_frontier"),
                      log_tensorboard=False, threads=1)
     train_frontier(tc, log=lambda *_: None)
     docs.mkdir()
@@ -199,11 +199,11 @@ def test_the_frontier_section_regenerates_in_place_from_a_frontier_model(tmp_pat
     assert text.startswith("# Results\n\nthe study\n\n") and text.endswith("\n\ntail\n")  # the rest is kept
     section = text.split(FRONTIER_BEGIN, 1)[1].split(FRONTIER_END, 1)[0]
     assert "old" not in section and "### The 1 test maps (4 agents, 50 x 50, horizon 30)" in section
-    assert "### 2 agents, 24 x 24, horizon 30, 1 maps" in section and "| `case4_frontier` |" in section
+    assert "### 2 agents, 24 x 24, horizon 30, 1 maps" in section and "| `tiny_frontier` |" in section
     data = json.loads((docs / "results_frontier.json").read_text())
-    assert {"case4_frontier", "minpos", "minpos-gain", "frontier"} <= set(data["test"])
+    assert {"tiny_frontier", "minpos", "minpos-gain", "frontier"} <= set(data["test"])
     assert sorted(data["families"]) == ["clustered", "dense", "rooms"]
-    assert data["test_comm_masked"]["case4_frontier"]["action_shares"]["comm"] == 0  # the ablation masks comm
-    paired = data["paired_with_minpos_gain"]["case4_frontier"]
+    assert data["test_comm_masked"]["tiny_frontier"]["action_shares"]["comm"] == 0  # the ablation masks comm
+    paired = data["paired_with_minpos_gain"]["tiny_frontier"]
     assert paired["maps"] == ["paired_00", "paired_01"] and paired["reference"]["policy"] == "minpos-gain"
     assert "### Paired with minpos-gain on 2 maps" in section

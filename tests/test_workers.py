@@ -143,17 +143,17 @@ def test_eval_and_results_with_workers_give_the_same_json_as_in_process(tmp_path
 
     # `dmarl eval`: the maps split across the workers of a local cluster the command starts itself
     alone, split = tmp_path / "alone.json", tmp_path / "workers.json"
-    assert main(["eval", "--policy", "case4_frontier", "--maps", "4", "--out", str(alone)]) == 0
-    assert main(["eval", "--policy", "case4_frontier", "--maps", "4", "--workers", "2", "--out", str(split)]) == 0
+    assert main(["eval", "--policy", "case5_mates", "--maps", "4", "--out", str(alone)]) == 0
+    assert main(["eval", "--policy", "case5_mates", "--maps", "4", "--workers", "2", "--out", str(split)]) == 0
     assert alone.read_bytes() == split.read_bytes()
     # `dmarl results`: its evaluations as one batch of jobs on the workers (a learned policy, split, and a
     # baseline; on test maps and on a family)
-    model = str(ROOT / "models" / "case4_frontier")
+    model = str(ROOT / "models" / "case5_mates")
     groups = {}
     for group, cases, overrides in (("test", load_testset(limit=2), {}),
                                     ("dense", eval_set_maps("dense", 2), EVAL_SETS["dense"][0])):
         cfg = EnvConfig(horizon=300, **overrides)
-        groups[group] = {"case4_frontier": EvalJob(model, cfg, cases, world=cfg),
+        groups[group] = {"case5_mates": EvalJob(model, cfg, cases, world=cfg),
                          "minpos": EvalJob("minpos", cfg, cases)}
     alone = run_groups(LocalPool(), groups)
     pool = RayPool(2, cluster.address)
@@ -163,7 +163,7 @@ def test_eval_and_results_with_workers_give_the_same_json_as_in_process(tmp_path
         pool.close()
     as_json = {name: json.dumps({g: {p: public(r) for p, r in runs.items()} for g, runs in ran.items()})
                for name, ran in (("alone", alone), ("split", split))}
-    assert as_json["alone"] == as_json["split"] and set(alone["dense"]) == {"case4_frontier", "minpos"}
+    assert as_json["alone"] == as_json["split"] and set(alone["dense"]) == {"case5_mates", "minpos"}
 
 
 def test_the_cluster_listens_on_loopback_only_and_stops_whole(cluster):

@@ -147,12 +147,11 @@ def _primitive_networks(meta: dict, saved: EnvConfig, model_dir: Path) -> tuple[
 
 def _frontier_networks(meta: dict, model_dir: Path) -> tuple[list[torch.nn.Module], torch.nn.Module]:
     from .frontier import FrontierActor, FrontierCritic, TeamCritic
-    from .frontier_layout import LEGACY_CONTEXT_FEATURES
 
     check_frontier_layout(meta, model_dir)
-    hidden, context = meta["hidden"], meta["layout"].get("context", LEGACY_CONTEXT_FEATURES)
-    critic = TeamCritic(hidden, context) if meta.get("critic") == "team" else FrontierCritic(hidden, context)
-    return [FrontierActor(hidden, context)], critic
+    hidden = meta["hidden"]
+    critic = TeamCritic(hidden) if meta.get("critic") == "team" else FrontierCritic(hidden)
+    return [FrontierActor(hidden)], critic
 
 
 # ----------------------------------------------------------------- training states for --resume

@@ -341,15 +341,14 @@ class CandidateEncoder(nn.Module):
     """Candidates and context -> per-candidate embeddings (one self-attention layer, padding masked) and a
     pooled agent embedding. Permutation-equivariant over candidates; no agent index anywhere."""
 
-    def __init__(self, hidden: int, context_features: int = CONTEXT_FEATURES):
+    def __init__(self, hidden: int):
         super().__init__()
-        self.context_features = context_features  # a model trained before an input was added reads the first ones
         self.cand = _mlp(CANDIDATE_FEATURES, hidden, hidden)
-        self.ctx = _mlp(context_features, hidden, hidden)
+        self.ctx = _mlp(CONTEXT_FEATURES, hidden, hidden)
         self.attn = nn.MultiheadAttention(hidden, 4, batch_first=True)
 
     def forward(self, feats: torch.Tensor, context: torch.Tensor, valid: torch.Tensor):
-        ctx = self.ctx(context[..., :self.context_features])
+        ctx = self.ctx(context)
         e = torch.relu(self.cand(feats) + ctx[:, None])
         pad = ~valid
         pad = pad & ~(pad.all(1, keepdim=True) & (torch.arange(pad.shape[1]) == 0))  # a row with none keeps one key
@@ -378,9 +377,9 @@ class FrontierActor(nn.Module):
     of `train_frontier` learns (the coordinates `es_search` names); a caller may pass one preference per row
     instead (the ES population, evaluated in one batch)."""
 
-    def __init__(self, hidden: int = 64, context_features: int = CONTEXT_FEATURES):
+    def __init__(self, hidden: int = 64):
         super().__init__()
-        self.encoder = CandidateEncoder(hidden, context_features)
+        self.encoder = CandidateEncoder(hidden)
         self.point = _mlp(hidden, hidden, 1, 0.01)
         self.fixed = _mlp(2 * hidden, hidden, 2, 0.01)
         self.preference = nn.Parameter(torch.zeros(PREFERENCE_SIZE))
@@ -400,9 +399,9 @@ class FrontierCritic(nn.Module):
     """V_k for each agent of a team of any size: its own embedding, the team's mean embedding and the world's
     coverage and clock. feats: (B, N, K, F), context: (B, N, C), valid: (B, N, K), world: (B, 2) -> (B, N)."""
 
-    def __init__(self, hidden: int = 64, context_features: int = CONTEXT_FEATURES):
+    def __init__(self, hidden: int = 64):
         super().__init__()
-        self.encoder = CandidateEncoder(hidden, context_features)
+        self.encoder = CandidateEncoder(hidden)
         self.head = _mlp(4 * hidden + 2, hidden, 1, 1.0)
 
     def forward(self, feats, context, valid, world) -> torch.Tensor:
@@ -437,9 +436,9 @@ class TeamCritic(nn.Module):
     feats (B, N, K, F), context (B, N, C), valid (B, N, K), world (B, 2), state (B, 2, H, W) int8,
     positions (B, N, 2), targets (B, N, 2) -> (B, N)."""
 
-    def __init__(self, hidden: int = 64, context_features: int = CONTEXT_FEATURES):
+    def __init__(self, hidden: int = 64):
         super().__init__()
-        self.encoder = CandidateEncoder(hidden, context_features)
+        self.encoder = CandidateEncoder(hidden)
         self.maps = nn.Sequential(nn.Conv2d(TEAM_MAP_CHANNELS, 16, 3, stride=2, padding=1), nn.ReLU(),
                                   nn.Conv2d(16, 32, 3, stride=2, padding=1), nn.ReLU(),
                                   nn.AdaptiveAvgPool2d(TEAM_POOL), nn.Flatten(),

@@ -25,7 +25,6 @@ CLAIM_STEPS = 80  # steps a ghost's claim on an unknown cell lasts (`FrontierMem
 COMM_PHASES = 10  # the shared clock modulo this (agents that both choose comm must do so in the same step)
 CANDIDATE_FEATURES = 11
 CONTEXT_FEATURES = 8 + COMM_PHASES  # ..., the clock's phase (one-hot), a teammate arrived in range
-LEGACY_CONTEXT_FEATURES = 7 + COMM_PHASES  # a model whose layout names no "context" reads the first 17 (no arrival)
 NUM_CHOICES = MAX_CANDIDATES + 2  # K targets, then stay, then comm
 STAY_CHOICE, COMM_CHOICE = MAX_CANDIDATES, MAX_CANDIDATES + 1
 HOLD_CHOICE = NUM_CHOICES  # not a choice of the actor: the agent keeps going to the target it holds

@@ -11,7 +11,7 @@ from typing import Any
 
 from dmarl_core.config import ConfigError, EnvConfig
 
-from .frontier_layout import CANDIDATE_FEATURES, CONTEXT_FEATURES, LEGACY_CONTEXT_FEATURES, MAX_CANDIDATES
+from .frontier_layout import CANDIDATE_FEATURES, CONTEXT_FEATURES, MAX_CANDIDATES
 
 FORMAT = "dmarl-checkpoint-1"
 CODE_VERSION = "0.1.0"
@@ -63,7 +63,7 @@ def model_roots() -> list[Path]:
 
 def resolve_model(spec: str | Path) -> Path:
     """The model folder a user names: a path to a folder (absolute, or relative to the working folder), or the
-    name of a shipped model (`case4_frontier`), found in `model_roots()`. CheckpointError says where it looked."""
+    name of a shipped model (`case5_mates`), found in `model_roots()`. CheckpointError says where it looked."""
     path = Path(spec)
     if path.is_dir() or len(path.parts) != 1 or not str(spec):
         return path  # a path: read_config names it if it is not a model folder
@@ -151,7 +151,8 @@ def check_frontier_layout(meta: dict[str, Any], model_dir: Path) -> None:
             f"{model_dir}/config.json: trained on {layout.get('candidates')} candidates with "
             f"{layout.get('features', 10)} features each; this version offers {MAX_CANDIDATES} with "
             f"{CANDIDATE_FEATURES} (retrain with `dmarl train --action-space frontier`)")
-    context = layout.get("context", LEGACY_CONTEXT_FEATURES)
-    if context not in (LEGACY_CONTEXT_FEATURES, CONTEXT_FEATURES):
+    context = layout.get("context")
+    if context != CONTEXT_FEATURES:
         raise CheckpointError(f"{model_dir}/config.json: layout.context is {context!r}; this version reads "
-                              f"{LEGACY_CONTEXT_FEATURES} or {CONTEXT_FEATURES} context features")
+                              f"{CONTEXT_FEATURES} context features (retrain with `dmarl train --action-space "
+                              "frontier`)")

@@ -99,7 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     la = sub.add_parser("launch", help="deploy: the simulator node and one process per agent over DDS")
     la.add_argument("--policy", type=Path, required=True,
-                    help="a model folder or a shipped model's name, e.g. case4_frontier")
+                    help="a model folder or a shipped model's name, e.g. case5_mates")
     la.add_argument("--agents", type=_positive_int, default=None,
                     help="team size: any for a frontier-selection model, the checkpoint's for a primitive one")
     where = la.add_mutually_exclusive_group()

@@ -1,0 +1,21 @@
+"""Every shipped model evaluates to its eval.json, map for map (behaviour kept across every change)."""
+
+from pathlib import Path
+
+import pytest
+
+from dmarl_tools.check_models import check, shipped_models
+
+ROOT = Path(__file__).resolve().parents[1]
+MODELS = shipped_models(ROOT / "models")
+
+
+def test_the_shipped_models_are_the_paper_cases_and_one_frontier_family():
+    names = {m.name for m in MODELS}
+    assert {"case1", "case2", "case3", "case4", "case5_mates", "case5_mates_seed1", "case5_mates_seed2"} <= names
+    assert not [n for n in names if n.startswith(("case4_frontier", "case5_frontier", "case5_ghosts"))]
+
+
+@pytest.mark.parametrize("model", MODELS, ids=[m.name for m in MODELS])
+def test_a_shipped_model_evaluates_to_its_eval_json(model):
+    assert check(model, log=lambda _line: None) == []
