@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-SRC = Path(__file__).resolve().parents[1] / "src"
+ROOT = Path(__file__).resolve().parents[1]
+SRC = ROOT / "src"
 PACKAGES = ("dmarl_core", "dmarl_msgs_py", "dmarl_sim", "dmarl_agent", "dmarl_train", "dmarl_bringup", "dmarl_tools")
 ALLOWED = {  # package: the project packages it may import
     "dmarl_core": set(),
@@ -125,3 +126,61 @@ def test_the_agent_executable_imports_nothing_of_the_world_the_trainer_or_the_wo
     assert done.returncode == 0, done.stderr
     loaded = set(done.stdout.split())
     assert {"rclpy", "torch", "numba"} <= loaded and not loaded & set(ROBOT_FORBIDDEN), sorted(loaded)
+
+
+def pinned(path: Path) -> set[str]:
+    """The distributions a requirements file pins, following `-r`."""
+    names: set[str] = set()
+    for line in path.read_text().splitlines():
+        line = line.split("#")[0].strip()
+        if line.startswith("-r "):
+            names |= pinned(path.parent / line[3:].strip())
+        elif line:
+            names.add(canonical(line.split("==")[0]))
+    return names
+
+
+def canonical(name: str) -> str:
+    return name.lower().replace("_", "-").replace(".", "-")
+
+
+def installed_closure(names: set[str]) -> set[str]:
+    """The distributions `names` need when installed: themselves and their requirements (no extras), transitively."""
+    import re
+    from importlib import metadata
+
+    seen, todo = set(), list(names)
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        try:
+            requires = metadata.requires(name) or []
+        except metadata.PackageNotFoundError:
+            continue
+        for req in requires:
+            if "extra ==" not in req:
+                todo.append(canonical(re.split(r"[ ;<>=!~\[(]", req, maxsplit=1)[0]))
+    return seen
+
+
+def test_a_robot_install_pulls_what_the_agent_imports_and_nothing_of_the_workstation():
+    """requirements/robot.txt (what the agent package and what it imports need) installs every distribution the
+    agent executable loads, and none of Ray, TensorBoard, the test and build tools, or the world's."""
+    from importlib import metadata
+
+    robot = installed_closure(pinned(ROOT / "requirements" / "robot.txt"))
+    assert not robot & {"ray", "tensorboard", "pytest", "ruff", "colcon-core", "mypy", "matplotlib", "pettingzoo",
+                        "gymnasium", "hypothesis"}, sorted(robot)
+    code = ("import sys; before = set(sys.modules); import dmarl_agent.agent_node, dmarl_agent.frontier_scan; "
+            "print(' '.join(sorted(set(sys.modules) - before)))")  # not what the interpreter's .pth files load
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    owners = metadata.packages_distributions()
+    loaded = {m.split(".")[0] for m in done.stdout.split()} & set(owners)
+    loaded.discard("coverage")  # numba imports it when it is there (the test tools bring it), and runs without it
+    project = {canonical(p) for p in PACKAGES}
+    missing = [m for m in sorted(loaded) if not {canonical(d) for d in owners[m]} & (robot | project)]
+    assert not missing, f"the agent loads modules that requirements/robot.txt does not install: {missing}"
+    assert {"torch", "rclpy", "numba"} <= loaded and "dmarl_sim" not in loaded

@@ -17,7 +17,7 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <!-- pip-only (no rosdep key; requirements.txt pins them, README "Dependencies"): torch==2.13.0 (CPU build); numba==0.68.1 (the frontier candidates, compiled); safetensors==0.8.0 -->
+  <!-- pip-only (no rosdep key; requirements/robot.txt pins them): torch==2.13.0 (CPU build); numba==0.68.1 (the frontier candidates, compiled); safetensors==0.8.0 -->
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -13,7 +13,7 @@
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <!-- pip-only (no rosdep key; requirements.txt pins them): mcap==1.6.0 (recording); rosbags==0.11.9 (message definitions for recordings). `--hosts` needs Debian's iproute2 and nftables. The launch file needs ros2launch and launch_ros, which a ROS 2 install has. -->
+  <!-- pip-only (no rosdep key; requirements/workstation.txt pins them): mcap==1.6.0 (recording); rosbags==0.11.9 (message definitions for recordings). `--hosts` needs Debian's iproute2 and nftables. The launch file needs ros2launch and launch_ros, which a ROS 2 install has. -->
   <test_depend>python3-pytest</test_depend>
 
   <export>

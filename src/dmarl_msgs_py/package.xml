@@ -16,7 +16,6 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>domain_coordinator</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <!-- pip-only (no rosdep key; requirements.txt pins them, README "Dependencies"): none -->
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -18,7 +18,7 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-pil</exec_depend>
-  <!-- pip-only (no rosdep key; requirements.txt pins them, README "Dependencies"): gymnasium==1.4.0; pettingzoo==1.28.0 -->
+  <!-- pip-only (no rosdep key; requirements/workstation.txt pins them): gymnasium==1.4.0; pettingzoo==1.28.0 -->
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -16,7 +16,7 @@
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <!-- pip-only (no rosdep key; requirements.txt pins them, README "Dependencies"): torch==2.13.0 (CPU build: the
+  <!-- pip-only (no rosdep key; requirements/workstation.txt pins them): torch==2.13.0 (CPU build: the
        benchmarks and training run it); mcap==1.6.0 (writing and reading recordings); mcap-ros2-support==0.6.0 (the
        tests decode recordings with it, as a user's tools would) -->
   <test_depend>python3-pytest</test_depend>

@@ -11,7 +11,7 @@
   <exec_depend>dmarl_agent</exec_depend>
   <exec_depend>dmarl_msgs_py</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <!-- pip-only (no rosdep key; requirements-train.txt pins them): torch==2.13.0 (CPU build); ray==2.60.0 (the workers, imported only with workers); tensorboard==2.22.0 (training logs, optional) -->
+  <!-- pip-only (no rosdep key; requirements/train.txt pins them): torch==2.13.0 (CPU build); ray==2.60.0 (the workers, imported only with workers); tensorboard==2.22.0 (training logs, optional) -->
   <test_depend>python3-pytest</test_depend>
 
   <export>
