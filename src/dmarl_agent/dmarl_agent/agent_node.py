@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -55,6 +56,7 @@ from dmarl_msgs_py.grid import (
 from dmarl_msgs_py.params import declare, declare_config
 from dmarl_msgs_py.validate import Rejections, finite_pose, parse_status
 
+from .model_folder import resolve_model
 from .policy import EVAL_MODES, DeployedPolicy, FrontierPolicy, load_policy
 
 STEP_NS = int(round(STEP_PERIOD * 1e9))
@@ -125,10 +127,13 @@ class AgentNode(Node):
         if not 0.0 <= self.drop_rate < 1.0:
             raise ValueError(f"--drop-rate must be in [0, 1), got {self.drop_rate}")
         policy = load_policy(policy_dir, env_cfg, seed=seed, mode=mode or None)
-        if isinstance(policy, FrontierPolicy):  # now, before it reports ready: a fresh install compiles them once
+        if isinstance(policy, FrontierPolicy):  # loaded now, before it reports ready (the install compiled them)
             from .frontier_scan import compile_kernels
 
-            compile_kernels()
+            if not compile_kernels():
+                self.get_logger().warning("compiled the frontier kernels at start-up: this install has no compiled "
+                                          "copy (colcon build and scripts/setup.sh make one)")
+        self.get_logger().info(f"agent {k}: {resolve_model(policy_dir)} loaded by {Path(__file__).parent}")
         self.horizon = env_cfg.horizon  # the deployed run's horizon (the checkpoint's is its training T)
         self.brain = AgentBrain(policy, k)
         self.N = policy.cfg.num_agents

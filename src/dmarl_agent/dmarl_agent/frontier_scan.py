@@ -288,9 +288,13 @@ def teammate_cells(trans, position, mark):
     return cells, valid
 
 
-def compile_kernels() -> None:
-    """Compile every kernel for the argument types the project passes (the set-up calls this once, so no run
-    pays the compilation; numba then loads the cached machine code)."""
+KERNELS = ("wavefront", "teammate_cells", "scan_candidates", "advance_ghosts", "steps_toward")
+
+
+def compile_kernels() -> bool:
+    """Compile every kernel for the argument types the project passes, or load the machine code numba cached
+    beside this file (the set-up and the colcon install call this once, so no run pays the compilation). True
+    when every kernel came from the cache."""
     free = np.ones((1, 6, 6), dtype=np.bool_)
     unknown = np.zeros((1, 6, 6), dtype=np.bool_)
     here = np.array([[2, 2]], dtype=np.int64)
@@ -302,6 +306,7 @@ def compile_kernels() -> None:
                    np.ones(1, dtype=np.int64), np.zeros(1, dtype=np.int64), 2, 0.5)
     steps_toward(free, unknown, here, np.array([[4, 4]], dtype=np.int64), np.array([2.0], dtype=np.float32),
                  _NEIGHBOURS, 2)
+    return all(sum(globals()[name].stats.cache_hits.values()) > 0 for name in KERNELS)
 
 
 if __name__ == "__main__":

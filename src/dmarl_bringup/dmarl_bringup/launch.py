@@ -43,13 +43,21 @@ def _spawn(command: list[str], log_path: Path, env: dict, cwd: Path | None = Non
 
 
 def installed_executable(package: str) -> Path:
-    """The console script `ros2 run PACKAGE PACKAGE` starts: lib/PACKAGE/PACKAGE of a colcon install, else the
-    one pip put beside this interpreter."""
-    for candidate in (Path(sys.prefix) / "lib" / package / package, Path(sys.executable).with_name(package)):
+    """The console script `ros2 run PACKAGE PACKAGE` starts: lib/PACKAGE/PACKAGE of the sourced colcon install
+    that holds the package (the ament index), else of this interpreter's prefix, else the one pip put beside it."""
+    candidates = []
+    try:
+        from ament_index_python.packages import get_package_prefix
+
+        candidates.append(Path(get_package_prefix(package)) / "lib" / package / package)
+    except (ImportError, LookupError, ValueError):
+        pass  # not in a sourced install (no AMENT_PREFIX_PATH, or the package is not in it)
+    candidates += [Path(sys.prefix) / "lib" / package / package, Path(sys.executable).with_name(package)]
+    for candidate in candidates:
         if candidate.is_file() and os.access(candidate, os.X_OK):
             return candidate
-    raise LaunchError(f"no installed executable {package} (looked in {sys.prefix}/lib/{package} and beside "
-                      f"{sys.executable}): run scripts/setup.sh or `colcon build`")
+    raise LaunchError(f"no installed executable {package} (looked at {', '.join(map(str, candidates))}): run "
+                      "scripts/setup.sh or `colcon build`")
 
 
 def check_launch_values(policy: Path, out: Path, agents: int | None, test_map: int, map_file: Path | None,

@@ -120,12 +120,15 @@ class Stopper:
     def __init__(self) -> None:
         self.event = threading.Event()
         self.signal_name = ""
+        self.interrupting = False  # while True a signal also raises KeyboardInterrupt (a start-up has no loop)
         self._previous: dict[int, object] = {}
 
     def install(self) -> Stopper:
         def handler(signum, _frame):
             self.signal_name = signal.Signals(signum).name
             self.event.set()
+            if self.interrupting:
+                raise KeyboardInterrupt
 
         for signum in (signal.SIGINT, signal.SIGTERM):
             self._previous[signum] = signal.signal(signum, handler)
@@ -273,9 +276,16 @@ def start_node(prog: str, args: list[str] | None, make_node: Callable, errors: t
     except ValueError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return ExitCode.BAD_INPUT
+    stopper.interrupting = True  # loading a policy, declaring parameters: stopped at once by a signal
     try:
         return make_node(context, stopper), context, stopper
     except errors as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         rclpy.shutdown(context=context)
         return ExitCode.BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted ({stopper.signal_name or 'SIGINT'}) while starting", file=sys.stderr)
+        rclpy.shutdown(context=context)
+        return ExitCode.INTERRUPTED
+    finally:
+        stopper.interrupting = False

@@ -73,6 +73,7 @@ def choose_world(cfg: EnvConfig, test_map: int, map_file: str, map_seed: int, se
 class SimNode(Node):
     def __init__(self, context, stopper: ros.Stopper):
         super().__init__("dmarl_sim", context=context)
+        self.get_logger().info(f"the simulator of {Path(__file__).parent}")  # which copy runs
         self.stopper = stopper
         self.cfg = declare_config(self, EnvConfig, EnvConfig(horizon=EVAL_HORIZON))
         test_map = declare(self, "test_map", 0, "index of a shipped test map (used without map and map_seed)")
