@@ -34,7 +34,7 @@ from dmarl_sim.baselines import GAIN_WEIGHT, GridGraph
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import eval_set_maps
-from dmarl_train.train_config import TrainConfig
+from dmarl_train.train_config import EsConfig, FrontierConfig, HappoConfig, PolicyConfig, RunConfig, TrainConfig
 from dmarl_train.train_frontier import es_fitness
 from dmarl_train.train_frontier import train_frontier as train
 from dmarl_train.workers import LocalPool
@@ -169,7 +169,8 @@ def test_es_members_see_the_same_maps_and_luck_so_only_behaviour_differs():
     theta = actor.preference.detach()
     other = theta.clone()
     other[CANDIDATE_FEATURES] = 50.0  # a member that always stays
-    tc = TrainConfig(env=cfg, action_space="frontier", gamma=0.95, hidden=16, shard_worlds=len(cases))
+    tc = TrainConfig(env=cfg, policy=PolicyConfig(action_space="frontier", hidden=16), happo=HappoConfig(gamma=0.95),
+                     run=RunConfig(shard_worlds=len(cases)))
     fitness, steps = es_fitness(LocalPool(), tc, cfg, actor, torch.stack([theta, theta, other]), cases,
                                 torch.Generator().manual_seed(0))
     assert fitness[0] == fitness[1] and steps[0] == steps[1]
@@ -191,10 +192,13 @@ def test_one_actor_runs_any_team_and_map_size(agents, size):
 
 def test_a_tiny_frontier_training_run_writes_a_model_any_team_can_load(tmp_path):
     out = tmp_path / "frontier"
-    tc = TrainConfig(env=EnvConfig(grid_size=16, horizon=40), action_space="frontier", team_sizes="2,3",
-                     imitation_iterations=1, total_steps=3 * 4 * 40, num_worlds=4, hidden=16, epochs=1,
-                     eval_interval=3, eval_maps=1, eval_horizon=40, checkpoint_interval=1, out=str(out),
-                     log_tensorboard=False, threads=1)
+    tc = TrainConfig(env=EnvConfig(grid_size=16, horizon=40),
+                     policy=PolicyConfig(action_space='frontier', hidden=16),
+                     frontier=FrontierConfig(team_sizes=(2, 3), imitation_iterations=1),
+                     run=RunConfig(total_steps=3 * 4 * 40, num_worlds=4, eval_interval=3, eval_maps=1, eval_horizon=40,
+                                   checkpoint_interval=1, out=str(out), log_tensorboard=False,
+                                   threads=1),
+                     happo=HappoConfig(epochs=1))
     train(tc, log=lambda *_: None)
     meta = json.loads((out / "config.json").read_text())
     assert meta["action_space"] == "frontier" and meta["train"]["iterations"] == 3
@@ -208,7 +212,7 @@ def test_a_tiny_frontier_training_run_writes_a_model_any_team_can_load(tmp_path)
     with pytest.raises(CheckpointError, match="comm_range"):
         load_policy(out, EnvConfig(comm_range=3.0))
     with pytest.raises(ValueError, match="team_sizes"):
-        train(TrainConfig(**{**tc.__dict__, "team_sizes": "2,4", "resume": True, "total_steps": 4 * 4 * 40}))
+        train(tc.updated(team_sizes=(2, 4), resume=True, total_steps=4 * 4 * 40))
     older = tmp_path / "older"  # a model from before the utility slot: 16 candidates of 10 features
     older.mkdir()
     for f in out.iterdir():
@@ -231,11 +235,16 @@ def test_a_tiny_frontier_training_run_writes_a_model_any_team_can_load(tmp_path)
 
 def test_an_es_run_learns_the_preference_and_resumes_to_the_same_weights(tmp_path):
     def config(out, total_iterations: int, resume: bool = False) -> TrainConfig:
-        return TrainConfig(env=EnvConfig(grid_size=16, horizon=30), action_space="frontier", team_sizes="2,3",
-                           imitation_iterations=1, frontier_learner="es", es_pairs=2,
-                           total_steps=2 * 30 + (total_iterations - 1) * 2 * 2 * 2 * 30, num_worlds=2, hidden=16,
-                           epochs=1, eval_interval=10, eval_maps=1, eval_horizon=30, checkpoint_interval=1,
-                           out=str(out), log_tensorboard=False, threads=1, eval_at_end=False, resume=resume)
+        return TrainConfig(env=EnvConfig(grid_size=16, horizon=30),
+                           policy=PolicyConfig(action_space='frontier', hidden=16),
+                           frontier=FrontierConfig(team_sizes=(2, 3), imitation_iterations=1, frontier_learner='es'),
+                           es=EsConfig(pairs=2),
+                           run=RunConfig(total_steps=2 * 30 + (total_iterations - 1) * 2 * 2 * 2 * 30, num_worlds=2,
+                                         eval_interval=10, eval_maps=1, eval_horizon=30,
+                                         checkpoint_interval=1, out=str(out),
+                                         log_tensorboard=False, threads=1, eval_at_end=False,
+                                         resume=resume),
+                           happo=HappoConfig(epochs=1))
 
     train(config(tmp_path / "whole", 3), log=lambda *_: None)
     train(config(tmp_path / "parts", 2), log=lambda *_: None)
@@ -248,13 +257,17 @@ def test_an_es_run_learns_the_preference_and_resumes_to_the_same_weights(tmp_pat
 
 
 def test_es_moves_only_the_coordinates_it_searches(tmp_path):
-    def config(out, iterations: int, search: str = "is_utility_pick,comm") -> TrainConfig:
-        return TrainConfig(env=EnvConfig(grid_size=16, horizon=30), action_space="frontier", team_sizes="2",
-                           imitation_iterations=1, frontier_learner="es", es_pairs=2, es_sigma=1.0,
-                           es_search=search, total_steps=2 * 30 + (iterations - 1) * 2 * 2 * 2 * 30,
-                           num_worlds=2, hidden=16, epochs=1, eval_interval=10, eval_maps=1, eval_horizon=30,
-                           checkpoint_interval=1, out=str(out), log_tensorboard=False, threads=1,
-                           eval_at_end=False)
+    def config(out, iterations: int, search: tuple[str, ...] = ("is_utility_pick", "comm")) -> TrainConfig:
+        return TrainConfig(env=EnvConfig(grid_size=16, horizon=30),
+                           policy=PolicyConfig(action_space='frontier', hidden=16),
+                           frontier=FrontierConfig(team_sizes=(2,), imitation_iterations=1, frontier_learner='es'),
+                           es=EsConfig(pairs=2, sigma=1.0, search=search),
+                           run=RunConfig(total_steps=2 * 30 + (iterations - 1) * 2 * 2 * 2 * 30, num_worlds=2,
+                                         eval_interval=10, eval_maps=1, eval_horizon=30,
+                                         checkpoint_interval=1, out=str(out),
+                                         log_tensorboard=False, threads=1,
+                                         eval_at_end=False),
+                           happo=HappoConfig(epochs=1))
 
     train(config(tmp_path / "warm", 1), log=lambda *_: None)
     train(config(tmp_path / "es", 3), log=lambda *_: None)
@@ -262,7 +275,7 @@ def test_es_moves_only_the_coordinates_it_searches(tmp_path):
     moved = (warm != es).nonzero().flatten().tolist()
     assert moved and set(moved) <= {PREFERENCE_NAMES.index("is_utility_pick"), PREFERENCE_NAMES.index("comm")}
     with pytest.raises(ValueError, match="unknown coordinate.*nearst"):
-        config(tmp_path / "bad", 2, "is_nearest,nearst").validate()
+        config(tmp_path / "bad", 2, ("is_nearest", "nearst")).validate()
 
 
 def test_eval_runs_baselines_at_any_team_map_size_and_family_and_names_a_misfit(tmp_path, capsys):
@@ -307,16 +320,20 @@ def test_a_held_target_lasts_at_most_hold_steps_and_the_deployed_brain_takes_the
     assert any(held), "no target was ever kept for a second step"
     assert max(ages) <= 4, "a target is chosen anew after hold_steps steps at the latest"
     with pytest.raises(ValueError, match="--hold-steps needs --action-space frontier"):
-        TrainConfig(hold_steps=4).validate()
+        TrainConfig(frontier=FrontierConfig(hold_steps=4)).validate()
 
 
 def test_happo_over_held_targets_with_the_team_critic_trains_resumes_and_keeps_its_hold(tmp_path):
     def config(out, iterations: int, resume: bool = False) -> TrainConfig:
-        return TrainConfig(env=EnvConfig(grid_size=16, horizon=40), action_space="frontier", team_sizes="2,3",
-                           grid_sizes="16,20", imitation_iterations=1, hold_steps=3, critic="team",
-                           total_steps=iterations * 4 * 40, num_worlds=4, hidden=16, epochs=1, eval_interval=10,
-                           eval_maps=1, eval_horizon=40, checkpoint_interval=1, out=str(out), log_tensorboard=False,
-                           threads=1, eval_at_end=False, resume=resume)
+        return TrainConfig(env=EnvConfig(grid_size=16, horizon=40),
+                           policy=PolicyConfig(action_space='frontier', critic='team', hidden=16),
+                           frontier=FrontierConfig(team_sizes=(2, 3), grid_sizes=(16, 20), imitation_iterations=1,
+                                                   hold_steps=3),
+                           run=RunConfig(total_steps=iterations * 4 * 40, num_worlds=4, eval_interval=10, eval_maps=1,
+                                         eval_horizon=40, checkpoint_interval=1,
+                                         out=str(out), log_tensorboard=False, threads=1,
+                                         eval_at_end=False, resume=resume),
+                           happo=HappoConfig(epochs=1))
 
     train(config(tmp_path / "whole", 4), log=lambda *_: None)
     train(config(tmp_path / "parts", 2), log=lambda *_: None)
@@ -328,7 +345,7 @@ def test_happo_over_held_targets_with_the_team_critic_trains_resumes_and_keeps_i
     assert "losses/policy" in rows[0] and len(rows) == 5
     assert load_policy(tmp_path / "whole").hold_steps == 3  # the team critic loads with it (never deployed)
     with pytest.raises(ValueError, match="--critic must be"):
-        TrainConfig(action_space="frontier", critic="global").validate()
+        TrainConfig(policy=PolicyConfig(action_space="frontier", critic="global")).validate()
 
 
 def test_the_warm_start_teacher_communicates_on_its_own_period():
@@ -350,7 +367,8 @@ def test_the_warm_start_teacher_communicates_on_its_own_period():
         chose[clock, period] = (d.actions == COMM).tolist()
     assert chose == {(5, 5): [True, True], (5, 10): [False, False], (10, 5): [True, True], (10, 10): [True, True]}
     with pytest.raises(ValueError, match="--teacher-comm-period must be 0 \\(on arrival\\) or divide 10"):
-        TrainConfig(action_space="frontier", teacher_comm_period=4).validate()
+        TrainConfig(policy=PolicyConfig(action_space="frontier"),
+                    frontier=FrontierConfig(teacher_comm_period=4)).validate()
 
 
 def test_the_utility_teacher_takes_the_utility_candidate_and_a_wrong_teacher_is_named():
@@ -368,5 +386,6 @@ def test_the_utility_teacher_takes_the_utility_candidate_and_a_wrong_teacher_is_
         assert d.candidates.valid[:, UTILITY_SLOT].all()
         assert (d.candidates.minpos_choice != UTILITY_SLOT).any(), "the two teachers differ here"
         np.testing.assert_array_equal(d.choices, expected(d))
-    with pytest.raises(ValueError, match="--teacher-target must be 'minpos' or 'utility'"):
-        TrainConfig(action_space="frontier", teacher_target="nearest").validate()
+    with pytest.raises(ValueError, match="--teacher-target must be one of minpos, utility"):
+        TrainConfig(policy=PolicyConfig(action_space="frontier"),
+                    frontier=FrontierConfig(teacher_target="nearest")).validate()

@@ -16,7 +16,7 @@ from dmarl_core.config import EnvConfig
 from dmarl_sim.baselines import GAIN_WEIGHT, GridGraph
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.testmaps import eval_set_maps
-from dmarl_train.train_config import TrainConfig
+from dmarl_train.train_config import FrontierConfig, HappoConfig, PolicyConfig, RunConfig, TrainConfig
 from dmarl_train.train_frontier import train_frontier as train
 
 SIZE = 30
@@ -152,18 +152,21 @@ def test_a_teammate_arriving_in_range_is_an_input_both_agents_see_and_the_teache
         comms.append((d.actions == COMM).tolist())
     assert comms == [[False, False], [True, True], [False, False]], "comm on arrival only"
     with pytest.raises(ValueError, match="--teacher-comm-period must be 0"):
-        TrainConfig(action_space="frontier", teacher_comm_period=-1).validate()
+        TrainConfig(policy=PolicyConfig(action_space="frontier"),
+                    frontier=FrontierConfig(teacher_comm_period=-1)).validate()
 
 
 def test_a_model_with_its_candidate_rules_records_them_and_the_deployed_brains_decide_as_evaluation(tmp_path):
     from dmarl_agent.agent_node import AgentBrain
 
-    tc = TrainConfig(env=EnvConfig(grid_size=16, horizon=40), action_space="frontier", team_sizes="3",
-                     imitation_iterations=1, ghost_steps=6, random_ties=True, mate_windows=True,
-                     teacher_comm_period=0, total_steps=2 * 4 * 40 * 3,
-                     num_worlds=4, hidden=16, epochs=1, eval_interval=10, eval_maps=1, eval_horizon=40,
-                     checkpoint_interval=1, out=str(tmp_path / "m"), log_tensorboard=False, threads=1,
-                     eval_at_end=False)
+    tc = TrainConfig(env=EnvConfig(grid_size=16, horizon=40),
+                     policy=PolicyConfig(action_space='frontier', hidden=16),
+                     frontier=FrontierConfig(team_sizes=(3,), imitation_iterations=1, ghost_steps=6, random_ties=True,
+                                             mate_windows=True, teacher_comm_period=0),
+                     run=RunConfig(total_steps=2 * 4 * 40 * 3, num_worlds=4, eval_interval=10, eval_maps=1,
+                                   eval_horizon=40, checkpoint_interval=1, out=str(tmp_path / 'm'),
+                                   log_tensorboard=False, threads=1, eval_at_end=False),
+                     happo=HappoConfig(epochs=1))
     train(tc, log=lambda *_: None)
     meta = json.loads((tmp_path / "m" / "config.json").read_text())
     assert (meta["ghost_steps"], meta["random_ties"], meta["mate_windows"]) == (6, True, True)
@@ -197,8 +200,8 @@ def test_a_model_with_its_candidate_rules_records_them_and_the_deployed_brains_d
             break
     assert ghosts_seen > 0, "the run had teammates out of range"
     with pytest.raises(ValueError, match="--ghost-steps needs --action-space frontier"):
-        TrainConfig(ghost_steps=4).validate()
+        TrainConfig(frontier=FrontierConfig(ghost_steps=4)).validate()
     with pytest.raises(ValueError, match="--random-ties needs --action-space frontier"):
-        TrainConfig(random_ties=True).validate()
+        TrainConfig(frontier=FrontierConfig(random_ties=True)).validate()
     with pytest.raises(ValueError, match="--mate-windows needs --action-space frontier"):
-        TrainConfig(mate_windows=True).validate()
+        TrainConfig(frontier=FrontierConfig(mate_windows=True)).validate()

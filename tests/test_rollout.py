@@ -183,14 +183,17 @@ def test_results_regenerate_from_a_models_folder(tmp_path):
 
 def test_the_frontier_section_regenerates_in_place_from_a_frontier_model(tmp_path):
     from dmarl_tools.results import FRONTIER_BEGIN, FRONTIER_END, frontier_report
-    from dmarl_train.train_config import TrainConfig
+    from dmarl_train.train_config import FrontierConfig, HappoConfig, PolicyConfig, RunConfig, TrainConfig
     from dmarl_train.train_frontier import train_frontier
 
     models, docs = tmp_path / "models", tmp_path / "docs"
-    tc = TrainConfig(env=EnvConfig(grid_size=16, horizon=20), action_space="frontier", imitation_iterations=1,
-                     total_steps=2 * 2 * 20, num_worlds=2, hidden=16, epochs=1, eval_interval=10, eval_maps=1,
-                     eval_horizon=20, checkpoint_interval=10, out=str(models / "tiny_frontier"),
-                     log_tensorboard=False, threads=1)
+    tc = TrainConfig(env=EnvConfig(grid_size=16, horizon=20),
+                     policy=PolicyConfig(action_space='frontier', hidden=16),
+                     frontier=FrontierConfig(imitation_iterations=1),
+                     run=RunConfig(total_steps=2 * 2 * 20, num_worlds=2, eval_interval=10, eval_maps=1, eval_horizon=20,
+                                   checkpoint_interval=10, out=str(models / 'tiny_frontier'),
+                                   log_tensorboard=False, threads=1),
+                     happo=HappoConfig(epochs=1))
     train_frontier(tc, log=lambda *_: None)
     docs.mkdir()
     (docs / "results.md").write_text(f"# Results\n\nthe study\n\n{FRONTIER_BEGIN}\nold\n{FRONTIER_END}\n\ntail\n")

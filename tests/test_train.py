@@ -3,7 +3,6 @@
 import hashlib
 import json
 import pickle
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -15,18 +14,20 @@ from dmarl_agent.policy import load_policy
 from dmarl_core.config import EnvConfig
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import MapCase
-from dmarl_train.train_config import TrainConfig
+from dmarl_train.train_config import HappoConfig, PolicyConfig, RunConfig, TrainConfig
 from dmarl_train.train_primitive import train_primitive as train
 
-SMALL = TrainConfig(env=EnvConfig(reward_case=4, horizon=40, grid_size=16), total_steps=4 * 4 * 40, num_worlds=4,
-                    eval_interval=2, eval_maps=2, eval_horizon=40, checkpoint_interval=2, epochs=2, hidden=32,
-                    threads=1, log_tensorboard=False)
+SMALL = TrainConfig(env=EnvConfig(reward_case=4, horizon=40, grid_size=16),
+                    run=RunConfig(total_steps=4 * 4 * 40, num_worlds=4, eval_interval=2, eval_maps=2, eval_horizon=40,
+                                  checkpoint_interval=2, threads=1, log_tensorboard=False),
+                    happo=HappoConfig(epochs=2),
+                    policy=PolicyConfig(hidden=32))
 
 
 @pytest.fixture(scope="module")
 def trained_small(tmp_path_factory) -> Path:
     """One real SMALL training run for the tests that only need a model to load, break or export again."""
-    return train(replace(SMALL, out=str(tmp_path_factory.mktemp("small") / "m")), log=lambda *_: None)
+    return train(SMALL.updated(out=str(tmp_path_factory.mktemp("small") / "m")), log=lambda *_: None)
 
 
 @pytest.fixture
@@ -50,7 +51,7 @@ def weights_digest(folder: Path) -> str:
 
 
 def test_training_runs_the_whole_loop_and_the_checkpoint_loads_and_acts(tmp_path):
-    out = train(replace(SMALL, out=str(tmp_path / "m")), log=lambda *_: None)
+    out = train(SMALL.updated(out=str(tmp_path / "m")), log=lambda *_: None)
     expected = ["config.json", "logs/metrics.csv"]
     files = ["critic.safetensors"] + [f"actor_{k}.safetensors" for k in range(4)]
     expected += [f"{weights(out).name}/{n}" for n in files]
@@ -73,15 +74,15 @@ def test_training_runs_the_whole_loop_and_the_checkpoint_loads_and_acts(tmp_path
 
 
 def test_same_seed_same_weights_and_resume_ends_where_an_uninterrupted_run_ends(tmp_path):
-    a = train(replace(SMALL, out=str(tmp_path / "a")), log=lambda *_: None)
-    b = train(replace(SMALL, out=str(tmp_path / "b")), log=lambda *_: None)
+    a = train(SMALL.updated(out=str(tmp_path / "a")), log=lambda *_: None)
+    b = train(SMALL.updated(out=str(tmp_path / "b")), log=lambda *_: None)
     assert weights_digest(a) == weights_digest(b)
-    c = train(replace(SMALL, out=str(tmp_path / "c"), seed=1), log=lambda *_: None)
+    c = train(SMALL.updated(out=str(tmp_path / "c"), seed=1), log=lambda *_: None)
     assert weights_digest(c) != weights_digest(a)
     # stop after 2 of 4 iterations, then resume
-    half = train(replace(SMALL, out=str(tmp_path / "r"), total_steps=SMALL.total_steps // 2), log=lambda *_: None)
+    half = train(SMALL.updated(out=str(tmp_path / "r"), total_steps=SMALL.run.total_steps // 2), log=lambda *_: None)
     assert weights_digest(half) != weights_digest(a)
-    resumed = train(replace(SMALL, out=str(tmp_path / "r"), resume=True), log=lambda *_: None)
+    resumed = train(SMALL.updated(out=str(tmp_path / "r"), resume=True), log=lambda *_: None)
     assert weights_digest(resumed) == weights_digest(a)
     rows = (resumed / "logs" / "metrics.csv").read_text().splitlines()
     assert [r.split(",")[0] for r in rows[1:]] == ["0", "1", "2", "3"]
@@ -166,31 +167,31 @@ def test_wrong_shapes_layout_and_missing_files_are_named(tmp_path, small_model):
 
 
 def test_a_folder_that_holds_a_model_is_refused_unless_resumed_or_overwritten(tmp_path):
-    out = train(replace(SMALL, out=str(tmp_path / "m")), log=lambda *_: None)
+    out = train(SMALL.updated(out=str(tmp_path / "m")), log=lambda *_: None)
     before = weights_digest(out)
     with pytest.raises(ValueError, match="already holds a model or training run .*--resume.*--overwrite"):
-        train(replace(SMALL, out=str(out), seed=1), log=lambda *_: None)
+        train(SMALL.updated(out=str(out), seed=1), log=lambda *_: None)
     assert weights_digest(out) == before  # nothing was touched
-    again = train(replace(SMALL, out=str(out), seed=1, overwrite=True), log=lambda *_: None)
+    again = train(SMALL.updated(out=str(out), seed=1, overwrite=True), log=lambda *_: None)
     assert weights_digest(again) != before
     assert sorted(p.name for p in (out / "checkpoints").glob("it_*")) == ["it_000001", "it_000003"]
 
 
 def test_resume_refuses_a_changed_setting_and_names_it(tmp_path):
-    half = replace(SMALL, out=str(tmp_path / "r"), total_steps=SMALL.total_steps // 2)
+    half = SMALL.updated(out=str(tmp_path / "r"), total_steps=SMALL.run.total_steps // 2)
     train(half, log=lambda *_: None)
     with pytest.raises(ValueError, match=r"trained with env.reward_case=4, not 1"):
-        train(replace(half, resume=True, env=SMALL.env.replace(reward_case=1)), log=lambda *_: None)
-    with pytest.raises(ValueError, match=r"trained with layout='centred', not 'plain'"):
-        train(replace(half, resume=True, layout="plain"), log=lambda *_: None)
-    train(replace(half, resume=True, total_steps=SMALL.total_steps), log=lambda *_: None)  # a bigger budget is fine
+        train(half.updated(resume=True, env=SMALL.env.replace(reward_case=1)), log=lambda *_: None)
+    with pytest.raises(ValueError, match=r"trained with policy.layout='centred', not 'plain'"):
+        train(half.updated(resume=True, layout="plain"), log=lambda *_: None)
+    train(half.updated(resume=True, total_steps=SMALL.run.total_steps), log=lambda *_: None)  # a bigger budget is fine
 
 
 def test_threads_beyond_the_cores_are_refused():
     import os
 
     with pytest.raises(ValueError, match=r"--threads must be in 1\.\."):
-        replace(SMALL, threads=(os.cpu_count() or 1) + 1).validate()
+        SMALL.updated(threads=(os.cpu_count() or 1) + 1).validate()
 
 
 def test_an_export_killed_at_any_moment_leaves_a_loadable_model(tmp_path, small_model):

@@ -4,7 +4,7 @@ the lossy radio, and what the robot runtime imports."""
 
 import subprocess
 import sys
-from dataclasses import fields, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -15,13 +15,13 @@ from dmarl_agent.features import ObsLayout, actor_features
 from dmarl_agent.policy import load_policy
 from dmarl_core.actions import NUM_ACTIONS
 from dmarl_core.cells import AGENT_IN_RANGE, FREE, OCCUPIED, UNKNOWN
-from dmarl_core.config import EnvConfig, RewardConstants
+from dmarl_core.config import EnvConfig
 from dmarl_sim.baselines import Baseline
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import MapCase, load_testset
 from dmarl_train.happo import ValueNorm, correction_factor, gae, happo_actor_updates, macro_gae
-from dmarl_train.train_config import TrainConfig
+from dmarl_train.train_config import HappoConfig, PolicyConfig, RunConfig, TrainConfig
 from dmarl_train.train_primitive import agent_samples, collect
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -120,7 +120,7 @@ def test_held_macro_action_samples_change_nothing_in_the_happo_update():
     mask = torch.ones(S + extra, NUM_CHOICES, dtype=torch.bool)
     actions = torch.randint(0, NUM_CHOICES, (S + extra,), generator=g)
     adv = torch.randn(S + extra, generator=g)
-    tc = TrainConfig(epochs=1, minibatches=1)
+    tc = TrainConfig(happo=HappoConfig(epochs=1, minibatches=1))
     weights = []
     for rows, chosen in ((slice(0, S), None), (slice(0, S + extra), torch.arange(S + extra) < S)):
         torch.manual_seed(0)
@@ -142,7 +142,8 @@ def test_happo_update_carries_the_factor_only_when_policies_change():
 
     torch.manual_seed(0)
     actors = [Actor(layout, 12, 12, hidden=16) for _ in range(2)]
-    tc = TrainConfig(env=cfg, num_worlds=2, epochs=2, minibatches=1, hidden=16)
+    tc = TrainConfig(env=cfg, run=RunConfig(num_worlds=2), happo=HappoConfig(epochs=2, minibatches=1),
+                     policy=PolicyConfig(hidden=16))
     env = BatchEnv(cfg, 2, autoreset=False)
     grid = np.zeros((12, 12), np.int8)
     cases = [MapCase(f"m{i}", grid, np.array([[1, 1], [10, 10]])) for i in range(2)]
@@ -168,14 +169,16 @@ def test_value_norm_learns_the_targets_scale_and_inverts():
     np.testing.assert_allclose(vn.denormalize(vn.normalize(x)), x, rtol=1e-5)
 
 
-@pytest.mark.parametrize("change,message", [
-    (dict(lr=0.0), "--lr must be positive"), (dict(num_worlds=0), "--num-worlds must be >= 1"),
-    (dict(gamma=1.5), "gamma must be in"), (dict(layout="spiral"), "observation layout must be one of"),
-    (dict(ent_coef=-1.0), "--ent-coef must be >= 0"),
+@pytest.mark.parametrize("section,change,message", [
+    ("happo", dict(lr=0.0), "--lr must be positive"), ("run", dict(num_worlds=0), "--num-worlds must be >= 1"),
+    ("happo", dict(gamma=1.5), "gamma must be in"), ("policy", dict(layout="spiral"), "--layout must be one of"),
+    ("happo", dict(ent_coef=-1.0), "--ent-coef must be >= 0"),
+    ("policy", dict(action_space="grid"), "--action-space must be one of primitive, frontier"),
 ])
-def test_train_config_validate_names_the_bad_field(change, message):
+def test_train_config_validate_names_the_bad_field(section, change, message):
+    tc = TrainConfig()
     with pytest.raises(ValueError, match=message):
-        replace(TrainConfig(), **change).validate()
+        replace(tc, **{section: replace(getattr(tc, section), **change)}).validate()
 
 
 def test_train_help_lists_every_field_once_with_its_default():
@@ -188,10 +191,12 @@ def test_train_help_lists_every_field_once_with_its_default():
             entries.append(line.strip())
         elif entries:
             entries[-1] += " " + line.strip()
-    names = [f.name for f in fields(TrainConfig) if f.name != "env"]
-    names += [f.name for f in fields(EnvConfig) if f.name != "rewards"] + [f.name for f in fields(RewardConstants)]
-    for name in names:
-        flag = "--" + name.replace("_", "-")
+    from dmarl_core.config import config_leaves
+    from dmarl_tools.config_args import flag_name
+
+    flags = [flag_name(TrainConfig, path) for path, *_ in config_leaves(TrainConfig)]
+    assert len(flags) > 60 and {"--es-pairs", "--lr", "--es-lr", "--team-sizes", "--reward-case"} <= set(flags)
+    for flag in flags:
         rows = [entry for entry in entries if entry.split()[0].rstrip(",") == flag]
         assert len(rows) == 1, (flag, rows)
         assert "(default: " in rows[0], rows[0]
@@ -205,7 +210,7 @@ def test_train_flags_reach_the_nested_env_config():
                                       "--obstacle-density", "0.3", "--r-col", "-5", "--lr", "0.001", "--no-masks"])
     tc = config_from_args(TrainConfig, args)
     assert (tc.env.reward_case, tc.env.comm_range, tc.env.num_agents, tc.env.obstacle_density) == (2, 3.5, 3, 0.3)
-    assert tc.env.rewards.r_col == -5 and tc.lr == 0.001 and tc.masks is False
+    assert tc.env.rewards.r_col == -5 and tc.happo.lr == 0.001 and tc.policy.masks is False
 
 
 def _trajectories(policy, cfg, cases, horizon=60):

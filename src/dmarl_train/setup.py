@@ -1,3 +1,5 @@
+from pathlib import Path
+
 from setuptools import find_packages, setup
 
 package_name = "dmarl_train"
@@ -9,6 +11,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/recipes", sorted(str(p) for p in Path("../../recipes").glob("*.toml"))),
     ],
     install_requires=["setuptools"],
     zip_safe=False,

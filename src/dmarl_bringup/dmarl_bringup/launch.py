@@ -50,7 +50,7 @@ def installed_executable(package: str) -> Path:
         from ament_index_python.packages import get_package_prefix
 
         candidates.append(Path(get_package_prefix(package)) / "lib" / package / package)
-    except (ImportError, LookupError, ValueError):
+    except (ImportError, LookupError, ValueError, OSError):
         pass  # not in a sourced install (no AMENT_PREFIX_PATH, or the package is not in it)
     candidates += [Path(sys.prefix) / "lib" / package / package, Path(sys.executable).with_name(package)]
     for candidate in candidates:

@@ -84,13 +84,13 @@ def bench_train(iterations: int = 3, num_worlds: int = 16, horizon: int = 200) -
     all epochs), measured over a few real training iterations in one process."""
     import tempfile
 
-    from dmarl_train.train_config import TrainConfig
+    from dmarl_train.train_config import RunConfig, TrainConfig
     from dmarl_train.train_primitive import train_primitive
 
     with tempfile.TemporaryDirectory() as tmp:
-        tc = TrainConfig(env=EnvConfig(horizon=horizon), total_steps=iterations * num_worlds * horizon,
-                         num_worlds=num_worlds, out=tmp, eval_interval=10**6, checkpoint_interval=10**6,
-                         log_tensorboard=False)
+        tc = TrainConfig(env=EnvConfig(horizon=horizon),
+                         run=RunConfig(total_steps=iterations * num_worlds * horizon, num_worlds=num_worlds, out=tmp,
+                                       eval_interval=10**6, checkpoint_interval=10**6, log_tensorboard=False))
         start = time.perf_counter()
         train_primitive(tc, log=lambda *_: None)
         wall = time.perf_counter() - start
@@ -120,17 +120,21 @@ def bench_workers(workers: list[int], iterations: int = 2, num_agents: int = 4, 
 
     from dmarl_agent.frontier import FrontierActor
     from dmarl_train.run import training_maps
-    from dmarl_train.train_config import TrainConfig
+    from dmarl_train.train_config import EsConfig, FrontierConfig, HappoConfig, PolicyConfig, RunConfig, TrainConfig
     from dmarl_train.train_frontier import collect_shards, es_fitness
     from dmarl_train.workers import LocalPool, RayPool, ray_init
 
     cfg = EnvConfig(num_agents=num_agents, horizon=400)
-    tc = TrainConfig(env=cfg, action_space="frontier", frontier_learner="es", es_pairs=4, num_worlds=8, hidden=64,
-                     gamma=0.95, shard_worlds=shard_worlds)
-    actor = FrontierActor(tc.hidden)
+    tc = TrainConfig(env=cfg,
+                     policy=PolicyConfig(action_space='frontier', hidden=64),
+                     frontier=FrontierConfig(frontier_learner='es'),
+                     es=EsConfig(pairs=4),
+                     run=RunConfig(num_worlds=8, shard_worlds=shard_worlds),
+                     happo=HappoConfig(gamma=0.95))
+    actor = FrontierActor(tc.policy.hidden)
     torch.manual_seed(0)
-    population = actor.preference.detach() + 0.5 * torch.randn(2 * tc.es_pairs, actor.preference.numel())
-    cases = training_maps(0, 0, cfg, tc.num_worlds)
+    population = actor.preference.detach() + 0.5 * torch.randn(2 * tc.es.pairs, actor.preference.numel())
+    cases = training_maps(0, 0, cfg, tc.run.num_worlds)
 
     def score(pool) -> tuple[float, dict]:
         """Agent-samples/s of `iterations` ES iterations on the pool, and the bytes of one."""
@@ -168,7 +172,7 @@ def bench_workers(workers: list[int], iterations: int = 2, num_agents: int = 4, 
         "bytes_per_es_iteration": {"to_workers": traffic[workers[-1]]["out"],
                                    "from_workers": traffic[workers[-1]]["in"]},
         "bytes_per_happo_rollout": {"to_workers": happo["out"], "from_workers": happo["in"]},
-        "setting": f"ES scoring, {2 * tc.es_pairs} members x {tc.num_worlds} maps, {num_agents} agents, 50 x 50, "
+        "setting": f"ES scoring, {2 * tc.es.pairs} members x {tc.run.num_worlds} maps, {num_agents} agents, 50 x 50, "
                    f"horizon 400, shards of {shard_worlds} worlds",
         "timed_iterations": iterations, "cpus": os.cpu_count(),
     }

@@ -92,9 +92,13 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--out", type=Path, default=Path("out"), help="folder for JSON, table and pictures")
     bl.add_argument("--maps", type=_positive_int, default=TESTSET_SIZE)
 
-    tr = sub.add_parser("train", help="train HAPPO policies (one actor per agent, shared critic)",
-                        description="Every TrainConfig field and every field of its EnvConfig (the training world) "
-                        "is one flag below; docs/training.md says what they do.")
+    tr = sub.add_parser("train", help="train a policy: a recipe (--recipe NAME), or every setting as a flag",
+                        description="`dmarl train --recipe NAME [--seed S] [--out DIR]` trains a shipped model's "
+                        "recipe (recipes/NAME.toml). Without --recipe every TrainConfig field and every field of "
+                        "its EnvConfig (the training world) is one flag below; docs/training.md says what they do.")
+    tr.add_argument("--recipe", default=None, help="a recipe's name (recipes/NAME.toml) or a .toml file; beside it "
+                    f"only {', '.join('--' + n.replace('_', '-') for n in RECIPE_MAY_CHANGE)} may be given "
+                    "(default --out: out/models/NAME, NAME_seedS for a seed other than 0)")
     add_config_arguments(tr, TrainConfig, aliases={"reward_case": ["--case"]})
 
     la = sub.add_parser("launch", help="deploy: the simulator node and one process per agent over DDS")
@@ -341,7 +345,7 @@ def cmd_maps(args: argparse.Namespace) -> int:
 
 def trainer_for(tc: TrainConfig):
     """The trainer of the config's action space (each imports the shared HAPPO parts, never the other)."""
-    if tc.action_space == "frontier":
+    if tc.policy.action_space == "frontier":
         from dmarl_train.train_frontier import train_frontier
 
         return train_frontier
@@ -350,20 +354,50 @@ def trainer_for(tc: TrainConfig):
     return train_primitive
 
 
+RECIPE_MAY_CHANGE = ("seed", "out", "resume", "overwrite", "workers", "ray_address", "log_tensorboard", "eval_at_end")
+
+
+def recipe_config(args: argparse.Namespace) -> TrainConfig:
+    """The recipe's TrainConfig with the run settings given beside --recipe (any other flag is refused: a recipe
+    fixes what is learned; edit a copy of it instead)."""
+    from dmarl_core.config import config_leaves
+    from dmarl_train.recipe import find_recipe, load_recipe
+
+    from .config_args import flag_name
+
+    flags = {flag_name(TrainConfig, path): path for path, *_ in config_leaves(TrainConfig)}
+    given = {token.split("=")[0] for token in args.argv if token.startswith("--")} - {"--recipe"}
+    given = {"--" + f[5:] if f.startswith("--no-") and "--" + f[5:] in flags else f for f in given}
+    flags["--case"] = ("env", "reward_case")
+    refused = sorted(f for f in given if f in flags and flags[f][-1] not in RECIPE_MAY_CHANGE)
+    if refused:
+        raise CliError(f"--recipe {args.recipe} fixes {', '.join(refused)}: beside a recipe only "
+                       f"{', '.join('--' + n.replace('_', '-') for n in RECIPE_MAY_CHANGE)} may be given "
+                       "(or train from a copy of the recipe file)")
+    flat = config_from_args(TrainConfig, args)
+    changes = {path[-1]: getattr(flat.run, path[-1]) for f, path in flags.items() if f in given}
+    tc = load_recipe(args.recipe)
+    if "--out" not in given:
+        name = find_recipe(args.recipe).stem
+        changes["out"] = f"out/models/{name}" + (f"_seed{changes['seed']}" if changes.get("seed") else "")
+    return tc.updated(**changes)
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from dmarl_agent.policy import load_policy
 
-    tc = config_from_args(TrainConfig, args)
-    check_writable(Path(tc.out) / "config.json", "--out")  # named now, not after the training run
-    if not tc.command:
-        tc.command = "dmarl " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("dmarl") else ""
+    tc = recipe_config(args) if args.recipe else config_from_args(TrainConfig, args)
+    tc.validate()
+    check_writable(Path(tc.run.out) / "config.json", "--out")  # named now, not after the training run
+    if not tc.run.command:
+        tc.run.command = "dmarl " + " ".join(args.argv)
     out = trainer_for(tc)(tc)
     print(f"wrote {out}")
     stale = out / "eval.json"
     if stale.exists():  # it measured the weights this run replaced (a --resume): kept, but not beside them
         stale.replace(out / "eval.previous.json")
         print(f"moved {stale} to eval.previous.json: it measured the weights before this run")
-    if tc.eval_at_end:
+    if tc.run.eval_at_end:
         policy = load_policy(out)
         result = evaluate(policy, policy.cfg.replace(horizon=EVAL_HORIZON), load_testset())
         print(table([result]))
@@ -493,6 +527,7 @@ COMMANDS = {
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # as given (dmarl train records it)
     try:
         return COMMANDS[args.command](args)
     except (CliError, ConfigError, MapFileError, ValueError, OSError) as exc:

@@ -43,6 +43,14 @@ def shipped(models: Path, frontier: bool) -> dict[str, Path]:
     return out
 
 
+def trained(meta: dict) -> dict:
+    """A model's training record: seed, iterations and wall-clock (config.json `train`; a model trained with the
+    sectioned TrainConfig keeps its seed under `run`)."""
+    train = meta["train"]
+    return {"seed": train.get("run", train)["seed"], "iterations": train["iterations"],
+            "wall_clock_s": train["wall_clock_s"]}
+
+
 def paper_cases(models: Path) -> dict[int, str]:
     """{reward case of the paper (1-4): the first primitive model trained on it}: Table I's rows, Figs. 4 and 5."""
     out: dict[int, str] = {}
@@ -272,7 +280,7 @@ def frontier_report(models: Path = Path("models"), docs: Path = Path("docs"), ma
     paired = {n: compare_runs(paired_runs[n], paired_reference, base) for n in seeds}
     families = {f: ran.pop(f"family {f}") for f in STUDY_SETS}
     transfer = ran
-    walls = {n: json.loads((models / n / "config.json").read_text())["train"] for n in seeds}
+    walls = {n: trained(json.loads((models / n / "config.json").read_text())) for n in seeds}
 
     atomic_write_json(docs / "results_frontier.json", {
         "test": {k: brief(v) for k, v in test.items()}, "test_comm_masked": {k: brief(v) for k, v in no_comm.items()},

@@ -130,30 +130,30 @@ def happo_actor_updates(actors, optims, samples_of, tc: TrainConfig, order: np.n
             A = (s.adv - s.adv.mean()) / (s.adv.std() + 1e-8)
         else:
             A = torch.where(s.chosen, (s.adv - s.adv[s.chosen].mean()) / (s.adv[s.chosen].std() + 1e-8), 0.0)
-        for _ in range(tc.epochs):
+        for _ in range(tc.happo.epochs):
             perm = torch.randperm(S)
-            for mb in perm.chunk(tc.minibatches):
+            for mb in perm.chunk(tc.happo.minibatches):
                 logits = actors[k](*(x[mb] for x in s.inputs), None if s.mask is None else s.mask[mb])
                 logp_all = torch.log_softmax(logits, -1)
                 new = logp_all.gather(1, s.actions[mb, None]).squeeze(1)
                 if s.chosen is not None:
                     new = torch.where(s.chosen[mb], new, s.old_logp[mb])
                 ratio = torch.exp(new - s.old_logp[mb])
-                surr = torch.min(ratio * A[mb], torch.clamp(ratio, 1 - tc.clip, 1 + tc.clip) * A[mb])
+                surr = torch.min(ratio * A[mb], torch.clamp(ratio, 1 - tc.happo.clip, 1 + tc.happo.clip) * A[mb])
                 if s.chosen is None:
                     entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
-                    loss = -(factor[mb] * surr).mean() - tc.ent_coef * entropy
+                    loss = -(factor[mb] * surr).mean() - tc.happo.ent_coef * entropy
                 else:
                     w = s.chosen[mb].float()
                     entropy = -((logp_all.exp() * logp_all).sum(-1) * w).sum() / w.sum().clamp(min=1.0)
-                    loss = -(factor[mb] * surr * w).sum() / w.sum().clamp(min=1.0) - tc.ent_coef * entropy
+                    loss = -(factor[mb] * surr * w).sum() / w.sum().clamp(min=1.0) - tc.happo.ent_coef * entropy
                 optims[k].zero_grad()
                 loss.backward()
-                nn.utils.clip_grad_norm_(actors[k].parameters(), tc.max_grad_norm)
+                nn.utils.clip_grad_norm_(actors[k].parameters(), tc.happo.max_grad_norm)
                 optims[k].step()
                 losses.append(loss.item())
                 entropies.append(entropy.item())
-                clipfracs.append(((ratio - 1).abs() > tc.clip).float().mean().item())
+                clipfracs.append(((ratio - 1).abs() > tc.happo.clip).float().mean().item())
         with torch.no_grad():
             logits = actors[k](*s.inputs, s.mask)
             new_all = torch.log_softmax(logits, -1).gather(1, s.actions[:, None]).squeeze(1)
@@ -170,12 +170,12 @@ def critic_update(critic, optim, vnorm: ValueNorm, inputs: tuple[torch.Tensor, .
     vnorm.update(target.reshape(-1, vnorm.mean.shape[0]))
     target_n = vnorm.normalize(target)
     vl = []
-    for _ in range(tc.epochs):
-        for mb in torch.randperm(len(target)).chunk(tc.minibatches):
+    for _ in range(tc.happo.epochs):
+        for mb in torch.randperm(len(target)).chunk(tc.happo.minibatches):
             loss = ((critic(*(x[mb] for x in inputs)) - target_n[mb]) ** 2).mean()
             optim.zero_grad()
             loss.backward()
-            nn.utils.clip_grad_norm_(critic.parameters(), tc.max_grad_norm)
+            nn.utils.clip_grad_norm_(critic.parameters(), tc.happo.max_grad_norm)
             optim.step()
             vl.append(loss.item())
     return {"losses/value": float(np.mean(vl))}

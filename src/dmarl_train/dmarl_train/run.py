@@ -73,14 +73,15 @@ def validation_maps(cfg: EnvConfig, count: int) -> list[MapCase]:
     return [generated_case(seeds.validation_map_rng(i), cfg, f"val_{i}") for i in range(count)]
 
 
-RESUME_MAY_CHANGE = ("total_steps", "resume", "overwrite", "threads", "command", "eval_at_end", "log_tensorboard",
-                     "eval_interval", "checkpoint_interval", "out", "workers", "ray_address")
+RESUME_MAY_CHANGE = tuple(f"run.{name}" for name in (  # the budget and the bookkeeping: nothing that shapes the run
+    "total_steps", "resume", "overwrite", "threads", "command", "eval_at_end", "log_tensorboard", "eval_interval",
+    "checkpoint_interval", "out", "workers", "ray_address"))
 
 
 def check_resumable(tc: TrainConfig, saved: dict) -> None:
     """--resume continues the same run: every setting that shapes it must equal the checkpoint's (ValueError
     names the first that differs); only the budget and bookkeeping (RESUME_MAY_CHANGE) may change."""
-    now = asdict(tc)
+    now = json.loads(json.dumps(asdict(tc)))  # as the checkpoint holds it (tuples are lists there)
 
     def flat(d: dict, prefix: str = "") -> dict:
         out = {}
@@ -90,7 +91,7 @@ def check_resumable(tc: TrainConfig, saved: dict) -> None:
 
     now_flat, saved_flat = flat(now), flat(saved)
     for key, value in now_flat.items():
-        if key.split(".")[0] in RESUME_MAY_CHANGE:
+        if key in RESUME_MAY_CHANGE:
             continue
         if key not in saved_flat:
             raise ValueError(f"--resume: the checkpoint does not record {key}; it was made by another version")
@@ -106,17 +107,17 @@ def model_meta(tc: TrainConfig, layout: dict, iteration: int, steps: int, wall: 
     cfg = tc.env
     return {
         **extra, "env": cfg.to_dict(), "reward_case": cfg.reward_case, "num_agents": cfg.num_agents,
-        "layout": layout, "hidden": tc.hidden, "eval_mode": eval_mode, "code_version": CODE_VERSION,
+        "layout": layout, "hidden": tc.policy.hidden, "eval_mode": eval_mode, "code_version": CODE_VERSION,
         "train": {**asdict(tc), "iterations": iteration, "env_steps": steps, "wall_clock_s": round(wall, 1)},
-        "seed": tc.seed,
+        "seed": tc.run.seed,
     }
 
 
 def note_rounding(tc: TrainConfig, iterations: int, env_steps: int, log) -> None:
     """Say so when whole iterations give more environment steps than --total-steps asked for (config.json
     records both: train.total_steps and train.env_steps)."""
-    if env_steps != tc.total_steps:
-        log(f"--total-steps {tc.total_steps:,} is rounded up to whole iterations: {iterations} iterations, "
+    if env_steps != tc.run.total_steps:
+        log(f"--total-steps {tc.run.total_steps:,} is rounded up to whole iterations: {iterations} iterations, "
             f"{env_steps:,} environment steps")
 
 
@@ -125,9 +126,9 @@ def start_or_resume(tc: TrainConfig, out: Path, actors, critic, optims, critic_o
     """A fresh run refuses a folder that holds a model or run unless --overwrite (then drops its old states);
     --resume restores the newest complete checkpoint into the given networks, optimisers and normaliser after
     checking the config. Returns (first iteration, wall-clock already spent)."""
-    if not tc.resume:
+    if not tc.run.resume:
         held = [name for name in ("config.json", "checkpoints") if (out / name).exists()]
-        if held and not tc.overwrite:
+        if held and not tc.run.overwrite:
             raise ValueError(f"--out {out} already holds a model or training run ({', '.join(held)}); "
                              "continue it with --resume, or replace it with --overwrite")
         if held:

@@ -152,18 +152,18 @@ def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: to
     memory = FrontierMemory(M, env.height, env.width, tc.candidate_rules())
     feats, context, masks, world = [], [], [], []
     choices, logp, rewards, alive, terminal = [], [], [], [], []
-    team: tuple[list, list, list] = ([], [], [])  # the team critic's inputs (tc.critic == "team")
+    team: tuple[list, list, list] = ([], [], [])  # the team critic's inputs (tc.policy.critic == "team")
 
     def note_team() -> None:
-        if tc.critic == "team":
+        if tc.policy.critic == "team":
             for store, x in zip(team, (env.state(), env.pos, memory.target.reshape(B, N, 2))):
                 store.append(torch.from_numpy(x.copy()))
 
     def decide(obs: BatchObs, _t: int) -> np.ndarray:
         u = shard.rows(torch.rand(shard.total * N, 2, generator=gen, dtype=torch.float64), N).numpy()
         d = act_frontier_batch(actor, memory, obs, u[:, 0], u[:, 1], env.cfg.comm_cells, teacher=teacher,
-                               hold_steps=tc.hold_steps, teacher_comm_period=tc.teacher_comm_period,
-                               teacher_target=tc.teacher_target)
+                               hold_steps=tc.frontier.hold_steps, teacher_comm_period=tc.frontier.teacher_comm_period,
+                               teacher_target=tc.frontier.teacher_target)
         feats.append(d.candidates.features.view(B, N, MAX_CANDIDATES, -1))
         context.append(d.candidates.context.view(B, N, -1))
         masks.append(d.mask.view(B, N, -1))
@@ -240,15 +240,15 @@ def es_scores(env: BatchEnv, actor: FrontierActor, preferences: torch.Tensor, ca
 def es_shard(cache: dict, tc: TrainConfig, cfg, weights: dict, gen_state: torch.Tensor, preferences: torch.Tensor,
              cases, num_maps: int, shard: Shard) -> tuple[np.ndarray, np.ndarray]:
     """`es_scores` of one shard, in whichever process the pool runs it (`workers.ShardFn`)."""
-    actor = shard_network(lambda: FrontierActor(tc.hidden), weights)
+    actor = shard_network(lambda: FrontierActor(tc.policy.hidden), weights)
     return es_scores(shard_env(cache, cfg, shard.count), actor, preferences, cases, num_maps,
-                     shard_generator(gen_state), tc.gamma, tc.hold_steps, shard, tc.candidate_rules())
+                     shard_generator(gen_state), tc.happo.gamma, tc.frontier.hold_steps, shard, tc.candidate_rules())
 
 
 def collect_shard(cache: dict, tc: TrainConfig, cfg, weights: dict, gen_state: torch.Tensor, cases, shard: Shard,
                   teacher: bool) -> FrontierRollout:
     """`collect` of one shard, in whichever process the pool runs it (`workers.ShardFn`)."""
-    actor = shard_network(lambda: FrontierActor(tc.hidden), weights)
+    actor = shard_network(lambda: FrontierActor(tc.policy.hidden), weights)
     return collect(shard_env(cache, cfg, shard.count), actor, tc, cases, shard_generator(gen_state), teacher, shard)
 
 
@@ -264,7 +264,7 @@ def es_fitness(pool, tc: TrainConfig, cfg, actor: FrontierActor, preferences: to
     worlds of the return and of the steps to the coverage target."""
     P, B = len(preferences), len(cases)
     world_prefs, world_cases = es_worlds(preferences, cases)
-    shards = split_worlds(P * B, tc.shard_worlds)
+    shards = split_worlds(P * B, tc.run.shard_worlds)
     parts = pool.map(es_shard, [(s.take(world_prefs), s.take(world_cases), B, s) for s in shards],
                      shared=(tc, cfg, actor.state_dict(), gen.get_state()))
     returns = np.concatenate([p[0] for p in parts])
@@ -281,12 +281,12 @@ def es_update(pool, env_cfg, actor: FrontierActor, optim, cases, gen: torch.Gene
     theta = actor.preference.detach()
     searched = torch.zeros(theta.numel())
     searched[tc.es_coordinates()] = 1.0
-    eps = torch.randn(tc.es_pairs, theta.numel(), generator=gen) * searched  # the other coordinates stay put
-    population = torch.cat([theta + tc.es_sigma * eps, theta - tc.es_sigma * eps])
+    eps = torch.randn(tc.es.pairs, theta.numel(), generator=gen) * searched  # the other coordinates stay put
+    population = torch.cat([theta + tc.es.sigma * eps, theta - tc.es.sigma * eps])
     fitness, steps = es_fitness(pool, tc, env_cfg, actor, population, cases, gen)
     scale = max(float(fitness.std()), 1e-8)
-    diff = torch.from_numpy((fitness[: tc.es_pairs] - fitness[tc.es_pairs:]) / scale).float()
-    grad = (diff[:, None] * eps).sum(0) / (2 * tc.es_pairs * tc.es_sigma)
+    diff = torch.from_numpy((fitness[: tc.es.pairs] - fitness[tc.es.pairs:]) / scale).float()
+    grad = (diff[:, None] * eps).sum(0) / (2 * tc.es.pairs * tc.es.sigma)
     optim.zero_grad()
     actor.preference.grad = -grad  # Adam descends; the return is to go up
     optim.step()
@@ -298,18 +298,18 @@ def es_update(pool, env_cfg, actor: FrontierActor, optim, cases, gen: torch.Gene
 def collect_shards(pool, tc: TrainConfig, cfg, actor: FrontierActor, cases, gen: torch.Generator,
                    teacher: bool) -> FrontierRollout:
     """`collect` of an iteration's worlds in shards of `shard_worlds` on the pool's workers, merged."""
-    shards = split_worlds(len(cases), tc.shard_worlds)
+    shards = split_worlds(len(cases), tc.run.shard_worlds)
     return merge_rollouts(pool.map(collect_shard, [(s.take(cases), s, teacher) for s in shards],
                                    shared=(tc, cfg, actor.state_dict(), gen.get_state())))
 
 
 def is_es_iteration(tc: TrainConfig, it: int) -> bool:
-    return tc.frontier_learner == "es" and it >= tc.imitation_iterations
+    return tc.frontier.frontier_learner == "es" and it >= tc.frontier.imitation_iterations
 
 
 def iteration_worlds(tc: TrainConfig, it: int) -> int:
     """Worlds iteration `it` rolls out: B, or B for each of the 2 x es_pairs members of an ES iteration."""
-    return (2 * tc.es_pairs if is_es_iteration(tc, it) else 1) * tc.num_worlds
+    return (2 * tc.es.pairs if is_es_iteration(tc, it) else 1) * tc.run.num_worlds
 
 
 def iteration_env_steps(tc: TrainConfig, it: int) -> int:
@@ -319,9 +319,10 @@ def iteration_env_steps(tc: TrainConfig, it: int) -> int:
 
 def num_iterations(tc: TrainConfig) -> int:
     """Iterations of a run: the warm start, then as many as `total_steps` allows."""
-    warm = tc.imitation_iterations * iteration_env_steps(tc, 0)
-    rest = max(0, tc.total_steps - warm)
-    return tc.imitation_iterations + math.ceil(rest / iteration_env_steps(tc, tc.imitation_iterations))
+    warm = tc.frontier.imitation_iterations * iteration_env_steps(tc, 0)
+    rest = max(0, tc.run.total_steps - warm)
+    return tc.frontier.imitation_iterations + math.ceil(rest / iteration_env_steps(tc,
+                                                                                   tc.frontier.imitation_iterations))
 
 
 def imitation_update(actor, optim, r: FrontierRollout, tc: TrainConfig) -> dict:
@@ -334,7 +335,7 @@ def imitation_update(actor, optim, r: FrontierRollout, tc: TrainConfig) -> dict:
     target = r.choices.reshape(-1)[alive]  # the teacher acted, so its choices are the executed ones
     losses, hits = [], []
     for _ in range(IMITATION_EPOCHS):
-        for mb in torch.randperm(len(target)).chunk(tc.minibatches):
+        for mb in torch.randperm(len(target)).chunk(tc.happo.minibatches):
             logits = actor(feats[mb], context[mb], mask[mb])
             logp = torch.log_softmax(logits, -1)
             allowed = mask[mb].float()
@@ -343,7 +344,7 @@ def imitation_update(actor, optim, r: FrontierRollout, tc: TrainConfig) -> dict:
             loss = -((1 - IMITATION_SMOOTHING) * picked + IMITATION_SMOOTHING * spread).mean()
             optim.zero_grad()
             loss.backward()
-            nn.utils.clip_grad_norm_(actor.parameters(), tc.max_grad_norm)
+            nn.utils.clip_grad_norm_(actor.parameters(), tc.happo.max_grad_norm)
             optim.step()
             losses.append(loss.item())
             hits.append((logits.argmax(-1) == target[mb]).float().mean().item())
@@ -352,42 +353,43 @@ def imitation_update(actor, optim, r: FrontierRollout, tc: TrainConfig) -> dict:
 
 def train_frontier(tc: TrainConfig, log=print) -> Path:
     tc.validate()
-    if tc.action_space != "frontier":
-        raise ValueError(f"train_frontier trains --action-space frontier, got {tc.action_space!r}")
-    torch.set_num_threads(tc.threads)
-    torch.manual_seed(tc.seed)
-    out = Path(tc.out)
+    if tc.policy.action_space != "frontier":
+        raise ValueError(f"train_frontier trains --action-space frontier, got {tc.policy.action_space!r}")
+    torch.set_num_threads(tc.run.threads)
+    torch.manual_seed(tc.run.seed)
+    out = Path(tc.run.out)
     cfg = tc.env
-    actor = FrontierActor(tc.hidden)
-    critic = TeamCritic(tc.hidden) if tc.critic == "team" else FrontierCritic(tc.hidden)
-    optim = torch.optim.Adam(actor.parameters(), lr=tc.lr, eps=1e-5)
-    critic_optim = torch.optim.Adam(critic.parameters(), lr=tc.critic_lr, eps=1e-5)
+    actor = FrontierActor(tc.policy.hidden)
+    critic = TeamCritic(tc.policy.hidden) if tc.policy.critic == "team" else FrontierCritic(tc.policy.hidden)
+    optim = torch.optim.Adam(actor.parameters(), lr=tc.happo.lr, eps=1e-5)
+    critic_optim = torch.optim.Adam(critic.parameters(), lr=tc.happo.critic_lr, eps=1e-5)
     # not part of the --resume state: a run resumed inside the warm start restarts this optimiser's moments
     imitation_optim = torch.optim.Adam(actor.parameters(), lr=IMITATION_LR)
-    es_optim = torch.optim.Adam([actor.preference], lr=tc.es_lr)
-    learner_optim = es_optim if tc.frontier_learner == "es" else optim  # the optimiser whose state --resume restores
+    es_optim = torch.optim.Adam([actor.preference], lr=tc.es.lr)
+    # the optimiser whose state --resume restores
+    learner_optim = es_optim if tc.frontier.frontier_learner == "es" else optim
     vnorm = ValueNorm(1)  # one scale for every agent: teams differ in size from iteration to iteration
     start_it, wall_before = start_or_resume(tc, out, [actor], critic, [learner_optim], critic_optim, vnorm, log)
     settings = [(n, g) for n in tc.sizes("team_sizes") for g in tc.sizes("grid_sizes")]
     iterations = num_iterations(tc)
     note_rounding(tc, iterations, sum(iteration_env_steps(tc, it) for it in range(iterations)), log)
-    pool = make_pool(tc.workers, tc.ray_address, log, on_change=partial(write_workers, out))
-    val_cases = validation_maps(cfg, tc.eval_maps)
-    logger = MetricsLog(out / "logs", tc.log_tensorboard, resume_from=start_it)
+    pool = make_pool(tc.run.workers, tc.run.ray_address, log, on_change=partial(write_workers, out))
+    val_cases = validation_maps(cfg, tc.run.eval_maps)
+    logger = MetricsLog(out / "logs", tc.run.log_tensorboard, resume_from=start_it)
     t_start = time.perf_counter()
     latest_eval = "-"
     env_steps = sum(iteration_env_steps(tc, i) for i in range(start_it))
     try:
         for it in range(start_it, iterations):
             t0 = time.perf_counter()
-            rng = seeds.iteration_rng(tc.seed, it, seeds.TRAIN_SETTING)
+            rng = seeds.iteration_rng(tc.run.seed, it, seeds.TRAIN_SETTING)
             n, g = settings[int(rng.integers(len(settings)))]
-            imitating = it < tc.imitation_iterations
+            imitating = it < tc.frontier.imitation_iterations
             es_step = is_es_iteration(tc, it)
             worlds = iteration_worlds(tc, it)
             world_cfg = cfg.replace(num_agents=n, grid_size=g)
-            gen = iteration_generators(tc.seed, it)
-            cases = training_maps(tc.seed, it, world_cfg, tc.num_worlds)
+            gen = iteration_generators(tc.run.seed, it)
+            cases = training_maps(tc.run.seed, it, world_cfg, tc.run.num_worlds)
             env_steps += iteration_env_steps(tc, it)
             if es_step:
                 metrics = es_update(pool, world_cfg, actor, es_optim, cases, gen, tc)
@@ -402,46 +404,49 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
                 T = len(rollout.choices)
                 with torch.no_grad():
                     values = vnorm.denormalize(critic(*rollout.critic_inputs(slice(0, T + 1))).unsqueeze(-1))[..., 0]
-                values = values.view(T + 1, tc.num_worlds, n)
-                adv, returns = gae(rollout.rewards, rollout.alive, rollout.terminal, values, tc.gamma, tc.gae_lambda)
-                if tc.hold_steps and not imitating:  # the actor's advantages over its decisions; the critic's per step
+                values = values.view(T + 1, tc.run.num_worlds, n)
+                adv, returns = gae(rollout.rewards, rollout.alive, rollout.terminal, values, tc.happo.gamma,
+                                   tc.happo.gae_lambda)
+                # held targets: the actor's advantages over its decisions, the critic's per step
+                if tc.frontier.hold_steps and not imitating:
                     adv = macro_gae(rollout.rewards, rollout.alive, rollout.terminal, values,
-                                    rollout.choices != HOLD_CHOICE, tc.gamma, tc.gae_lambda)
+                                    rollout.choices != HOLD_CHOICE, tc.happo.gamma, tc.happo.gae_lambda)
                 if imitating:
                     metrics = imitation_update(actor, imitation_optim, rollout, tc)
                 else:
-                    order = agent_order(tc.seed, it, n)
+                    order = agent_order(tc.run.seed, it, n)
                     metrics = happo_actor_updates([actor] * n, [optim] * n, partial(agent_samples, rollout, adv), tc,
                                                   order)
                     metrics["charts/agent_order"] = "".join(map(str, order))
                 alive = rollout.alive.reshape(-1)
-                inputs = tuple(x.view(T * tc.num_worlds, *x.shape[1:])[alive]
+                inputs = tuple(x.view(T * tc.run.num_worlds, *x.shape[1:])[alive]
                                for x in rollout.critic_inputs(slice(0, T)))
                 metrics.update(critic_update(critic, critic_optim, vnorm, inputs, returns.reshape(-1, n)[alive], tc))
                 t2 = time.perf_counter()
                 samples = int(rollout.alive.sum()) * n
                 metrics.update(rollout.stats)
                 metrics.update({"charts/rollout_samples_per_s": samples / (t1 - t0),
-                                "charts/update_samples_per_s": samples * tc.epochs / (t2 - t1)})
+                                "charts/update_samples_per_s": samples * tc.happo.epochs / (t2 - t1)})
                 kind = (f"{'imitation' if imitating else 'happo'} N={n} G={g} "
                             f"steps/ep {rollout.stats['charts/episode_steps']:.0f}")
             metrics.update({"charts/env_steps": env_steps, "charts/imitating": imitating,
                             "charts/worker_restarts": pool.restarts, "charts/worker_bytes_out": pool.bytes_out,
                             "charts/worker_bytes_in": pool.bytes_in})
-            if (it + 1) % tc.eval_interval == 0 or it + 1 == iterations:
-                policy = FrontierPolicy(actor, cfg, mode="greedy", seed=0, hold_steps=tc.hold_steps,
+            if (it + 1) % tc.run.eval_interval == 0 or it + 1 == iterations:
+                policy = FrontierPolicy(actor, cfg, mode="greedy", seed=0, hold_steps=tc.frontier.hold_steps,
                                         rules=tc.candidate_rules())
-                res = evaluate(policy, cfg.replace(horizon=tc.eval_horizon), val_cases, record=None)
+                res = evaluate(policy, cfg.replace(horizon=tc.run.eval_horizon), val_cases, record=None)
                 metrics.update({"eval/robustness": res["robustness"], "eval/mean_steps": res["n_steps"]["mean"],
                                 "eval/share_comm": res["action_shares"]["comm"]})
                 latest_eval = f"val steps {res['n_steps']['mean']:.1f} robust {res['robustness']:.2f}"
             wall = wall_before + time.perf_counter() - t_start
             logger.write(it, metrics)
             progress(f"{progress_bar(it + 1, iterations)} {kind} {samples / (t2 - t0):.0f} samples/s | {latest_eval}")
-            if (it + 1) % tc.checkpoint_interval == 0 or it + 1 == iterations:
+            if (it + 1) % tc.run.checkpoint_interval == 0 or it + 1 == iterations:
                 meta = model_meta(tc, FRONTIER_LAYOUT, it + 1, env_steps, wall, "greedy", action_space="frontier",
                                   team_sizes=tc.sizes("team_sizes"), grid_sizes=tc.sizes("grid_sizes"),
-                                  hold_steps=tc.hold_steps, critic=tc.critic, **tc.candidate_rules().as_meta())
+                                  hold_steps=tc.frontier.hold_steps, critic=tc.policy.critic,
+                                  **tc.candidate_rules().as_meta())
                 save_training_state(out, it, training_tensors([actor], critic, [learner_optim], critic_optim, vnorm),
                                     {"wall_clock_s": wall, "config": asdict(tc)})
                 write_model(out, [actor], critic, meta)

@@ -115,7 +115,7 @@ def collect(env: BatchEnv, actors: list[Actor], layout: ObsLayout, tc: TrainConf
         for k, actor in enumerate(actors):
             u = shard.rows(torch.rand(shard.total, generator=gen, dtype=torch.float64)).numpy()
             d = act(actor, layout, obs.maps[:, k], obs.position[:, k], memory[k], obs.action_mask[:, k], u,
-                    tc.masks, N)
+                    tc.policy.masks, N)
             feats[t, :, k], masks[t, :, k] = d.features, d.mask
             actions[t, :, k] = torch.from_numpy(d.actions)
             logp[t, :, k] = d.log_prob
@@ -144,9 +144,9 @@ def collect(env: BatchEnv, actors: list[Actor], layout: ObsLayout, tc: TrainConf
 def collect_shard(cache: dict, tc: TrainConfig, weights: list[dict], gen_state: torch.Tensor, cases: list[MapCase],
                   shard: Shard) -> PrimitiveRollout:
     """`collect` of one shard, in whichever process the pool runs it (`workers.ShardFn`)."""
-    layout = ObsLayout(kind=tc.layout, memory=tc.memory)
+    layout = ObsLayout(kind=tc.policy.layout, memory=tc.policy.memory)
     size = tc.env.grid_size
-    actors = [shard_network(lambda: Actor(layout, size, size, tc.hidden), w) for w in weights]
+    actors = [shard_network(lambda: Actor(layout, size, size, tc.policy.hidden), w) for w in weights]
     return collect(shard_env(cache, tc.env, shard.count), actors, layout, tc, cases, shard_generator(gen_state),
                    shard)
 
@@ -154,7 +154,7 @@ def collect_shard(cache: dict, tc: TrainConfig, weights: list[dict], gen_state: 
 def collect_shards(pool, tc: TrainConfig, actors: list[Actor], cases: list[MapCase],
                    gen: torch.Generator) -> PrimitiveRollout:
     """`collect` of an iteration's worlds in shards of `shard_worlds` on the pool's workers, merged."""
-    shards = split_worlds(len(cases), tc.shard_worlds)
+    shards = split_worlds(len(cases), tc.run.shard_worlds)
     return merge_rollouts(pool.map(collect_shard, [(s.take(cases), s) for s in shards],
                                    shared=(tc, [a.state_dict() for a in actors], gen.get_state())))
 
@@ -170,53 +170,54 @@ def agent_samples(rollout: PrimitiveRollout, adv: torch.Tensor, k: int, use_mask
 
 def train_primitive(tc: TrainConfig, log=print) -> Path:
     tc.validate()
-    if tc.action_space != "primitive":
-        raise ValueError(f"train_primitive trains --action-space primitive, got {tc.action_space!r}")
-    torch.set_num_threads(tc.threads)
-    torch.manual_seed(tc.seed)
-    out = Path(tc.out)
+    if tc.policy.action_space != "primitive":
+        raise ValueError(f"train_primitive trains --action-space primitive, got {tc.policy.action_space!r}")
+    torch.set_num_threads(tc.run.threads)
+    torch.manual_seed(tc.run.seed)
+    out = Path(tc.run.out)
     cfg = tc.env
-    layout = ObsLayout(kind=tc.layout, memory=tc.memory)
+    layout = ObsLayout(kind=tc.policy.layout, memory=tc.policy.memory)
     N, size = cfg.num_agents, cfg.grid_size
-    actors = [Actor(layout, size, size, tc.hidden) for _ in range(N)]
-    critic = Critic(critic_dim(N, layout.coarse), N, tc.hidden)
-    optims = [torch.optim.Adam(a.parameters(), lr=tc.lr, eps=1e-5) for a in actors]
-    critic_optim = torch.optim.Adam(critic.parameters(), lr=tc.critic_lr, eps=1e-5)
+    actors = [Actor(layout, size, size, tc.policy.hidden) for _ in range(N)]
+    critic = Critic(critic_dim(N, layout.coarse), N, tc.policy.hidden)
+    optims = [torch.optim.Adam(a.parameters(), lr=tc.happo.lr, eps=1e-5) for a in actors]
+    critic_optim = torch.optim.Adam(critic.parameters(), lr=tc.happo.critic_lr, eps=1e-5)
     vnorm = ValueNorm(N)
     start_it, wall_before = start_or_resume(tc, out, actors, critic, optims, critic_optim, vnorm, log)
-    iterations = math.ceil(tc.total_steps / (tc.num_worlds * cfg.horizon))
-    note_rounding(tc, iterations, iterations * tc.num_worlds * cfg.horizon, log)
-    pool = make_pool(tc.workers, tc.ray_address, log, on_change=partial(write_workers, out))
-    val_cases = validation_maps(cfg, tc.eval_maps)
-    logger = MetricsLog(out / "logs", tc.log_tensorboard, resume_from=start_it)
+    iterations = math.ceil(tc.run.total_steps / (tc.run.num_worlds * cfg.horizon))
+    note_rounding(tc, iterations, iterations * tc.run.num_worlds * cfg.horizon, log)
+    pool = make_pool(tc.run.workers, tc.run.ray_address, log, on_change=partial(write_workers, out))
+    val_cases = validation_maps(cfg, tc.run.eval_maps)
+    logger = MetricsLog(out / "logs", tc.run.log_tensorboard, resume_from=start_it)
     t_start = time.perf_counter()
     latest_eval = "-"
     try:
         for it in range(start_it, iterations):
             t0 = time.perf_counter()
-            gen = iteration_generators(tc.seed, it)
-            rollout = collect_shards(pool, tc, actors, training_maps(tc.seed, it, cfg, tc.num_worlds), gen)
+            gen = iteration_generators(tc.run.seed, it)
+            rollout = collect_shards(pool, tc, actors, training_maps(tc.run.seed, it, cfg, tc.run.num_worlds), gen)
             t1 = time.perf_counter()
             with torch.no_grad():
                 values = vnorm.denormalize(critic(rollout.states))
-            adv, returns = gae(rollout.rewards, rollout.alive, rollout.terminal, values, tc.gamma, tc.gae_lambda)
-            order = agent_order(tc.seed, it, N)
-            samples_of = partial(agent_samples, rollout, adv, use_masks=tc.masks)
+            adv, returns = gae(rollout.rewards, rollout.alive, rollout.terminal, values, tc.happo.gamma,
+                               tc.happo.gae_lambda)
+            order = agent_order(tc.run.seed, it, N)
+            samples_of = partial(agent_samples, rollout, adv, use_masks=tc.policy.masks)
             metrics = happo_actor_updates(actors, optims, samples_of, tc, order)
             alive = rollout.alive.reshape(-1)
             states = rollout.states[:-1].reshape(-1, rollout.states.shape[-1])[alive]
             metrics.update(critic_update(critic, critic_optim, vnorm, (states,), returns.reshape(-1, N)[alive], tc))
             t2 = time.perf_counter()
-            steps = (it + 1) * tc.num_worlds * cfg.horizon
+            steps = (it + 1) * tc.run.num_worlds * cfg.horizon
             samples = int(rollout.alive.sum()) * N
             metrics.update(rollout.stats)
             metrics.update({"charts/env_steps": steps, "charts/rollout_samples_per_s": samples / (t1 - t0),
-                            "charts/update_samples_per_s": samples * tc.epochs / (t2 - t1),
+                            "charts/update_samples_per_s": samples * tc.happo.epochs / (t2 - t1),
                             "charts/agent_order": "".join(map(str, order)), "charts/worker_restarts": pool.restarts,
                             "charts/worker_bytes_out": pool.bytes_out, "charts/worker_bytes_in": pool.bytes_in})
-            if (it + 1) % tc.eval_interval == 0 or it + 1 == iterations:
-                policy = LearnedPolicy(actors, layout, cfg, mode="sample", seed=0, use_masks=tc.masks)
-                res = evaluate(policy, cfg.replace(horizon=tc.eval_horizon), val_cases, record=None)
+            if (it + 1) % tc.run.eval_interval == 0 or it + 1 == iterations:
+                policy = LearnedPolicy(actors, layout, cfg, mode="sample", seed=0, use_masks=tc.policy.masks)
+                res = evaluate(policy, cfg.replace(horizon=tc.run.eval_horizon), val_cases, record=None)
                 at_t = [c[min(cfg.horizon, len(c) - 1)] for c in res["coverage_curves"]]
                 metrics.update({"eval/robustness": res["robustness"], "eval/mean_steps": res["n_steps"]["mean"],
                                 "eval/coverage_at_train_horizon": float(np.mean(at_t)),
@@ -225,11 +226,11 @@ def train_primitive(tc: TrainConfig, log=print) -> Path:
             wall = wall_before + time.perf_counter() - t_start
             logger.write(it, metrics)
             progress(f"{progress_bar(it + 1, iterations)} steps {steps} "
-                     f"{tc.num_worlds * cfg.horizon / (t2 - t0):.0f} steps/s "
+                     f"{tc.run.num_worlds * cfg.horizon / (t2 - t0):.0f} steps/s "
                      f"cov@T {metrics['charts/coverage_at_horizon']:.2f} comm {metrics['charts/share_comm']:.2f} | "
                      f"{latest_eval}")
-            if (it + 1) % tc.checkpoint_interval == 0 or it + 1 == iterations:
-                meta = model_meta(tc, layout.to_dict(), it + 1, steps, wall, "sample", masks=tc.masks)
+            if (it + 1) % tc.run.checkpoint_interval == 0 or it + 1 == iterations:
+                meta = model_meta(tc, layout.to_dict(), it + 1, steps, wall, "sample", masks=tc.policy.masks)
                 save_training_state(out, it, training_tensors(actors, critic, optims, critic_optim, vnorm),
                                     {"wall_clock_s": wall, "config": asdict(tc)})
                 write_model(out, actors, critic, meta)
