@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
-# Set up (if needed), lint, and run the whole test suite. With arguments, one pytest run with them (e.g. -m "not ros").
+# Set up (if needed), lint, type-check, and run the whole test suite. With arguments, one pytest run with them (e.g. -m "not ros").
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 .venv/bin/ruff check .
+.venv/bin/mypy  # the type checker over src/ (pyproject.toml: [tool.mypy])
 if [ $# -gt 0 ]; then
   exec .venv/bin/python -m pytest -q "$@"
 fi

@@ -87,13 +87,21 @@ class AgentBrain:
     def note_position(self) -> None:
         self.policy.moved(self.memory, self.position)
 
+    def known(self) -> np.ndarray:
+        """The agent's global map (it has one from its first observation on)."""
+        if self.global_map is None:
+            raise RuntimeError(f"agent {self.k} has no map before its first observation")
+        return self.global_map
+
     def decide(self) -> int:
-        mask = action_mask(self.global_map, self.trans, self.position)
-        return self.policy.decide_one(self.k, self.memory, self.local, self.global_map, self.trans, self.position,
-                                      mask, self.rng)
+        known = self.known()
+        mask = action_mask(known, self.trans, self.position)
+        return self.policy.decide_one(self.k, self.memory, self.local, known, self.trans, self.position, mask,
+                                      self.rng)
 
     def merge(self, other: np.ndarray) -> None:
-        np.minimum(self.global_map, other, out=self.global_map)  # Eq. 1: union of known cells
+        known = self.known()
+        np.minimum(known, other, out=known)  # Eq. 1: union of known cells
 
 
 class AgentNode(Node):
@@ -443,7 +451,7 @@ class AgentNode(Node):
             self.exchanges["out_of_range"] += len(self.inbox.get((t, 0), {}))  # never merged
             return
         for rnd in range(self.N - 1):
-            self.map_pub.publish(grid_to_msg(self.brain.global_map, self.res, stamp_of(t, rnd),
+            self.map_pub.publish(grid_to_msg(self.brain.known(), self.res, stamp_of(t, rnd),
                                              origin_xy=self.origin))
             self.exchanges["sent"] += 1
             ok = self.spin_until(lambda rnd=rnd: all(j in self.inbox.get((t, rnd), {}) for j in partners),

@@ -14,6 +14,7 @@ models/NAME/
 
 import json
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +47,7 @@ def _save_tensors(path: Path, tensors: dict[str, torch.Tensor]) -> None:
     atomic_write(path, save({k: v.detach().contiguous().cpu() for k, v in tensors.items()}))
 
 
-def write_model(out: Path, actors: list[Actor], critic: Critic, meta: dict[str, Any]) -> None:
+def write_model(out: Path, actors: Sequence[torch.nn.Module], critic: torch.nn.Module, meta: dict[str, Any]) -> None:
     """Export the policy all-or-nothing: the weights go to a new folder (fsynced), then config.json, which
     names that folder and the hashes, replaces the old one atomically; the previous weights are then removed."""
     out.mkdir(parents=True, exist_ok=True)

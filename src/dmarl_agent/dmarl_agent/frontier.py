@@ -123,7 +123,7 @@ class FrontierMemory:
     def arrivals(self, mates: np.ndarray, mates_valid: np.ndarray) -> np.ndarray:
         """(M,) bool: a teammate is in range now with none within one cell of it last step (it just came into
         range, or back: what it carries is new). Symmetric for two agents, so both can choose comm at once."""
-        return unmatched(mates, mates_valid, self.seen_mates, self.seen_mates_valid).any(1)
+        return np.asarray(unmatched(mates, mates_valid, self.seen_mates, self.seen_mates_valid).any(1))
 
     def follow_ghosts(self, mates: np.ndarray, mates_valid: np.ndarray, position: np.ndarray, comm_cells: float,
                       unknown_now: np.ndarray) -> None:
@@ -137,7 +137,7 @@ class FrontierMemory:
             free_slots = np.flatnonzero(self.ghosts[m, :, 2] < 0)
             if free_slots.size == 0:
                 self.ghosts = np.concatenate([self.ghosts, np.full_like(self.ghosts[:, :1], -1)], 1)
-                free_slots = [self.ghosts.shape[1] - 1]
+                free_slots = np.array([self.ghosts.shape[1] - 1])
             self.ghosts[m, free_slots[0]] = (prev[m, p, 0], prev[m, p, 1], self.t[m])
         offset = self.ghosts[:, :, :2] - position[:, None, :]
         aged = self.t[:, None] - self.ghosts[:, :, 2] >= self.rules.ghost_steps
@@ -330,8 +330,9 @@ def choices_to_actions(c: Candidates, choice: np.ndarray, position: np.ndarray, 
 
 
 def _mlp(i: int, h: int, o: int, gain: float = 2**0.5) -> nn.Sequential:
-    layers = [nn.Linear(i, h), nn.ReLU(), nn.Linear(h, o)]
-    for layer, g in ((layers[0], 2**0.5), (layers[2], gain)):
+    first, last = nn.Linear(i, h), nn.Linear(h, o)
+    layers: list[nn.Module] = [first, nn.ReLU(), last]
+    for layer, g in ((first, 2**0.5), (last, gain)):
         nn.init.orthogonal_(layer.weight, g)
         nn.init.zeros_(layer.bias)
     return nn.Sequential(*layers)

@@ -147,7 +147,7 @@ def scan_candidates(free, unknown, position, mates, mates_valid, sighted, block,
             for y in range(H):
                 for x in range(W):
                     ties += keys[y, x] == best_key
-            skip = min(np.int64(tie_uniforms[m] * ties), ties - 1)
+            skip = min(int(tie_uniforms[m] * ties), ties - 1)
             for y in range(H):
                 for x in range(W):
                     if keys[y, x] == best_key:

@@ -1,5 +1,7 @@
 """Actor (one per agent, not shared) and the shared critic with one value head per agent."""
 
+from typing import TypeVar
+
 import torch
 from torch import nn
 
@@ -10,10 +12,14 @@ from .features import ObsLayout
 MASKED_LOGIT = -1e8
 
 
-def _init(layer: nn.Module, gain: float = 2**0.5) -> nn.Module:
+LayerT = TypeVar("LayerT", bound=nn.Module)
+
+
+def _init(layer: LayerT, gain: float = 2**0.5) -> LayerT:
     if isinstance(layer, (nn.Linear, nn.Conv2d)):
         nn.init.orthogonal_(layer.weight, gain)
-        nn.init.zeros_(layer.bias)
+        if layer.bias is not None:
+            nn.init.zeros_(layer.bias)
     return layer
 
 
@@ -23,6 +29,8 @@ class Actor(nn.Module):
     def __init__(self, layout: ObsLayout, height: int, width: int, hidden: int = 128):
         super().__init__()
         self.layout, self.height, self.width = layout, height, width
+        self.body: nn.Module
+        self.head: nn.Module
         if layout.kind == "plain":
             self.body = nn.Sequential(
                 _init(nn.Conv2d(3, 16, 5, stride=2, padding=2)), nn.ReLU(),

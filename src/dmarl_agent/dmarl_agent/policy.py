@@ -326,11 +326,13 @@ def load_policy(model_dir: str | Path, env_cfg: EnvConfig | None = None, seed: i
     policy: LearnedPolicy | FrontierPolicy
     if meta.get("action_space") == "frontier":
         cfg = env_cfg or EnvConfig.from_dict(meta["env"])
+        assert isinstance(actors[0], FrontierActor)  # load_model built it from the frontier layout
         policy = FrontierPolicy(actors[0], cfg, name=str(model_dir), mode=mode or meta.get("eval_mode", "greedy"),
                                 seed=seed, hold_steps=int(meta.get("hold_steps", 0)),
                                 rules=CandidateRules.from_meta(meta))
     else:
-        policy = LearnedPolicy(actors, ObsLayout(**meta["layout"]), EnvConfig.from_dict(meta["env"]),
+        primitive = [a for a in actors if isinstance(a, Actor)]  # load_model built one per agent
+        policy = LearnedPolicy(primitive, ObsLayout(**meta["layout"]), EnvConfig.from_dict(meta["env"]),
                                name=str(model_dir), mode=mode or meta.get("eval_mode", "sample"), seed=seed,
                                use_masks=meta.get("masks", True))
     policy.meta = meta  # the checkpoint's config.json, for callers that report or check it

@@ -128,7 +128,7 @@ def remove_stale(report: Callable[[str], None] = lambda _line: None) -> list[str
     if stale:
         report(f"removing what a stopped run left: namespaces {', '.join(stale)} and the processes inside")
         _remove_namespaces(stale)
-        for run_id in {NAMESPACE_RE.match(n).group(1) for n in stale}:
+        for run_id in {m.group(1) for n in stale if (m := NAMESPACE_RE.match(n))}:
             (RUN_LOCKS / f"{run_id}.lock").unlink(missing_ok=True)
     return stale
 
@@ -303,7 +303,7 @@ class Radio:
         """Put in force the direct links `pairs` (i < j, within r_c): every robot whose set changed is updated,
         all at once; returns once every rule is in place."""
         start = time.monotonic()
-        wanted = {k: set() for k in range(len(self.robots))}
+        wanted: dict[int, set[int]] = {k: set() for k in range(len(self.robots))}
         for i, j in pairs:
             wanted[i].add(j)
             wanted[j].add(i)

@@ -19,6 +19,7 @@ import signal
 import subprocess
 import sys
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -265,7 +266,7 @@ def _host_plan(run: RunParameters, nodes: list[NodeSpec], out: Path, policy: Pat
         plan = {}
         for spec in nodes:
             is_sim = spec.full_name == SIM_NODE
-            k = None if is_sim else int(spec.overrides["agent_id"])
+            k = -1 if is_sim else int(spec.overrides["agent_id"])
             role = hostnet.SIM if is_sim else hostnet.robot_role(k)
             process = "sim" if is_sim else f"agent_{k}"
             folder = out / "hosts" / role
@@ -528,8 +529,7 @@ class Watcher:
             # every topic of the run, from the one table, and every node's log lines
             for name, topic in [*topics.run_topics(num_agents), (topics.ROSOUT.name, topics.ROSOUT)]:
                 depth = topic.qos if topic.qos in (qos.MAP, qos.ROSOUT) else qos.RECORD
-                self.node.create_subscription(topic.msg_type, name, lambda data, name=name: self._record(name, data),
-                                              depth, raw=True)
+                self.node.create_subscription(topic.msg_type, name, partial(self._record, name), depth, raw=True)
                 own = [i for i in self.node.get_subscriptions_info_by_topic(name) if i.node_name == "dmarl_launch"]
                 self.recorder.add_channel(name, topic.ros_type, topic.qos, str(own[0].topic_type_hash) if own else "")
         self.executor = ros.executor_for(self.node)
@@ -549,8 +549,8 @@ class Watcher:
             self.acted[name] = max(self.acted.get(name, -1), step)
 
         for k in range(num_agents):
-            self.node.create_subscription(action.msg_type, action.full_name(k),
-                                          lambda m, name=f"agent_{k}": on_action(name, m), action.qos)
+            self.node.create_subscription(action.msg_type, action.full_name(k), partial(on_action, f"agent_{k}"),
+                                          action.qos)
 
     def follow_radio(self, radio, num_agents: int) -> None:
         """Put the simulator's links in force on the network as they come (`hosts.Radio`), and say so."""
@@ -579,7 +579,7 @@ class Watcher:
         return self.recorder.cut if self.recorder is not None else ""
 
     def _record(self, topic: str, data: bytes) -> None:
-        if self.recorder.write(topic, data, time.time_ns()):
+        if self.recorder is not None and self.recorder.write(topic, data, time.time_ns()):
             self.recorded += 1
 
     def close(self) -> None:
@@ -590,7 +590,7 @@ class Watcher:
         self.node.destroy_node()
 
 
-def _stop_all(procs: dict[str, subprocess.Popen], grace: float, not_waited: list[str] = ()) -> None:
+def _stop_all(procs: dict[str, subprocess.Popen], grace: float, not_waited: tuple[str, ...] | list[str] = ()) -> None:
     """Give each process `grace` seconds to end on its own (none to those `not_waited`), then SIGTERM, SIGKILL."""
     end = time.monotonic() + grace
     for name, p in procs.items():

@@ -315,7 +315,9 @@ def read_map_file(path: Path) -> tuple[np.ndarray, float, tuple[float, float, fl
         p = pixels.astype(np.float64) / 255.0 if negate else (255.0 - pixels) / 255.0
         cells[p > occupied_t] = OCCUPIED
         cells[p < free_t] = FREE  # scale's in-between values are probabilities: neither free nor a wall, unknown
-    return np.flipud(cells).copy(), resolution, tuple(float(v) for v in origin)
+    grid: np.ndarray = np.flipud(cells).copy()
+    x, y, yaw = (float(v) for v in origin)
+    return grid, resolution, (x, y, yaw)
 
 
 def _threshold(meta: dict, key: str, default: float, path: Path) -> float:
@@ -383,7 +385,7 @@ def _read_pgm(path: Path) -> np.ndarray:
         body = data[i + 1 : i + 1 + width * height]
         if len(body) != width * height:
             raise MapFileError(f"{path}: PGM data holds {len(body)} bytes, expected {width}x{height}={width * height}")
-        pixels = np.frombuffer(body, dtype=np.uint8).reshape(height, width)
+        pixels: np.ndarray = np.frombuffer(body, dtype=np.uint8).reshape(height, width)
     else:
         values = data[i:].split()
         if len(values) != width * height:

@@ -89,9 +89,9 @@ def iteration_rng(seed: int, iteration: int, stream: int) -> np.random.Generator
 def world_rngs(seed: int | list[int], count: int) -> list[np.random.Generator]:
     """The streams of `count` BatchEnv worlds: one per seed of a list, or `count` children of one seed (the
     PettingZoo env's world under `reset(seed=s)` is `world_rngs([s], 1)[0]`)."""
-    if np.ndim(seed) == 0:
-        return [np.random.default_rng(c) for c in np.random.SeedSequence(int(seed)).spawn(count)]
-    return [np.random.default_rng(int(s)) for s in seed]
+    if isinstance(seed, (list, tuple, np.ndarray)):
+        return [np.random.default_rng(int(s)) for s in seed]
+    return [np.random.default_rng(c) for c in np.random.SeedSequence(int(seed)).spawn(count)]
 
 
 def baseline_rng(seed: int) -> np.random.Generator:

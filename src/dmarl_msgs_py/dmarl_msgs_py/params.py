@@ -5,6 +5,7 @@ one by one; values are checked here so a bad one is named before anything starts
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Callable
 from typing import Any
 
@@ -48,19 +49,23 @@ def checked(name: str, kind: type, value: Any, positive: bool = False) -> Any:
         value = float(value)
     if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
         raise ValueError(f"parameter {name} must be {_KINDS[kind]}, got {value!r}")
-    if kind is float and not math.isfinite(value):
+    if isinstance(value, float) and not math.isfinite(value):
         raise ValueError(f"parameter {name} must be a finite number, got {value!r}")
-    if positive and not value > 0:
+    if positive and not value > 0:  # type: ignore[operator]  # int or float by now
         raise ValueError(f"parameter {name} must be > 0, got {value!r}")
     return value
+
+
+_RUN_TIME_TABLES: weakref.WeakKeyDictionary[Node, dict[str, tuple[type, bool, Callable[[Any], None]]]] = (
+    weakref.WeakKeyDictionary())
 
 
 def _run_time_parameters(node: Node) -> dict[str, tuple[type, bool, Callable[[Any], None]]]:
     """The node's parameters that may change while it runs (name -> kind, positive, on_change); the first call
     installs the callback that checks and applies a change."""
-    table = getattr(node, "_dmarl_run_time_parameters", None)
+    table = _RUN_TIME_TABLES.get(node)
     if table is None:
-        table = node._dmarl_run_time_parameters = {}
+        table = _RUN_TIME_TABLES[node] = {}  # the node's own: one table per node, gone with it
 
         def on_set(params) -> SetParametersResult:
             changes = []

@@ -14,6 +14,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 from .exit_codes import ExitCode
 
@@ -121,7 +122,7 @@ class Stopper:
         self.event = threading.Event()
         self.signal_name = ""
         self.interrupting = False  # while True a signal also raises KeyboardInterrupt (a start-up has no loop)
-        self._previous: dict[int, object] = {}
+        self._previous: dict[int, Any] = {}  # what signal.signal returned: a handler, SIG_DFL or SIG_IGN
 
     def install(self) -> Stopper:
         def handler(signum, _frame):

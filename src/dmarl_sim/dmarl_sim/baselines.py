@@ -110,12 +110,12 @@ class Baseline:
         self.tie_break = tie_break  # among equally good frontier cells: a random one, or the lowest index
         self.comm_period = comm_period
         self.rng = seeds.baseline_rng(seed)
-        self._graph: GridGraph | None = None
         self._mem: _Memory | None = None
+        self._grid_graph: GridGraph | None = None
 
     def reset(self, env: BatchEnv) -> None:
         self.env = env
-        self._graph = GridGraph(env.height, env.width)
+        self._grid_graph = GridGraph(env.height, env.width)
         self._mem = _Memory(t=np.zeros(env.num_worlds, dtype=np.int64),
                             collided=np.zeros((env.num_worlds, env.num_agents), dtype=bool))
 
@@ -125,8 +125,19 @@ class Baseline:
         self._mem.t += 1
         self._mem.collided = np.asarray(info["collided"]).copy()
 
+    @property
+    def memory(self) -> _Memory:
+        if self._mem is None:
+            raise RuntimeError("call reset(env) first")
+        return self._mem
+
+    @property
+    def graph(self) -> GridGraph:
+        if self._grid_graph is None:
+            raise RuntimeError("call reset(env) first")
+        return self._grid_graph
+
     def act(self, obs: BatchObs) -> np.ndarray:
-        assert self._mem is not None and self._graph is not None, "call reset(env) first"
         B, N = obs.position.shape[:2]
         actions = np.full((B, N), STAY, dtype=np.int64)
         if self.name == "random":
@@ -148,7 +159,7 @@ class Baseline:
         whatever they chose) merges the maps it has merged so far; each agent plans on its cluster's map."""
         B, N = obs.position.shape[:2]
         own = obs.maps[:, :, 1]
-        known = own.copy() if self._mem.known is None else np.minimum(self._mem.known, own)  # cell-wise union
+        known = own.copy() if self.memory.known is None else np.minimum(self.memory.known, own)  # cell-wise union
         b_ix = np.arange(B)[:, None, None]
         y, x = obs.position[:, None, :, 0], obs.position[:, None, :, 1]
         linked = obs.maps[b_ix, np.arange(N)[None, :, None], 2, y, x] > 0  # (B, N, N): j in k's transmission map
@@ -156,7 +167,7 @@ class Baseline:
         for _ in range(N - 1):  # chains of links: the transitive closure
             cluster = cluster | (cluster.astype(np.int64) @ linked.astype(np.int64) > 0)
         merged = np.stack([np.stack([known[b][cluster[b, k]].min(0) for k in range(N)]) for b in range(B)])
-        self._mem.known = merged
+        self.memory.known = merged
         actions = np.full((B, N), STAY, dtype=np.int64)
         for b in range(B):
             for k in range(N):  # the oracle path, with the cluster's map and the agents in range as its state
@@ -167,9 +178,9 @@ class Baseline:
     def _act_one(self, obs: BatchObs, b: int, k: int, oracle_state: np.ndarray | None) -> int:
         mask = obs.action_mask[b, k]
         communicates = self.name in ("frontier", "minpos", "minpos-gain")
-        if communicates and mask[COMM] and self._mem.t[b] % self.comm_period == 0:
+        if communicates and mask[COMM] and self.memory.t[b] % self.comm_period == 0:
             return COMM
-        if self._mem.collided[b, k]:
+        if self.memory.collided[b, k]:
             return self._random_move(mask)
         grid = obs.maps[b, k, 1] if oracle_state is None else oracle_state[0]
         frontier = frontier_cells(grid).ravel()
@@ -184,7 +195,7 @@ class Baseline:
             others = (obs.maps[b, k, 2] if oracle_state is None else oracle_state[1]).ravel() > 0
             others[me] = False
             sources += np.flatnonzero(others).tolist()
-        dist, pred = self._graph.distances(grid, np.array(sources))
+        dist, pred = self.graph.distances(grid, np.array(sources))
         d_me = np.where(frontier, dist[0], np.inf)
         d_me[me] = np.inf
         if not np.isfinite(d_me).any():

@@ -9,6 +9,7 @@ indices into the observation buffer, which holds the world's maps themselves.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -86,10 +87,12 @@ class BatchEnv:
         """Reset every world. `seed`: one int (spawned per world) or one seed per world.
         `maps`/`starts`: fixed worlds (e.g. the test maps); all maps must share one shape."""
         B = self.num_worlds
-        if seed is not None:
-            if np.ndim(seed) != 0 and len(seed) != B:
+        if isinstance(seed, Sequence):
+            if len(seed) != B:
                 raise ValueError(f"got {len(seed)} seeds for {B} worlds")
-            self.rngs = seeds.world_rngs(seed, B)
+            self.rngs = seeds.world_rngs(list(seed), B)
+        elif seed is not None:
+            self.rngs = seeds.world_rngs(int(seed), B)
         if maps is not None:
             if len(maps) != B:
                 raise ValueError(f"got {len(maps)} maps for {B} worlds")
@@ -277,7 +280,7 @@ class BatchEnv:
         self.coverage = self._coverage(all_rows)
         terminated = self.coverage >= cfg.coverage_target
         truncated = ~terminated & (self.t >= cfg.horizon)
-        info = {
+        info: dict[str, Any] = {
             "explore_gain": explore_gain,
             "comm_gain": comm_gain,
             "collided": collided,

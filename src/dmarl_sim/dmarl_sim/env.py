@@ -198,7 +198,7 @@ class DMARLEnv(ParallelEnv):
         act = check_actions(np.array([int(np.asarray(actions[a]).item()) for a in self.possible_agents]))
 
         # 1. simultaneous moves
-        targets = []
+        targets: list[tuple[int, int] | None] = []
         for k in range(N):
             if act[k] < NUM_MOVES:
                 dy, dx = ACTION_DELTAS[act[k]]
@@ -286,7 +286,7 @@ class DMARLEnv(ParallelEnv):
         truncated = (not terminated) and self.t >= cfg.horizon
         obs = self._observations()
         rewards = {a: float(reward[k]) for k, a in enumerate(self.agents)}
-        info = {
+        info: dict[str, dict[str, Any]] = {
             a: {
                 "explore_gain": int(explore_gain[k]),
                 "comm_gain": int(comm_gain[k]),

@@ -55,7 +55,7 @@ def evaluate(policy: Policy, cfg: EnvConfig, cases: list[MapCase], record: int |
                                 "local_maps": env.maps[record, :, 0].copy(), "team_map": env.state()[record, 0].copy()}
     result = result_record(policy.name, cfg, rollout.per_map, coverage, rollout.shares)  # type: ignore[arg-type]
     result["_action_counts"] = rollout.counts.copy()  # what `merge_parts` adds up
-    if trajectory is not None:
+    if trajectory is not None and record is not None:
         result["_recorded"] = {
             "map": cases[record].name,
             "truth": cases[record].grid,
@@ -98,7 +98,7 @@ def merge_parts(parts: list[dict[str, Any]], policy_name: str, cfg: EnvConfig, r
     of the summed counts, the recorded map (`record`, an index into the whole list) from the part that holds it."""
     per_map = [m for p in parts for m in p["per_map"]]
     curves = [c for p in parts for c in p["coverage_curves"]]
-    counts = sum(p["_action_counts"] for p in parts)
+    counts: np.ndarray = np.sum([p["_action_counts"] for p in parts], axis=0)
     result = result_record(policy_name, cfg, per_map, curves, action_shares(counts))
     result["_action_counts"] = counts
     if record is not None:

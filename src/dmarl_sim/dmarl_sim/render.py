@@ -69,8 +69,8 @@ def run_panels(truth: np.ndarray, team_map: np.ndarray, trajectories: np.ndarray
     (agent_maps (N, H, W)) with its trajectory, then any `extra_maps` without agents."""
     traj = np.asarray(trajectories)
     panels = [render_world(truth, team_map, traj[:, -1], list(traj), scale=scale)]
-    for k in range(0 if agent_maps is None else len(agent_maps)):
-        panels.append(render_world(truth, agent_maps[k], traj[k:k + 1, -1], [traj[k]], scale=scale, colours=[k]))
+    for k, own in enumerate(() if agent_maps is None else agent_maps):
+        panels.append(render_world(truth, own, traj[k:k + 1, -1], [traj[k]], scale=scale, colours=[k]))
     panels += [render_world(truth, m, np.zeros((0, 2), int), scale=scale) for m in extra_maps]
     return join(panels, gap)
 
@@ -120,9 +120,9 @@ def run_figure(truth: np.ndarray, team_map: np.ndarray, trajectories: np.ndarray
     h, w = truth.shape
     px = int(max(1, min(8, PANEL_PX // max(h, w))))
     panels = [("team map (union of the agents' maps)", render_world(truth, team_map, traj[:, -1], list(traj), px))]
-    for k in range(0 if agent_maps is None else len(agent_maps)):
-        panels.append((f"agent {k}'s global map", render_world(truth, agent_maps[k], traj[k:k + 1, -1], [traj[k]],
-                                                               px, colours=[k])))
+    for k, own in enumerate(() if agent_maps is None else agent_maps):
+        panels.append((f"agent {k}'s global map", render_world(truth, own, traj[k:k + 1, -1], [traj[k]], px,
+                                                               colours=[k])))
     left, bottom, caption, gap, top = 46, 22, 18, 14, 26 if title else 4
     cell_w, cell_h = left + w * px + gap, caption + h * px + bottom + gap
     cols = min(PANELS_PER_ROW, len(panels))
@@ -158,7 +158,9 @@ def run_figure(truth: np.ndarray, team_map: np.ndarray, trajectories: np.ndarray
             draw.text((2, y0 - 2), "y (m)", fill="black", font=small)
     legend = [("free", CELL_COLOURS[FREE]), ("occupied", CELL_COLOURS[OCCUPIED]), ("unknown", CELL_COLOURS[UNKNOWN]),
               ("wall not yet seen", HIDDEN_WALL)]
-    legend += [(f"agent {k}", tuple(int(c) for c in AGENT_COLOURS[k % len(AGENT_COLOURS)])) for k in range(len(traj))]
+    for k in range(len(traj)):
+        r, g, b = (int(c) for c in AGENT_COLOURS[k % len(AGENT_COLOURS)])
+        legend.append((f"agent {k}", (r, g, b)))
     x, y = gap, top + rows * cell_h + 2
     for label, colour in legend:
         draw.rectangle([x, y + 2, x + 12, y + 14], fill=colour, outline="black")

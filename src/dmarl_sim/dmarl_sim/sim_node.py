@@ -17,6 +17,7 @@ import json
 import sys
 import time
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -116,7 +117,7 @@ class SimNode(Node):
         action = topics.AGENT_TOPICS["action"]
         for k in range(self.N):
             self.create_subscription(action.msg_type, action.full_name(k),
-                                     self.rejections.guard(action.full_name(k), lambda m, k=k: self._on_action(k, m)),
+                                     self.rejections.guard(action.full_name(k), partial(self._on_action, k)),
                                      action.qos)
         self.missing: list[dict] = []  # {"agent", "step"} for actions that did not come in time
         self.interrupted_at: int | None = None  # the step a signal stopped the run at
@@ -279,7 +280,7 @@ class SimNode(Node):
         in time: none (its action counted as stay), so one that chose comm late does not wait for partners."""
         comm = acts == COMM
         within = self.env.within[0]  # (N, N) direct links at the positions of step t
-        for k in np.flatnonzero(comm):
+        for k in map(int, np.flatnonzero(comm)):
             partners = [int(j) for j in np.flatnonzero(comm & within[k]) if j != k]
             self.agent_pubs["comm_partners"][k].publish(topics.partners_msg(t, partners))
         for k in late:

@@ -13,6 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -38,7 +39,7 @@ def generated_case(rng: np.random.Generator, cfg: EnvConfig, name: str) -> MapCa
     return MapCase(name, grid, sample_starts(rng, grid, cfg.num_agents, cfg.start_placement, cfg.comm_cells))
 
 
-EVAL_SETS = {  # name: (EnvConfig overrides, description); generated maps, never the 25 test maps
+EVAL_SETS: dict[str, tuple[dict[str, Any], str]] = {  # name: (EnvConfig overrides, description); never test maps
     "dense": ({"obstacle_density": 0.35}, "35 % rectangles, uniform starts"),
     "clustered": ({"start_placement": "clustered"}, "20 % rectangles, all agents start within r_c/2 of one cell"),
     "rooms": ({"map_family": "rooms"}, "rooms with doors + 20 % obstacles, uniform starts"),

@@ -341,7 +341,7 @@ def bench_flood(policy, test_map: int = 0, flood_seconds: float = 120.0) -> dict
                 flood = subprocess.Popen([sys.executable, "-m", "dmarl_tools.flood", kind, str(flood_seconds),
                                           str(len(base["global_maps"])), str(rate)], stdout=subprocess.PIPE,
                                          text=True, env=ros.loopback_environment(domain=claim.domain))
-                assert flood.stdout.readline().strip() == "attacking"
+                assert flood.stdout is not None and flood.stdout.readline().strip() == "attacking"
                 try:
                     flooded = run(Path(tmp) / name, claim.domain)
                 finally:

@@ -15,6 +15,7 @@ import json
 import subprocess
 import sys
 import time
+from typing import Any
 
 import numpy as np
 
@@ -119,7 +120,7 @@ def _subscriber(size: int) -> None:
 
     context = ros.init(None)
     node = Node("bench_sub", context=context)
-    state = {"n": 0, "first": None, "last": None, "done": False}
+    state: dict[str, Any] = {"n": 0, "first": None, "last": None, "done": False}
 
     def on_map(msg: OccupancyGrid) -> None:
         now = time.monotonic()

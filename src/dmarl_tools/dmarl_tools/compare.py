@@ -48,8 +48,8 @@ def paired_difference(steps: np.ndarray, reference: np.ndarray, resamples: int =
 def compare(policy, reference, cfg: EnvConfig, cases: list[MapCase], seed: int = 0) -> dict[str, Any]:
     """Both policies on `cases` (same maps, same starts, same world `cfg`), their summaries and the paired
     difference of steps (policy minus reference: below 0 is fewer steps; `seed`: the bootstrap's stream)."""
-    runs = [evaluate(p, cfg, cases, record=None) for p in (policy, reference)]
-    return compare_runs(*runs, cfg, seed=seed)
+    run, reference_run = (evaluate(p, cfg, cases, record=None) for p in (policy, reference))
+    return compare_runs(run, reference_run, cfg, seed=seed)
 
 
 def compare_runs(run: dict[str, Any], reference: dict[str, Any], cfg: EnvConfig, seed: int = 0) -> dict[str, Any]:

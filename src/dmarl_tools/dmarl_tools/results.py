@@ -163,7 +163,7 @@ def baseline_report(out: Path, maps: int, log=print) -> str:
         result = evaluate(Baseline(name, seed=0), cfg, cases)
         results.append(result)
         atomic_write_json(out / f"baseline_{name}.json", public(result))
-        write_run_picture(out / f"baseline_{name}_{cases[0].name}.png", result)
+        write_run_picture(out / f"baseline_{name}_{cases[0].name}.png", result, cfg.cell_size)
         log(f"{name}: mean steps {result['n_steps']['mean']:.1f}, robustness {result['robustness']:.2f}")
     text = table(results)
     atomic_write(out / "baselines_table.txt", (text + "\n").encode())

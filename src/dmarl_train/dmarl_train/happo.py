@@ -161,7 +161,8 @@ def happo_actor_updates(actors, optims, samples_of, tc: TrainConfig, order: np.n
                 new_all = torch.where(s.chosen, new_all, s.old_logp)
             factor = correction_factor(factor, new_all, s.old_logp)
     return {"losses/policy": float(np.mean(losses)), "losses/entropy": float(np.mean(entropies)),
-            "losses/clipfrac": float(np.mean(clipfracs)), "losses/factor_std": float(factor.std())}
+            "losses/clipfrac": float(np.mean(clipfracs)),
+            "losses/factor_std": float(factor.std()) if factor is not None else 0.0}
 
 
 def critic_update(critic, optim, vnorm: ValueNorm, inputs: tuple[torch.Tensor, ...], target: torch.Tensor,

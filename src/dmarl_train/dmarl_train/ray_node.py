@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     from ray.scripts import scripts
 
     constants = {k: v for k, v in vars(ray_constants).items() if not k.startswith("__")}
-    scripts.ray_constants = SimpleNamespace(**{**constants, "ENABLE_RAY_CLUSTER": True})
+    scripts.ray_constants = SimpleNamespace(**{**constants, "ENABLE_RAY_CLUSTER": True})  # type: ignore[assignment]
     sys.argv = ["ray", *args]
     try:
         scripts.main()

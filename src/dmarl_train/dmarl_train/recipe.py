@@ -76,7 +76,7 @@ def build(cls: type, table: dict[str, Any], where: str) -> Any:
     for name, value in table.items():
         kind = hints[name]
         key = f"{where}: {name}" if where.endswith(".toml") else f"{where}.{name}"
-        if dataclasses.is_dataclass(kind):
+        if isinstance(kind, type) and dataclasses.is_dataclass(kind):
             if not isinstance(value, dict):
                 raise RecipeError(f"{key} must be a table ([{name}]), got {value!r}")
             values[name] = build(kind, value, key)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field, fields, replace
-from typing import TYPE_CHECKING, ClassVar, Literal, get_args
+from typing import TYPE_CHECKING, Any, ClassVar, Literal, get_args
 
 from dmarl_agent.features import ObsLayout
 from dmarl_core.config import EnvConfig
@@ -198,6 +198,7 @@ class TrainConfig:
     def validate(self) -> None:
         """Raises ValueError naming the first field out of range (the env config validates itself)."""
         run, policy, frontier, happo, es = self.run, self.policy, self.frontier, self.happo, self.es
+        section: Any  # the section a field of the checks below belongs to
         for section, name in ((frontier, "team_sizes"), (frontier, "grid_sizes"), (es, "search")):
             if not isinstance(getattr(section, name), tuple):
                 raise ValueError(f"{name} must be a tuple (comma-separated on the command line), got "

@@ -135,10 +135,10 @@ def merge_rollouts(parts: list[FrontierRollout]) -> FrontierRollout:
         return torch.cat([pad(getattr(p, name), length, repeat_last) for p in parts], 1)
 
     team = tuple(torch.cat([pad(p.team[i], T + 1, True) for p in parts], 1) for i in range(len(parts[0].team)))
-    return FrontierRollout(*(cat(n, True) for n in ("feats", "context", "masks", "world")),
-                           *(cat(n, False) for n in ("choices", "logp", "rewards", "alive", "terminal")),
-                           np.concatenate([p.episode for p in parts]), sum(p.counts for p in parts),
-                           parts[0].grid_size, team)
+    return FrontierRollout(cat("feats", True), cat("context", True), cat("masks", True), cat("world", True),
+                           cat("choices", False), cat("logp", False), cat("rewards", False), cat("alive", False),
+                           cat("terminal", False), np.concatenate([p.episode for p in parts]),
+                           np.sum([p.counts for p in parts], axis=0), parts[0].grid_size, team)
 
 
 def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: torch.Generator,

@@ -79,9 +79,13 @@ def merge_rollouts(parts: list[PrimitiveRollout]) -> PrimitiveRollout:
     spans the horizon, so the shards join along the world axis."""
     if len(parts) == 1:
         return parts[0]
-    names = ("feats", "masks", "actions", "logp", "rewards", "states", "alive", "terminal")
-    return PrimitiveRollout(*(torch.cat([getattr(p, n) for p in parts], 1) for n in names),
-                            np.concatenate([p.episode for p in parts]), sum(p.counts for p in parts))
+
+    def cat(name: str) -> torch.Tensor:
+        return torch.cat([getattr(p, name) for p in parts], 1)
+
+    return PrimitiveRollout(cat("feats"), cat("masks"), cat("actions"), cat("logp"), cat("rewards"), cat("states"),
+                            cat("alive"), cat("terminal"), np.concatenate([p.episode for p in parts]),
+                            np.sum([p.counts for p in parts], axis=0))
 
 
 def collect(env: BatchEnv, actors: list[Actor], layout: ObsLayout, tc: TrainConfig, cases: list[MapCase],

@@ -21,7 +21,7 @@ import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
@@ -97,7 +97,10 @@ def shard_generator(state: torch.Tensor) -> torch.Generator:
     return gen
 
 
-def shard_network(build: Callable[[], torch.nn.Module], weights: dict) -> torch.nn.Module:
+NetworkT = TypeVar("NetworkT", bound=torch.nn.Module)
+
+
+def shard_network(build: Callable[[], NetworkT], weights: dict) -> NetworkT:
     """A network with the given weights. Built with the global generator saved and restored: in the trainer's
     process its initialisation must not move the minibatch order."""
     with torch.random.fork_rng(devices=[]):
@@ -319,10 +322,10 @@ def evaluate_jobs(pool: LocalPool | RayPool, jobs: Sequence[EvalJob]) -> list[di
             calls.append((replace(job, cases=[]), job.cases[a:b], record, a))  # each part carries its own maps
             owners.append(j)
     results = pool.map(evaluate_shard, calls)
-    merged = []
+    merged: list[dict[str, Any]] = []
     for j, job in enumerate(jobs):
-        parts = [r for r, owner in zip(results, owners) if owner == j]
-        merged.append(parts[0] if len(parts) == 1 else merge_parts(parts, parts[0]["policy"], job.cfg, job.record))
+        pieces = [r for r, owner in zip(results, owners) if owner == j]
+        merged.append(pieces[0] if len(pieces) == 1 else merge_parts(pieces, pieces[0]["policy"], job.cfg, job.record))
     return merged
 
 
