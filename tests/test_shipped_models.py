@@ -1,4 +1,6 @@
-"""Every shipped model evaluates to its eval.json, map for map (behaviour kept across every change)."""
+"""Shipped models evaluate to their eval.json, map for map (behaviour kept across every change): here one model of
+each code path (the paper's primitive actions: case4; frontier selection: every case5_mates seed), within the
+suite's time; `scripts/check_shipped_evals.py` checks every model."""
 
 from pathlib import Path
 
@@ -8,6 +10,7 @@ from dmarl_tools.check_models import check, shipped_models
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = shipped_models(ROOT / "models")
+CHECKED = [m for m in MODELS if m.name == "case4" or m.name.startswith("case5_mates")]
 
 
 def test_the_shipped_models_are_the_paper_cases_and_one_frontier_family():
@@ -16,6 +19,6 @@ def test_the_shipped_models_are_the_paper_cases_and_one_frontier_family():
     assert not [n for n in names if n.startswith(("case4_frontier", "case5_frontier", "case5_ghosts"))]
 
 
-@pytest.mark.parametrize("model", MODELS, ids=[m.name for m in MODELS])
+@pytest.mark.parametrize("model", CHECKED, ids=[m.name for m in CHECKED])
 def test_a_shipped_model_evaluates_to_its_eval_json(model):
     assert check(model, log=lambda _line: None) == []

@@ -242,7 +242,8 @@ def cpu_seconds() -> float:
 def close_and_exit(nodes: list, context, code: int, timeout_s: float = 5.0) -> int:
     """Destroy the nodes and shut rclpy down, then return `code`. Fast DDS can block for tens of seconds while it
     tears down endpoints matched with a peer that died (a SIGKILLed agent): results are written before this is
-    called, so past `timeout_s` the process leaves without waiting (os._exit with the same code)."""
+    called, so past `timeout_s`, or on SIGINT or SIGTERM meanwhile, the process leaves without waiting (os._exit
+    with the same code)."""
     import rclpy
 
     def teardown() -> None:
@@ -251,15 +252,21 @@ def close_and_exit(nodes: list, context, code: int, timeout_s: float = 5.0) -> i
             node.destroy_node()
         rclpy.shutdown(context=context)
 
+    import sys
+
+    def leave(*_signal) -> None:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+
+    if threading.current_thread() is threading.main_thread():  # a signal now: leave at once, the results are out
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, leave)
     worker = threading.Thread(target=teardown, daemon=True)
     worker.start()
     worker.join(timeout_s)
     if worker.is_alive():
-        import sys
-
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
+        leave()
     return code
 
 
