@@ -16,34 +16,29 @@ import argparse
 
 import numpy as np
 
-from dmarl_agent.frontier import FrontierActor
 from dmarl_agent.frontier_layout import COMM_PHASES, CandidateRules
-from dmarl_agent.policy import FrontierPolicy, act_frontier_batch, load_policy
+from dmarl_agent.policy import load_policy
 from dmarl_core.cells import UNKNOWN
 from dmarl_core.config import EVAL_HORIZON, EnvConfig
 from dmarl_sim.evaluation import evaluate
 from dmarl_train.run import validation_maps
+from dmarl_train.teacher import Teacher, TeacherPolicy
 
 
-class UtilityRule(FrontierPolicy):
-    """The utility candidate every step, comm every `period` steps: the `--teacher-target utility` warm start's
-    teacher, acting on its own (an untrained actor; its logits are not used)."""
+class UtilityRule(TeacherPolicy):
+    """The utility candidate every step, comm every `period` steps: the `teacher_target = "utility"` warm start's
+    teacher, acting on its own."""
 
     def __init__(self, cfg: EnvConfig, period: int, seed: int, rules: CandidateRules, shared: str = "none"):
-        super().__init__(FrontierActor(), cfg, name="utility rule", mode="greedy", seed=seed, teacher=True,
-                         rules=rules)
-        self.period = period
+        super().__init__(Teacher("utility", period), cfg, name="utility rule", seed=seed, rules=rules,
+                         allow_comm=shared == "none")
         self.shared = shared  # an oracle: "in-range" or "team" maps merged for free before each decision
 
     def act(self, obs):
-        B, N = obs.position.shape[:2]
         if self.shared != "none":
+            B, N = obs.position.shape[:2]
             share_maps(obs, self.env.within if self.shared == "in-range" else np.ones((B, N, N), dtype=bool))
-        u = np.array([r.random(2) for r in self.rngs])  # the draws a FrontierPolicy makes: choice, planner
-        d = act_frontier_batch(self.actor, self.memory, obs, None, u[:, 1], self.env.cfg.comm_cells, teacher=True,
-                               teacher_target="utility", teacher_comm_period=self.period,
-                               allow_comm=self.shared == "none")
-        return d.actions.reshape(B, N)
+        return super().act(obs)
 
 
 def share_maps(obs, link: np.ndarray) -> None:

@@ -24,9 +24,9 @@ from dmarl_agent.frontier import (
     choice_mask,
     first_steps,
 )
-from dmarl_agent.frontier_layout import CONTEXT_FEATURES, NUM_CHOICES
+from dmarl_agent.frontier_layout import CONTEXT_FEATURES, NUM_CHOICES, CandidateRules
 from dmarl_agent.frontier_scan import wavefront
-from dmarl_agent.policy import FrontierPolicy, load_policy
+from dmarl_agent.policy import Draws, FrontierPolicy, FrontierView, load_policy
 from dmarl_core.actions import ACTION_DELTAS
 from dmarl_core.cells import AGENT_IN_RANGE, FREE, OCCUPIED, UNKNOWN
 from dmarl_core.config import EnvConfig
@@ -34,6 +34,7 @@ from dmarl_sim.baselines import GAIN_WEIGHT, GridGraph
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import eval_set_maps
+from dmarl_train.teacher import Teacher, TeacherPolicy
 from dmarl_train.train_config import EsConfig, FrontierConfig, HappoConfig, PolicyConfig, RunConfig, TrainConfig
 from dmarl_train.train_frontier import es_fitness
 from dmarl_train.train_frontier import train_frontier as train
@@ -185,7 +186,7 @@ def test_one_actor_runs_any_team_and_map_size(agents, size):
     # the team explores past what it saw at the start (the coverage of step 0)
     assert len(result["per_map"]) == 2
     assert all(m["coverage"] > c[0] for m, c in zip(result["per_map"], result["coverage_curves"]))
-    teacher = evaluate(FrontierPolicy(FrontierActor(16), cfg, mode="greedy", teacher=True), cfg,
+    teacher = evaluate(TeacherPolicy(Teacher(), cfg, FrontierActor(16)), cfg,
                        eval_set_maps("rect", 2, cfg))
     assert all(m["coverage"] > result["per_map"][i]["coverage"] * 0.5 for i, m in enumerate(teacher["per_map"]))
 
@@ -299,11 +300,11 @@ def test_a_held_target_lasts_at_most_hold_steps_and_the_deployed_brain_takes_the
 
     cfg = EnvConfig(num_agents=1, grid_size=30, horizon=80)
     case = eval_set_maps("rect", 1, cfg)[0]
-    policy = FrontierPolicy(FrontierActor(16), cfg, mode="greedy", hold_steps=4)
+    policy = FrontierPolicy(FrontierActor(16), cfg, mode="greedy", rules=CandidateRules(hold_steps=4))
     env = BatchEnv(cfg, 1, autoreset=False)
     obs = env.reset(maps=[case.grid], starts=[case.starts])
     policy.reset(env)
-    brain = AgentBrain(FrontierPolicy(policy.actor, cfg, mode="greedy", hold_steps=4), 0)
+    brain = AgentBrain(FrontierPolicy(policy.actor, cfg, mode="greedy", rules=CandidateRules(hold_steps=4)), 0)
     held, ages = [], []
     for _ in range(cfg.horizon):
         maps = obs.maps[0, 0]
@@ -343,7 +344,7 @@ def test_happo_over_held_targets_with_the_team_critic_trains_resumes_and_keeps_i
     assert meta["files"] == json.loads((tmp_path / "parts" / "config.json").read_text())["files"]  # bit for bit
     rows = (tmp_path / "whole" / "logs" / "metrics.csv").read_text().splitlines()
     assert "losses/policy" in rows[0] and len(rows) == 5
-    assert load_policy(tmp_path / "whole").hold_steps == 3  # the team critic loads with it (never deployed)
+    assert load_policy(tmp_path / "whole").rules.hold_steps == 3  # the team critic loads with it (never deployed)
     with pytest.raises(ValueError, match="--critic must be"):
         TrainConfig(policy=PolicyConfig(action_space="frontier", critic="global")).validate()
 
@@ -352,7 +353,6 @@ def test_the_warm_start_teacher_communicates_on_its_own_period():
     """Two agents within r_c on an empty map: at clock 5 the teacher with period 5 chooses comm for both, the
     default teacher (period 10) does not; at clock 10 both do. A period that the clock phases cannot follow is
     named."""
-    from dmarl_agent.policy import act_frontier_batch
     from dmarl_core.actions import COMM
 
     cfg = EnvConfig(grid_size=20, num_agents=2)
@@ -362,8 +362,8 @@ def test_the_warm_start_teacher_communicates_on_its_own_period():
     for clock, period in ((5, 5), (5, 10), (10, 5), (10, 10)):
         memory = FrontierMemory(2, 20, 20)
         memory.t[:] = clock
-        d = act_frontier_batch(FrontierActor(16), memory, obs, None, np.zeros(2), cfg.comm_cells, teacher=True,
-                               teacher_comm_period=period)
+        d = Teacher(comm_period=period).act(FrontierActor(16), memory, FrontierView.of_batch(obs),
+                                            Draws(None, np.zeros(2)), cfg.comm_cells)
         chose[clock, period] = (d.actions == COMM).tolist()
     assert chose == {(5, 5): [True, True], (5, 10): [False, False], (10, 5): [True, True], (10, 10): [True, True]}
     with pytest.raises(ValueError, match="--teacher-comm-period must be 0 \\(on arrival\\) or divide 10"):
@@ -372,8 +372,6 @@ def test_the_warm_start_teacher_communicates_on_its_own_period():
 
 
 def test_the_utility_teacher_takes_the_utility_candidate_and_a_wrong_teacher_is_named():
-    from dmarl_agent.policy import act_frontier_batch
-
     cfg = EnvConfig(grid_size=20, num_agents=2)
     env = BatchEnv(cfg, 1, autoreset=False)
     obs = env.reset(maps=[random_maps(5, 1, 20)[0]], starts=[np.array([[3, 3], [16, 16]])])
@@ -381,8 +379,8 @@ def test_the_utility_teacher_takes_the_utility_candidate_and_a_wrong_teacher_is_
                                                                                  d.candidates.minpos_choice)):
         memory = FrontierMemory(2, 20, 20)
         memory.t[:] = 1  # not a comm phase
-        d = act_frontier_batch(FrontierActor(16), memory, obs, None, np.zeros(2), cfg.comm_cells, teacher=True,
-                               teacher_target=target)
+        d = Teacher(target).act(FrontierActor(16), memory, FrontierView.of_batch(obs), Draws(None, np.zeros(2)),
+                                cfg.comm_cells)
         assert d.candidates.valid[:, UTILITY_SLOT].all()
         assert (d.candidates.minpos_choice != UTILITY_SLOT).any(), "the two teachers differ here"
         np.testing.assert_array_equal(d.choices, expected(d))

@@ -129,7 +129,8 @@ def test_the_windows_of_teammates_seen_in_range_are_left_to_them_and_remembered(
 
 def test_a_teammate_arriving_in_range_is_an_input_both_agents_see_and_the_teacher_comms_on_it():
     from dmarl_agent.frontier import FrontierActor
-    from dmarl_agent.policy import act_frontier
+    from dmarl_agent.policy import Draws, FrontierView
+    from dmarl_train.teacher import Teacher
 
     grid = open_room()
     memory = FrontierMemory(2, SIZE, SIZE)
@@ -147,8 +148,8 @@ def test_a_teammate_arriving_in_range_is_an_input_both_agents_see_and_the_teache
     teacher = FrontierMemory(2, SIZE, SIZE)
     comms = []
     for trans in (far, near, near):
-        d = act_frontier(FrontierActor(16), teacher, np.repeat(grid, 2, 0), trans, me, mask, None, np.zeros(2),
-                         10.0, teacher=True, teacher_target="utility", teacher_comm_period=0)
+        view = FrontierView(np.repeat(grid, 2, 0), trans, me, mask)
+        d = Teacher("utility", comm_period=0).act(FrontierActor(16), teacher, view, Draws(None, np.zeros(2)), 10.0)
         comms.append((d.actions == COMM).tolist())
     assert comms == [[False, False], [True, True], [False, False]], "comm on arrival only"
     with pytest.raises(ValueError, match="--teacher-comm-period must be 0"):

@@ -299,12 +299,13 @@ def test_minpos_gain_leaves_a_small_pocket_for_a_large_unknown_area():
     # like minpos-gain, the warm start's teacher (MinPos over the same candidates, same planner) west like MinPos
     from dmarl_agent.frontier import PREFERENCE_NAMES, FrontierActor
     from dmarl_agent.policy import FrontierPolicy
+    from dmarl_train.teacher import Teacher, TeacherPolicy
 
     actor = FrontierActor(16)
     with torch.no_grad():
         actor.preference[PREFERENCE_NAMES.index("is_utility_pick")] = 2.0  # +10 logits on the utility pick
     for teacher, expected in ((True, 6), (False, 2)):
-        policy = FrontierPolicy(actor, cfg, mode="greedy", teacher=teacher)
+        policy = TeacherPolicy(Teacher(), cfg, actor) if teacher else FrontierPolicy(actor, cfg, mode="greedy")
         policy.reset(env)
         moves[f"frontier, teacher={teacher}"] = int(policy.act(obs)[0, 0])
         assert moves[f"frontier, teacher={teacher}"] == expected, moves

@@ -32,22 +32,25 @@ HOLD_CHOICE = NUM_CHOICES  # not a choice of the actor: the agent keeps going to
 
 @dataclass(frozen=True)
 class CandidateRules:
-    """How a frontier model's agents build their candidates from what they know, recorded in its config.json (a
-    model keeps its rules when deployed; the defaults are those of every model trained before a rule existed)."""
+    """How a frontier model's agents build their candidates from what they know and how long they hold a target,
+    recorded in its config.json (a model keeps its rules when deployed; the defaults are those of a model trained
+    before a rule existed)."""
 
     ghost_steps: int = 0  # > 0: a teammate that left range is simulated this many steps; its cells are left to it
     random_ties: bool = False  # the utility candidate breaks ties at random (the planner's uniform), not lowest index
     mate_windows: bool = False  # the sensing window of a teammate seen in range counts as known to the team
+    hold_steps: int = 0  # > 0: a chosen target is kept until reached, no longer a frontier, or this many steps
 
     def __post_init__(self) -> None:
-        if self.ghost_steps < 0:
-            raise ValueError(f"ghost_steps must be >= 0, got {self.ghost_steps}")
+        for name in ("ghost_steps", "hold_steps"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
     @classmethod
     def from_meta(cls, meta: dict) -> CandidateRules:
         """The rules a model folder's config.json records (absent keys: the defaults)."""
         return cls(int(meta.get("ghost_steps", 0)), bool(meta.get("random_ties", False)),
-                   bool(meta.get("mate_windows", False)))
+                   bool(meta.get("mate_windows", False)), int(meta.get("hold_steps", 0)))
 
     def as_meta(self) -> dict:
         return asdict(self)

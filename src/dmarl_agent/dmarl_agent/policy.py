@@ -23,7 +23,6 @@ from .checkpoint import load_model
 from .features import ObsLayout, actor_features
 from .frontier import (
     COMM_CHOICE,
-    COMM_PHASES,
     HOLD_CHOICE,
     MAX_CANDIDATES,
     Candidates,
@@ -34,7 +33,7 @@ from .frontier import (
     choices_to_actions,
     held_targets,
 )
-from .frontier_layout import DEFAULT_RULES, STAY_CHOICE, UTILITY_SLOT, CandidateRules
+from .frontier_layout import DEFAULT_RULES, STAY_CHOICE, CandidateRules
 from .networks import Actor
 
 EVAL_MODES = ("sample", "greedy")
@@ -188,57 +187,93 @@ class LearnedPolicy(_PolicyBase):
                        self.cfg.num_agents).actions[0])
 
 
+@dataclass(frozen=True)
+class FrontierView:
+    """What M agent rows see for one decision: their global and transmission maps (M, H, W), cells [y, x]
+    (M, 2) and action masks (M, 10)."""
+
+    global_map: np.ndarray
+    trans: np.ndarray
+    position: np.ndarray
+    action_mask: np.ndarray
+
+    @classmethod
+    def of_batch(cls, obs: BatchObs) -> FrontierView:
+        """Every agent of every world of a BatchObs, agent rows world-major (row b * N + k)."""
+        M = obs.position.shape[0] * obs.position.shape[1]
+        maps = obs.maps.reshape(M, 3, *obs.maps.shape[-2:])
+        return cls(maps[:, 1], maps[:, 2], obs.position.reshape(M, 2), obs.action_mask.reshape(M, -1))
+
+
+@dataclass(frozen=True)
+class Draws:
+    """The uniforms of one decision, per row: `choice` samples the actor's choice (None: argmax); `move` the
+    planner's random move after a failed one and, where the rules say so, the utility candidate's tie-break."""
+
+    choice: np.ndarray | None
+    move: np.ndarray
+
+
+@dataclass
+class FrontierOptions:
+    """What M agents may choose this step: the candidates, the choice mask, the actor's log-probabilities."""
+
+    candidates: Candidates
+    mask: torch.Tensor  # (M, NUM_CHOICES) bool
+    log_probs: torch.Tensor  # (M, NUM_CHOICES)
+    comm_allowed: np.ndarray  # (M,) bool
+
+
 @dataclass
 class FrontierDecision:
     actions: np.ndarray  # (M,) primitive actions sent to the world
-    choices: np.ndarray  # (M,) chosen slot: a candidate index, STAY_CHOICE or COMM_CHOICE
+    choices: np.ndarray  # (M,) chosen slot: a candidate index, STAY_CHOICE, COMM_CHOICE or HOLD_CHOICE
     candidates: Candidates
     mask: torch.Tensor  # (M, NUM_CHOICES) bool
     log_prob: torch.Tensor  # (M,) log pi(choice | o)
 
 
 @torch.no_grad()
-def act_frontier(actor: FrontierActor, memory: FrontierMemory, global_map: np.ndarray, trans: np.ndarray,
-                 position: np.ndarray, action_mask: np.ndarray, uniforms: np.ndarray | None, move_uniforms: np.ndarray,
-                 comm_cells: float, teacher: bool = False, allow_comm: bool = True,
-                 preference: torch.Tensor | None = None, hold_steps: int = 0,
-                 teacher_comm_period: int = COMM_PHASES, teacher_target: str = "minpos") -> FrontierDecision:
-    """M agents choose a frontier target, stay or comm, and the planner turns it into a primitive action.
-    global_map, trans: (M, H, W); position: (M, 2); action_mask: (M, 10); uniforms: (M,) for the choice (argmax when
-    None); move_uniforms: (M,) for the planner's random move after a failed one (and the utility candidate's
-    tie-break, where the memory breaks ties at random). `teacher`: take MinPos's target (or with
-    teacher_target="utility" the utility candidate) and the heuristics' comm rule (every `teacher_comm_period`
-    steps, COMM_PHASES by default, when a teammate is in range; 0: when a teammate arrives in range) instead of
-    the actor's choice, for the imitation warm start. `allow_comm=False` masks comm out (an ablation).
-    `preference`: (M, F+2) per-row preference terms in place of the actor's own (`FrontierActor`). `hold_steps` >
-    0: a chosen target is kept (HOLD_CHOICE) until it is reached, is no longer a frontier cell, or hold_steps steps
-    have passed; comm stays the actor's choice at every step (a held target survives a comm). Records the choice in
-    `memory`."""
-    comm_allowed = np.asarray(action_mask[:, COMM]).astype(bool) & allow_comm
-    cand = candidates(global_map, trans, position, memory, comm_allowed, comm_cells, move_uniforms)
+def frontier_options(actor: FrontierActor, memory: FrontierMemory, view: FrontierView, draws: Draws,
+                     comm_cells: float, allow_comm: bool = True,
+                     preference: torch.Tensor | None = None) -> FrontierOptions:
+    """The candidates of each row's own map (by the memory's rules) and the actor's distribution over them.
+    `allow_comm=False` masks comm out (an ablation); `preference`: (M, F+2) per-row preference terms in place of
+    the actor's own (`FrontierActor`)."""
+    comm_allowed = np.asarray(view.action_mask[:, COMM]).astype(bool) & allow_comm
+    cand = candidates(view.global_map, view.trans, view.position, memory, comm_allowed, comm_cells, draws.move)
     mask = choice_mask(cand, comm_allowed)
     logits = actor(cand.features, cand.context, mask, preference)
-    log_probs = torch.log_softmax(logits, -1)
-    if teacher:
-        if teacher_target == "utility":
-            choices = np.where(cand.valid[:, UTILITY_SLOT].numpy(), UTILITY_SLOT, STAY_CHOICE)
-        else:
-            choices = cand.minpos_choice.copy()
-            choices[~cand.valid.any(1).numpy()] = STAY_CHOICE
-        due = cand.arrived if teacher_comm_period == 0 else memory.t % teacher_comm_period == 0
-        choices[comm_allowed & due] = COMM_CHOICE
-    else:
-        choices = choose(log_probs.exp().double().numpy(), uniforms)
-    choices = choices.astype(np.int64)
-    if hold_steps > 0 and not teacher:
-        choices = hold_or_choose(cand, memory, position, choices, hold_steps)
-    actions = choices_to_actions(cand, choices, position, action_mask, memory.collided(position), move_uniforms,
-                                 memory.target)
-    memory.remember(actions, position, (global_map == UNKNOWN).reshape(len(position), -1).sum(1))
+    return FrontierOptions(cand, mask, torch.log_softmax(logits, -1), comm_allowed)
+
+
+@torch.no_grad()
+def act_frontier(actor: FrontierActor, memory: FrontierMemory, view: FrontierView, draws: Draws,
+                 comm_cells: float, allow_comm: bool = True,
+                 preference: torch.Tensor | None = None) -> FrontierDecision:
+    """M agents choose a frontier target, stay or comm by the actor (sampled with `draws.choice`, argmax when
+    None), and the planner turns it into a primitive action. With `memory.rules.hold_steps` > 0 a chosen target
+    is kept (HOLD_CHOICE) until it is reached, is no longer a frontier cell, or hold_steps steps have passed; comm
+    stays the actor's choice at every step (a held target survives a comm). Records the choice in `memory`."""
+    options = frontier_options(actor, memory, view, draws, comm_cells, allow_comm, preference)
+    choices = choose(options.log_probs.exp().double().numpy(), draws.choice).astype(np.int64)
+    if memory.rules.hold_steps > 0:
+        choices = hold_or_choose(options.candidates, memory, view.position, choices, memory.rules.hold_steps)
+    return carry_out(options, choices, memory, view, draws)
+
+
+def carry_out(options: FrontierOptions, choices: np.ndarray, memory: FrontierMemory, view: FrontierView,
+              draws: Draws) -> FrontierDecision:
+    """The planner's primitive action for each row's choice, recorded in `memory`, with the choice's
+    log-probability under the actor (a held target: no draw, 0)."""
+    cand = options.candidates
+    actions = choices_to_actions(cand, choices, view.position, view.action_mask, memory.collided(view.position),
+                                 draws.move, memory.target)
+    memory.remember(actions, view.position, (view.global_map == UNKNOWN).reshape(len(view.position), -1).sum(1))
     held = torch.from_numpy(choices == HOLD_CHOICE)
     taken = torch.from_numpy(np.where(choices == HOLD_CHOICE, STAY_CHOICE, choices))
-    log_prob = torch.where(held, 0.0, log_probs.gather(1, taken[:, None]).squeeze(1))  # a held target: no draw
-    return FrontierDecision(actions, choices, cand, mask, log_prob)
+    log_prob = torch.where(held, 0.0, options.log_probs.gather(1, taken[:, None]).squeeze(1))
+    return FrontierDecision(actions, choices, cand, options.mask, log_prob)
 
 
 def hold_or_choose(cand: Candidates, memory: FrontierMemory, position: np.ndarray, choices: np.ndarray,
@@ -256,28 +291,15 @@ def hold_or_choose(cand: Candidates, memory: FrontierMemory, position: np.ndarra
     return np.where(keep, HOLD_CHOICE, choices)
 
 
-def act_frontier_batch(actor: FrontierActor, memory: FrontierMemory, obs: BatchObs, uniforms: np.ndarray | None,
-                       move_uniforms: np.ndarray, comm_cells: float, **options) -> FrontierDecision:
-    """`act_frontier` for every agent of every world of a BatchObs, agent rows world-major (row b * N + k);
-    `options` as act_frontier's (teacher, allow_comm, preference)."""
-    M = obs.position.shape[0] * obs.position.shape[1]
-    maps = obs.maps.reshape(M, 3, *obs.maps.shape[-2:])
-    return act_frontier(actor, memory, maps[:, 1], maps[:, 2], obs.position.reshape(M, 2),
-                        obs.action_mask.reshape(M, -1), uniforms, move_uniforms, comm_cells, **options)
-
-
 class FrontierPolicy(_PolicyBase):
     """A DeployedPolicy with one shared actor over frontier targets, for every agent of any team and map size.
     Agent k of world b draws two uniforms a step from its own stream (choice, planner)."""
 
     def __init__(self, actor: FrontierActor, cfg: EnvConfig, name: str = "frontier", mode: str = "sample",
-                 seed: int = 0, teacher: bool = False, allow_comm: bool = True, hold_steps: int = 0,
-                 rules: CandidateRules = DEFAULT_RULES):
+                 seed: int = 0, allow_comm: bool = True, rules: CandidateRules = DEFAULT_RULES):
         super().__init__(cfg, name, mode, seed)
         self.actor = actor
-        self.hold_steps = hold_steps  # > 0: a chosen target lasts up to this many steps (`act_frontier`)
-        self.rules = rules  # how the candidates are built (ghosts, random ties, teammates' windows): `FrontierMemory`
-        self.teacher = teacher  # act as the imitation teacher (MinPos over the candidates), not the actor
+        self.rules = rules  # how the candidates are built and how long a target is held: `FrontierMemory`
         self.allow_comm = allow_comm  # False: comm is never chosen (the ablation of docs/results_discussion.md)
 
     def reset(self, env: Worlds) -> None:
@@ -286,13 +308,17 @@ class FrontierPolicy(_PolicyBase):
         self.memory = FrontierMemory(B * N, env.height, env.width, self.rules)
         self.rngs = [self.agent_rng(b, k) for b in range(B) for k in range(N)]
 
+    def draws(self) -> Draws:
+        """This step's uniforms of every agent row: two from each agent's own stream (choice, planner)."""
+        u = np.array([r.random(2) for r in self.rngs])
+        return Draws(None if self.mode == "greedy" else u[:, 0], u[:, 1])
+
+    def decide(self, view: FrontierView, draws: Draws) -> FrontierDecision:
+        return act_frontier(self.actor, self.memory, view, draws, self.env.cfg.comm_cells, self.allow_comm)
+
     def act(self, obs: BatchObs) -> np.ndarray:
         B, N = obs.position.shape[:2]
-        u = np.array([r.random(2) for r in self.rngs])  # (B*N, 2): choice, planner
-        d = act_frontier_batch(self.actor, self.memory, obs, None if self.mode == "greedy" else u[:, 0], u[:, 1],
-                               self.env.cfg.comm_cells, teacher=self.teacher, allow_comm=self.allow_comm,
-                               hold_steps=self.hold_steps)
-        return d.actions.reshape(B, N)
+        return self.decide(FrontierView.of_batch(obs), self.draws()).actions.reshape(B, N)
 
     def observe(self, info: dict) -> None:
         pass
@@ -311,9 +337,9 @@ class FrontierPolicy(_PolicyBase):
     def decide_one(self, k: int, memory: FrontierMemory, local: np.ndarray, global_map: np.ndarray,
                    trans: np.ndarray, position: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> int:
         u = rng.random(2)  # two uniforms a step, as `act` draws them
-        return int(act_frontier(self.actor, memory, global_map[None], trans[None], position[None], mask[None],
-                                None if self.mode == "greedy" else u[:1], u[1:], self.cfg.comm_cells,
-                                allow_comm=self.allow_comm, hold_steps=self.hold_steps).actions[0])
+        view = FrontierView(global_map[None], trans[None], position[None], mask[None])
+        draws = Draws(None if self.mode == "greedy" else u[:1], u[1:])
+        return int(act_frontier(self.actor, memory, view, draws, self.cfg.comm_cells, self.allow_comm).actions[0])
 
 
 def load_policy(model_dir: str | Path, env_cfg: EnvConfig | None = None, seed: int = 0,
@@ -328,8 +354,7 @@ def load_policy(model_dir: str | Path, env_cfg: EnvConfig | None = None, seed: i
         cfg = env_cfg or EnvConfig.from_dict(meta["env"])
         assert isinstance(actors[0], FrontierActor)  # load_model built it from the frontier layout
         policy = FrontierPolicy(actors[0], cfg, name=str(model_dir), mode=mode or meta.get("eval_mode", "greedy"),
-                                seed=seed, hold_steps=int(meta.get("hold_steps", 0)),
-                                rules=CandidateRules.from_meta(meta))
+                                seed=seed, rules=CandidateRules.from_meta(meta))
     else:
         primitive = [a for a in actors if isinstance(a, Actor)]  # load_model built one per agent
         policy = LearnedPolicy(primitive, ObsLayout(**meta["layout"]), EnvConfig.from_dict(meta["env"]),

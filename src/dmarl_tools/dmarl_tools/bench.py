@@ -183,14 +183,14 @@ def bench_frontier(num_worlds: int = 16, num_agents: int = 4, warmup_steps: int 
     """Candidate computation of the frontier policy (BFS wavefront, tiles, features) for B x N agents: one call over
     the (B*N, H, W) stack against one call per agent, and the baselines' per-agent scipy BFS alone, on the maps
     of a MinPos-driven run after `warmup_steps` steps. Figures are agent-rows per second."""
-    from dmarl_agent.frontier import FrontierActor, FrontierMemory, candidates
-    from dmarl_agent.policy import FrontierPolicy
+    from dmarl_agent.frontier import FrontierMemory, candidates
     from dmarl_sim.baselines import GridGraph
+    from dmarl_train.teacher import Teacher, TeacherPolicy
 
     cfg = EnvConfig(num_agents=num_agents)
     env = BatchEnv(cfg, num_worlds, autoreset=False)
     obs = env.reset(seed=0)
-    teacher = FrontierPolicy(FrontierActor(), cfg, mode="greedy", teacher=True)
+    teacher = TeacherPolicy(Teacher(), cfg)
     teacher.reset(env)
     for _ in range(warmup_steps):
         obs, *_ = env.step(teacher.act(obs))

@@ -20,6 +20,7 @@ from dmarl_sim.baselines import COMPARABLE_BASELINES, REFERENCE_BASELINES, Basel
 from dmarl_sim.evaluation import evaluate, public, table
 from dmarl_sim.testmaps import EVAL_SETS, STUDY_SETS, TESTSET_SIZE, MapCase, eval_set_maps, load_testset
 from dmarl_train.named_policies import native_config
+from dmarl_train.teacher import Teacher
 from dmarl_train.workers import EvalJob, LocalPool, evaluate_jobs
 
 from .compare import compare_runs
@@ -256,7 +257,7 @@ def frontier_report(models: Path = Path("models"), docs: Path = Path("docs"), ma
     groups = {"test": versus(test_cases, base, seeds, ("minpos", "minpos-gain", "frontier", "minpos-oracle"))}
     # the warm start's teacher: MinPos over the same candidates, through the same planner
     groups["test"]["teacher (MinPos over the candidates)"] = EvalJob(str(models / seeds[0]), base, test_cases,
-                                                                    world=base, options={"teacher": True})
+                                                                    world=base, teacher=Teacher())
     primitive = paper_cases(models).get(4)  # the paper's action space beside them
     if primitive is not None:
         folder = str(models / primitive)

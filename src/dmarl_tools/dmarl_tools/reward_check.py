@@ -7,13 +7,12 @@ less return, no amount of training on that case will prefer it (docs/training.md
 
 from __future__ import annotations
 
-from dmarl_agent.frontier import FrontierActor
-from dmarl_agent.policy import FrontierPolicy
 from dmarl_core.config import REWARD_CASES, EnvConfig
 from dmarl_sim.baselines import Baseline
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.rollout import Rollout
 from dmarl_train.run import training_maps
+from dmarl_train.teacher import Teacher, TeacherPolicy
 
 POLICIES = ("minpos", "minpos-gain", "frontier-teacher")
 MAP_SEED = 123  # a namespace of training_maps no shipped run used for iteration 0 (their seeds are 0-2)
@@ -21,7 +20,7 @@ MAP_SEED = 123  # a namespace of training_maps no shipped run used for iteration
 
 def _policy(name: str, cfg: EnvConfig):
     if name == "frontier-teacher":  # acts by the teacher's rule; the (untrained) actor's logits are not used
-        return FrontierPolicy(FrontierActor(), cfg, teacher=True)
+        return TeacherPolicy(Teacher(), cfg)
     return Baseline(name, seed=0)
 
 

@@ -290,4 +290,4 @@ class TrainConfig:
         from dmarl_agent.frontier_layout import CandidateRules
 
         f = self.frontier
-        return CandidateRules(f.ghost_steps, f.random_ties, f.mate_windows)
+        return CandidateRules(f.ghost_steps, f.random_ties, f.mate_windows, f.hold_steps)

@@ -7,16 +7,16 @@ update (`happo.happo_actor_updates`: a random agent order, the correction factor
 and the critic. The actor is shared, so updating for agent k moves every agent's policy; M still carries the
 ratios of the agents updated before k, as in the heterogeneous case (docs/training.md).
 
-The first `imitation_iterations` iterations are a warm start: the teacher (MinPos over the candidates, or the utility
-candidate with `teacher_target="utility"`; comm every `teacher_comm_period` steps when a teammate is in range, or
-with 0 when a teammate arrives in range) acts, and the actor learns its choices by cross-entropy while the critic
-learns the teacher's returns. Without the warm start HAPPO starts from a uniform choice of target every step, which
-only dithers. Everything after it is HAPPO on the reward case of `env`, or, with `frontier_learner="es"`,
-evolution strategies on the actor's linear preference term (`es_update`): each iteration scores antithetic
-perturbations by whole greedy episodes of the reward case on shared maps, so a change that only pays when it is
-kept for a whole episode (prefer the larger unknown area, every step) is credited as a whole. The candidates follow
-the run's `CandidateRules` (ghosts, random ties, teammates' windows), which the model records and keeps when
-deployed.
+The first `imitation_iterations` iterations are a warm start: the teacher (`teacher.Teacher`: MinPos over the
+candidates, or the utility candidate with `teacher_target="utility"`; comm every `teacher_comm_period` steps when a
+teammate is in range, or with 0 when a teammate arrives in range) acts, and the actor learns its choices by cross-
+entropy while the critic learns the teacher's returns. Without the warm start HAPPO starts from a uniform choice of
+target every step, which only dithers. Everything after it is HAPPO on the reward case of `env`, or, with
+`frontier_learner="es"`, evolution strategies on the actor's linear preference term (`es_update`): each iteration
+scores antithetic perturbations by whole greedy episodes of the reward case on shared maps, so a change that only
+pays when it is kept for a whole episode (prefer the larger unknown area, every step) is credited as a whole. The
+candidates follow the run's `CandidateRules` (ghosts, random ties, teammates' windows), which the model records and
+keeps when deployed.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ from dmarl_agent.frontier import (
     choice_mask,
 )
 from dmarl_agent.frontier_layout import CONTEXT_FEATURES, DEFAULT_RULES, STAY_CHOICE, CandidateRules
-from dmarl_agent.policy import FrontierPolicy, act_frontier_batch
+from dmarl_agent.policy import Draws, FrontierPolicy, FrontierView, act_frontier
 from dmarl_core import seeds
 from dmarl_core.actions import COMM
 from dmarl_core.observation import BatchObs
@@ -69,6 +69,7 @@ from .run import (
     validation_maps,
     write_workers,
 )
+from .teacher import Teacher
 from .train_config import TrainConfig
 from .workers import make_pool, shard_env, shard_generator, shard_network
 
@@ -159,11 +160,15 @@ def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: to
             for store, x in zip(team, (env.state(), env.pos, memory.target.reshape(B, N, 2))):
                 store.append(torch.from_numpy(x.copy()))
 
+    rule = Teacher(tc.frontier.teacher_target, tc.frontier.teacher_comm_period)
+
     def decide(obs: BatchObs, _t: int) -> np.ndarray:
         u = shard.rows(torch.rand(shard.total * N, 2, generator=gen, dtype=torch.float64), N).numpy()
-        d = act_frontier_batch(actor, memory, obs, u[:, 0], u[:, 1], env.cfg.comm_cells, teacher=teacher,
-                               hold_steps=tc.frontier.hold_steps, teacher_comm_period=tc.frontier.teacher_comm_period,
-                               teacher_target=tc.frontier.teacher_target)
+        view, draws = FrontierView.of_batch(obs), Draws(u[:, 0], u[:, 1])
+        if teacher:
+            d = rule.act(actor, memory, view, draws, env.cfg.comm_cells)
+        else:
+            d = act_frontier(actor, memory, view, draws, env.cfg.comm_cells)
         feats.append(d.candidates.features.view(B, N, MAX_CANDIDATES, -1))
         context.append(d.candidates.context.view(B, N, -1))
         masks.append(d.mask.view(B, N, -1))
@@ -213,7 +218,7 @@ def agent_samples(r: FrontierRollout, adv: torch.Tensor, k: int) -> AgentSamples
 
 
 def es_scores(env: BatchEnv, actor: FrontierActor, preferences: torch.Tensor, cases, num_maps: int,
-              gen: torch.Generator, gamma: float, hold_steps: int = 0, shard: Shard | None = None,
+              gen: torch.Generator, gamma: float, shard: Shard | None = None,
               rules: CandidateRules = DEFAULT_RULES) -> tuple[np.ndarray, np.ndarray]:
     """Whole greedy episodes of the worlds of an ES iteration (or of a shard of them): world w runs with the
     preference term preferences[w] on cases[w]. The iteration's worlds are members x `num_maps` maps, member-major,
@@ -229,8 +234,8 @@ def es_scores(env: BatchEnv, actor: FrontierActor, preferences: torch.Tensor, ca
     def decide(obs: BatchObs, _t: int) -> np.ndarray:
         per_map = torch.rand(num_maps * N, generator=gen, dtype=torch.float64)
         move_u = shard.rows(per_map.repeat(shard.total // num_maps), N).numpy()
-        d = act_frontier_batch(actor, memory, obs, None, move_u, env.cfg.comm_cells, preference=rows,
-                               hold_steps=hold_steps)
+        d = act_frontier(actor, memory, FrontierView.of_batch(obs), Draws(None, move_u), env.cfg.comm_cells,
+                         preference=rows)
         return d.actions.reshape(env.num_worlds, N)
 
     rollout = Rollout(env, decide, gamma=gamma).run()
@@ -242,7 +247,7 @@ def es_shard(cache: dict, tc: TrainConfig, cfg, weights: dict, gen_state: torch.
     """`es_scores` of one shard, in whichever process the pool runs it (`workers.ShardFn`)."""
     actor = shard_network(lambda: FrontierActor(tc.policy.hidden), weights)
     return es_scores(shard_env(cache, cfg, shard.count), actor, preferences, cases, num_maps,
-                     shard_generator(gen_state), tc.happo.gamma, tc.frontier.hold_steps, shard, tc.candidate_rules())
+                     shard_generator(gen_state), tc.happo.gamma, shard, tc.candidate_rules())
 
 
 def collect_shard(cache: dict, tc: TrainConfig, cfg, weights: dict, gen_state: torch.Tensor, cases, shard: Shard,
@@ -433,8 +438,7 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
                             "charts/worker_restarts": pool.restarts, "charts/worker_bytes_out": pool.bytes_out,
                             "charts/worker_bytes_in": pool.bytes_in})
             if (it + 1) % tc.run.eval_interval == 0 or it + 1 == iterations:
-                policy = FrontierPolicy(actor, cfg, mode="greedy", seed=0, hold_steps=tc.frontier.hold_steps,
-                                        rules=tc.candidate_rules())
+                policy = FrontierPolicy(actor, cfg, mode="greedy", seed=0, rules=tc.candidate_rules())
                 res = evaluate(policy, cfg.replace(horizon=tc.run.eval_horizon), val_cases, record=None)
                 metrics.update({"eval/robustness": res["robustness"], "eval/mean_steps": res["n_steps"]["mean"],
                                 "eval/share_comm": res["action_shares"]["comm"]})
@@ -445,8 +449,7 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
             if (it + 1) % tc.run.checkpoint_interval == 0 or it + 1 == iterations:
                 meta = model_meta(tc, FRONTIER_LAYOUT, it + 1, env_steps, wall, "greedy", action_space="frontier",
                                   team_sizes=tc.sizes("team_sizes"), grid_sizes=tc.sizes("grid_sizes"),
-                                  hold_steps=tc.frontier.hold_steps, critic=tc.policy.critic,
-                                  **tc.candidate_rules().as_meta())
+                                  critic=tc.policy.critic, **tc.candidate_rules().as_meta())
                 save_training_state(out, it, training_tensors([actor], critic, [learner_optim], critic_optim, vnorm),
                                     {"wall_clock_s": wall, "config": asdict(tc)})
                 write_model(out, [actor], critic, meta)

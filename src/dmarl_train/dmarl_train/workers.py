@@ -112,7 +112,8 @@ def shard_network(build: Callable[[], NetworkT], weights: dict) -> NetworkT:
 @dataclass
 class EvalJob:
     """One evaluation: a baseline name or a model folder, made by `make_policy(name, seed, tie_break, world)` with
-    `options` set on it (e.g. teacher=True, allow_comm=False), run in `cfg` on `cases`, keeping map `record`."""
+    `options` set on it (e.g. allow_comm=False) or, with `teacher`, the frontier model's warm-start teacher acting
+    on its candidates (`teacher.TeacherPolicy`), run in `cfg` on `cases`, keeping map `record`."""
 
     name: str
     cfg: Any  # EnvConfig of the run (horizon included)
@@ -122,11 +123,16 @@ class EvalJob:
     seed: int = 0
     tie_break: str = "random"
     options: dict = field(default_factory=dict)
+    teacher: Any = None  # a teacher.Teacher
 
     def policy(self, first_world: int = 0):
         from .named_policies import make_policy
 
         policy, _ = make_policy(self.name, self.seed, self.tie_break, self.world)
+        if self.teacher is not None:
+            from .teacher import TeacherPolicy
+
+            policy = TeacherPolicy.of(policy, self.teacher)
         for key, value in self.options.items():
             setattr(policy, key, value)
         if first_world:

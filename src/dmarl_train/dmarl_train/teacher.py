@@ -1,0 +1,62 @@
+"""The imitation warm start's teacher: a rule over the frontier candidates that the actor learns to copy first
+(MinPos's pick, or the utility candidate, the minpos-gain rule over every frontier cell), and the comm rule of the
+heuristics (every `comm_period` steps of the shared clock when a teammate is in range, or when one arrives in
+range). It is the trainer's, never the deployed agent's; `TeacherPolicy` runs it on its own for evaluation."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dmarl_agent.frontier import Candidates, FrontierActor, FrontierMemory
+from dmarl_agent.frontier_layout import COMM_CHOICE, COMM_PHASES, STAY_CHOICE, UTILITY_SLOT
+from dmarl_agent.policy import Draws, FrontierDecision, FrontierPolicy, FrontierView, carry_out, frontier_options
+from dmarl_core.config import EnvConfig
+
+from .train_config import TeacherTarget
+
+
+@dataclass(frozen=True)
+class Teacher:
+    target: TeacherTarget = "minpos"
+    """'minpos' (MinPos's pick among the candidates) or 'utility' (the utility candidate)"""
+    comm_period: int = COMM_PHASES
+    """steps of the shared clock between comm decisions (a divisor of COMM_PHASES); 0: when a teammate arrives"""
+
+    def choices(self, cand: Candidates, memory: FrontierMemory, comm_allowed: np.ndarray) -> np.ndarray:
+        """(M,) the teacher's choice per row: its target (stay where there is none), comm when due."""
+        if self.target == "utility":
+            choices = np.where(cand.valid[:, UTILITY_SLOT].numpy(), UTILITY_SLOT, STAY_CHOICE)
+        else:
+            choices = cand.minpos_choice.copy()
+            choices[~cand.valid.any(1).numpy()] = STAY_CHOICE
+        due = cand.arrived if self.comm_period == 0 else memory.t % self.comm_period == 0
+        choices[comm_allowed & due] = COMM_CHOICE
+        return choices.astype(np.int64)
+
+    def act(self, actor: FrontierActor, memory: FrontierMemory, view: FrontierView, draws: Draws,
+            comm_cells: float, allow_comm: bool = True) -> FrontierDecision:
+        """The teacher's choices carried out by the planner; the decision's log-probabilities are the actor's
+        (what imitation raises). A teacher holds no target: it chooses anew every step."""
+        options = frontier_options(actor, memory, view, draws, comm_cells, allow_comm)
+        return carry_out(options, self.choices(options.candidates, memory, options.comm_allowed), memory, view,
+                         draws)
+
+
+class TeacherPolicy(FrontierPolicy):
+    """The teacher acting on its own, as evaluation runs a policy: the candidates of a frontier policy's rules, its
+    random streams (two uniforms a step), the teacher's choices (the actor's logits are not used)."""
+
+    def __init__(self, teacher: Teacher, cfg: EnvConfig, actor: FrontierActor | None = None, **policy):
+        super().__init__(actor or FrontierActor(), cfg, **{"name": "teacher", "mode": "greedy", **policy})
+        self.teacher = teacher
+
+    @classmethod
+    def of(cls, policy: FrontierPolicy, teacher: Teacher) -> TeacherPolicy:
+        """The teacher with `policy`'s world, candidate rules, seed and actor."""
+        return cls(teacher, policy.cfg, policy.actor, name=f"{policy.name} teacher", seed=policy.seed,
+                   allow_comm=policy.allow_comm, rules=policy.rules)
+
+    def decide(self, view: FrontierView, draws: Draws) -> FrontierDecision:
+        return self.teacher.act(self.actor, self.memory, view, draws, self.env.cfg.comm_cells, self.allow_comm)
