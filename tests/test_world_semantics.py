@@ -137,3 +137,11 @@ def test_jaccard_eq16():
     a[2, 3, 3] = 1
     # pairs: (0,1) 1/3, (0,2) 0, (1,2) 0
     assert jaccard_of_local_maps(a) == pytest.approx(1 / 9)
+
+
+def test_a_world_too_large_for_memory_is_refused_before_anything_is_allocated():
+    from dmarl_core.config import ConfigError
+
+    EnvConfig(grid_size=1000)  # the largest world: 10^6 cells
+    with pytest.raises(ConfigError, match="grid_size must be at most 1000 .*got 100000"):
+        EnvConfig(grid_size=100000)  # 10^10 cells: numpy would ask for 112 GiB for the observation buffer

@@ -1,0 +1,113 @@
+"""Parts of a deployment without a launch: the lossy radio of an agent, the domains a run claims, what counts as
+a disturbed run, the radio's link messages."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+MODEL = ROOT / "models" / "case4"
+
+
+@pytest.mark.ros
+def test_lossy_radio_drops_the_stated_share_of_received_maps():
+    from rclpy.serialization import serialize_message
+    from ros_agents import agent_node, close
+
+    from dmarl_msgs_py.grid import grid_to_msg, stamp_of
+
+    with pytest.raises(ValueError, match="--drop-rate must be in"):
+        agent_node(0, drop_rate=1.5)
+    node = agent_node(0, drop_rate=0.3)
+    node.sim_step = 5  # the simulator is at step 5 (its status said so)
+    lost = 0
+    for rnd in range(3):  # the relay rounds of one step; each map arrives from 400 "senders"
+        msg = serialize_message(grid_to_msg(np.zeros((50, 50), np.int8), 0.5, stamp_of(5, rnd)))
+        for sender in range(400):
+            node._on_map(sender, msg)
+        lost += sum(grid is None for grid in node.inbox[(5, rnd)].values())
+    assert 300 <= lost <= 420  # 30 % of 1200
+    close(node)
+    r = subprocess.run([sys.executable, "-m", "dmarl_tools.cli", "launch", "--policy", str(MODEL), "--drop-rate", "2"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1 and "--drop-rate must be in [0, 1), got 2.0" in r.stderr
+
+
+def test_run_domains_keep_every_dds_port_below_the_ephemeral_range():
+    """RTPS ports (the spec's defaults, as Fast DDS uses them): 7400 + 250 x domain + offsets up to 11 + 2 x the
+    participant index. For every id the launcher claims, 50 participants on one host (a team of 48 robots, the
+    simulator and the launcher) stay below 32768."""
+    from dmarl_msgs_py import ros
+
+    ephemeral_start = int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    assert ephemeral_start >= 32768  # the machine's own range agrees with the one the ids were chosen for
+    highest = max(7400 + 250 * d + 11 + 2 * 49 for d in ros.RUN_DOMAINS)
+    assert highest < 32768 and 0 not in ros.RUN_DOMAINS
+
+
+def test_a_domain_held_by_another_ros_tool_is_never_handed_out():
+    """A process that holds an id with ROS 2's domain_coordinator, as launch_testing does: our claims skip it."""
+    from dmarl_msgs_py import ros
+
+    holder = subprocess.Popen([sys.executable, "-c", "import sys\nfrom domain_coordinator import domain_id\n"
+                               "with domain_id() as d:\n    print(d, flush=True)\n    sys.stdin.read()"],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        held = int(holder.stdout.readline())
+        claims = []
+        try:
+            while True:
+                claims.append(ros.claim_run_domain(range(held, 101)))
+        except RuntimeError as exc:
+            assert "is held by a running launch or test" in str(exc)
+        assert held not in [c.domain for c in claims]
+        assert claims or held == 100  # every id above the held one could be claimed by this process
+        for c in claims:
+            c.release()
+    finally:
+        holder.stdin.close()
+        holder.wait(timeout=10)
+    with pytest.raises(ValueError, match="outside 1..100"):
+        ros.claim_run_domain(range(150, 160))
+
+
+def test_a_run_is_disturbed_by_anything_it_rejected_missed_or_lost():
+    from dmarl_bringup.launch import disturbances
+
+    clean = {"deployed": {"rejected": {}, "missing_actions": [], "absent_steps": {}, "stale_actions": 0,
+                          "crowded_action_topics": {}}, "launch": {"died": {}}}
+    agents = {k: {"agent": k, "rejected": {}} for k in range(4)}
+    assert disturbances(clean, agents) == {}
+    late = {**clean, "deployed": {**clean["deployed"], "missing_actions": [{"agent": 2, "step": 9}],
+                                  "absent_steps": {"2": [[9, 9]]}}}
+    assert disturbances(late, agents) == {"missing_actions": 1, "absent_steps": {"2": [[9, 9]]}}
+    agents[1]["rejected"] = {"/agent_1/local_map: wrong size": 3}
+    assert disturbances(clean, agents) == {"agents_rejected": {"1": {"/agent_1/local_map: wrong size": 3}}}
+    agents[1]["rejected"], agents[2]["conflicting"] = {}, {"pose": 2}
+    steered = {**clean, "deployed": {**clean["deployed"], "conflicting_actions": {"0": 1}}}
+    assert disturbances(steered, agents) == {"conflicting_actions": {"0": 1}, "agents_conflicting": {"2": {"pose": 2}}}
+    slow_radio = {**clean, "exchanges": {"timeouts": 2}}
+    agents[2]["conflicting"] = {}
+    assert disturbances(slow_radio, agents) == {"exchange_timeouts": 2}  # partners' maps merged late or never
+
+
+def test_radio_links_round_trip_and_bad_ones_are_named():
+    import pytest
+
+    from dmarl_bringup.hosts import radio_ruleset, range_update
+    from dmarl_msgs_py import topics
+
+    assert topics.parse_links(topics.links_msg(7, [(0, 2), (1, 3)]), 4) == (7, [(0, 2), (1, 3)])
+    assert topics.parse_links(topics.links_msg(0, []), 4) == (0, [])
+    for bad in ([(2, 1)], [(0, 4)], [(0, 1), (0, 1)]):
+        with pytest.raises(ValueError, match="bad links"):
+            topics.parse_links(topics.links_msg(1, bad), 4)
+    rules = radio_ruleset(["198.18.0.11", "198.18.0.12"], [])
+    # user data (odd RTPS ports) from another robot out of range is dropped; discovery and the simulator pass
+    assert "ip saddr @robots ip saddr != @in_range udp dport & 1 == 1 counter drop" in rules
+    assert "elements = { 198.18.0.11, 198.18.0.12 }" in rules
+    assert range_update([]) == "flush set inet dmarl_radio in_range\n"
+    assert "add element inet dmarl_radio in_range { 198.18.0.12 }" in range_update(["198.18.0.12"])
