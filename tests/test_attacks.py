@@ -16,7 +16,7 @@ from std_msgs.msg import String
 
 from dmarl_agent.checkpoint import CheckpointError, read_config
 from dmarl_agent.policy import load_policy
-from dmarl_bringup.launch import launch
+from dmarl_bringup.launch import LaunchRequest, launch
 from dmarl_core.maps import MapFileError, read_map_yaml, write_map_yaml
 from dmarl_msgs_py import ros, topics
 from dmarl_msgs_py.grid import cell_to_pose, grid_to_msg, stamp_of, transmission_to_msg
@@ -65,8 +65,9 @@ def launch_beside(outsider_args: list[str], tmp_path: Path, horizon: int) -> dic
                                 stdout=subprocess.PIPE, text=True)
     assert outsider.stdout.readline().strip() == "attacking"
     try:
-        metrics = launch(MODEL, tmp_path / "run", test_map=0, domain=domain, horizon=horizon, progress=False,
-                         exchange_timeout=3.0)
+        metrics = launch(LaunchRequest(MODEL, tmp_path / "run", test_map=0, domain=domain, horizon=horizon,
+                                       progress=False,
+                                       exchange_timeout=3.0))
         assert outsider.poll() is None, f"the outsider stopped before the run ended (code {outsider.returncode})"
     finally:
         outsider.kill()

@@ -12,7 +12,7 @@ from ros_agents import agent_node, close
 from ros_domains import fresh_domain
 
 from dmarl_agent.policy import load_policy
-from dmarl_bringup.launch import launch
+from dmarl_bringup.launch import LaunchRequest, launch
 from dmarl_msgs_py import ros
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import load_testset
@@ -36,8 +36,9 @@ def deployed(tmp_path_factory):
     observer = subprocess.Popen(  # an independent rclpy process, started before the launch
         [sys.executable, str(Path(__file__).with_name("ros_peer.py")), "observe", ",".join(NODES), ",".join(WATCHED),
          "60"], env=ros.loopback_environment(domain=domain), stdout=subprocess.PIPE, text=True)
-    metrics = launch(MODEL, out / "run", test_map=0, record=out / "bag", domain=domain,
-                     horizon=HORIZON, progress=False, exchange_timeout=3.0)  # no faults here: never time out
+    # no faults here: never time out
+    metrics = launch(LaunchRequest(MODEL, out / "run", test_map=0, record=out / "bag", domain=domain,
+                                   horizon=HORIZON, progress=False, exchange_timeout=3.0))
     seen = json.loads(observer.communicate(timeout=90)[0].strip().splitlines()[-1])
     return out, metrics, seen
 
@@ -173,8 +174,8 @@ def test_a_frontier_model_deploys_for_another_team_size_and_equals_eval(tmp_path
     from dmarl_sim.testmaps import generated_case
 
     horizon, map_seed = 150, 7
-    metrics = launch(FRONTIER_MODEL, tmp_path / "run", agents=3, map_seed=map_seed, domain=fresh_domain(),
-                     horizon=horizon, progress=False, exchange_timeout=3.0)
+    metrics = launch(LaunchRequest(FRONTIER_MODEL, tmp_path / "run", agents=3, map_seed=map_seed, domain=fresh_domain(),
+                                   horizon=horizon, progress=False, exchange_timeout=3.0))
     policy = load_policy(FRONTIER_MODEL, load_policy(FRONTIER_MODEL).cfg.replace(num_agents=3))
     cfg = policy.cfg.replace(horizon=horizon)
     case = generated_case(np.random.default_rng(map_seed), cfg, f"seed_{map_seed}")
@@ -196,8 +197,9 @@ def test_a_real_map_server_map_deploys_and_equals_eval(tmp_path):
     depot.mkdir()
     for suffix in (".yaml", ".pgm"):
         shutil.copy(REAL_MAPS / f"depot{suffix}", depot / f"depot{suffix}")
-    metrics = launch(FRONTIER_MODEL, tmp_path / "run", map_file=depot / "depot.yaml", domain=fresh_domain(),
-                     horizon=300, progress=False, exchange_timeout=3.0)
+    metrics = launch(LaunchRequest(FRONTIER_MODEL, tmp_path / "run", map_file=depot / "depot.yaml",
+                                   domain=fresh_domain(),
+                                   horizon=300, progress=False, exchange_timeout=3.0))
     policy = load_policy(FRONTIER_MODEL)
     cfg = policy.cfg.replace(horizon=300)
     ref = evaluate(policy, cfg, load_map_dir(depot, cfg.num_agents, cfg))

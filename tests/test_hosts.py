@@ -19,7 +19,7 @@ from ros_domains import fresh_domain
 
 from dmarl_agent.policy import load_policy
 from dmarl_bringup import hosts
-from dmarl_bringup.launch import launch
+from dmarl_bringup.launch import LaunchRequest, launch
 from dmarl_msgs_py import ros
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import load_testset
@@ -39,8 +39,8 @@ def run_namespaces() -> list[str]:
 def hosted(tmp_path_factory):
     hosts.check_tools()  # root, ip, nft: a machine without them fails here, naming what is missing
     out = tmp_path_factory.mktemp("hosts")
-    metrics = launch(MODEL, out, test_map=0, domain=fresh_domain(), progress=False, exchange_timeout=3.0,
-                     hosts=True)
+    metrics = launch(LaunchRequest(MODEL, out, test_map=0, domain=fresh_domain(), progress=False, exchange_timeout=3.0,
+                                   hosts=True))
     return out, metrics
 
 
@@ -138,8 +138,9 @@ def test_a_link_down_for_5_s_rejoins_and_a_host_that_never_returns_is_named(tmp_
 
     faults = threading.Thread(target=radio_faults)
     faults.start()
-    metrics = launch(PRIMITIVE, out, test_map=11, domain=domain, horizon=700, progress=False, action_timeout=1.0,
-                     hosts=True)
+    metrics = launch(LaunchRequest(PRIMITIVE, out, test_map=11, domain=domain, horizon=700, progress=False,
+                                   action_timeout=1.0,
+                                   hosts=True))
     faults.join(timeout=30)
     assert {"down_at", "up_at", "back_at"} <= set(seen), seen
     absent = metrics["deployed"]["absent_steps"]

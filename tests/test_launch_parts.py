@@ -75,7 +75,7 @@ def test_a_domain_held_by_another_ros_tool_is_never_handed_out():
 
 
 def test_a_run_is_disturbed_by_anything_it_rejected_missed_or_lost():
-    from dmarl_bringup.launch import disturbances
+    from dmarl_bringup.report import disturbances
 
     clean = {"deployed": {"rejected": {}, "missing_actions": [], "absent_steps": {}, "stale_actions": 0,
                           "crowded_action_topics": {}}, "launch": {"died": {}}}

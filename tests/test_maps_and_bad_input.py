@@ -149,7 +149,7 @@ def test_cli_reports_bad_values_and_exits_nonzero(capsys):
 
 
 def test_a_place_that_cannot_be_written_is_named_before_any_work(tmp_path, capsys):
-    from dmarl_bringup.launch import LaunchError, check_launch_values
+    from dmarl_bringup.spec import LaunchError, LaunchRequest, LaunchSpec
     from dmarl_tools.cli import main
 
     blocker = tmp_path / "a_file"
@@ -160,7 +160,7 @@ def test_a_place_that_cannot_be_written_is_named_before_any_work(tmp_path, capsy
     assert "cannot write there" in capsys.readouterr().err
     model = Path(__file__).resolve().parents[1] / "models" / "case4"
     with pytest.raises(LaunchError, match="--record .*cannot write there"):
-        check_launch_values(model, tmp_path / "out", None, 0, None, None, blocker / "bag", None, 10, 0, 0.0)
+        LaunchSpec.check(LaunchRequest(model, tmp_path / "out", record=blocker / "bag", horizon=10))
 
 
 def test_a_map_file_with_a_nan_origin_is_named(tmp_path):

@@ -19,152 +19,51 @@ import signal
 import subprocess
 import sys
 import time
-from functools import partial
 from pathlib import Path
-from typing import Any
 
 import yaml
 
-from dmarl_core.config import EVAL_HORIZON, EnvConfig
-from dmarl_core.fileio import check_writable
-from dmarl_msgs_py import qos, ros, timing, topics
+from dmarl_msgs_py import ros
 from dmarl_msgs_py.exit_codes import ExitCode
-from dmarl_msgs_py.validate import parse_status
 
+from .processes import _netns_of, _spawn, _stop_after_end, _stop_all, installed_executable
+from .report import _host_record, _results_lost, _tail, _unreachable, disturbances
+from .spec import LaunchError, LaunchRequest, LaunchSpec
 from .team import SIM_NODE, NodeSpec, RunParameters, TeamArguments, nest, run_parameters, team_nodes
+from .watcher import Watcher
 
 
-class LaunchError(RuntimeError):
-    """A launch that could not run or finish; the message says which process and why."""
-
-
-def _spawn(command: list[str], log_path: Path, env: dict, cwd: Path | None = None) -> subprocess.Popen:
-    log = open(log_path, "wb")
-    return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env, cwd=cwd)
-
-
-def installed_executable(package: str) -> Path:
-    """The console script `ros2 run PACKAGE PACKAGE` starts: lib/PACKAGE/PACKAGE of the sourced colcon install
-    that holds the package (the ament index), else of this interpreter's prefix, else the one pip put beside it."""
-    candidates = []
-    try:
-        from ament_index_python.packages import get_package_prefix
-
-        candidates.append(Path(get_package_prefix(package)) / "lib" / package / package)
-    except (ImportError, LookupError, ValueError, OSError):
-        pass  # not in a sourced install (no AMENT_PREFIX_PATH, or the package is not in it)
-    candidates += [Path(sys.prefix) / "lib" / package / package, Path(sys.executable).with_name(package)]
-    for candidate in candidates:
-        if candidate.is_file() and os.access(candidate, os.X_OK):
-            return candidate
-    raise LaunchError(f"no installed executable {package} (looked at {', '.join(map(str, candidates))}): run "
-                      "scripts/setup.sh or `colcon build`")
-
-
-def check_launch_values(policy: Path, out: Path, agents: int | None, test_map: int, map_file: Path | None,
-                        map_seed: int | None, record: Path | None, domain: int | None, horizon: int, seed: int,
-                        drop_rate: float) -> tuple[dict, int | None]:
-    """Every value of a launch, checked before anything starts; (checkpoint config, the domain id the user chose
-    with --domain or ROS_DOMAIN_ID, else None)."""
-    from dmarl_sim.testmaps import TESTSET_SIZE
-
-    if not 0.0 <= drop_rate < 1.0:
-        raise LaunchError(f"--drop-rate must be in [0, 1), got {drop_rate}")
-    if seed < 0 or (map_seed is not None and map_seed < 0):
-        raise LaunchError(f"--seed and --map-seed must be >= 0, got {seed}, {map_seed}")
-    if horizon < 1:
-        raise LaunchError(f"--horizon must be >= 1, got {horizon}")
-    if map_file is None and map_seed is None and not 0 <= test_map < TESTSET_SIZE:
-        raise LaunchError(f"--test-map must be in 0..{TESTSET_SIZE - 1}, got {test_map}")
-    if map_file is not None and not map_file.is_file():
-        raise LaunchError(f"--map {map_file}: not a file")
-    if out.exists() and not out.is_dir():
-        raise LaunchError(f"--out {out} is a file; name a folder")
-    if record is not None and (record.suffix == ".mcap" or record.is_file()):
-        raise LaunchError(f"--record {record}: name a bag folder (as `ros2 bag record -o` does), not a file")
-    if record is not None and record.is_dir() and any(record.iterdir()):
-        raise LaunchError(f"--record {record}: the folder exists and is not empty; name a new bag")
-    try:  # a place that cannot be written is named now, not after the run
-        check_writable(out / "metrics.json", "--out")
-        if record is not None:
-            check_writable(record / "metadata.yaml", "--record")
-    except OSError as exc:
-        raise LaunchError(str(exc)) from None
-    try:
-        domain_id = ros.domain_id(domain) if domain is not None or os.environ.get("ROS_DOMAIN_ID") else None
-    except ValueError as exc:
-        raise LaunchError(str(exc)) from None
-    from dmarl_agent.model_folder import verify_model  # no torch: the launcher starts its nodes 2 s sooner
-
-    meta = verify_model(policy)  # every weights file whole (raises CheckpointError naming the problem)
-    n = meta["num_agents"]
-    if meta.get("action_space") == "frontier":  # one shared actor: any team size
-        if agents is not None:
-            meta = {**meta, "num_agents": agents, "env": {**meta["env"], "num_agents": agents}}
-    elif agents is not None and agents != n:
-        raise LaunchError(f"--agents {agents}: the checkpoint {policy} has actors for {n} agents "
-                          "(a frontier-selection model runs any team size)")
-    check_world(meta, test_map, map_file, map_seed, seed)
-    return meta, domain_id
-
-
-def check_world(meta: dict, test_map: int, map_file: Path | None, map_seed: int | None, seed: int) -> None:
-    """The world the simulator will build, built here first (the same function), so that a map that does not
-    load, or that has no room for the team, is named before any process starts, with the launcher's flags."""
-    from dmarl_core.config import EnvConfig
-    from dmarl_core.maps import MapFileError
-    from dmarl_sim.sim_node import choose_world
-
-    cfg = EnvConfig.from_dict(meta["env"])
-    try:
-        choose_world(cfg, test_map, str(map_file or ""), -1 if map_seed is None else map_seed, seed,
-                     report=lambda line: print(line, file=sys.stderr))
-    except MapFileError as exc:
-        raise LaunchError(f"--map {exc}") from None
-    except ValueError as exc:
-        message = str(exc).replace("num_agents=", "--agents ").replace("use map_seed or map", "use --map-seed or --map")
-        raise LaunchError(message) from None
-
-
-def launch(policy: Path, out: Path, agents: int | None = None, test_map: int = 0, map_file: Path | None = None,
-           map_seed: int | None = None, record: Path | None = None, domain: int | None = None,
-           horizon: int = EVAL_HORIZON, seed: int = 0, progress: bool = True,
-           action_timeout: float = timing.ACTION_TIMEOUT_S, drop_rate: float = 0.0,
-           exchange_timeout: float = timing.EXCHANGE_TIMEOUT_S, hosts: bool = False) -> dict:
-    """Run one deployment to its end and return its metrics (also in OUT/metrics.json). `hosts`: every node on a
-    network host of its own (`hosts.HostNetwork`), the radio range enforced by the network."""
-    from dmarl_agent.model_folder import resolve_model
-
-    policy, out = resolve_model(policy).resolve(), Path(out).resolve()  # paths a node started anywhere can use
-    meta, domain = check_launch_values(policy, out, agents, test_map, map_file, map_seed, record, domain, horizon,
-                                       seed, drop_rate)
-    n = meta["num_agents"]
+def launch(request: LaunchRequest) -> dict:
+    """Run one deployment to its end and return its metrics (also in OUT/metrics.json). `request.hosts`: every
+    node on a network host of its own (`hosts.HostNetwork`), the radio range enforced by the network."""
+    spec = LaunchSpec.check(request)
+    r, out, n = spec.request, spec.out, spec.num_agents
     # a run of its own: the domain the user chose, else a free one held for this run (two launches never meet);
     # on hosts the run's own network already keeps every other run out
-    claim = ros.claim_run_domain() if domain is None and not hosts else None
-    domain = claim.domain if claim is not None else (domain or 0)
+    claim = ros.claim_run_domain() if spec.domain is None and not r.hosts else None
+    domain = claim.domain if claim is not None else (spec.domain or 0)
     out.mkdir(parents=True, exist_ok=True)
     params = out / "params.yaml"
-    where = {} if map_file is not None else {"map_seed": map_seed} if map_seed is not None else {"test_map": test_map}
-    run = run_parameters(EnvConfig.from_dict(meta["env"]).replace(horizon=horizon), where, seed,
-                         listeners=int(record is not None),  # the recorder must hear every topic from step 0
-                         action_timeout=action_timeout, exchange_timeout=exchange_timeout, drop_rate=drop_rate,
-                         sim_out=str(out / "metrics.json"),
-                         agent_outs={k: str(out / f"agent_{k}.json") for k in range(n)}, radio=hosts)
-    nodes = team_nodes(TeamArguments(policy=str(policy), num_agents=n, map=str(map_file or ""),
+    run = run_parameters(spec.world, spec.where, r.seed,
+                         listeners=int(r.record is not None),  # the recorder must hear every topic from step 0
+                         action_timeout=r.action_timeout, exchange_timeout=r.exchange_timeout,
+                         drop_rate=r.drop_rate, sim_out=str(out / "metrics.json"),
+                         agent_outs={k: str(out / f"agent_{k}.json") for k in range(n)}, radio=r.hosts)
+    nodes = team_nodes(TeamArguments(policy=str(spec.policy), num_agents=n, map=str(r.map_file or ""),
                                      params_file=str(params)))
     from dmarl_core.fileio import atomic_write
 
     atomic_write(params, run.as_yaml().encode())
     for stale in ["metrics.json", "final.png", "hosts.json", *(f"agent_{k}.json" for k in range(n))]:
         (out / stale).unlink(missing_ok=True)
-    if hosts:
-        return _launch_on_hosts(run, nodes, out, policy, domain, n, record, progress, drop_rate, params)
+    record = None if r.record is None else Path(r.record)
+    if r.hosts:
+        return _launch_on_hosts(run, nodes, out, spec.policy, domain, n, record, r.progress, r.drop_rate, params)
     env = ros.loopback_environment(domain=domain)
     saved = dict(os.environ)
     os.environ.update(env)  # the launcher's own node
     try:
-        return _run(loopback_plan(nodes, out, env), out, n, record, domain, progress, None, drop_rate, params)
+        return _run(loopback_plan(nodes, out, env), out, n, record, domain, r.progress, None, r.drop_rate, params)
     finally:
         os.environ.clear()
         os.environ.update(saved)
@@ -416,196 +315,6 @@ def _run(plan: dict, out: Path, n: int, record: Path | None, domain: int, progre
         raise LaunchError(f"the run finished but agents failed (exit codes {failed}, missing {missing}); "
                           f"metrics are in {out / 'metrics.json'}")
     return metrics
-
-
-def _stop_after_end(watcher: Watcher, procs: dict[str, subprocess.Popen], grace: float = 10.0) -> list[str]:
-    """On hosts, where a robot waits long for a silent simulator (a radio dropout is not the end, and no message
-    may order it to stop): once each present agent has acted on the final observation (it holds the final map),
-    the launcher stops it, as an operator would. Returns the agents it stopped."""
-    final = int(watcher.status["step"])
-    present = [f"agent_{k}" for k in range(len(procs) - 1) if k not in watcher.status.get("absent", [])]
-    waiting = lambda name: procs[name].poll() is None and watcher.acted.get(name, -1) < final  # noqa: E731
-    ros.spin_until(watcher.executor, lambda: not any(waiting(name) for name in present), grace)
-    stopped = []
-    for name in present:
-        if procs[name].poll() is None and not waiting(name):
-            procs[name].send_signal(signal.SIGTERM)
-            stopped.append(name)
-    return stopped
-
-
-def _netns_of(pid: int) -> str:
-    try:
-        return os.readlink(f"/proc/{pid}/ns/net")
-    except OSError:
-        return "gone"
-
-
-def _host_record(network, radio) -> dict:
-    """What the network did: every host, what each bridge port carried, and the radio: packets dropped out of
-    range, how long each change of the links took (the launcher adds what the machine's own interfaces saw)."""
-    applied = radio.apply_s if radio is not None else []
-    return {**network.describe(), "ports": network.port_counters(),
-            "radio_dropped_packets": radio.dropped() if radio is not None else {},
-            "radio_apply_ms": {"changes": len(applied),
-                               "mean": round(1e3 * sum(applied) / len(applied), 2) if applied else None,
-                               "max": round(1e3 * max(applied), 2) if applied else None}}
-
-
-def _unreachable(metrics: dict, procs: dict) -> dict[str, str]:
-    """{agent: why} for each robot whose host was still unreachable at the end: absent to the last step."""
-    last = metrics["per_map"][0]["n_steps"] - 1
-    out = {}
-    for k, runs in metrics["deployed"]["absent_steps"].items():
-        if runs and runs[-1][1] >= last:
-            code = procs[f"agent_{k}"].returncode
-            out[k] = (f"agent {k}'s host did not answer from step {runs[-1][0]} to the end (its process exited "
-                      f"with code {code})")
-    return out
-
-
-def _results_lost(out: Path, n: int, procs: dict[str, subprocess.Popen], status: dict) -> str:
-    """What a run whose result files could not all be written (a full disk) kept and lost, with the outcome from
-    the simulator's final status, which no disk could take away."""
-    wanted = ["metrics.json", "final.png", *(f"agent_{k}.json" for k in range(n))]
-    lost = [name for name in wanted if not (out / name).exists()]
-    kept = sorted(p.name for p in out.iterdir() if p.is_file() and not p.name.startswith("."))
-    writers = [name for name, p in procs.items() if p.returncode == ExitCode.RESULT_NOT_WRITTEN]
-    shown = {**status, "coverage": round(float(status.get("coverage", 0.0)), 3)}
-    outcome = ", ".join(f"{key} {shown[key]}" for key in ("step", "coverage", "success") if key in status)
-    return (f"the run finished ({outcome or 'no final status'}) but {', '.join(writers)} could not write "
-            f"{'its' if len(writers) == 1 else 'their'} results in {out} (see the logs; a full disk?): lost "
-            f"{', '.join(lost) or 'nothing else'}; kept {', '.join(kept) or 'nothing'}")
-
-
-def disturbances(metrics: dict, agents: dict[int, dict]) -> dict[str, Any]:
-    """What disturbed a finished run, by kind ({} for a clean run): messages the simulator or an agent rejected,
-    two different messages for one role and step (an action, an observation), actions that came late or not at
-    all, partners' maps that did not come in time, agents absent for a while, a second publisher on an action
-    topic, a process that died before the end.
-    A disturbed run is reported as such (`dmarl launch` exits 3), never as a clean one."""
-    deployed = metrics["deployed"]
-    found: dict[str, Any] = {
-        "simulator_rejected": deployed["rejected"],
-        "agents_rejected": {str(k): a["rejected"] for k, a in sorted(agents.items()) if a.get("rejected")},
-        "conflicting_actions": deployed.get("conflicting_actions", {}),
-        "agents_conflicting": {str(k): a["conflicting"] for k, a in sorted(agents.items()) if a.get("conflicting")},
-        "missing_actions": len(deployed["missing_actions"]),
-        "exchange_timeouts": metrics.get("exchanges", {}).get("timeouts", 0),
-        "absent_steps": deployed["absent_steps"],
-        "stale_actions": deployed["stale_actions"],
-        "crowded_action_topics": deployed["crowded_action_topics"],
-        "died": metrics["launch"]["died"],
-        "unreachable_hosts": metrics.get("hosts", {}).get("unreachable", {}),
-    }
-    return {kind: value for kind, value in found.items() if value}
-
-
-def _tail(log: Path, lines: int = 3) -> str:
-    try:
-        text = log.read_text(errors="replace").strip().splitlines()
-    except OSError:
-        return f"see {log}"
-    return " | ".join(text[-lines:]) + f" (see {log})"
-
-
-class Watcher:
-    """The launcher's node: /exploration_status for progress and, with a recording, every topic of the run."""
-
-    def __init__(self, context, num_agents: int, record: Path | None):
-        from rclpy.node import Node
-        from std_msgs.msg import String
-
-        self.node = Node("dmarl_launch", context=context)
-        self.status: dict = {}
-        self.recorded = 0
-        self.acted: dict[str, int] = {}
-        self.recorder = None
-        self.node.create_subscription(String, topics.STATUS, self._on_status, qos.MAP)
-        if record is not None:
-            from dmarl_bringup.record import BagRecorder
-
-            self.recorder = BagRecorder(record)
-            # every topic of the run, from the one table, and every node's log lines
-            for name, topic in [*topics.run_topics(num_agents), (topics.ROSOUT.name, topics.ROSOUT)]:
-                depth = topic.qos if topic.qos in (qos.MAP, qos.ROSOUT) else qos.RECORD
-                self.node.create_subscription(topic.msg_type, name, partial(self._record, name), depth, raw=True)
-                own = [i for i in self.node.get_subscriptions_info_by_topic(name) if i.node_name == "dmarl_launch"]
-                self.recorder.add_channel(name, topic.ros_type, topic.qos, str(own[0].topic_type_hash) if own else "")
-        self.executor = ros.executor_for(self.node)
-
-    def get_logger(self):
-        return self.node.get_logger()
-
-    def follow_actions(self, num_agents: int) -> None:
-        """The newest step each agent acted on (`acted`), from its action topic."""
-        action = topics.AGENT_TOPICS["action"]
-
-        def on_action(name: str, msg) -> None:
-            try:
-                step = topics.parse_action(msg)[0]
-            except ValueError:
-                return
-            self.acted[name] = max(self.acted.get(name, -1), step)
-
-        for k in range(num_agents):
-            self.node.create_subscription(action.msg_type, action.full_name(k), partial(on_action, f"agent_{k}"),
-                                          action.qos)
-
-    def follow_radio(self, radio, num_agents: int) -> None:
-        """Put the simulator's links in force on the network as they come (`hosts.Radio`), and say so."""
-        links, applied = topics.RADIO_TOPICS[topics.RADIO_LINKS], topics.RADIO_TOPICS[topics.RADIO_APPLIED]
-        publisher = self.node.create_publisher(applied.msg_type, applied.name, applied.qos)
-
-        def on_links(msg) -> None:
-            try:
-                step, pairs = topics.parse_links(msg, num_agents)
-            except ValueError as exc:
-                self.get_logger().warning(f"ignored on {links.name}: {exc}")
-                return
-            radio.apply(pairs)
-            publisher.publish(topics.step_msg(step))
-
-        self.node.create_subscription(links.msg_type, links.name, on_links, links.qos)
-
-    def _on_status(self, msg) -> None:
-        status = parse_status(msg.data)
-        if isinstance(status.get("step"), int):
-            self.status = status
-
-    @property
-    def recording_cut(self) -> str:
-        """Why the recording stopped before the end ('' if it did not)."""
-        return self.recorder.cut if self.recorder is not None else ""
-
-    def _record(self, topic: str, data: bytes) -> None:
-        if self.recorder is not None and self.recorder.write(topic, data, time.time_ns()):
-            self.recorded += 1
-
-    def close(self) -> None:
-        if self.recorder is not None:
-            self.recorder.close()
-            if self.recorder.cut:
-                self.get_logger().error(self.recorder.cut)
-        self.node.destroy_node()
-
-
-def _stop_all(procs: dict[str, subprocess.Popen], grace: float, not_waited: tuple[str, ...] | list[str] = ()) -> None:
-    """Give each process `grace` seconds to end on its own (none to those `not_waited`), then SIGTERM, SIGKILL."""
-    end = time.monotonic() + grace
-    for name, p in procs.items():
-        while name not in not_waited and p.poll() is None and time.monotonic() < end:
-            time.sleep(0.05)
-    for p in procs.values():
-        if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-    end = time.monotonic() + 5
-    for p in procs.values():
-        try:
-            p.wait(timeout=max(0.1, end - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
 
 
 if __name__ == "__main__":

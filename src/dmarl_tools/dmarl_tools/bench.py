@@ -236,15 +236,16 @@ def bench_launch(policy, steps: int = 300, hosts: bool = False) -> dict[str, Any
     from pathlib import Path
 
     from dmarl_agent.policy import load_policy
-    from dmarl_bringup.launch import launch
+    from dmarl_bringup.launch import LaunchRequest, launch
     from dmarl_sim.evaluation import evaluate
     from dmarl_sim.testmaps import load_testset
 
     with tempfile.TemporaryDirectory() as tmp:
-        plain = launch(Path(policy), Path(tmp) / "plain", horizon=steps, progress=False)
-        hosted = launch(Path(policy), Path(tmp) / "hosts", horizon=steps, progress=False, hosts=True) if hosts else None
+        plain = launch(LaunchRequest(Path(policy), Path(tmp) / "plain", horizon=steps, progress=False))
+        hosted = launch(LaunchRequest(Path(policy), Path(tmp) / "hosts", horizon=steps, progress=False,
+                                      hosts=True)) if hosts else None
         rec = Path(tmp) / "bag"
-        metrics = launch(Path(policy), Path(tmp) / "out", horizon=steps, record=rec, progress=False)
+        metrics = launch(LaunchRequest(Path(policy), Path(tmp) / "out", horizon=steps, record=rec, progress=False))
         from mcap.reader import make_reader
 
         total, n_msgs = 0, 0
@@ -314,12 +315,13 @@ def bench_flood(policy, test_map: int = 0, flood_seconds: float = 120.0) -> dict
     import tempfile
     from pathlib import Path
 
-    from dmarl_bringup.launch import LaunchError, launch
+    from dmarl_bringup.launch import LaunchError, LaunchRequest, launch
     from dmarl_msgs_py import ros
 
     def run(out: Path, domain: int | None = None) -> dict:
         try:
-            metrics, failed = launch(Path(policy), out, test_map=test_map, domain=domain, progress=False), ""
+            metrics, failed = launch(LaunchRequest(Path(policy), out, test_map=test_map, domain=domain,
+                                                   progress=False)), ""
         except LaunchError as exc:  # a run that finished with agents that failed still has its files
             if not (out / "metrics.json").exists():
                 raise

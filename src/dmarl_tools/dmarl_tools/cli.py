@@ -409,12 +409,13 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_launch(args: argparse.Namespace) -> int:
     from dmarl_agent.model_folder import CheckpointError
     from dmarl_bringup.hosts import HostsError
-    from dmarl_bringup.launch import LaunchError, launch
+    from dmarl_bringup.launch import LaunchError, LaunchRequest, launch
 
     try:
-        metrics = launch(args.policy, args.out, agents=args.agents, test_map=args.test_map, map_file=args.map,
-                         map_seed=args.map_seed, record=args.record, domain=args.domain, horizon=args.horizon,
-                         seed=args.seed, drop_rate=args.drop_rate, hosts=args.hosts)
+        metrics = launch(LaunchRequest(args.policy, args.out, agents=args.agents, test_map=args.test_map,
+                                       map_file=args.map, map_seed=args.map_seed, record=args.record,
+                                       domain=args.domain, horizon=args.horizon, seed=args.seed,
+                                       drop_rate=args.drop_rate, hosts=args.hosts))
     except (LaunchError, CheckpointError, HostsError) as exc:
         print(f"dmarl launch: error: {exc}", file=sys.stderr)
         return ExitCode.FAILED

@@ -9,7 +9,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from dmarl_bringup.launch import launch
+from dmarl_bringup.launch import LaunchRequest, launch
 from dmarl_core.config import EVAL_HORIZON
 from dmarl_core.fileio import atomic_write, atomic_write_json
 from dmarl_sim.metrics import summarize
@@ -198,7 +198,8 @@ def degradation(policy: Path, rates: list[float], maps: int, horizon: int = EVAL
         per_map, lost, received = [], 0, 0
         for m in range(maps):
             with tempfile.TemporaryDirectory() as tmp:
-                metrics = launch(policy, Path(tmp), test_map=m, horizon=horizon, progress=False, drop_rate=rate)
+                metrics = launch(LaunchRequest(policy, Path(tmp), test_map=m, horizon=horizon, progress=False,
+                                               drop_rate=rate))
             per_map.append(metrics["per_map"][0])
             lost += metrics["exchanges"]["lost"]
             received += metrics["exchanges"]["received"]

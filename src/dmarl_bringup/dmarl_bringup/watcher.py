@@ -1,0 +1,93 @@
+"""The launcher's own node: it follows /exploration_status (and, on hosts, the actions and the radio's links)
+for the run's progress and end, and with --record writes every topic of the run to a rosbag2 MCAP bag."""
+
+
+from __future__ import annotations
+
+import time
+from functools import partial
+from pathlib import Path
+
+from dmarl_msgs_py import qos, ros, topics
+from dmarl_msgs_py.validate import parse_status
+
+
+class Watcher:
+    """The launcher's node: /exploration_status for progress and, with a recording, every topic of the run."""
+
+    def __init__(self, context, num_agents: int, record: Path | None):
+        from rclpy.node import Node
+        from std_msgs.msg import String
+
+        self.node = Node("dmarl_launch", context=context)
+        self.status: dict = {}
+        self.recorded = 0
+        self.acted: dict[str, int] = {}
+        self.recorder = None
+        self.node.create_subscription(String, topics.STATUS, self._on_status, qos.MAP)
+        if record is not None:
+            from dmarl_bringup.record import BagRecorder
+
+            self.recorder = BagRecorder(record)
+            # every topic of the run, from the one table, and every node's log lines
+            for name, topic in [*topics.run_topics(num_agents), (topics.ROSOUT.name, topics.ROSOUT)]:
+                depth = topic.qos if topic.qos in (qos.MAP, qos.ROSOUT) else qos.RECORD
+                self.node.create_subscription(topic.msg_type, name, partial(self._record, name), depth, raw=True)
+                own = [i for i in self.node.get_subscriptions_info_by_topic(name) if i.node_name == "dmarl_launch"]
+                self.recorder.add_channel(name, topic.ros_type, topic.qos, str(own[0].topic_type_hash) if own else "")
+        self.executor = ros.executor_for(self.node)
+
+    def get_logger(self):
+        return self.node.get_logger()
+
+    def follow_actions(self, num_agents: int) -> None:
+        """The newest step each agent acted on (`acted`), from its action topic."""
+        action = topics.AGENT_TOPICS["action"]
+
+        def on_action(name: str, msg) -> None:
+            try:
+                step = topics.parse_action(msg)[0]
+            except ValueError:
+                return
+            self.acted[name] = max(self.acted.get(name, -1), step)
+
+        for k in range(num_agents):
+            self.node.create_subscription(action.msg_type, action.full_name(k), partial(on_action, f"agent_{k}"),
+                                          action.qos)
+
+    def follow_radio(self, radio, num_agents: int) -> None:
+        """Put the simulator's links in force on the network as they come (`hosts.Radio`), and say so."""
+        links, applied = topics.RADIO_TOPICS[topics.RADIO_LINKS], topics.RADIO_TOPICS[topics.RADIO_APPLIED]
+        publisher = self.node.create_publisher(applied.msg_type, applied.name, applied.qos)
+
+        def on_links(msg) -> None:
+            try:
+                step, pairs = topics.parse_links(msg, num_agents)
+            except ValueError as exc:
+                self.get_logger().warning(f"ignored on {links.name}: {exc}")
+                return
+            radio.apply(pairs)
+            publisher.publish(topics.step_msg(step))
+
+        self.node.create_subscription(links.msg_type, links.name, on_links, links.qos)
+
+    def _on_status(self, msg) -> None:
+        status = parse_status(msg.data)
+        if isinstance(status.get("step"), int):
+            self.status = status
+
+    @property
+    def recording_cut(self) -> str:
+        """Why the recording stopped before the end ('' if it did not)."""
+        return self.recorder.cut if self.recorder is not None else ""
+
+    def _record(self, topic: str, data: bytes) -> None:
+        if self.recorder is not None and self.recorder.write(topic, data, time.time_ns()):
+            self.recorded += 1
+
+    def close(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close()
+            if self.recorder.cut:
+                self.get_logger().error(self.recorder.cut)
+        self.node.destroy_node()
