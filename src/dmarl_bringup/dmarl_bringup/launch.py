@@ -24,11 +24,10 @@ from pathlib import Path
 import yaml
 
 from dmarl_msgs_py import ros
-from dmarl_msgs_py.exit_codes import ExitCode
 
 from .processes import _netns_of, _spawn, _stop_after_end, _stop_all, installed_executable
-from .report import _host_record, _results_lost, _tail, _unreachable, disturbances
-from .spec import LaunchError, LaunchRequest, LaunchSpec
+from .report import RunOutcome, _host_record, _tail, finish
+from .spec import LaunchError, LaunchRequest, LaunchSpec, RunContext
 from .team import SIM_NODE, NodeSpec, RunParameters, TeamArguments, nest, run_parameters, team_nodes
 from .watcher import Watcher
 
@@ -56,14 +55,14 @@ def launch(request: LaunchRequest) -> dict:
     atomic_write(params, run.as_yaml().encode())
     for stale in ["metrics.json", "final.png", "hosts.json", *(f"agent_{k}.json" for k in range(n))]:
         (out / stale).unlink(missing_ok=True)
-    record = None if r.record is None else Path(r.record)
+    ctx = RunContext(out, n, None if r.record is None else Path(r.record), domain, r.progress, r.drop_rate, params)
     if r.hosts:
-        return _launch_on_hosts(run, nodes, out, spec.policy, domain, n, record, r.progress, r.drop_rate, params)
+        return _launch_on_hosts(run, nodes, ctx, spec.policy)
     env = ros.loopback_environment(domain=domain)
     saved = dict(os.environ)
     os.environ.update(env)  # the launcher's own node
     try:
-        return _run(loopback_plan(nodes, out, env), out, n, record, domain, r.progress, None, r.drop_rate, params)
+        return _run(loopback_plan(nodes, out, env), ctx)
     finally:
         os.environ.clear()
         os.environ.update(saved)
@@ -71,14 +70,14 @@ def launch(request: LaunchRequest) -> dict:
             claim.release()
 
 
-def _launch_on_hosts(run: RunParameters, nodes: list[NodeSpec], out: Path, policy: Path, domain: int, n: int,
-                     record: Path | None, progress: bool, drop_rate: float, params: Path) -> dict:
+def _launch_on_hosts(run: RunParameters, nodes: list[NodeSpec], ctx: RunContext, policy: Path) -> dict:
     """Build the hosts, run the launcher's own node (progress, radio, recorder) as a station process on the
     simulator's host, and remove every namespace at the end, whatever happened. This process does no DDS: a
     participant remembers the interfaces of the namespace where its process first used DDS."""
     from . import hosts as hostnet
 
-    network, plan, env = _host_plan(run, nodes, out, policy, domain)
+    out = ctx.out
+    network, plan, env = _host_plan(run, nodes, out, policy, ctx.domain)
     station = out / "hosts" / hostnet.SIM / "station.json"
     result = station.with_name("station_result.json")
     result.unlink(missing_ok=True)
@@ -88,9 +87,10 @@ def _launch_on_hosts(run: RunParameters, nodes: list[NodeSpec], out: Path, polic
         profiles = {k: e["FASTRTPS_DEFAULT_PROFILES_FILE"] for k, (_c, _log, _cwd, e) in plan.items()}
         station.write_text(json.dumps({"plan": {k: [c, str(log), str(cwd), profiles[k]]
                                                 for k, (c, log, cwd, _e) in plan.items()},
-                                       "out": str(out), "num_agents": n, "run_id": network.run_id,
-                                       "record": str(record) if record is not None else None, "domain": domain,
-                                       "progress": progress, "drop_rate": drop_rate, "params": str(params)}))
+                                       "out": str(out), "num_agents": ctx.num_agents, "run_id": network.run_id,
+                                       "record": str(ctx.record) if ctx.record is not None else None,
+                                       "domain": ctx.domain, "progress": ctx.progress, "drop_rate": ctx.drop_rate,
+                                       "params": str(ctx.params)}))
         before = hostnet.machine_counters()
         child = subprocess.Popen([*network.exec_prefix(hostnet.SIM), sys.executable, "-m", "dmarl_bringup.launch",
                                   str(station)], env=env)
@@ -130,8 +130,9 @@ def station_main(station: Path) -> int:
     network = hostnet.HostNetwork(spec["num_agents"], run_id=spec["run_id"])
     result = Path(station).with_name("station_result.json")
     try:
-        _run(plan, Path(spec["out"]), spec["num_agents"], Path(spec["record"]) if spec["record"] else None,
-             spec["domain"], spec["progress"], network, spec["drop_rate"], Path(spec["params"]))
+        ctx = RunContext(Path(spec["out"]), spec["num_agents"], Path(spec["record"]) if spec["record"] else None,
+                         spec["domain"], spec["progress"], spec["drop_rate"], Path(spec["params"]))
+        _run(plan, ctx, network)
     except LaunchError as exc:
         result.write_text(json.dumps({"error": str(exc)}))
         return 1
@@ -212,109 +213,72 @@ def _gather(out: Path, network, n: int) -> None:
                 shutil.copyfile(folder / name, out / name)
 
 
-def _run(plan: dict, out: Path, n: int, record: Path | None, domain: int, progress: bool, network,
-         drop_rate: float, params: Path) -> dict:
-    """Start the processes of `plan`, follow the run to its end, stop them, and return the metrics."""
+def _run(plan: dict, ctx: RunContext, network=None) -> dict:
+    """Start the processes of `plan`, follow the run to its end, stop them, and return the metrics (the run's
+    report, `report.finish`)."""
     stopper = ros.Stopper().install()
-    context = ros.init(["dmarl_launch"], domain)
-    watcher = Watcher(context, n, record)
+    context = ros.init(["dmarl_launch"], ctx.domain)
+    watcher = Watcher(context, ctx.num_agents, ctx.record)
+    outcome = RunOutcome(start=time.monotonic())
     radio = None
     if network is not None:
         from . import hosts as hostnet
 
         radio = hostnet.Radio(network)
-        watcher.follow_radio(radio, n)
-        watcher.follow_actions(n)
-    procs = {}
-    stopped_after_end: list[str] = []
-    process_netns: dict[str, str] = {}
-    died: dict[str, int] = {}
-    start = time.monotonic()
-    shown = -1
-    tty = sys.stderr.isatty()
+        watcher.follow_radio(radio, ctx.num_agents)
+        watcher.follow_actions(ctx.num_agents)
     try:
         for name, (command, log, cwd, env) in plan.items():
-            procs[name] = _spawn(command, log, env, cwd)
-        while procs["sim"].poll() is None and not stopper.stopping:
-            watcher.executor.spin_once(timeout_sec=0.1)
-            status = watcher.status
-            for name, p in procs.items():
-                if name != "sim" and p.poll() not in (None, 0) and name not in died and not status.get("done"):
-                    died[name] = p.returncode
-                    watcher.get_logger().warning(f"{name} exited with code {p.returncode} at step "
-                                                 f"{status.get('step')}: {_tail(plan[name][1])}")
-            step = status.get("step", -1)
-            if network is not None and not process_netns and step >= 0:  # every node runs by now: where is each
-                process_netns = {name: _netns_of(p.pid) for name, p in procs.items()}
-            if progress and step != shown and (tty or step % 50 == 0 or status.get("done")):
-                shown = step
-                recorded = f"  recorded {watcher.recorded}" if record is not None else ""
-                line = (f"step {step:4d}  coverage {float(status.get('coverage', 0)):.3f}{recorded}  "
-                        f"{time.monotonic() - start:5.1f} s")
-                sys.stderr.write(f"\r{line} " if tty else line + "\n")
-                sys.stderr.flush()
+            outcome.procs[name] = _spawn(command, log, env, cwd)
+        _follow(plan, ctx, watcher, stopper, outcome, hosts=network is not None)
         ros.spin_until(watcher.executor, None, 0.3)  # the final status
         if network is not None and watcher.status.get("done") and not stopper.stopping:
-            stopped_after_end = _stop_after_end(watcher, procs)
+            outcome.stopped_after_end = _stop_after_end(watcher, outcome.procs)
     finally:
         gone = [f"agent_{k}" for k in watcher.status.get("absent", [])] if watcher.status.get("done") else []
-        _stop_all(procs, grace=0 if stopper.stopping else 10.0, not_waited=gone)  # absent at the end: none waited
+        # absent at the end: none waited
+        _stop_all(outcome.procs, grace=0 if stopper.stopping else 10.0, not_waited=gone)
         watcher.close()
         import rclpy
 
         rclpy.shutdown(context=context)
         stopper.restore()
-        host_record = _host_record(network, radio) if network is not None else None
+        outcome.host_record = _host_record(network, radio) if network is not None else None
         if radio is not None:
             radio.close()
         if network is not None:
-            _gather(out, network, n)
-    if progress:
+            _gather(ctx.out, network, ctx.num_agents)
+    if ctx.progress:
         sys.stderr.write("\n")
-    if stopper.stopping:
-        kept = out / "metrics.json"
-        at = json.loads(kept.read_text()).get("interrupted", {}).get("at_step") if kept.exists() else None
-        raise LaunchError("interrupted; every process was stopped" + (
-            f"; the run up to step {at} is in {kept} and final.png" if at is not None else ""))
-    if procs["sim"].returncode == ExitCode.RESULT_NOT_WRITTEN:
-        raise LaunchError(_results_lost(out, n, procs, watcher.status))
-    if procs["sim"].returncode != 0:
-        raise LaunchError(f"the simulator exited with code {procs['sim'].returncode}: {_tail(plan['sim'][1])}")
-    metrics = json.loads((out / "metrics.json").read_text())
-    agents_out = [json.loads((out / f"agent_{k}.json").read_text()) for k in range(n)
-                  if (out / f"agent_{k}.json").exists()]
-    metrics["exchanges"] = {key: sum(a["exchanges"].get(key, 0) for a in agents_out)
-                            for key in ("sent", "received", "lost", "out_of_range", "timeouts")}
-    metrics["launch"] = {"died": died, "drop_rate": drop_rate, "wall_s": round(time.monotonic() - start, 2),
-                         "domain": domain, "params": str(params),
-                         "agent_exit_codes": {k: p.returncode for k, p in procs.items() if k != "sim"},
-                         "recorded_messages": watcher.recorded,
-                         **({"stopped_after_end": stopped_after_end} if network is not None else {})}
-    if host_record is not None:
-        metrics["hosts"] = {**host_record, "process_netns": process_netns,
-                            "unreachable": _unreachable(metrics, procs)}
-    metrics["disturbed"] = disturbances(metrics, {a["agent"]: a for a in agents_out})
-    if watcher.recording_cut:
-        metrics["launch"]["recording_cut"] = watcher.recording_cut
-    from dmarl_core.fileio import atomic_write_json
+    outcome.interrupted = stopper.stopping
+    outcome.status, outcome.recorded, outcome.recording_cut = watcher.status, watcher.recorded, watcher.recording_cut
+    return finish(plan, ctx, outcome)
 
-    try:
-        atomic_write_json(out / "metrics.json", metrics)  # with the exchanges and the launch record
-    except OSError as exc:
-        raise LaunchError(f"could not add the launch record to {out / 'metrics.json'} ({exc.strerror or exc}): the "
-                          "simulator's metrics.json is kept; lost: the exchange counts, the exit codes and what "
-                          f"disturbed the run ({sorted(metrics['disturbed']) or 'nothing'})") from None
-    if any(c == ExitCode.RESULT_NOT_WRITTEN for c in metrics["launch"]["agent_exit_codes"].values()):
-        raise LaunchError(_results_lost(out, n, procs, watcher.status))
-    failed = {k: c for k, c in metrics["launch"]["agent_exit_codes"].items()
-              if c != ExitCode.OK and not (k in stopped_after_end and c == ExitCode.INTERRUPTED)}
-    missing = [f"agent_{k}.json" for k in range(n) if not (out / f"agent_{k}.json").exists()]
-    unreachable = metrics.get("hosts", {}).get("unreachable", {})  # named there; their files are gathered too
-    failed = {k: c for k, c in failed.items() if k.removeprefix("agent_") not in unreachable}
-    if failed or missing:
-        raise LaunchError(f"the run finished but agents failed (exit codes {failed}, missing {missing}); "
-                          f"metrics are in {out / 'metrics.json'}")
-    return metrics
+
+def _follow(plan: dict, ctx: RunContext, watcher: Watcher, stopper: ros.Stopper, outcome: RunOutcome,
+            hosts: bool) -> None:
+    """Follow the run until the simulator exits or a signal comes: name the agents that die, note where each
+    process runs (on hosts), show the progress."""
+    shown, tty = -1, sys.stderr.isatty()
+    procs = outcome.procs
+    while procs["sim"].poll() is None and not stopper.stopping:
+        watcher.executor.spin_once(timeout_sec=0.1)
+        status = watcher.status
+        for name, p in procs.items():
+            if name != "sim" and p.poll() not in (None, 0) and name not in outcome.died and not status.get("done"):
+                outcome.died[name] = p.returncode
+                watcher.get_logger().warning(f"{name} exited with code {p.returncode} at step "
+                                             f"{status.get('step')}: {_tail(plan[name][1])}")
+        step = status.get("step", -1)
+        if hosts and not outcome.process_netns and step >= 0:  # every node runs by now: where is each
+            outcome.process_netns = {name: _netns_of(p.pid) for name, p in procs.items()}
+        if ctx.progress and step != shown and (tty or step % 50 == 0 or status.get("done")):
+            shown = step
+            recorded = f"  recorded {watcher.recorded}" if ctx.record is not None else ""
+            line = (f"step {step:4d}  coverage {float(status.get('coverage', 0)):.3f}{recorded}  "
+                    f"{time.monotonic() - outcome.start:5.1f} s")
+            sys.stderr.write(f"\r{line} " if tty else line + "\n")
+            sys.stderr.flush()
 
 
 if __name__ == "__main__":

@@ -1,7 +1,6 @@
 """The processes of a run: the installed executables, starting them with their logs, where each one runs, and
 stopping them (on their own, then SIGTERM, then SIGKILL)."""
 
-
 from __future__ import annotations
 
 import os

@@ -1,14 +1,19 @@
 """The run's report: what disturbed it, what the hosts' network did, which processes were unreachable, which
-result files were lost, the tail of a process's log."""
-
+result files were lost, the tail of a process's log; `finish` writes it."""
 
 from __future__ import annotations
 
+import json
 import subprocess
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from dmarl_core.fileio import atomic_write_json
 from dmarl_msgs_py.exit_codes import ExitCode
+
+from .spec import LaunchError, RunContext
 
 
 def _host_record(network, radio) -> dict:
@@ -77,3 +82,69 @@ def _tail(log: Path, lines: int = 3) -> str:
     except OSError:
         return f"see {log}"
     return " | ".join(text[-lines:]) + f" (see {log})"
+
+
+@dataclass
+class RunOutcome:
+    """What the launcher saw of a run, for its report."""
+
+    start: float  # time.monotonic() when the processes were started
+    procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+    died: dict[str, int] = field(default_factory=dict)  # agents that exited before the end, with their codes
+    process_netns: dict[str, str] = field(default_factory=dict)  # on hosts: the network namespace of each process
+    stopped_after_end: list[str] = field(default_factory=list)  # on hosts: agents stopped once the run had ended
+    host_record: dict | None = None  # on hosts: what the network and the radio did
+    interrupted: bool = False  # a signal stopped the run
+    status: dict = field(default_factory=dict)  # the simulator's last /exploration_status
+    recorded: int = 0  # messages written to the bag
+    recording_cut: str = ""  # why the recording stopped early ("" if it did not)
+
+
+def finish(plan: dict, ctx: RunContext, outcome: RunOutcome) -> dict:
+    """The run's metrics: the simulator's metrics.json with the exchanges, the launch record and what disturbed
+    the run added (and written back), or LaunchError naming what failed or what was lost."""
+    out, n, procs = ctx.out, ctx.num_agents, outcome.procs
+    if outcome.interrupted:
+        kept = out / "metrics.json"
+        at = json.loads(kept.read_text()).get("interrupted", {}).get("at_step") if kept.exists() else None
+        raise LaunchError("interrupted; every process was stopped" + (
+            f"; the run up to step {at} is in {kept} and final.png" if at is not None else ""))
+    if procs["sim"].returncode == ExitCode.RESULT_NOT_WRITTEN:
+        raise LaunchError(_results_lost(out, n, procs, outcome.status))
+    if procs["sim"].returncode != 0:
+        raise LaunchError(f"the simulator exited with code {procs['sim'].returncode}: {_tail(plan['sim'][1])}")
+    metrics = json.loads((out / "metrics.json").read_text())
+    agents_out = [json.loads((out / f"agent_{k}.json").read_text()) for k in range(n)
+                  if (out / f"agent_{k}.json").exists()]
+    metrics["exchanges"] = {key: sum(a["exchanges"].get(key, 0) for a in agents_out)
+                            for key in ("sent", "received", "lost", "out_of_range", "timeouts")}
+    hosts = outcome.host_record is not None
+    metrics["launch"] = {"died": outcome.died, "drop_rate": ctx.drop_rate,
+                         "wall_s": round(time.monotonic() - outcome.start, 2), "domain": ctx.domain,
+                         "params": str(ctx.params),
+                         "agent_exit_codes": {k: p.returncode for k, p in procs.items() if k != "sim"},
+                         "recorded_messages": outcome.recorded,
+                         **({"stopped_after_end": outcome.stopped_after_end} if hosts else {})}
+    if outcome.host_record is not None:
+        metrics["hosts"] = {**outcome.host_record, "process_netns": outcome.process_netns,
+                            "unreachable": _unreachable(metrics, procs)}
+    metrics["disturbed"] = disturbances(metrics, {a["agent"]: a for a in agents_out})
+    if outcome.recording_cut:
+        metrics["launch"]["recording_cut"] = outcome.recording_cut
+    try:
+        atomic_write_json(out / "metrics.json", metrics)  # with the exchanges and the launch record
+    except OSError as exc:
+        raise LaunchError(f"could not add the launch record to {out / 'metrics.json'} ({exc.strerror or exc}): the "
+                          "simulator's metrics.json is kept; lost: the exchange counts, the exit codes and what "
+                          f"disturbed the run ({sorted(metrics['disturbed']) or 'nothing'})") from None
+    if any(c == ExitCode.RESULT_NOT_WRITTEN for c in metrics["launch"]["agent_exit_codes"].values()):
+        raise LaunchError(_results_lost(out, n, procs, outcome.status))
+    failed = {k: c for k, c in metrics["launch"]["agent_exit_codes"].items()
+              if c != ExitCode.OK and not (k in outcome.stopped_after_end and c == ExitCode.INTERRUPTED)}
+    missing = [f"agent_{k}.json" for k in range(n) if not (out / f"agent_{k}.json").exists()]
+    unreachable = metrics.get("hosts", {}).get("unreachable", {})  # named there; their files are gathered too
+    failed = {k: c for k, c in failed.items() if k.removeprefix("agent_") not in unreachable}
+    if failed or missing:
+        raise LaunchError(f"the run finished but agents failed (exit codes {failed}, missing {missing}); "
+                          f"metrics are in {out / 'metrics.json'}")
+    return metrics

@@ -128,3 +128,16 @@ def check_world(world: EnvConfig, r: LaunchRequest) -> None:
     except ValueError as exc:
         message = str(exc).replace("num_agents=", "--agents ").replace("use map_seed or map", "use --map-seed or --map")
         raise LaunchError(message) from None
+
+
+@dataclass(frozen=True)
+class RunContext:
+    """Where a run writes and how it is followed: the launcher's settings of one run, on any deployment."""
+
+    out: Path  # the run's folder
+    num_agents: int
+    record: Path | None  # the bag folder, if recorded
+    domain: int  # the run's ROS domain id
+    progress: bool  # print the progress
+    drop_rate: float  # the lossy radio's share of lost maps (reported)
+    params: Path  # the run's params file (reported)

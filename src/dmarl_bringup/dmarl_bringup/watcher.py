@@ -1,7 +1,6 @@
 """The launcher's own node: it follows /exploration_status (and, on hosts, the actions and the radio's links)
 for the run's progress and end, and with --record writes every topic of the run to a rosbag2 MCAP bag."""
 
-
 from __future__ import annotations
 
 import time
