@@ -34,9 +34,9 @@ from dmarl_sim.baselines import GAIN_WEIGHT, GridGraph
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import eval_set_maps
+from dmarl_train.es import es_fitness
 from dmarl_train.teacher import Teacher, TeacherPolicy
 from dmarl_train.train_config import EsConfig, FrontierConfig, HappoConfig, PolicyConfig, RunConfig, TrainConfig
-from dmarl_train.train_frontier import es_fitness
 from dmarl_train.train_frontier import train_frontier as train
 from dmarl_train.workers import LocalPool
 

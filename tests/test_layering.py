@@ -96,7 +96,11 @@ def test_each_trainer_imports_the_shared_parts_not_the_other():
     assert "dmarl_train.train_frontier" not in graph["dmarl_train.train_primitive"]
     assert "dmarl_train.train_primitive" not in graph["dmarl_train.train_frontier"]
     for trainer in ("dmarl_train.train_primitive", "dmarl_train.train_frontier"):
-        assert {"dmarl_train.happo", "dmarl_train.run", "dmarl_sim.rollout"} <= graph[trainer]
+        assert {"dmarl_train.happo", "dmarl_train.run"} <= graph[trainer]
+        assert "dmarl_sim.rollout" in closure(graph, trainer)  # the one rollout loop, directly or through a learner
+    # the frontier trainer's learners, each in a module of its own
+    learners = {"dmarl_train.imitation", "dmarl_train.es", "dmarl_train.frontier_rollout"}
+    assert learners <= graph["dmarl_train.train_frontier"]
 
 
 ROBOT_FORBIDDEN = ("dmarl_sim", "dmarl_train", "dmarl_bringup", "dmarl_tools", "ray", "tensorboard", "pettingzoo",

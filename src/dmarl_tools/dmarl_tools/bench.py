@@ -119,9 +119,10 @@ def bench_workers(workers: list[int], iterations: int = 2, num_agents: int = 4, 
     import torch
 
     from dmarl_agent.frontier import FrontierActor
+    from dmarl_train.es import es_fitness
+    from dmarl_train.frontier_rollout import collect_shards
     from dmarl_train.run import training_maps
     from dmarl_train.train_config import EsConfig, FrontierConfig, HappoConfig, PolicyConfig, RunConfig, TrainConfig
-    from dmarl_train.train_frontier import collect_shards, es_fitness
     from dmarl_train.workers import LocalPool, RayPool, ray_init
 
     cfg = EnvConfig(num_agents=num_agents, horizon=400)
