@@ -10,16 +10,16 @@ if [ $# -gt 0 ]; then
 fi
 # The whole suite as two pytest processes at once: the tests that start DDS processes (marker `ros`) one after
 # another in one, as they run alone (a launch's timeouts allow one other busy core beside it), and the pure cores in
-# the other, with the colcon build (marker `colcon`: it mostly computes). A launch mostly waits (discovery, lockstep,
-# timeouts), so the second core is otherwise idle.
+# the other, with the colcon build and the Ray clusters (markers `colcon`, `cluster`: they mostly compute). A launch
+# mostly waits (discovery, lockstep, timeouts), so the second core is otherwise idle.
 half() {
   local name=$1
   shift
   .venv/bin/python -m pytest -q --durations=8 "$@" 2>&1 | sed -u "s/^/[$name] /"
 }
-half ros -m "ros and not colcon" &
+half ros -m "ros and not colcon and not cluster" &
 ros=$!
-half cores -m "not ros or colcon" &
+half cores -m "not ros or colcon or cluster" &
 cores=$!
 status=0
 wait "$ros" || status=1

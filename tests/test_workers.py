@@ -17,6 +17,9 @@ import pytest
 from dmarl_train.ray_node import LoopbackCluster, cluster_processes
 
 ROOT = Path(__file__).resolve().parents[1]
+# Ray clusters of their own (processes, mostly CPU): `pytest -m "not ros"` skips them; scripts/test.sh runs them
+# beside the pure cores
+pytestmark = [pytest.mark.ros, pytest.mark.cluster]
 ES_ITERATIONS = 4  # after one imitation iteration; each scores 2 x 2 members on 4 maps: 16 worlds, 4 shards
 TINY_ES = ["--action-space", "frontier", "--frontier-learner", "es", "--team-sizes", "2", "--grid-size", "16",
            "--horizon", "30", "--imitation-iterations", "1", "--es-pairs", "2", "--num-worlds", "4",
