@@ -127,8 +127,8 @@ def shipped_parameters() -> RunParameters:
     return run_parameters(EnvConfig(horizon=EVAL_HORIZON), {"test_map": 0}, sim_out="dmarl_run/metrics.json")
 
 
-SHIPPED_HEADER = ("# The team's parameters for launch/team.launch.py (params_file:=...). Written by "
-                  "`dmarl launch-files`; `dmarl launch-files --policy NAME` writes one for a model's own world.\n")
+SHIPPED_HEADER = ("# The team's parameters for launch/team.launch.py (params_file:=...), written by\n"
+                  "# `dmarl params-file`; `dmarl params-file --policy NAME` writes one for a model's own world.\n")
 
 
 def nest(params: dict[str, Any]) -> dict[str, Any]:

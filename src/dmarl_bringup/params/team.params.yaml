@@ -1,4 +1,5 @@
-# The team's parameters for launch/team.launch.py (params_file:=...). Written by `dmarl launch-files`; `dmarl launch-files --policy NAME` writes one for a model's own world.
+# The team's parameters for launch/team.launch.py (params_file:=...), written by
+# `dmarl params-file`; `dmarl params-file --policy NAME` writes one for a model's own world.
 /**:
   ros__parameters:
     use_sim_time: true
