@@ -1,4 +1,5 @@
-"""`dmarl launch`: the simulator node and one agent node per robot, each its own OS process, on loopback.
+"""`dmarl launch`: the simulator node and one agent node per robot, each its own OS process, on loopback
+(`Loopback`) or each on a network host of its own (`Hosts`).
 
 Every value is checked before anything starts. The nodes are those of the launch file (launch/team.launch.py, built
 by `team.team_nodes`) with the same arguments; their parameters are written once to DIR/params.yaml (the world once
@@ -19,7 +20,9 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import yaml
 
@@ -56,18 +59,51 @@ def launch(request: LaunchRequest) -> dict:
     for stale in ["metrics.json", "final.png", "hosts.json", *(f"agent_{k}.json" for k in range(n))]:
         (out / stale).unlink(missing_ok=True)
     ctx = RunContext(out, n, None if r.record is None else Path(r.record), domain, r.progress, r.drop_rate, params)
-    if r.hosts:
-        return _launch_on_hosts(run, nodes, ctx, spec.policy)
-    env = ros.loopback_environment(domain=domain)
-    saved = dict(os.environ)
-    os.environ.update(env)  # the launcher's own node
+    deployment: Deployment = Hosts(run, nodes, ctx, spec.policy) if r.hosts else Loopback(nodes, ctx)
     try:
-        return _run(loopback_plan(nodes, out, env), ctx)
+        return deployment.run()
     finally:
-        os.environ.clear()
-        os.environ.update(saved)
         if claim is not None:
             claim.release()
+
+
+class Deployment(Protocol):
+    """Where the nodes of a run go and how it is followed: `run` starts them, follows the run to its end, stops
+    them and returns the metrics."""
+
+    def run(self) -> dict: ...
+
+
+@dataclass
+class Loopback:
+    """Every node a process of this machine, on the run's own domain, discovery on loopback only."""
+
+    nodes: list[NodeSpec]
+    ctx: RunContext
+
+    def run(self) -> dict:
+        env = ros.loopback_environment(domain=self.ctx.domain)
+        saved = dict(os.environ)
+        os.environ.update(env)  # the launcher's own node
+        try:
+            return _run(loopback_plan(self.nodes, self.ctx.out, env), self.ctx)
+        finally:
+            os.environ.clear()
+            os.environ.update(saved)
+
+
+@dataclass
+class Hosts:
+    """Every node on a network host of its own (`hosts.HostNetwork`: a network namespace per robot and one for the
+    simulator, on a bridge of the run's own), the radio range enforced by nftables rules."""
+
+    parameters: RunParameters
+    nodes: list[NodeSpec]
+    ctx: RunContext
+    policy: Path  # each robot gets its own copy of the model
+
+    def run(self) -> dict:
+        return _launch_on_hosts(self.parameters, self.nodes, self.ctx, self.policy)
 
 
 def _launch_on_hosts(run: RunParameters, nodes: list[NodeSpec], ctx: RunContext, policy: Path) -> dict:
