@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from dmarl_bringup.launch import loopback_plan
-from dmarl_bringup.team import PARAMS_FILE, TeamArguments, run_parameters, team_nodes
+from dmarl_bringup.team import PARAMS_FILE, RunSettings, TeamArguments, run_parameters, team_nodes
 from dmarl_core.config import EnvConfig
 from dmarl_tools.cli import main
 
@@ -96,8 +96,8 @@ def test_the_shipped_params_file_is_what_params_file_writes_with_the_world_once(
 
 
 def test_a_run_gives_each_agent_only_its_result_file_of_its_own():
-    run = run_parameters(EnvConfig(num_agents=2), {"map_seed": 3}, sim_out="/o/metrics.json",
-                         agent_outs={0: "/o/agent_0.json", 1: "/o/agent_1.json"})
+    settings = RunSettings(sim_out="/o/metrics.json", agent_outs={0: "/o/agent_0.json", 1: "/o/agent_1.json"})
+    run = run_parameters(EnvConfig(num_agents=2), {"map_seed": 3}, settings)
     doc = yaml.safe_load(run.as_yaml())
     assert doc["/agent_1/agent"] == {"ros__parameters": {"out": "/o/agent_1.json"}}
     assert doc["/dmarl_sim"]["ros__parameters"]["map_seed"] == 3

@@ -14,7 +14,7 @@ from rclpy.node import Node
 from ros_domains import fresh_domain
 from std_msgs.msg import String
 
-from dmarl_bringup.team import run_parameters
+from dmarl_bringup.team import RunSettings, run_parameters
 from dmarl_core.config import EnvConfig
 from dmarl_msgs_py import qos, ros, topics
 
@@ -32,8 +32,9 @@ def start(module, args, log, domain):
 
 def write_params(tmp, horizon, **world):
     cfg = EnvConfig.from_dict(META["env"]).replace(horizon=horizon, **world)
-    run = run_parameters(cfg, {"test_map": 0}, action_timeout=2.0, sim_out=str(tmp / "metrics.json"),
-                         agent_outs={k: str(tmp / f"agent_{k}.json") for k in range(cfg.num_agents)})
+    settings = RunSettings(action_timeout=2.0, sim_out=str(tmp / "metrics.json"),
+                           agent_outs={k: str(tmp / f"agent_{k}.json") for k in range(cfg.num_agents)})
+    run = run_parameters(cfg, {"test_map": 0}, settings)
     run.shared["policy"] = str(MODEL)  # every agent's (the simulator has no such parameter)
     (tmp / "params.yaml").write_text(run.as_yaml())
     return str(tmp / "params.yaml")

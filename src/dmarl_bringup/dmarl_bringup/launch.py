@@ -31,7 +31,7 @@ from dmarl_msgs_py import ros
 from .processes import _netns_of, _spawn, _stop_after_end, _stop_all, installed_executable
 from .report import RunOutcome, _host_record, _tail, finish
 from .spec import LaunchError, LaunchRequest, LaunchSpec, RunContext
-from .team import SIM_NODE, NodeSpec, RunParameters, TeamArguments, nest, run_parameters, team_nodes
+from .team import SIM_NODE, NodeSpec, RunParameters, RunSettings, TeamArguments, nest, run_parameters, team_nodes
 from .watcher import Watcher
 
 
@@ -46,11 +46,11 @@ def launch(request: LaunchRequest) -> dict:
     domain = claim.domain if claim is not None else (spec.domain or 0)
     out.mkdir(parents=True, exist_ok=True)
     params = out / "params.yaml"
-    run = run_parameters(spec.world, spec.where, r.seed,
-                         listeners=int(r.record is not None),  # the recorder must hear every topic from step 0
-                         action_timeout=r.action_timeout, exchange_timeout=r.exchange_timeout,
-                         drop_rate=r.drop_rate, sim_out=str(out / "metrics.json"),
-                         agent_outs={k: str(out / f"agent_{k}.json") for k in range(n)}, radio=r.hosts)
+    run = run_parameters(spec.world, spec.where, RunSettings(
+        r.seed, listeners=int(r.record is not None),  # the recorder must hear every topic from step 0
+        action_timeout=r.action_timeout, exchange_timeout=r.exchange_timeout, drop_rate=r.drop_rate,
+        sim_out=str(out / "metrics.json"), agent_outs={k: str(out / f"agent_{k}.json") for k in range(n)},
+        radio=r.hosts))
     nodes = team_nodes(TeamArguments(policy=str(spec.policy), num_agents=n, map=str(r.map_file or ""),
                                      params_file=str(params)))
     from dmarl_core.fileio import atomic_write

@@ -106,25 +106,38 @@ class RunParameters:
         return {**self.shared, **own, **spec.overrides}
 
 
-def run_parameters(world: EnvConfig, where: dict[str, Any], seed: int = 0, listeners: int = 0,
-                   action_timeout: float = timing.ACTION_TIMEOUT_S,
-                   exchange_timeout: float = timing.EXCHANGE_TIMEOUT_S, drop_rate: float = 0.0,
-                   sim_out: str = "", agent_outs: dict[int, str] | None = None, radio: bool = False) -> RunParameters:
+@dataclass(frozen=True)
+class RunSettings:
+    """A run's settings beside its world and map, as the nodes' parameters carry them."""
+
+    seed: int = 0  # the agents' sampling seed and the start cells on a map file
+    listeners: int = 0  # subscribers beyond the team (a recorder) every topic must reach before the start
+    action_timeout: float = timing.ACTION_TIMEOUT_S
+    exchange_timeout: float = timing.EXCHANGE_TIMEOUT_S
+    drop_rate: float = 0.0  # a lossy radio's share of lost maps
+    sim_out: str = ""  # the simulator's metrics JSON
+    agent_outs: dict[int, str] = field(default_factory=dict)  # agent k's result JSON
+    radio: bool = False  # on hosts whose network enforces the range: the simulator waits for it, a robot survives
+    # dropouts
+
+
+def run_parameters(world: EnvConfig, where: dict[str, Any], settings: RunSettings = RunSettings()) -> RunParameters:
     """The parameters of a run in `world`: `where` is the simulator's map choice ({"test_map": i}, {"map_seed": s}
-    or {"map": file}); `radio`: on hosts whose network enforces the range (the simulator waits for it, a robot
-    survives dropouts)."""
-    shared = {"use_sim_time": True, **world_parameters(world), "seed": seed, "listeners": listeners,
-              "exchange_timeout": exchange_timeout, "drop_rate": drop_rate,
-              **({"sim_timeout": timing.RADIO_SIM_TIMEOUT_S} if radio else {})}
-    sim = {**where, "action_timeout": action_timeout, **({"out": sim_out} if sim_out else {}),
-           **({"radio": True} if radio else {})}
-    return RunParameters(shared, sim, {k: {"out": path} for k, path in (agent_outs or {}).items()})
+    or {"map": file})."""
+    s = settings
+    shared = {"use_sim_time": True, **world_parameters(world), "seed": s.seed, "listeners": s.listeners,
+              "exchange_timeout": s.exchange_timeout, "drop_rate": s.drop_rate,
+              **({"sim_timeout": timing.RADIO_SIM_TIMEOUT_S} if s.radio else {})}
+    sim = {**where, "action_timeout": s.action_timeout, **({"out": s.sim_out} if s.sim_out else {}),
+           **({"radio": True} if s.radio else {})}
+    return RunParameters(shared, sim, {k: {"out": path} for k, path in s.agent_outs.items()})
 
 
 def shipped_parameters() -> RunParameters:
     """The shipped params file's content: the paper's world over the evaluation horizon on test map 0, the
     metrics written to dmarl_run/metrics.json in the folder the simulator runs in."""
-    return run_parameters(EnvConfig(horizon=EVAL_HORIZON), {"test_map": 0}, sim_out="dmarl_run/metrics.json")
+    world = EnvConfig(horizon=EVAL_HORIZON)
+    return run_parameters(world, {"test_map": 0}, RunSettings(sim_out="dmarl_run/metrics.json"))
 
 
 SHIPPED_HEADER = ("# The team's parameters for launch/team.launch.py (params_file:=...), written by\n"

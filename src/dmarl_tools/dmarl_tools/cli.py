@@ -437,7 +437,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
 
 def cmd_params_file(args: argparse.Namespace) -> int:
     from dmarl_agent.model_folder import read_config, resolve_model
-    from dmarl_bringup.team import PARAMS_FILE, SHIPPED_HEADER, run_parameters, shipped_parameters
+    from dmarl_bringup.team import PARAMS_FILE, SHIPPED_HEADER, RunSettings, run_parameters, shipped_parameters
 
     if args.policy is None:
         params, name = shipped_parameters(), "team"
@@ -446,7 +446,7 @@ def cmd_params_file(args: argparse.Namespace) -> int:
         folder = resolve_model(args.policy)
         meta, name = read_config(folder), folder.name
         world = EnvConfig.from_dict(meta["env"]).replace(horizon=args.horizon)
-        params = run_parameters(world, {"test_map": 0}, sim_out=f"dmarl_run/{name}/metrics.json")
+        params = run_parameters(world, {"test_map": 0}, RunSettings(sim_out=f"dmarl_run/{name}/metrics.json"))
         header = f"# `dmarl params-file --policy {args.policy}`: the world of {name} for launch/team.launch.py\n"
     out = args.out or Path("out/params") / f"{name}.params.yaml"
     atomic_write(out, params.as_yaml(header).encode())
