@@ -6,6 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
+UV_VERSION=0.9.30  # the installer of the requirements (not a requirement of the project)
 PACKAGES=(dmarl_core dmarl_msgs_py dmarl_sim dmarl_agent dmarl_train dmarl_bringup dmarl_tools)
 start=$SECONDS
 say() { echo "setup: $* ($((SECONDS - start)) s)" >&2; }
@@ -25,12 +26,23 @@ if ! command -v nft >/dev/null || ! command -v ip >/dev/null; then
   fi
 fi
 stamp=.venv/.dmarl-setup
-want=$(cat requirements/*.txt src/*/setup.py src/*/setup.cfg | sha256sum | cut -d' ' -f1)
+want=$(cat requirements/*.txt src/*/setup.py src/*/setup.cfg scripts/setup.sh | sha256sum | cut -d' ' -f1)
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
   exit 0
 fi
-say "installing the pinned requirements (requirements/dev.txt; torch, ray and ROS 2 wheels: minutes on a fresh machine)"
-.venv/bin/python -m pip install --progress-bar off -r requirements/dev.txt >>"$log" 2>&1 || { tail -40 "$log"; exit 1; }
+say "installing torch (the CPU build pip takes from this disk)"
+.venv/bin/python -m pip install --progress-bar off "$(grep -h '^torch==' requirements/robot.txt)" >>"$log" 2>&1 \
+  || { tail -40 "$log"; exit 1; }
+# uv installs the rest (Ray, the ROS 2 wheels, ...) in parallel: a minute less than pip on a fresh machine. torch is
+# installed first, by pip: uv does not look for wheels on this disk, and keeps the torch it finds.
+say "installing the other pinned requirements (requirements/dev.txt) with uv"
+if .venv/bin/python -m pip install --progress-bar off "uv==$UV_VERSION" >>"$log" 2>&1; then
+  .venv/bin/uv pip install --no-cache --python .venv/bin/python -r requirements/dev.txt >>"$log" 2>&1 \
+    || { tail -40 "$log"; exit 1; }
+else
+  say "uv is not available; installing with pip instead"
+  .venv/bin/python -m pip install --progress-bar off -r requirements/dev.txt >>"$log" 2>&1 || { tail -40 "$log"; exit 1; }
+fi
 say "installing the workspace packages ${PACKAGES[*]} (editable)"
 editable=()
 for pkg in "${PACKAGES[@]}"; do editable+=(-e "src/$pkg"); done

@@ -4,8 +4,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 .venv/bin/ruff check .
-.venv/bin/mypy  # the type checker over src/ (pyproject.toml: [tool.mypy])
 if [ $# -gt 0 ]; then
+  .venv/bin/mypy  # the type checker over src/ (pyproject.toml: [tool.mypy])
   exec .venv/bin/python -m pytest -q "$@"
 fi
 # The whole suite as two pytest processes at once: the tests that start DDS processes (marker `ros`) one after
@@ -21,7 +21,11 @@ half ros -m "ros and not colcon and not cluster" &
 ros=$!
 half cores -m "not ros or colcon or cluster" &
 cores=$!
+# the type checker over src/ (pyproject.toml: [tool.mypy]) beside them: half a minute of one core on a fresh cache
+.venv/bin/mypy 2>&1 | sed -u "s/^/[mypy] /" &
+types=$!
 status=0
 wait "$ros" || status=1
 wait "$cores" || status=1
+wait "$types" || status=1
 exit "$status"

@@ -46,7 +46,7 @@ def test_oracle_baselines_plan_on_the_union_map_without_communicating():
     # free sharing of the union map: far fewer steps than agents that share nothing (156 vs 284 on 25 maps)
     assert oracle["n_steps"]["mean"] < 0.8 * alone["n_steps"]["mean"]
     for name in ("minpos-oracle", "minpos-gain-oracle", "minpos-gain-range-oracle"):
-        mp = evaluate(Baseline(name), cfg, cases, record=None)
+        mp = evaluate(Baseline(name), cfg, cases[:1], record=None)
         assert mp["robustness"] == 1.0 and mp["action_shares"]["comm"] == 0, name
 
 

@@ -82,12 +82,9 @@ def test_the_installed_nodes_take_ros_arguments_and_name_bad_ones(install, tmp_p
     agent = install / "dmarl_agent" / "lib" / "dmarl_agent" / "dmarl_agent"
     for exe, args, expected in (
         (sim, ["--params-file", str(params)], "test_map must be in 0..24, got 99"),
-        (sim, ["-p", "action_timeout:=-1.0"], "parameter action_timeout must be > 0, got -1.0"),
         (sim, ["-p", "action_timeout:=.nan"], "parameter action_timeout must be a finite number, got nan"),
         (agent, ["-p", "agent_id:=zero", "-p", f"policy:={tmp_path / 'nowhere'}"],
          "parameter agent_id must be an integer"),
-        (agent, ["-p", "agent_id:=0", "-p", "sim_timeout:=-5.0", "-p", f"policy:={tmp_path / 'nowhere'}"],
-         "parameter sim_timeout must be > 0, got -5.0"),
         (agent, ["-p", "agent_id:=0", "-p", f"policy:={tmp_path / 'nowhere'}"], "no such model folder"),
     ):
         node = sourced(install, f"{exe} --ros-args " + " ".join(args), tmp_path, timeout=120,

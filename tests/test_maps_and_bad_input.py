@@ -50,7 +50,7 @@ def test_disconnected_and_malformed_map_files_are_named(tmp_path):
     write_map_yaml(tmp_path / "split.yaml", grid, 0.5)
     split = read_map_yaml(tmp_path / "split.yaml")  # the largest free region is the world; the rest is named
     assert (split.grid == 0).sum() == 50 and split.notes == (
-        "kept the largest free region (50 cells); dropped 1 not connected to it, of sizes [40]",)
+        "kept the largest free region (50 cells, 12.5 m²); dropped 1 not connected to it (10 m²)",)
     (tmp_path / "bad.yaml").write_text("image: bad.pgm\nresolution: -1\norigin: [0, 0, 0]\n")
     with pytest.raises(MapFileError, match="resolution must be positive, got -1"):
         read_map_yaml(tmp_path / "bad.yaml")

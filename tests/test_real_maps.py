@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from dmarl_core.cells import FREE, OCCUPIED, UNKNOWN
-from dmarl_core.maps import MapFileError, free_regions, read_map_file, read_map_yaml, resample
+from dmarl_core.maps import RESAMPLING_RULE, MapFileError, free_regions, read_map_file, read_map_yaml, resample
 
 REAL_MAPS = Path(__file__).with_name("data") / "real_maps"
 DMARL = [sys.executable, "-m", "dmarl_tools.cli"]
@@ -28,23 +28,26 @@ def test_each_real_map_becomes_a_connected_world_at_the_policy_cell_size(name, s
     world = read_map_yaml(REAL_MAPS / f"{name}.yaml", cell_size=0.5)
     assert world.grid.shape == shape and world.resolution == 0.5 and world.origin == origin
     assert free_regions(world.grid)[1] == 1 and set(np.unique(world.grid).tolist()) == {FREE, OCCUPIED}
-    assert world.notes[0].startswith("resampled") and "occupied if any pixel is, free only if all are" in world.notes[0]
-    assert any(n.startswith("kept the largest free region") for n in world.notes), world.notes
-    # a cell is free only where all its 10 x 10 pixels are free
+    assert world.notes[0].startswith("resampled") and RESAMPLING_RULE in world.notes[0]
+    # a free cell holds more free pixels than unknown ones and no wall that crosses it
     ys, xs = np.nonzero(world.grid == FREE)
-    for y, x in zip(ys[:50], xs[:50]):
-        assert (cells[10 * y:10 * y + 10, 10 * x:10 * x + 10] == FREE).all()
-    with pytest.raises(MapFileError, match="cannot be resampled to 0.12 m cells"):
-        read_map_yaml(REAL_MAPS / f"{name}.yaml", cell_size=0.12)
+    for y, x in zip(ys, xs):
+        block = cells[10 * y:10 * y + 10, 10 * x:10 * x + 10]
+        assert (block == FREE).sum() > (block == UNKNOWN).sum()
+    # no free space the file marks reachable is left out of the world, beyond a named sliver (< 1 %)
+    assert not any("reachable in the file" in n for n in world.notes if name != "depot"), world.notes
+    with pytest.raises(MapFileError, match="coarser than the cell"):
+        read_map_yaml(REAL_MAPS / f"{name}.yaml", cell_size=0.04)
 
 
 def test_the_resampling_rule_and_the_map_server_modes(tmp_path):
     pixels = np.array([[FREE, FREE, FREE, OCCUPIED],
-                       [FREE, FREE, FREE, FREE],
+                       [FREE, FREE, OCCUPIED, OCCUPIED],
                        [FREE, UNKNOWN, FREE, FREE],
-                       [FREE, FREE, FREE, FREE]], np.int8)
+                       [UNKNOWN, UNKNOWN, UNKNOWN, FREE]], np.int8)
+    # a wall around the corner of a cell closes it; free only where free pixels outnumber unknown ones
     np.testing.assert_array_equal(resample(pixels, 2), [[FREE, OCCUPIED], [UNKNOWN, FREE]])
-    np.testing.assert_array_equal(resample(pixels[:3, :3], 2), [[FREE, UNKNOWN], [UNKNOWN, UNKNOWN]])  # edge pad
+    np.testing.assert_array_equal(resample(pixels[:3, :3], 2), [[FREE, OCCUPIED], [UNKNOWN, UNKNOWN]])  # edge pad
     image = np.array([[0, 100, 255], [254, 205, 10]], np.uint8)  # top row first, as the PGM holds it
     (tmp_path / "m.pgm").write_bytes(b"P5\n3 2\n255\n" + image.tobytes())
     base = "image: m.pgm\nresolution: 0.5\norigin: [0, 0, 0]\noccupied_thresh: 0.65\nfree_thresh: 0.196\n"
@@ -67,7 +70,7 @@ def test_eval_explores_a_folder_of_real_maps_of_different_sizes(tmp_path):
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert "map depot.yaml: resampled 604 x 307 pixels of 0.05 m to 61 x 31 cells of 0.5 m" in r.stderr
-    assert "map depot.yaml: kept the largest free region (1494 cells); dropped 5" in r.stderr
+    assert "map depot.yaml: kept the largest free region (1538 cells, 384.5 m²); dropped 6" in r.stderr
     result = json.loads(out.read_text())
     assert result["maps"] == ["depot", "tb3_sandbox", "turtlebot3_world"]
     assert all(m["success"] for m in result["per_map"]), result["per_map"]

@@ -157,9 +157,9 @@ def test_the_simulator_takes_a_map_file_with_the_starts_eval_gives_its_first_map
     write_map_yaml(tmp_path / "fine.yaml", np.kron(grid, np.ones((10, 10), np.int8)), 0.05)
     fine, _ = choose_world(EnvConfig(), 0, str(tmp_path / "fine.yaml"), -1, seed=4)
     np.testing.assert_array_equal(fine.grid, grid)
-    write_map_yaml(tmp_path / "odd.yaml", grid, 0.3)
+    write_map_yaml(tmp_path / "coarse.yaml", grid, 0.6)
     with pytest.raises(MapFileError, match="cannot be resampled to 0.5 m cells"):
-        choose_world(EnvConfig(), 0, str(tmp_path / "odd.yaml"), -1, seed=0)
+        choose_world(EnvConfig(), 0, str(tmp_path / "coarse.yaml"), -1, seed=0)
     with pytest.raises(ValueError, match="either map or map_seed"):
         choose_world(EnvConfig(), 0, str(tmp_path / "fine.yaml"), 3, seed=0)
 

@@ -1,6 +1,6 @@
 """Shipped models evaluate to their eval.json, map for map (behaviour kept across every change): here one model of
-each code path (the paper's primitive actions: case4; frontier selection: every case5_mates seed), within the
-suite's time; `scripts/check_shipped_evals.py` checks every model."""
+each code path (the paper's primitive actions: case4; frontier selection: case5_mates, the main job's model),
+within the suite's time; `scripts/check_shipped_evals.py` checks every model."""
 
 from pathlib import Path
 
@@ -10,7 +10,7 @@ from dmarl_tools.check_models import check, shipped_models
 
 ROOT = Path(__file__).resolve().parents[1]
 MODELS = shipped_models(ROOT / "models")
-CHECKED = [m for m in MODELS if m.name == "case4" or m.name.startswith("case5_mates")]
+CHECKED = [m for m in MODELS if m.name in ("case4", "case5_mates")]
 
 
 def test_the_shipped_models_are_the_paper_cases_and_one_frontier_family():

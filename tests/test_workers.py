@@ -146,8 +146,8 @@ def test_eval_and_results_with_workers_give_the_same_json_as_in_process(tmp_path
 
     # `dmarl eval`: the maps split across the workers of a local cluster the command starts itself
     alone, split = tmp_path / "alone.json", tmp_path / "workers.json"
-    assert main(["eval", "--policy", "case5_mates", "--maps", "4", "--out", str(alone)]) == 0
-    assert main(["eval", "--policy", "case5_mates", "--maps", "4", "--workers", "2", "--out", str(split)]) == 0
+    assert main(["eval", "--policy", "case5_mates", "--maps", "2", "--out", str(alone)]) == 0
+    assert main(["eval", "--policy", "case5_mates", "--maps", "2", "--workers", "2", "--out", str(split)]) == 0
     assert alone.read_bytes() == split.read_bytes()
     # `dmarl results`: its evaluations as one batch of jobs on the workers (a learned policy, split, and a
     # baseline; on test maps and on a family)

@@ -15,6 +15,7 @@ from typing import Any
 
 MAP_FAMILIES = ("rect", "rooms")
 MAX_MAP_CELLS = 1000 * 1000  # a larger map would need hours per run and gigabytes of metrics
+MAX_MAP_PIXELS = 10**8  # a map_server image as large as real ones (9 km² at 0.3 m); read as a memory map
 START_PLACEMENTS = ("uniform", "clustered")
 REWARD_CASES = (1, 2, 3, 4, 5)  # the paper's four, then our team reward (rewards.team_reward)
 EVAL_HORIZON = 1000  # steps before an evaluation run counts as failed (DESIGN.md: 1000 is a sound default)

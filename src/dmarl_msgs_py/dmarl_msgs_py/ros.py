@@ -14,7 +14,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from .exit_codes import ExitCode
 
@@ -239,11 +239,22 @@ def cpu_seconds() -> float:
     return round(usage.ru_utime + usage.ru_stime, 2)
 
 
-def close_and_exit(nodes: list, context, code: int, timeout_s: float = 5.0) -> int:
-    """Destroy the nodes and shut rclpy down, then return `code`. Fast DDS can block for tens of seconds while it
-    tears down endpoints matched with a peer that died (a SIGKILLed agent): results are written before this is
-    called, so past `timeout_s`, or on SIGINT or SIGTERM meanwhile, the process leaves without waiting (os._exit
-    with the same code)."""
+def leave_process(code: int) -> NoReturn:
+    """End a node's process now with `code`, its output flushed. Its results are written by then, and the
+    interpreter's own finalization (torch's and numba's modules) costs a second or more on a busy machine: a node
+    stopped by SIGTERM must be gone sooner than that."""
+    import sys
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
+def close_and_exit(nodes: list, context, code: int, timeout_s: float = 5.0) -> NoReturn:
+    """Destroy the nodes, shut rclpy down and end the process with `code` (`leave_process`). Fast DDS can block for
+    tens of seconds while it tears down endpoints matched with a peer that died (a SIGKILLed agent): results are
+    written before this is called, so past `timeout_s`, or on SIGINT or SIGTERM meanwhile, the process leaves
+    without waiting for it."""
     import rclpy
 
     def teardown() -> None:
@@ -252,12 +263,8 @@ def close_and_exit(nodes: list, context, code: int, timeout_s: float = 5.0) -> i
             node.destroy_node()
         rclpy.shutdown(context=context)
 
-    import sys
-
     def leave(*_signal) -> None:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
+        leave_process(code)
 
     if threading.current_thread() is threading.main_thread():  # a signal now: leave at once, the results are out
         for signum in (signal.SIGINT, signal.SIGTERM):
@@ -265,15 +272,13 @@ def close_and_exit(nodes: list, context, code: int, timeout_s: float = 5.0) -> i
     worker = threading.Thread(target=teardown, daemon=True)
     worker.start()
     worker.join(timeout_s)
-    if worker.is_alive():
-        leave()
-    return code
+    leave_process(code)
 
 
 def start_node(prog: str, args: list[str] | None, make_node: Callable, errors: tuple = (ValueError, OSError)):
     """The start of a node's main(): signal handlers, rclpy.init with the ROS arguments, then `make_node(context,
     stopper)`. Returns (node, context, stopper), or ExitCode.BAD_INPUT after printing `prog: error: ...` when the
-    arguments, parameters or files are bad."""
+    arguments, parameters or files are bad. A signal meanwhile ends the process (exit code 130)."""
     import sys
 
     import rclpy
@@ -294,6 +299,6 @@ def start_node(prog: str, args: list[str] | None, make_node: Callable, errors: t
     except KeyboardInterrupt:
         print(f"{prog}: interrupted ({stopper.signal_name or 'SIGINT'}) while starting", file=sys.stderr)
         rclpy.shutdown(context=context)
-        return ExitCode.INTERRUPTED
+        leave_process(ExitCode.INTERRUPTED)
     finally:
         stopper.interrupting = False

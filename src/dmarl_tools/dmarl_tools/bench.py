@@ -372,3 +372,48 @@ def bench_flood(policy, test_map: int = 0, flood_seconds: float = 120.0) -> dict
     result["note"] = ("targets (issue 22): steps_per_s_ratio >= 0.5, agent_rss_ratio <= 1.5, the same run step for "
                       "step; the flood publishes as fast as rclpy lets one process")
     return result
+
+
+_LOAD_MAP = """import json, resource, sys, time
+from dmarl_core.maps import read_map_yaml
+start = time.perf_counter()
+world = read_map_yaml(sys.argv[1], float(sys.argv[2])) if sys.argv[1] else None
+seconds = time.perf_counter() - start
+print(json.dumps({"seconds": seconds, "max_rss_kib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
+                  "cells": None if world is None else list(world.grid.shape)}))
+"""
+
+
+def bench_map(side_px: int = 10_000, resolution: float = 0.05, cell_size: float = 0.5) -> dict[str, Any]:
+    """Loading a SLAM-style map of side_px x side_px pixels (`dmarl_sim.slam_maps`) at `cell_size`: seconds and
+    peak memory of a process that loads it, against a process that only imports the loader (the baseline, same
+    run), and that memory per pixel of the image."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    from dmarl_core.maps import write_map_yaml
+    from dmarl_sim.slam_maps import SlamStyle, slam_style_map
+
+    with tempfile.TemporaryDirectory(prefix="dmarl-bench-map-") as tmp:
+        start = time.perf_counter()
+        pixels = slam_style_map(np.random.default_rng(0), SlamStyle(width_px=side_px, height_px=side_px,
+                                                                    resolution=resolution))
+        path = write_map_yaml(Path(tmp) / "site.yaml", pixels, resolution)
+        made = time.perf_counter() - start
+        del pixels
+        runs = {}
+        for name, args in (("import_only", ["", "0"]), ("load", [str(path), str(cell_size)])):
+            done = subprocess.run([sys.executable, "-c", _LOAD_MAP, *args], capture_output=True, text=True,
+                                  check=True)
+            runs[name] = json.loads(done.stdout)
+    pixels_n = side_px * side_px
+    extra = (runs["load"]["max_rss_kib"] - runs["import_only"]["max_rss_kib"]) * 1024
+    return {"pixels": pixels_n, "resolution": resolution, "cell_size": cell_size, "cells": runs["load"]["cells"],
+            "image_mb": round(pixels_n / 1e6, 1), "generate_and_write_s": round(made, 1),
+            "load_s": round(runs["load"]["seconds"], 2),
+            "load_peak_rss_mib": round(runs["load"]["max_rss_kib"] / 1024, 1),
+            "import_only_peak_rss_mib": round(runs["import_only"]["max_rss_kib"] / 1024, 1),
+            "bytes_per_pixel_over_import": round(extra / pixels_n, 2), "machine": platform.processor() or "?"}

@@ -182,6 +182,13 @@ def build_parser() -> argparse.ArgumentParser:
     bl2.add_argument("--hosts", action="store_true", help="the same run on one network host per robot too "
                      "(dmarl launch --hosts: root, ip, nft): its steps/s, bytes per step and the radio rules' cost")
 
+    bm = bsub.add_parser("map", help="loading a SLAM-style map_server map of SIDE x SIDE pixels: seconds, peak "
+                         "memory against a process that only imports the loader")
+    bm.add_argument("--out", type=Path, default=None)
+    bm.add_argument("--side", type=_positive_int, default=10_000, help="pixels a side (10000: 10⁸ pixels)")
+    bm.add_argument("--resolution", type=float, default=0.05, help="metres per pixel")
+    bm.add_argument("--cell-size", type=float, default=0.5, help="metres per cell of the world")
+
     bf = bsub.add_parser("flood", help="deployed run alone vs flooded by an outsider: steps/s, agent memory, parity")
     bf.add_argument("--out", type=Path, default=None)
     bf.add_argument("--policy", type=Path, default=Path("models/case4"))
@@ -302,6 +309,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from .bench import bench_launch
 
         result = bench_launch(args.policy, steps=args.steps, hosts=args.hosts)
+    elif args.what == "map":
+        from .bench import bench_map
+
+        result = bench_map(args.side, args.resolution, args.cell_size)
     elif args.what == "flood":
         from .bench import bench_flood
 
