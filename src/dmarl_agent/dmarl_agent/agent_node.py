@@ -108,6 +108,8 @@ class AgentNode(Node):
     def __init__(self, context, stopper: ros.Stopper | None = None, parameter_overrides=None):
         super().__init__("agent", context=context, parameter_overrides=parameter_overrides or [])
         self.stopper = stopper or ros.Stopper()
+        declare(self, "interface", "step", "which interface the agent node runs: step (the lockstep simulator, "
+                "this one) or goal (a robot with SLAM and nav2, goal_node)")
         k = self.k = declare(self, "agent_id", -1, "index of this agent (0..num_agents-1)")
         policy_dir = declare(self, "policy", "", "model folder, e.g. models/case4")
         env_cfg = declare_config(self, EnvConfig, EnvConfig(horizon=EVAL_HORIZON))
@@ -479,13 +481,19 @@ class AgentNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
+    from .goal_node import GoalAgentNode, make_agent_node
     from .model_folder import CheckpointError
 
     torch.set_num_threads(1)
-    started = ros.start_node("dmarl_agent", args, AgentNode, (CheckpointError, ValueError, OSError))
+    started = ros.start_node("dmarl_agent", args, make_agent_node, (CheckpointError, ValueError, OSError))
     if isinstance(started, int):
         return started
     agent, context, _stopper = started
+    if isinstance(agent, GoalAgentNode):
+        code = agent.run()
+        if not agent.write_result() and code == ExitCode.OK:
+            code = ExitCode.RESULT_NOT_WRITTEN
+        return ros.close_and_exit([agent], context, code)
     try:
         agent.handshake(agent.startup_timeout)
         code = agent.run(first_timeout=agent.startup_timeout)

@@ -109,6 +109,31 @@ class FrontierMemory:
         if rules.mate_windows:
             self.mate_sensed = np.zeros((num, height, width), dtype=bool)  # cells a teammate in range sensed
 
+    def move_canvas(self, dy: int, dx: int, height: int, width: int) -> None:
+        """Put what is remembered on a larger map, whose cell [y + dy, x + dx] is cell [y, x] of the current one
+        (a robot's SLAM map grows; `goal_explorer`)."""
+        h, w = self.sighted.shape[1:]
+        if dy < 0 or dx < 0 or dy + h > height or dx + w > width:
+            raise ValueError(f"a {h} x {w} canvas does not fit at [{dy}, {dx}] in {height} x {width}")
+
+        def placed(grid: np.ndarray, fill) -> np.ndarray:
+            out = np.full((grid.shape[0], height, width), fill, dtype=grid.dtype)
+            out[:, dy : dy + h, dx : dx + w] = grid
+            return out
+
+        def shifted(cells: np.ndarray, valid: np.ndarray) -> np.ndarray:
+            return np.where(valid[..., None], cells + np.array([dy, dx]), cells)
+
+        self.sighted = placed(self.sighted, _NEVER)
+        if self.rules.ghost_steps:
+            self.claimed_at = placed(self.claimed_at, _NEVER)
+            self.ghosts[..., :2] = shifted(self.ghosts[..., :2], self.ghosts[..., 2] >= 0)
+        if self.rules.mate_windows:
+            self.mate_sensed = placed(self.mate_sensed, False)
+        self.last_position = shifted(self.last_position, self.last_position[:, 0] >= 0)
+        self.target = shifted(self.target, self.target[:, 0] >= 0)
+        self.seen_mates = shifted(self.seen_mates, self.seen_mates_valid)
+
     def note_mate_windows(self, mates: np.ndarray, mates_valid: np.ndarray) -> None:
         """Mark the sensing window around every teammate seen now: those cells are on the teammate's map, so known
         to the team (coverage counts the union), even before a comm brings what they hold."""

@@ -234,30 +234,25 @@ def read_map_yaml(path: str | os.PathLike, cell_size: float | None = None) -> Ma
     target = resolution if target is None else target
     notes: list[str] = []
     factor = pixels_per_cell(path, resolution, target)
-    reachable = None
+    resampled = None
     if factor > 1:
         h, w = pixels.shape
-        pixels = np.asarray(pixels)  # read_map_file's own array (no copy): speckle is filtered in it
-        specks = remove_speckle(pixels, min(SPECKLE_PIXELS, math.ceil(factor) - 1))
-        reachable = _reachable_pixels(pixels)
-        cells = resample(pixels, factor)
+        resampled = resample_map(np.asarray(pixels), factor)  # read_map_file's own array: filtered in place
+        cells = resampled.cells
         side = f"{factor:g}" if factor == round(factor) else f"{factor:.3f}"
         notes.append(f"resampled {w} x {h} pixels of {resolution} m to {cells.shape[1]} x {cells.shape[0]} cells of "
                      f"{target} m ({side} pixels a side: {RESAMPLING_RULE}"
-                     + (f"; {specks} speckle pixels filtered" if specks else "") + ")")
+                     + (f"; {resampled.speckle} speckle pixels filtered" if resampled.speckle else "") + ")")
+        if resampled.reopened:
+            notes.append(f"reopened {resampled.reopened} cells through which the file's free space passes from a "
+                         "region resampling had cut off (an opening narrower than a cell)")
     else:
         cells = np.ascontiguousarray(pixels)
     unknown = int((cells == UNKNOWN).sum())
     if unknown:
         notes.append(f"{unknown} unknown cells ({unknown / cells.size:.0%}) are walls of the world")
     grid = np.where(cells == FREE, FREE, OCCUPIED).astype(np.int8)
-    has_reachable = None
-    if reachable is not None:
-        has_reachable = _any_in_cells(reachable, factor, grid.shape)
-        opened = reopen_passages(grid, reachable, factor, has_reachable)
-        if opened:
-            notes.append(f"reopened {opened} cells through which the file's free space passes from a region "
-                         "resampling had cut off (an opening narrower than a cell)")
+    has_reachable = None if resampled is None else resampled.has_reachable
     labels, count = free_regions(grid)
     if count == 0:
         raise MapFileError(f"{path}: the map has no free cell" + (f" at {target} m cells" if factor > 1 else ""))
@@ -268,9 +263,9 @@ def read_map_yaml(path: str | os.PathLike, cell_size: float | None = None) -> Ma
         order = [int(k) for k in np.argsort(-sizes) if k != keep and sizes[k] > 0]
         area = target * target
         cut = set() if has_reachable is None else set(np.unique(labels[has_reachable]).tolist()) - {0, keep}
-        if reachable is not None:
+        if resampled is not None:
             cut_cells = sorted((int(sizes[k]) for k in cut), reverse=True)
-            cut_area, whole = sum(cut_cells) * area, int(reachable.sum()) * resolution * resolution
+            cut_area, whole = sum(cut_cells) * area, resampled.reachable_pixels * resolution * resolution
             if cut_area > CUT_OFF_LIMIT * whole:
                 raise MapFileError(
                     f"{path}: at {target} m cells, {cut_area:g} m² of the {whole:.1f} m² of free space the map "
@@ -282,6 +277,29 @@ def read_map_yaml(path: str | os.PathLike, cell_size: float | None = None) -> Ma
                      f"{len(order)} not connected to it ({', '.join(named[:8])}{', ...' if len(order) > 8 else ''})")
     check_map(grid, source=str(path))
     return MapFile(grid=grid, resolution=target, origin=origin, notes=tuple(notes))
+
+
+@dataclass(frozen=True)
+class Resampled:
+    """Pixels resampled to cells by the loader's rule (`resample_map`)."""
+
+    cells: np.ndarray  # (H, W) int8 FREE / OCCUPIED / UNKNOWN
+    speckle: int  # pixels filtered as speckle
+    reopened: int  # cells reopened (`reopen_passages`)
+    has_reachable: np.ndarray  # (H, W) bool: the cell holds pixels of the image's largest free region
+    reachable_pixels: int  # the pixels of that region
+
+
+def resample_map(pixels: np.ndarray, factor: float) -> Resampled:
+    """The loader's whole rule on an image of FREE / OCCUPIED / UNKNOWN pixels the caller owns (speckle is
+    filtered in it, in place): `remove_speckle`, `resample`, then `reopen_passages` against the image's largest
+    free region. The map loader and the agent's goal interface (a SLAM map) both resample by it."""
+    speckle = remove_speckle(pixels, min(SPECKLE_PIXELS, math.ceil(factor) - 1))
+    reachable = _reachable_pixels(pixels)
+    cells = resample(pixels, factor)
+    has_reachable = _any_in_cells(reachable, factor, cells.shape)
+    opened = reopen_passages(cells, reachable, factor, has_reachable)
+    return Resampled(cells, speckle, opened, has_reachable, int(reachable.sum()))
 
 
 RESAMPLING_RULE = ("occupied where a wall crosses it or fills half of it, free where free pixels outnumber unknown "
@@ -429,10 +447,10 @@ def _any_in_cells(mask: np.ndarray, factor: float, shape: tuple[int, int]) -> np
 
 def reopen_passages(grid: np.ndarray, reachable: np.ndarray, factor: float, has_reachable: np.ndarray,
                     rounds: int = 200) -> int:
-    """Open, in place, the walled cells through which the file's reachable free pixels connect a cut-off region of
-    free cells to the largest one (pillars or jambs that fill part of each cell of a gap narrower than a cell).
-    A cell is opened only where its own free pixels join a pixel of the cut-off region to one of the largest
-    region, every other cell around it left out. Returns how many cells it opened."""
+    """Free, in place, the cells not free (walls or unknown) through which the file's reachable free pixels connect
+    a cut-off region of free cells to the largest one (pillars or jambs that fill part of each cell of a gap
+    narrower than a cell). A cell is opened only where its own free pixels join a pixel of the cut-off region to
+    one of the largest region, every other cell around it left out. Returns how many cells it opened."""
     ch, cw = grid.shape
     opened = 0
     for _ in range(rounds):
@@ -447,7 +465,7 @@ def reopen_passages(grid: np.ndarray, reachable: np.ndarray, factor: float, has_
             break
         near_keep = ndimage.binary_dilation(labels == keep, structure=EIGHT_CONNECTED)
         near_cut = ndimage.binary_dilation(cut, structure=EIGHT_CONNECTED)
-        candidates = np.argwhere((grid == OCCUPIED) & near_keep & near_cut & has_reachable)
+        candidates = np.argwhere((grid != FREE) & near_keep & near_cut & has_reachable)
         found = False
         for y, x in candidates:
             y0, y1, x0, x1 = max(0, y - 1), min(ch, y + 2), max(0, x - 1), min(cw, x + 2)

@@ -16,6 +16,7 @@ from rcl_interfaces.msg import Log
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Int32MultiArray, MultiArrayDimension, String
+from visualization_msgs.msg import MarkerArray
 
 from . import qos
 
@@ -80,6 +81,17 @@ AGENT_TOPICS = {  # kind -> the topic of each agent, in /agent_<k>
     "global_map": Topic("global_map", OccupancyGrid, qos.STEP_DATA, AGENT),
 }
 OBSERVATION = tuple(kind for kind, t in AGENT_TOPICS.items() if t.observation)  # what one step's observation is
+ROBOT = "the robot"  # SLAM, localisation, nav2: what publishes a robot's map and pose on the goal interface
+# the goal interface (`dmarl_agent --ros-args -p interface:=goal`): names relative to the robot's namespace (e.g.
+# /robot_0/map); a teammate's shared_map and pose are heard in its own namespace (the `peers` parameter)
+GOAL_TOPICS = {
+    "map": Topic("map", OccupancyGrid, qos.MAP, ROBOT),  # also read volatile: slam_toolbox and map_server latch it
+    "pose": Topic("pose", PoseStamped, qos.STEP_DATA, ROBOT),
+    "goal_pose": Topic("goal_pose", PoseStamped, qos.DEFAULT, AGENT),  # what nav2's bt_navigator takes
+    "frontiers": Topic("frontiers", MarkerArray, qos.DEFAULT, AGENT),  # candidates and the target, for RViz
+    "shared_map": Topic("shared_map", OccupancyGrid, qos.MAP, AGENT),  # its global map at the policy's cells
+    "explore_status": Topic("explore_status", String, qos.MAP, AGENT),  # JSON {state, reason, goal, counts}
+}
 
 
 def run_topics(num_agents: int) -> list[tuple[str, Topic]]:

@@ -395,6 +395,7 @@ def bench_map(side_px: int = 10_000, resolution: float = 0.05, cell_size: float 
     from pathlib import Path
 
     from dmarl_core.maps import write_map_yaml
+    from dmarl_msgs_py.ros import loopback_environment
     from dmarl_sim.slam_maps import SlamStyle, slam_style_map
 
     with tempfile.TemporaryDirectory(prefix="dmarl-bench-map-") as tmp:
@@ -407,7 +408,7 @@ def bench_map(side_px: int = 10_000, resolution: float = 0.05, cell_size: float 
         runs = {}
         for name, args in (("import_only", ["", "0"]), ("load", [str(path), str(cell_size)])):
             done = subprocess.run([sys.executable, "-c", _LOAD_MAP, *args], capture_output=True, text=True,
-                                  check=True)
+                                  check=True, env=loopback_environment())
             runs[name] = json.loads(done.stdout)
     pixels_n = side_px * side_px
     extra = (runs["load"]["max_rss_kib"] - runs["import_only"]["max_rss_kib"]) * 1024
