@@ -43,7 +43,7 @@ def launched(arguments: dict[str, str]) -> list[Recorded]:
     description = runpy.run_path(str(LAUNCH_FILE))["generate_launch_description"]()
     entities = description.args[0]
     defaults = {e.args[0]: e.kwargs["default_value"] for e in entities if type(e).__name__ == "DeclareLaunchArgument"}
-    assert set(defaults) == {"policy", "num_agents", "map", "params_file", "use_sim_time"}
+    assert set(defaults) == {"policy", "num_agents", "map", "params_file", "use_sim_time", "interface"}
     opaque = [e for e in entities if type(e).__name__ == "OpaqueFunction"]
     context = types.SimpleNamespace(launch_configurations={**defaults, **arguments})
     return opaque[0].kwargs["function"](context)
@@ -83,6 +83,18 @@ def test_the_launch_file_defaults_to_the_shipped_params_file_and_policy(launch_m
     assert len(nodes) == 5 and nodes[1].kwargs["parameters"][0] == str(PARAMS_FILE)
     assert nodes[1].kwargs["parameters"][1]["policy"] == "case5_mates"
     assert "map" not in nodes[0].kwargs["parameters"][1]  # the params file's test map
+
+
+def test_the_goal_interface_launches_one_explorer_per_robot_with_the_others_as_peers(launch_modules):
+    nodes = launched({"interface": "goal", "num_agents": "3", "use_sim_time": "false"})
+    assert [n.kwargs["namespace"] for n in nodes] == ["/robot_0", "/robot_1", "/robot_2"]
+    own = [n.kwargs["parameters"][1] for n in nodes]
+    assert [o["peers"] for o in own] == ["/robot_1,/robot_2", "/robot_0,/robot_2", "/robot_0,/robot_1"]
+    assert all(o["interface"] == "goal" and o["use_sim_time"] is False for o in own)
+    assert [n.kwargs["parameters"][1] for n in nodes] == [
+        s.overrides for s in team_nodes(TeamArguments(num_agents=3, use_sim_time=False, interface="goal"))]
+    with pytest.raises(ValueError, match="interface must be one of"):
+        TeamArguments(interface="nav2")
 
 
 def test_the_shipped_params_file_is_what_params_file_writes_with_the_world_once(tmp_path):

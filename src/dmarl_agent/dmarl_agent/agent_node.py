@@ -480,8 +480,17 @@ class AgentNode(Node):
         return True
 
 
+def make_agent_node(context, stopper: ros.Stopper) -> Node:
+    """The agent node of the interface it is started with: this lockstep one (default) or the goal one."""
+    from .goal_node import GoalAgentNode, interface_of
+
+    if interface_of(context) == "goal":
+        return GoalAgentNode(context, stopper)
+    return AgentNode(context, stopper)
+
+
 def main(args: list[str] | None = None) -> int:
-    from .goal_node import GoalAgentNode, make_agent_node
+    from .goal_node import GoalAgentNode
     from .model_folder import CheckpointError
 
     torch.set_num_threads(1)

@@ -269,12 +269,3 @@ def interface_of(context) -> str:
     if value not in INTERFACES:
         raise ValueError(f"parameter interface must be one of {INTERFACES}, got {value!r}")
     return value
-
-
-def make_agent_node(context, stopper):
-    """The agent node of the interface it is started with: the lockstep one (default) or the goal one."""
-    if interface_of(context) == "goal":
-        return GoalAgentNode(context, stopper)
-    from .agent_node import AgentNode
-
-    return AgentNode(context, stopper)

@@ -18,6 +18,7 @@ from dmarl_core.config import EVAL_HORIZON, EnvConfig, config_leaves
 from dmarl_msgs_py import timing, topics
 
 SIM_NODE = "/dmarl_sim"
+INTERFACES = ("step", "goal")  # the agent node's (dmarl_agent.goal_node.INTERFACES)
 PARAMS_FILE = Path(__file__).resolve().parents[1] / "params" / "team.params.yaml"  # the shipped one (source tree)
 DEFAULT_POLICY = "case5_mates"
 
@@ -31,8 +32,11 @@ class TeamArguments:
     map: str = ""  # a map_server YAML for the simulator; empty: the params file's test_map / map_seed
     params_file: str = str(PARAMS_FILE)
     use_sim_time: bool = True
+    interface: str = "step"  # step: the simulator and lockstep agents; goal: robots' explorers, no simulator
 
     def __post_init__(self) -> None:
+        if self.interface not in INTERFACES:
+            raise ValueError(f"interface must be one of {INTERFACES}, got {self.interface!r}")
         if self.num_agents < 1:
             raise ValueError(f"num_agents must be >= 1, got {self.num_agents}")
         if not self.policy:
@@ -64,6 +68,11 @@ class NodeSpec:
         return args
 
 
+def robot_ns(k: int) -> str:
+    """The namespace of robot k on the goal interface (its map, pose, goal_pose, ...)."""
+    return f"/robot_{k}"
+
+
 def parameter_rule(name: str, value: Any) -> str:
     """`name:=value` with the value written as YAML, as ROS reads it (a string that reads as a number is quoted)."""
     text = yaml.safe_dump(value, default_flow_style=True).strip()
@@ -71,7 +80,15 @@ def parameter_rule(name: str, value: Any) -> str:
 
 
 def team_nodes(team: TeamArguments) -> list[NodeSpec]:
-    """The simulator and the agent nodes of a team."""
+    """The simulator and the agent nodes of a team; on the goal interface, one explorer per robot in
+    /robot_k (no simulator: the robots' SLAM, localisation and nav2, or `dmarl launch --realtime`'s world), each
+    with the others as its peers."""
+    if team.interface == "goal":
+        robots = [robot_ns(k) for k in range(team.num_agents)]
+        return [NodeSpec("dmarl_agent", "dmarl_agent", "agent", ns, team.params_file,
+                         {"use_sim_time": team.use_sim_time, "interface": "goal", "agent_id": k,
+                          "policy": team.policy, "peers": ",".join(r for r in robots if r != ns)})
+                for k, ns in enumerate(robots)]
     common = {"use_sim_time": team.use_sim_time, "num_agents": team.num_agents}
     sim = NodeSpec("dmarl_sim", "dmarl_sim", "dmarl_sim", "/", team.params_file,
                    {**common, "policy_name": Path(team.policy).name, **({"map": team.map} if team.map else {})})

@@ -1,6 +1,8 @@
 """A D-MARL team: the simulator node and `num_agents` agent nodes (namespaces /agent_0 ...), all reading one params
-file (`ros2 launch dmarl_bringup team.launch.py policy:=case5_mates num_agents:=6 map:=/path/map.yaml`).
-`dmarl launch` starts exactly these nodes with exactly these parameters (dmarl_bringup.team.team_nodes)."""
+file (`ros2 launch dmarl_bringup team.launch.py policy:=case5_mates num_agents:=6 map:=/path/map.yaml`); with
+`interface:=goal`, one explorer per robot in /robot_0 ... for robots with SLAM and nav2, no simulator
+(docs/deployment.md, "On robots"). `dmarl launch` starts exactly these nodes with exactly these parameters
+(dmarl_bringup.team.team_nodes)."""
 
 import os
 
@@ -17,7 +19,8 @@ def team(context):
     arg = context.launch_configurations
     nodes = team_nodes(TeamArguments(policy=arg["policy"], num_agents=int(arg["num_agents"]), map=arg["map"],
                                      params_file=arg["params_file"],
-                                     use_sim_time=arg["use_sim_time"].lower() in ("true", "1")))
+                                     use_sim_time=arg["use_sim_time"].lower() in ("true", "1"),
+                                     interface=arg["interface"]))
     return [Node(package=n.package, executable=n.executable, name=n.name, namespace=n.namespace,
                  parameters=[n.params_file, n.overrides], output="screen") for n in nodes]
 
@@ -34,5 +37,8 @@ def generate_launch_description():
                               description="the team's params file (the world once under /**)"),
         DeclareLaunchArgument("use_sim_time", default_value="true",
                               description="every node on the simulator's /clock"),
+        DeclareLaunchArgument("interface", default_value="step",
+                              description="step: the simulator and lockstep agents; goal: one explorer per robot "
+                                          "in /robot_k (map, pose in; goal_pose out), no simulator"),
         OpaqueFunction(function=team),
     ])
