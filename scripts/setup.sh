@@ -34,10 +34,13 @@ say "installing torch (the CPU build pip takes from this disk)"
 .venv/bin/python -m pip install --progress-bar off "$(grep -h '^torch==' requirements/robot.txt)" >>"$log" 2>&1 \
   || { tail -40 "$log"; exit 1; }
 # uv installs the rest (Ray, the ROS 2 wheels, ...) in parallel: a minute less than pip on a fresh machine. torch is
-# installed first, by pip: uv does not look for wheels on this disk, and keeps the torch it finds.
+# installed first, by pip: uv does not look for wheels on this disk, and keeps the torch it finds. The bytecode is
+# compiled now, as pip does: where PYTHONDONTWRITEBYTECODE is set, every process would compile Ray's and rclpy's
+# modules again at each start (seconds per node).
 say "installing the other pinned requirements (requirements/dev.txt) with uv"
 if .venv/bin/python -m pip install --progress-bar off "uv==$UV_VERSION" >>"$log" 2>&1; then
-  .venv/bin/uv pip install --no-cache --python .venv/bin/python -r requirements/dev.txt >>"$log" 2>&1 \
+  .venv/bin/uv pip install --no-cache --compile-bytecode --python .venv/bin/python -r requirements/dev.txt \
+    >>"$log" 2>&1 \
     || { tail -40 "$log"; exit 1; }
 else
   say "uv is not available; installing with pip instead"
@@ -48,6 +51,7 @@ editable=()
 for pkg in "${PACKAGES[@]}"; do editable+=(-e "src/$pkg"); done
 .venv/bin/python -m pip install --quiet --no-deps --no-build-isolation "${editable[@]}" >>"$log" 2>&1 \
   || { tail -40 "$log"; exit 1; }
+.venv/bin/python -m compileall -q src >>"$log" 2>&1 || true  # the workspace's own bytecode, for the same reason
 # the compiled frontier kernels (numba caches them beside the source): no later run pays the compilation
 say "compiling the frontier kernels (numba)"
 .venv/bin/python -m dmarl_agent.frontier_scan >>"$log" 2>&1 || { tail -40 "$log"; exit 1; }

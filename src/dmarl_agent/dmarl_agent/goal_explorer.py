@@ -23,14 +23,31 @@ from dmarl_core.cells import AGENT_IN_RANGE, FREE, NO_AGENT, OCCUPIED, UNKNOWN
 from dmarl_core.maps import MAX_MAP_CELLS, resample_map
 from dmarl_core.masks import action_mask
 
-from .frontier import FrontierMemory
-from .frontier_layout import COMM_CHOICE, HOLD_CHOICE, MAX_CANDIDATES
-from .policy import Draws, FrontierPolicy, FrontierView, act_frontier
+from .frontier import Candidates, FrontierMemory
+from .frontier_layout import COMM_CHOICE, HOLD_CHOICE, MAX_CANDIDATES, STAY_CHOICE
+from .policy import Draws, FrontierPolicy, FrontierView, act_frontier, carry_out, frontier_options
 
 # nav_msgs/OccupancyGrid values are occupancy percentages (-1 unknown): map_server's default thresholds
 FREE_BELOW, OCCUPIED_ABOVE = 19.6, 65.0
 MAX_MAP_PIXELS = 4000 * 4000 * 4  # a SLAM map as large as this is resampled; a larger one is refused
 NEAR_FREE_CELLS = 2  # a robot whose own cell is not free (a wall cell beside it) plans from a free cell this near
+
+
+# goal-publishing baselines on the same candidates: explore_lite's rule (the nearest frontier), and the utility
+# pick (MinPos's rank, then distance - GAIN_WEIGHT x unknown cells around it: the `minpos-gain` baseline's rule)
+GOAL_RULES = ("nearest-frontier", "minpos-gain")
+
+
+def rule_choice(rule: str, cand: Candidates) -> int:
+    """The candidate a goal rule takes (STAY_CHOICE where none is valid)."""
+    valid = cand.valid[0].numpy()
+    if not valid.any():
+        return STAY_CHOICE
+    if rule == "minpos-gain" and valid[MAX_CANDIDATES - 1]:
+        return MAX_CANDIDATES - 1
+    cells = cand.cells[0].numpy()
+    dist = np.where(valid, cand.dist[0][cells[:, 0], cells[:, 1]], np.inf)
+    return int(np.argmin(dist))
 
 
 class MapError(ValueError):
@@ -123,8 +140,13 @@ class GoalExplorer:
     """Agent `agent_id` of a team exploring with a frontier model, on the maps and poses it is given."""
 
     def __init__(self, policy: FrontierPolicy, agent_id: int, map_timeout: float = 30.0, pose_timeout: float = 2.0,
-                 mate_timeout: float = 2.0):
-        self.policy, self.k = policy, agent_id
+                 mate_timeout: float = 2.0, rule: str | None = None, progress_timeout: float = 30.0):
+        if rule is not None:
+            if rule not in GOAL_RULES:
+                raise ValueError(f"unknown goal rule {rule!r}; known: {GOAL_RULES}")
+            # a rule chooses on the plain candidates (none of the model's own rules), greedy
+            policy = FrontierPolicy(policy.actor, policy.cfg, name=rule, mode="greedy", allow_comm=False)
+        self.policy, self.k, self.rule = policy, agent_id, rule
         self.cell = policy.cfg.cell_size
         self.rng = policy.agent_rng(0, agent_id)
         self.map_timeout, self.pose_timeout, self.mate_timeout = map_timeout, pose_timeout, mate_timeout
@@ -139,7 +161,15 @@ class GoalExplorer:
         self.memory: FrontierMemory | None = None
         self.goal_cell: tuple[int, int] | None = None  # lattice index of the goal
         self.goal: tuple[float, float] | None = None
-        self.counts = {"decisions": 0, "goals": 0, "shares": 0, "maps": 0, "shared_maps_merged": 0}
+        self.counts = {"decisions": 0, "goals": 0, "shares": 0, "maps": 0, "shared_maps_merged": 0,
+                       "goals_reached": 0, "goals_given_up": 0}
+        # a goal ends when the robot is within a cell of it, or (explore_lite's rule, on the robot's own progress)
+        # when it has not moved 0.1 m for progress_timeout while holding it (nav2 found no way there). Either way
+        # the unknown cells around the goal's cell count as walls from then on: what a robot that got there could
+        # not see (inside a wall, behind a corner) is no frontier, and two goals that take turns cannot hold it
+        self.progress_timeout = progress_timeout
+        self.given_up: set[tuple[int, int]] = set()
+        self.moved = ((math.nan, math.nan), -math.inf)  # (where the robot last moved 0.1 m from, when)
 
     # ------------------------------------------------------------------ inputs
 
@@ -244,7 +274,12 @@ class GoalExplorer:
             return Decision("stale", "; ".join(stale) + ": the goal is held", self.goal)
         self._fit_canvas()
         assert self.memory is not None and self.corner is not None
+        self._check_progress(now)
         known = self._merged()
+        for I, J in self.given_up:
+            y, x = I - self.corner[0], J - self.corner[1]
+            around = known[max(0, y - 1) : y + 2, max(0, x - 1) : x + 2]
+            around[around == UNKNOWN] = OCCUPIED
         y, x = self._cell_of(*self.pose)
         position = self._free_cell_near(known, y, x)
         if position is None:
@@ -261,8 +296,14 @@ class GoalExplorer:
         u = self.rng.random(2)
         draws = Draws(None if self.policy.mode == "greedy" else u[:1], u[1:])
         view = FrontierView(known[None], trans[None], here[None], mask[None])
-        made = act_frontier(self.policy.actor, self.memory, view, draws, self.policy.cfg.comm_cells,
-                            self.policy.allow_comm)
+        if self.rule is None:
+            made = act_frontier(self.policy.actor, self.memory, view, draws, self.policy.cfg.comm_cells,
+                                self.policy.allow_comm)
+        else:
+            options = frontier_options(self.policy.actor, self.memory, view, draws, self.policy.cfg.comm_cells,
+                                       allow_comm=False)
+            made = carry_out(options, np.array([rule_choice(self.rule, options.candidates)]), self.memory, view,
+                             draws)
         self.counts["decisions"] += 1
         cand = made.candidates
         valid = cand.valid[0].numpy()
@@ -288,6 +329,26 @@ class GoalExplorer:
                 self.goal_cell, self.goal, changed = lattice, self._point_of(target), True
                 self.counts["goals"] += 1
         return Decision("exploring", "", self.goal, changed, share, points)
+
+    def _check_progress(self, now: float) -> None:
+        if self.pose is None:
+            return
+        anchor, since = self.moved
+        stuck = False
+        if not math.dist(self.pose, anchor) <= 0.1:  # moved (or the first pose: nan)
+            self.moved = (self.pose, now)
+        elif self.goal_cell is not None and 0 < self.progress_timeout < now - since:
+            stuck = True
+        if self.goal is None or self.goal_cell is None:
+            return
+        arrived = math.dist(self.pose, self.goal) <= self.cell
+        if arrived or stuck:
+            self.given_up.add(self.goal_cell)
+            self.counts["goals_reached" if arrived else "goals_given_up"] += 1
+            self.goal_cell = self.goal = None
+            self.moved = (self.pose, now)
+            assert self.memory is not None
+            self.memory.target[:] = -1
 
     def _free_cell_near(self, known: np.ndarray, y: int, x: int) -> tuple[int, int] | None:
         h, w = known.shape

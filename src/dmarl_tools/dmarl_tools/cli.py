@@ -88,6 +88,25 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--seed", type=int, default=0, help="seed of both policies' randomness and of the bootstrap")
     cp.add_argument("--out", type=Path, default=None, help="write the comparison JSON here")
 
+    rt = sub.add_parser("realtime", help="teams on the goal interface in the real-time world (simulated seconds): "
+                        "the learned model and the goal-publishing rules from the same starts on one map")
+    rt.add_argument("--policy", default="case5_mates", help="a frontier model (name or folder) or a goal rule "
+                    "(nearest-frontier, minpos-gain)")
+    rt.add_argument("--with", dest="others", default="nearest-frontier,minpos-gain",
+                    help="comma-separated policies to run beside it on the same map and starts ('' for none)")
+    rt.add_argument("--map", type=Path, default=None, help="a map_server YAML (default: a generated SLAM-style map)")
+    rt.add_argument("--map-seed", type=int, default=0, help="the generated SLAM-style map's seed (without --map)")
+    rt.add_argument("--agents", type=_positive_int, default=3, help="robots")
+    rt.add_argument("--speed", type=float, default=0.5, help="m/s a robot drives")
+    rt.add_argument("--sense-range", type=float, default=3.0, help="m a robot sees (walls occlude)")
+    rt.add_argument("--comm-range", type=float, default=None, help="m within which robots hear each other "
+                    "(default: the model's r_c)")
+    rt.add_argument("--decision-rate", type=float, default=2.0, help="decisions per simulated second")
+    rt.add_argument("--target", type=float, default=0.9, help="share of the reachable free space that ends a run")
+    rt.add_argument("--horizon", type=float, default=3600.0, help="simulated seconds before a run counts failed")
+    rt.add_argument("--seed", type=int, default=0, help="the start cells and the policies' randomness")
+    rt.add_argument("--out", type=Path, default=None, help="folder for realtime.json and final.png")
+
     bl = sub.add_parser("baselines", help="every baseline (MinPos, frontier and their variants) on the test maps")
     bl.add_argument("--out", type=Path, default=Path("out"), help="folder for JSON, table and pictures")
     bl.add_argument("--maps", type=_positive_int, default=TESTSET_SIZE)
@@ -263,6 +282,51 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
         write_run_picture(args.png, result, cfg.cell_size)
         print(f"wrote {args.png}")
+    return 0
+
+
+def cmd_realtime(args: argparse.Namespace) -> int:
+    from dmarl_agent.policy import load_policy
+    from dmarl_sim.realtime import RealtimeSettings
+
+    from .realtime_eval import DEFAULT_MODEL, GOAL_RULES, Pace, compare_realtime, trajectories_figure
+
+    if args.out is not None:
+        check_writable(args.out / "realtime.json", "--out")
+    policies = [args.policy] + [p.strip() for p in args.others.split(",") if p.strip()]
+    model = next((p for p in policies if p not in GOAL_RULES), DEFAULT_MODEL)
+    cfg = load_policy(model).cfg
+    try:
+        settings = RealtimeSettings(speed=args.speed, sense_range=args.sense_range,
+                                    comm_range=args.comm_range if args.comm_range is not None else cfg.comm_range,
+                                    target=args.target, horizon=args.horizon)
+        pace = Pace(decision_rate=args.decision_rate)
+        if not pace.decision_rate > 0:
+            raise ValueError(f"--decision-rate must be > 0, got {args.decision_rate}")
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    map_path = args.map
+    if map_path is None:
+        import tempfile
+
+        import numpy as np
+
+        from dmarl_core.maps import write_map_yaml
+        from dmarl_sim.slam_maps import slam_style_map
+
+        folder = args.out if args.out is not None else Path(tempfile.mkdtemp(prefix="dmarl-realtime-"))
+        folder.mkdir(parents=True, exist_ok=True)
+        map_path = write_map_yaml(folder / f"slam_{args.map_seed}.yaml",
+                                  slam_style_map(np.random.default_rng(args.map_seed)), 0.05)
+        print(f"dmarl realtime: a generated SLAM-style map (seed {args.map_seed}): {map_path}", file=sys.stderr)
+    result = compare_realtime(policies, map_path, args.agents, settings, pace, args.seed,
+                              log=lambda line: print(line, file=sys.stderr))
+    if args.out is not None:
+        atomic_write_json(args.out / "realtime.json", result)
+        trajectories_figure(args.out / "final.png", map_path, result)
+    summary = {name: {k: run[k] for k in ("seconds_to_target", "success", "coverage", "distance_m", "shares",
+                                           "real_time_factor")} for name, run in result["runs"].items()}
+    print(json.dumps({"ratio_to_first": result["ratio_to_first"], "runs": summary}, indent=2))
     return 0
 
 
@@ -531,7 +595,8 @@ def cmd_ray(args: argparse.Namespace) -> int:
 COMMANDS = {
     "reliability": cmd_reliability, "results": cmd_results, "launch": cmd_launch, "train": cmd_train,
     "params-file": cmd_params_file, "recording": cmd_recording,
-    "eval": cmd_eval, "compare": cmd_compare, "baselines": cmd_baselines, "bench": cmd_bench, "maps": cmd_maps,
+    "eval": cmd_eval, "compare": cmd_compare, "realtime": cmd_realtime, "baselines": cmd_baselines,
+    "bench": cmd_bench, "maps": cmd_maps,
     "reward-check": cmd_reward_check, "ray": cmd_ray,
 }
 

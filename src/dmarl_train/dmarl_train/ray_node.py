@@ -145,12 +145,27 @@ class LoopbackCluster:
         if done.returncode != 0:
             raise RuntimeError(f"ray start {' '.join(args)} failed:\n{done.stdout[-2000:]}{done.stderr[-2000:]}")
 
+    def _start_head(self, attempts: int = 2) -> None:
+        """The head node. Ray gives its raylet a fixed 30 s to register with the GCS; on a loaded machine (two
+        cores, other processes busy) it may miss that: its processes are then stopped and it is started again."""
+        for attempt in range(attempts):
+            try:
+                self._ray_start("--head", "--port", self.address.split(":")[1], "--include-dashboard", "false",
+                                "--ray-client-server-port", str(free_port()))
+                return
+            except RuntimeError as exc:
+                if "timed out during startup" not in str(exc) or attempt == attempts - 1:
+                    raise
+                print(f"dmarl: the Ray head at {self.address} missed Ray's start-up deadline (a busy machine); "
+                      "starting it again", file=sys.stderr)
+                stop_cluster(self.temp_dir, self.address)
+                self.address = f"127.0.0.1:{free_port()}"
+
     def __enter__(self) -> LoopbackCluster:
         self.token_before = os.environ.get("RAY_AUTH_TOKEN_PATH")
         os.environ["RAY_AUTH_TOKEN_PATH"] = str(self.token_path)  # this process's drivers join with it
         try:
-            self._ray_start("--head", "--port", self.address.split(":")[1], "--include-dashboard", "false",
-                            "--ray-client-server-port", str(free_port()))
+            self._start_head()
             for _ in range(self.nodes - 1):
                 self._ray_start("--address", self.address)
         except BaseException:
