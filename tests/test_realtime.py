@@ -75,9 +75,9 @@ def test_teams_on_the_goal_interface_explore_a_slam_map_in_simulated_seconds(tmp
     assert (pixels == FREE).sum() > 0
 
 
-def test_dmarl_realtime_writes_its_figures_and_names_bad_values(tmp_path):
+def test_dmarl_realtime_writes_its_figures_and_names_bad_values(tmp_path, capsys):
     out = tmp_path / "rt"
-    pixels = slam_style_map(np.random.default_rng(6), SlamStyle(width_px=200, height_px=200, blobs=0, margin_px=5))
+    pixels = slam_style_map(np.random.default_rng(6), SlamStyle(width_px=160, height_px=160, blobs=0, margin_px=5))
     path = write_map_yaml(tmp_path / "m.yaml", pixels, 0.05)
     r = subprocess.run([sys.executable, "-m", "dmarl_tools.cli", "realtime", "--map", str(path), "--agents", "2",
                         "--with", "minpos-gain", "--horizon", "600", "--out", str(out)],
@@ -86,6 +86,7 @@ def test_dmarl_realtime_writes_its_figures_and_names_bad_values(tmp_path):
     result = json.loads((out / "realtime.json").read_text())
     assert set(result["runs"]) == {"case5_mates", "minpos-gain"} and (out / "final.png").stat().st_size > 10_000
     assert "simulated s to 90%" in r.stderr
-    bad = subprocess.run([sys.executable, "-m", "dmarl_tools.cli", "realtime", "--map", str(path), "--speed", "0"],
-                         capture_output=True, text=True, timeout=120)
-    assert bad.returncode != 0 and "speed must be > 0, got 0.0" in bad.stderr
+    from dmarl_tools.cli import main  # in this process: the value is refused before any run
+
+    assert main(["realtime", "--map", str(path), "--speed", "0"]) != 0
+    assert "speed must be > 0, got 0.0" in capsys.readouterr().err

@@ -55,6 +55,8 @@ class GoalAgentNode(Node):
         pose_timeout = declare(self, "pose_timeout", 2.0, "seconds after which the pose counts as stale (0: never)")
         mate_timeout = declare(self, "mate_timeout", 2.0, "seconds a teammate's pose counts as in radio range",
                                positive=True)
+        progress_timeout = declare(self, "progress_timeout", 30.0, "seconds without 0.1 m of progress after which "
+                                   "a goal is given up (explore_lite's progress_timeout; 0: never)")
         peers = declare(self, "peers", "", "teammates' namespaces, comma-separated, e.g. /robot_1,/robot_2")
         self.exit_when_done = declare(self, "exit_when_done", False, "exit (code 0) once nothing is left to explore")
         self.out = declare(self, "out", "", "write this robot's goals, decisions and counters (JSON) here")
@@ -66,8 +68,8 @@ class GoalAgentNode(Node):
             raise ValueError(f"mode must be one of {EVAL_MODES}, got {mode!r}")
         if self.k < 0:
             raise ValueError(f"parameter agent_id must be >= 0, got {self.k}")
-        if min(map_timeout, pose_timeout) < 0:
-            raise ValueError("parameters map_timeout and pose_timeout must be >= 0 (0: never stale)")
+        if min(map_timeout, pose_timeout, progress_timeout) < 0:
+            raise ValueError("parameters map_timeout, pose_timeout and progress_timeout must be >= 0 (0: never)")
         self.peers = [p.strip().rstrip("/") for p in peers.split(",") if p.strip()]
         for p in self.peers:
             if not p.startswith("/"):
@@ -82,7 +84,8 @@ class GoalAgentNode(Node):
         compile_kernels()
         self.get_logger().info(f"robot {self.k}: {resolve_model(policy_dir)} on the goal interface, "
                                f"{rate:g} decisions/s, teammates {self.peers or 'none'}")
-        self.explorer = GoalExplorer(policy, self.k, map_timeout, pose_timeout, mate_timeout)
+        self.explorer = GoalExplorer(policy, self.k, map_timeout, pose_timeout, mate_timeout,
+                                     progress_timeout=progress_timeout)
         self.frame = "map"
         self.map_key: tuple | None = None
         self.state = ""

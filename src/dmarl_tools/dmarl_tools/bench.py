@@ -418,3 +418,50 @@ def bench_map(side_px: int = 10_000, resolution: float = 0.05, cell_size: float 
             "load_peak_rss_mib": round(runs["load"]["max_rss_kib"] / 1024, 1),
             "import_only_peak_rss_mib": round(runs["import_only"]["max_rss_kib"] / 1024, 1),
             "bytes_per_pixel_over_import": round(extra / pixels_n, 2), "machine": platform.processor() or "?"}
+
+
+def bench_goal(side_px: int = 600, decisions: int = 40, policy_name: str = "case5_mates") -> dict[str, Any]:
+    """The goal interface's time per decision on one core: a SLAM-style map of side_px x side_px pixels at 0.05 m,
+    half explored by one robot of the real-time world, given to the brain (resampling included) and decided on,
+    `decisions` times as the robot drives on."""
+    import torch
+
+    from dmarl_agent.goal_explorer import GoalExplorer, MapImage
+    from dmarl_agent.policy import FrontierPolicy, load_policy
+    from dmarl_core.cells import FREE
+    from dmarl_sim.realtime import RealtimeSettings, RealtimeWorld
+    from dmarl_sim.slam_maps import SlamStyle, slam_style_map
+
+    pinned = _pin_one_core()
+    torch.set_num_threads(1)
+    free = slam_style_map(np.random.default_rng(0), SlamStyle(width_px=side_px, height_px=side_px)) == FREE
+    ys, xs = np.nonzero(free)
+    k = int(np.argmin((ys - side_px / 2) ** 2 + (xs - side_px / 2) ** 2))
+    world = RealtimeWorld(free, 0.05, (0.0, 0.0), 0.5, [((xs[k] + 0.5) * 0.05, (ys[k] + 0.5) * 0.05)],
+                          RealtimeSettings())
+    policy = load_policy(policy_name)
+    if not isinstance(policy, FrontierPolicy):
+        raise ValueError(f"{policy_name}: the goal interface needs a frontier model")
+    brain = GoalExplorer(policy, 0, map_timeout=0, pose_timeout=0)
+    map_s, decide_s = [], []
+    for i in range(decisions + 5):  # the first five warm up (numba, torch)
+        start = time.perf_counter()
+        brain.set_map(MapImage(world.seen[0].copy(), 0.05, (0.0, 0.0)), world.t)
+        mid = time.perf_counter()
+        brain.set_pose(world.robots[0].x, world.robots[0].y, world.t)
+        d = brain.decide(world.t)
+        end = time.perf_counter()
+        if i >= 5:
+            map_s.append(mid - start)
+            decide_s.append(end - mid)
+        if d.goal is not None and (d.goal_changed or world.idle(0)):
+            world.set_goal(0, *d.goal)
+        for _ in range(10):
+            world.tick()
+    total = np.array(map_s) + np.array(decide_s)
+    return {"map_pixels": side_px * side_px, "cells": list(brain.shape), "decisions": decisions,
+            "resample_ms_mean": round(1000 * float(np.mean(map_s)), 1),
+            "decide_ms_mean": round(1000 * float(np.mean(decide_s)), 1),
+            "total_ms_mean": round(1000 * float(total.mean()), 1),
+            "total_ms_p95": round(1000 * float(np.percentile(total, 95)), 1),
+            "coverage_at_end": round(world.coverage(), 3), "cpu": pinned}

@@ -208,6 +208,12 @@ def build_parser() -> argparse.ArgumentParser:
     bm.add_argument("--resolution", type=float, default=0.05, help="metres per pixel")
     bm.add_argument("--cell-size", type=float, default=0.5, help="metres per cell of the world")
 
+    bg = bsub.add_parser("goal", help="the goal interface's time per decision (map resampling included) on one "
+                         "core, on a SLAM-style map")
+    bg.add_argument("--out", type=Path, default=None)
+    bg.add_argument("--side", type=_positive_int, default=600, help="pixels a side at 0.05 m")
+    bg.add_argument("--decisions", type=_positive_int, default=40)
+
     bf = bsub.add_parser("flood", help="deployed run alone vs flooded by an outsider: steps/s, agent memory, parity")
     bf.add_argument("--out", type=Path, default=None)
     bf.add_argument("--policy", type=Path, default=Path("models/case4"))
@@ -377,6 +383,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from .bench import bench_map
 
         result = bench_map(args.side, args.resolution, args.cell_size)
+    elif args.what == "goal":
+        from .bench import bench_goal
+
+        result = bench_goal(args.side, args.decisions)
     elif args.what == "flood":
         from .bench import bench_flood
 
