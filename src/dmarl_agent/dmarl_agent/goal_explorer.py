@@ -34,7 +34,8 @@ NEAR_FREE_CELLS = 2  # a robot whose own cell is not free (a wall cell beside it
 
 
 # goal-publishing baselines on the same candidates: explore_lite's rule (the nearest frontier), and the utility
-# pick (MinPos's rank, then distance - GAIN_WEIGHT x unknown cells around it: the `minpos-gain` baseline's rule)
+# pick (MinPos's rank, then distance - GAIN_WEIGHT x unknown cells around it: the `minpos-gain` baseline's rule);
+# both share their map whenever a teammate is in range, as a team with a map-merging node would
 GOAL_RULES = ("nearest-frontier", "minpos-gain")
 
 
@@ -302,8 +303,11 @@ class GoalExplorer:
         else:
             options = frontier_options(self.policy.actor, self.memory, view, draws, self.policy.cfg.comm_cells,
                                        allow_comm=False)
-            made = carry_out(options, np.array([rule_choice(self.rule, options.candidates)]), self.memory, view,
-                             draws)
+            # a rule keeps its goal while that is still a frontier (reached or stuck ends it, `_check_progress`):
+            # choosing again at every decision sends a robot back and forth between two frontiers
+            keep = self.goal_cell is not None and self._is_frontier(known, self.goal_cell)
+            choice = STAY_CHOICE if keep else rule_choice(self.rule, options.candidates)
+            made = carry_out(options, np.array([choice]), self.memory, view, draws)
         self.counts["decisions"] += 1
         cand = made.candidates
         valid = cand.valid[0].numpy()
@@ -313,7 +317,8 @@ class GoalExplorer:
             self.goal_cell = self.goal = None
             return Decision("done", "no frontier left that the robot can reach", None, candidates=points)
         choice = int(made.choices[0])
-        share = choice == COMM_CHOICE
+        # the policy chooses when to share; a rule shares whenever a teammate is in range (a map-merging node)
+        share = choice == COMM_CHOICE if self.rule is None else self._mate_in_range(now)
         if share:
             self.counts["shares"] += 1
         target: tuple[int, int] | None = None
@@ -329,6 +334,17 @@ class GoalExplorer:
                 self.goal_cell, self.goal, changed = lattice, self._point_of(target), True
                 self.counts["goals"] += 1
         return Decision("exploring", "", self.goal, changed, share, points)
+
+    def _is_frontier(self, known: np.ndarray, cell: tuple[int, int]) -> bool:
+        """The lattice cell is known free with an unknown 8-neighbour on the canvas."""
+        assert self.corner is not None
+        y, x = cell[0] - self.corner[0], cell[1] - self.corner[1]
+        if not (0 <= y < self.shape[0] and 0 <= x < self.shape[1]) or known[y, x] != FREE:
+            return False
+        return bool((known[max(0, y - 1) : y + 2, max(0, x - 1) : x + 2] == UNKNOWN).any())
+
+    def _mate_in_range(self, now: float) -> bool:
+        return any(now - mate.heard_at <= self.mate_timeout for mate in self.mates.values())
 
     def _check_progress(self, now: float) -> None:
         if self.pose is None:
