@@ -257,3 +257,19 @@ def test_hostile_model_folders_are_named_before_anything_is_read(tmp_path, small
     weights(small_model).symlink_to(outside)  # the whole weights folder elsewhere
     with pytest.raises(CheckpointError, match="points outside the model folder"):
         load_model(small_model)
+
+
+def test_a_run_for_another_team_size_ends_with_its_evaluation_on_maps_of_its_own_world(tmp_path, capsys):
+    """The end-of-run evaluation of a model whose world is not the test maps' (here 3 agents on 16 x 16 cells) runs
+    on maps drawn for that world, and says so, instead of failing after the whole run on the 4-agent test maps."""
+    from dmarl_tools.cli import main
+
+    out = tmp_path / "three"
+    assert main(["train", "--action-space", "frontier", "--team-sizes", "3", "--num-agents", "3", "--grid-size",
+                 "16", "--horizon", "30", "--imitation-iterations", "1", "--num-worlds", "2", "--hidden", "16",
+                 "--epochs", "1", "--eval-interval", "100", "--eval-maps", "1", "--eval-horizon", "30",
+                 "--no-log-tensorboard", "--threads", "1", "--total-steps", str(2 * 30), "--out", str(out)]) == 0
+    result = json.loads((out / "eval.json").read_text())
+    assert result["maps_are"].startswith("25 maps of evaluation set 'rect' for its world (3 agents, 16 x 16 cells")
+    assert len(result["per_map"]) == 25
+    assert "evaluating on 25 maps of evaluation set 'rect'" in capsys.readouterr().out

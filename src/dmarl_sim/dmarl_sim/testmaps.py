@@ -61,6 +61,19 @@ def eval_set_maps(name: str, count: int = TESTSET_SIZE, base: EnvConfig | None =
     return [generated_case(seeds.eval_set_rng(name, i), cfg, f"{name}_{i:02d}") for i in range(count)]
 
 
+def world_maps(cfg: EnvConfig, count: int = TESTSET_SIZE) -> tuple[str, list[MapCase]]:
+    """The maps to judge a model of the world `cfg` on, and what they are: the shipped test maps where `cfg` is
+    their world (EnvConfig's team, map size, family, density and starts), else `count` maps of the evaluation set
+    'rect' drawn for `cfg` itself (its team on its maps; never a training map)."""
+    default = EnvConfig()
+    fields = ("num_agents", "grid_size", "map_family", "obstacle_density", "start_placement", "comm_range",
+              "cell_size")
+    if all(getattr(cfg, f) == getattr(default, f) for f in fields):
+        return "the test maps", load_testset(limit=count)
+    return (f"{count} maps of evaluation set 'rect' for its world ({cfg.num_agents} agents, {cfg.grid_size} x "
+            f"{cfg.grid_size} cells, {cfg.map_family})", eval_set_maps("rect", count, cfg))
+
+
 def testset_dir(version: str = TESTSET_VERSION) -> Path:
     return Path(str(resources.files("dmarl_sim") / "testmaps" / version))
 

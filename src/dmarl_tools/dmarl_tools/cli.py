@@ -483,8 +483,13 @@ def cmd_train(args: argparse.Namespace) -> int:
         stale.replace(out / "eval.previous.json")
         print(f"moved {stale} to eval.previous.json: it measured the weights before this run")
     if tc.run.eval_at_end:
+        from dmarl_sim.testmaps import world_maps
+
         policy = load_policy(out)
-        result = evaluate(policy, policy.cfg.replace(horizon=EVAL_HORIZON), load_testset())
+        what, cases = world_maps(policy.cfg)  # a team size or world of its own: maps drawn for it
+        print(f"evaluating on {what}")
+        result = evaluate(policy, policy.cfg.replace(horizon=EVAL_HORIZON), cases)
+        result["maps_are"] = what
         print(table([result]))
         atomic_write_json(out / "eval.json", public(result))
         print(f"wrote {out / 'eval.json'}")
