@@ -17,6 +17,8 @@ the simulator's status reported the end, else 4); no message is an order to stop
 Parameters: `agent_id`, `policy` (model folder), every EnvConfig field (the deployed world, checked against the
 checkpoint's), `seed`, `mode`, `exchange_timeout`, `sim_timeout`, `startup_timeout`, `out`, `drop_rate`.
 The pure part is `AgentBrain`; `AgentNode` only wires topics, parameters and the step loop around it.
+With `-p interface:=goal` the same executable runs the goal interface for robots with SLAM and nav2 instead
+(`goal_node`, docs/deployment.md "On robots").
 """
 
 from __future__ import annotations
