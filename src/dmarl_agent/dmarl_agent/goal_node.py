@@ -32,18 +32,16 @@ from dmarl_msgs_py import ros, topics
 from dmarl_msgs_py.exit_codes import ExitCode
 from dmarl_msgs_py.params import declare
 
-from .goal_explorer import CellMap, Decision, GoalExplorer, MapError, MapImage, check_map_image
+from .goal_explorer import CellMap, Decision, GoalExplorer, MapError, MapImage, cells_of_image, check_map_image
 from .model_folder import resolve_model
 from .policy import EVAL_MODES, FrontierPolicy, load_policy
-
-INTERFACES = ("step", "goal")  # the lockstep simulator's, a robot's
 
 
 class GoalAgentNode(Node):
     def __init__(self, context, stopper: ros.Stopper | None = None, parameter_overrides=None):
         super().__init__("agent", context=context, parameter_overrides=parameter_overrides or [])
         self.stopper = stopper or ros.Stopper()
-        declare(self, "interface", "goal", f"which interface the agent node runs, {INTERFACES}")
+        declare(self, "interface", "goal", f"which interface the agent node runs, {topics.AGENT_INTERFACES}")
         self.k = declare(self, "agent_id", 0, "index of this robot in the team (its random stream)")
         policy_dir = declare(self, "policy", "", "frontier model name or folder, e.g. case5_mates")
         seed = declare(self, "seed", 0, "seed of the policy's random stream")
@@ -151,8 +149,6 @@ class GoalAgentNode(Node):
         self.explorer.hear_mate(j, msg.pose.position.x, msg.pose.position.y, self._now())
 
     def _on_shared(self, j: int, msg: OccupancyGrid) -> None:
-        from .goal_explorer import cells_of_image
-
         info = msg.info
         origin = (info.origin.position.x, info.origin.position.y, 0.0)
         try:
@@ -269,6 +265,6 @@ def interface_of(context) -> str:
         value = probe.get_parameter("interface").value if probe.has_parameter("interface") else "step"
     finally:
         probe.destroy_node()
-    if value not in INTERFACES:
-        raise ValueError(f"parameter interface must be one of {INTERFACES}, got {value!r}")
+    if value not in topics.AGENT_INTERFACES:
+        raise ValueError(f"parameter interface must be one of {topics.AGENT_INTERFACES}, got {value!r}")
     return value

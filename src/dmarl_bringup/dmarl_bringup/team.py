@@ -18,7 +18,6 @@ from dmarl_core.config import EVAL_HORIZON, EnvConfig, config_leaves
 from dmarl_msgs_py import timing, topics
 
 SIM_NODE = "/dmarl_sim"
-INTERFACES = ("step", "goal")  # the agent node's (dmarl_agent.goal_node.INTERFACES)
 PARAMS_FILE = Path(__file__).resolve().parents[1] / "params" / "team.params.yaml"  # the shipped one (source tree)
 DEFAULT_POLICY = "case5_mates"
 
@@ -35,8 +34,8 @@ class TeamArguments:
     interface: str = "step"  # step: the simulator and lockstep agents; goal: robots' explorers, no simulator
 
     def __post_init__(self) -> None:
-        if self.interface not in INTERFACES:
-            raise ValueError(f"interface must be one of {INTERFACES}, got {self.interface!r}")
+        if self.interface not in topics.AGENT_INTERFACES:
+            raise ValueError(f"interface must be one of {topics.AGENT_INTERFACES}, got {self.interface!r}")
         if self.num_agents < 1:
             raise ValueError(f"num_agents must be >= 1, got {self.num_agents}")
         if not self.policy:
@@ -68,11 +67,6 @@ class NodeSpec:
         return args
 
 
-def robot_ns(k: int) -> str:
-    """The namespace of robot k on the goal interface (its map, pose, goal_pose, ...)."""
-    return f"/robot_{k}"
-
-
 def parameter_rule(name: str, value: Any) -> str:
     """`name:=value` with the value written as YAML, as ROS reads it (a string that reads as a number is quoted)."""
     text = yaml.safe_dump(value, default_flow_style=True).strip()
@@ -84,7 +78,7 @@ def team_nodes(team: TeamArguments) -> list[NodeSpec]:
     /robot_k (no simulator: the robots' SLAM, localisation and nav2, or `dmarl launch --realtime`'s world), each
     with the others as its peers."""
     if team.interface == "goal":
-        robots = [robot_ns(k) for k in range(team.num_agents)]
+        robots = [topics.robot_ns(k) for k in range(team.num_agents)]
         return [NodeSpec("dmarl_agent", "dmarl_agent", "agent", ns, team.params_file,
                          {"use_sim_time": team.use_sim_time, "interface": "goal", "agent_id": k,
                           "policy": team.policy, "peers": ",".join(r for r in robots if r != ns)})

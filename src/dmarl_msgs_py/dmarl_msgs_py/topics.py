@@ -106,6 +106,15 @@ def agent_ns(k: int) -> str:
     return f"/agent_{k}"
 
 
+# the agent node's interfaces: the lockstep simulator's (AGENT_TOPICS), a robot's (GOAL_TOPICS)
+AGENT_INTERFACES = ("step", "goal")
+
+
+def robot_ns(k: int) -> str:
+    """The namespace of robot k on the goal interface (its map, pose, goal_pose, ...)."""
+    return f"/robot_{k}"
+
+
 def local_map(k: int) -> str:
     return AGENT_TOPICS["local_map"].full_name(k)
 
