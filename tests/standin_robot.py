@@ -1,5 +1,5 @@
-"""A stand-in robot from outside the project (rclpy and numpy only; it imports nothing of D-MARL), as a robot with
-SLAM and nav2 looks to an explorer: it publishes `map` (nav_msgs/OccupancyGrid at its image's resolution, -1 where
+"""A stand-in robot from outside the project (rclpy, numpy and scipy only; it imports nothing of D-MARL), as a robot
+with SLAM and nav2 looks to an explorer: it publishes `map` (nav_msgs/OccupancyGrid at its image's resolution, -1 where
 it has not seen, transient local) and `pose` (geometry_msgs/PoseStamped in `map`), and drives to every
 `goal_pose` it gets along a shortest path of its true free space, at a speed, seeing a disc around it in which
 walls occlude. It writes what it did (each goal with what the two maps it last published say there,
@@ -23,6 +23,8 @@ import time
 from collections import deque
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import breadth_first_order
 
 UNSEEN, FREE, WALL = -1, 0, 100
 
@@ -50,6 +52,7 @@ class StandIn:
     def __init__(self, free: np.ndarray, resolution: float, sense_range: float, speed: float):
         self.free, self.res, self.speed = free, resolution, speed
         self.seen = np.full(free.shape, UNSEEN, dtype=np.int8)
+        self.graph = self._pixel_graph()
         self.reachable = self._reachable_from(self._start())
         self.y, self.x = (float(v) for v in self._start())
         self.path: deque[tuple[int, int]] = deque()
@@ -66,20 +69,26 @@ class StandIn:
         k = int(np.argmin((ys - centre[0]) ** 2 + (xs - centre[1]) ** 2))
         return int(ys[k]), int(xs[k])
 
-    def _reachable_from(self, start: tuple[int, int]) -> np.ndarray:
-        seen = np.zeros_like(self.free)
-        seen[start] = True
-        queue = deque([start])
+    def _pixel_graph(self):
+        """The true free pixels as an 8-connected graph (node y * width + x), for shortest paths in C."""
         h, w = self.free.shape
-        while queue:
-            y, x = queue.popleft()
-            for dy in (-1, 0, 1):
-                for dx in (-1, 0, 1):
-                    yy, xx = y + dy, x + dx
-                    if 0 <= yy < h and 0 <= xx < w and self.free[yy, xx] and not seen[yy, xx]:
-                        seen[yy, xx] = True
-                        queue.append((yy, xx))
-        return seen
+        ys, xs = np.nonzero(self.free)
+        rows, cols = [], []
+        for dy, dx in ((0, 1), (1, -1), (1, 0), (1, 1)):
+            ny, nx = ys + dy, xs + dx
+            inside = (ny < h) & (nx >= 0) & (nx < w)
+            linked = inside.copy()
+            linked[inside] = self.free[ny[inside], nx[inside]]
+            rows.append(ys[linked] * w + xs[linked])
+            cols.append(ny[linked] * w + nx[linked])
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        return coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(h * w, h * w)).tocsr()
+
+    def _reachable_from(self, start: tuple[int, int]) -> np.ndarray:
+        h, w = self.free.shape
+        seen = np.zeros(h * w, dtype=bool)
+        seen[breadth_first_order(self.graph, start[0] * w + start[1], directed=False, return_predecessors=False)] = True
+        return seen.reshape(h, w)
 
     def scan(self) -> None:
         h, w = self.free.shape
@@ -102,22 +111,13 @@ class StandIn:
         start = (round(self.y), round(self.x))
         if not (0 <= gy < h and 0 <= gx < w) or not self.reachable[gy, gx]:
             return False
-        parent = {start: start}
-        queue = deque([start])
-        while queue:
-            cell = queue.popleft()
-            if cell == (gy, gx):
-                break
-            for dy in (-1, 0, 1):
-                for dx in (-1, 0, 1):
-                    nxt = (cell[0] + dy, cell[1] + dx)
-                    if (0 <= nxt[0] < h and 0 <= nxt[1] < w and self.free[nxt] and nxt not in parent):
-                        parent[nxt] = cell
-                        queue.append(nxt)
-        path = [(gy, gx)]
-        while path[-1] != start:
-            path.append(parent[path[-1]])
-        self.path = deque(reversed(path[:-1]))
+        _, parent = breadth_first_order(self.graph, start[0] * w + start[1], directed=False,
+                                        return_predecessors=True)
+        path, node = [], gy * w + gx
+        while node != start[0] * w + start[1]:
+            path.append(divmod(int(node), w))
+            node = parent[node]
+        self.path = deque(reversed(path))
         return True
 
     def drive(self, seconds: float) -> None:

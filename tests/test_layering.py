@@ -116,7 +116,20 @@ def closure(graph: dict[str, set[str]], start: str) -> set[str]:
     return seen
 
 
-def test_the_agent_executable_imports_nothing_of_the_world_the_trainer_or_the_workstation():
+@pytest.fixture(scope="module")
+def agent_import() -> tuple[set[str], set[str]]:
+    """What a fresh interpreter holds once the agent executable's modules are imported: every module, and the
+    modules that importing them added (not what the interpreter's .pth files load)."""
+    code = ("import sys; before = set(sys.modules); "
+            "import dmarl_agent.agent_node, dmarl_agent.policy, dmarl_agent.frontier_scan; "
+            "print(' '.join(sorted(sys.modules))); print(' '.join(sorted(set(sys.modules) - before)))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    every, added = done.stdout.splitlines()
+    return set(every.split()), set(added.split())
+
+
+def test_the_agent_executable_imports_nothing_of_the_world_the_trainer_or_the_workstation(agent_import):
     """The console script `dmarl_agent` runs dmarl_agent.agent_node:main; every project module it can reach (lazy
     imports included) and every module loaded once it is imported stay out of ROBOT_FORBIDDEN."""
     setup = (SRC / "dmarl_agent" / "setup.py").read_text()
@@ -124,11 +137,7 @@ def test_the_agent_executable_imports_nothing_of_the_world_the_trainer_or_the_wo
     reached = closure(module_imports(), "dmarl_agent.agent_node")
     assert {"dmarl_agent.policy", "dmarl_agent.frontier_scan", "dmarl_core.masks"} <= reached
     assert not [m for m in reached if m.split(".")[0] in ROBOT_FORBIDDEN], sorted(reached)
-    code = ("import sys, dmarl_agent.agent_node, dmarl_agent.policy, dmarl_agent.frontier_scan; "
-            "print(' '.join(sorted({m.split('.')[0] for m in sys.modules})))")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stderr
-    loaded = set(done.stdout.split())
+    loaded = {m.split(".")[0] for m in agent_import[0]}
     assert {"rclpy", "torch", "numba"} <= loaded and not loaded & set(ROBOT_FORBIDDEN), sorted(loaded)
 
 
@@ -169,7 +178,7 @@ def installed_closure(names: set[str]) -> set[str]:
     return seen
 
 
-def test_a_robot_install_pulls_what_the_agent_imports_and_nothing_of_the_workstation():
+def test_a_robot_install_pulls_what_the_agent_imports_and_nothing_of_the_workstation(agent_import):
     """requirements/robot.txt (what the agent package and what it imports need) installs every distribution the
     agent executable loads, and none of Ray, TensorBoard, the test and build tools, or the world's."""
     from importlib import metadata
@@ -177,12 +186,8 @@ def test_a_robot_install_pulls_what_the_agent_imports_and_nothing_of_the_worksta
     robot = installed_closure(pinned(ROOT / "requirements" / "robot.txt"))
     assert not robot & {"ray", "tensorboard", "pytest", "ruff", "colcon-core", "mypy", "matplotlib", "pettingzoo",
                         "gymnasium", "hypothesis"}, sorted(robot)
-    code = ("import sys; before = set(sys.modules); import dmarl_agent.agent_node, dmarl_agent.frontier_scan; "
-            "print(' '.join(sorted(set(sys.modules) - before)))")  # not what the interpreter's .pth files load
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stderr
     owners = metadata.packages_distributions()
-    loaded = {m.split(".")[0] for m in done.stdout.split()} & set(owners)
+    loaded = {m.split(".")[0] for m in agent_import[1]} & set(owners)
     loaded.discard("coverage")  # numba imports it when it is there (the test tools bring it), and runs without it
     project = {canonical(p) for p in PACKAGES}
     missing = [m for m in sorted(loaded) if not {canonical(d) for d in owners[m]} & (robot | project)]

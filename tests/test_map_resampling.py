@@ -4,8 +4,6 @@ unknown fringe close no cell, the free space the file marks reachable is the wor
 with its area; a map cut short is refused), and the limits are a real map's: cells after resampling, up to 10⁸
 pixels, any ratio of pixel to cell."""
 
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -119,7 +117,7 @@ def test_a_room_the_file_leaves_closed_is_dropped_and_named_with_its_area(tmp_pa
     assert "dropped 1 not connected to it" in kept and " m²)" in kept and "reachable" not in kept, kept
 
 
-def test_a_warehouse_map_at_three_centimetres_loads_at_any_cell_size(tmp_path):
+def test_a_warehouse_map_at_three_centimetres_loads_at_any_cell_size(tmp_path, capsys):
     """1006 x 1674 pixels at 0.03 m (1.7 M pixels): 16.67 pixels a cell of 0.5 m, 61 x 101 cells. The cell limit
     applies to the cells, so `dmarl eval --maps-dir` explores it, and the launcher's world check takes it."""
     from dmarl_sim.sim_node import choose_world
@@ -134,11 +132,11 @@ def test_a_warehouse_map_at_three_centimetres_loads_at_any_cell_size(tmp_path):
     case, _ = choose_world(EnvConfig(), 0, str(tmp_path / "maps" / "warehouse.yaml"), -1, seed=0)
     np.testing.assert_array_equal(case.grid, world.grid)
     out = tmp_path / "eval.json"
-    r = subprocess.run([sys.executable, "-m", "dmarl_tools.cli", "eval", "--policy", "case5_mates", "--maps-dir",
-                        str(tmp_path / "maps"), "--horizon", "40", "--out", str(out)],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0 and out.exists(), r.stderr
-    assert "warehouse.yaml: resampled 1006 x 1674 pixels" in r.stderr
+    from dmarl_tools.cli import main  # the command line's own code, in this process
+
+    assert main(["eval", "--policy", "case5_mates", "--maps-dir", str(tmp_path / "maps"), "--horizon", "40",
+                 "--out", str(out)]) == 0 and out.exists()
+    assert "warehouse.yaml: resampled 1006 x 1674 pixels" in capsys.readouterr().err
 
 
 def test_the_limits_are_a_real_maps_pixels_and_the_worlds_cells(tmp_path):

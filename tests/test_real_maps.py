@@ -64,13 +64,14 @@ def test_the_resampling_rule_and_the_map_server_modes(tmp_path):
         read_map_file(tmp_path / "m.yaml")
 
 
-def test_eval_explores_a_folder_of_real_maps_of_different_sizes(tmp_path):
+def test_eval_explores_a_folder_of_real_maps_of_different_sizes(tmp_path, capsys):
+    from dmarl_tools.cli import main  # the command line's own code, in this process
+
     out = tmp_path / "eval.json"
-    r = subprocess.run(DMARL + ["eval", "--policy", "case5_mates", "--maps-dir", str(REAL_MAPS), "--out", str(out)],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
-    assert "map depot.yaml: resampled 604 x 307 pixels of 0.05 m to 61 x 31 cells of 0.5 m" in r.stderr
-    assert "map depot.yaml: kept the largest free region (1538 cells, 384.5 m²); dropped 6" in r.stderr
+    assert main(["eval", "--policy", "case5_mates", "--maps-dir", str(REAL_MAPS), "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "map depot.yaml: resampled 604 x 307 pixels of 0.05 m to 61 x 31 cells of 0.5 m" in err
+    assert "map depot.yaml: kept the largest free region (1538 cells, 384.5 m²); dropped 6" in err
     result = json.loads(out.read_text())
     assert result["maps"] == ["depot", "tb3_sandbox", "turtlebot3_world"]
     assert all(m["success"] for m in result["per_map"]), result["per_map"]

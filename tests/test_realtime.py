@@ -3,8 +3,6 @@ at their speed, see a disc that walls occlude, plan on their own maps and stop a
 learned model and the goal-publishing rules run from the same starts, in simulated seconds."""
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -79,14 +77,12 @@ def test_dmarl_realtime_writes_its_figures_and_names_bad_values(tmp_path, capsys
     out = tmp_path / "rt"
     pixels = slam_style_map(np.random.default_rng(6), SlamStyle(width_px=160, height_px=160, blobs=0, margin_px=5))
     path = write_map_yaml(tmp_path / "m.yaml", pixels, 0.05)
-    r = subprocess.run([sys.executable, "-m", "dmarl_tools.cli", "realtime", "--map", str(path), "--agents", "2",
-                        "--with", "minpos-gain", "--horizon", "600", "--out", str(out)],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
+    from dmarl_tools.cli import main  # in this process: the command line's own code, without a second start-up
+
+    assert main(["realtime", "--map", str(path), "--agents", "2", "--with", "minpos-gain", "--horizon", "600",
+                 "--out", str(out)]) == 0
     result = json.loads((out / "realtime.json").read_text())
     assert set(result["runs"]) == {"case5_mates", "minpos-gain"} and (out / "final.png").stat().st_size > 10_000
-    assert "simulated s to 90%" in r.stderr
-    from dmarl_tools.cli import main  # in this process: the value is refused before any run
-
+    assert "simulated s to 90%" in capsys.readouterr().err
     assert main(["realtime", "--map", str(path), "--speed", "0"]) != 0
     assert "speed must be > 0, got 0.0" in capsys.readouterr().err

@@ -21,4 +21,5 @@ def test_the_shipped_models_are_the_paper_cases_and_one_frontier_family():
 
 @pytest.mark.parametrize("model", CHECKED, ids=[m.name for m in CHECKED])
 def test_a_shipped_model_evaluates_to_its_eval_json(model):
-    assert check(model, log=lambda _line: None) == []
+    # case4 (primitive actions, 3x slower per map) on its first 8 maps; the main job's model on all 25
+    assert check(model, log=lambda _line: None, maps=8 if model.name == "case4" else None) == []

@@ -1,7 +1,9 @@
 """The HAPPO trainer end to end on a small map: checkpoints that load and act, determinism, resume, bad fits."""
 
 import hashlib
+import itertools
 import json
+import os
 import pickle
 from pathlib import Path
 
@@ -9,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from dmarl_agent.checkpoint import CheckpointError, load_model
+from dmarl_agent.checkpoint import CheckpointError, load_model, write_model
 from dmarl_agent.policy import load_policy
 from dmarl_core.config import EnvConfig
 from dmarl_sim.evaluation import evaluate
@@ -73,8 +75,8 @@ def test_training_runs_the_whole_loop_and_the_checkpoint_loads_and_acts(tmp_path
     assert abs(sum(result["action_shares"].values()) - 1) < 1e-9
 
 
-def test_same_seed_same_weights_and_resume_ends_where_an_uninterrupted_run_ends(tmp_path):
-    a = train(SMALL.updated(out=str(tmp_path / "a")), log=lambda *_: None)
+def test_same_seed_same_weights_and_resume_ends_where_an_uninterrupted_run_ends(tmp_path, trained_small):
+    a = trained_small  # SMALL, seed 0
     b = train(SMALL.updated(out=str(tmp_path / "b")), log=lambda *_: None)
     assert weights_digest(a) == weights_digest(b)
     c = train(SMALL.updated(out=str(tmp_path / "c"), seed=1), log=lambda *_: None)
@@ -197,25 +199,34 @@ def test_threads_beyond_the_cores_are_refused():
 def test_an_export_killed_at_any_moment_leaves_a_loadable_model(tmp_path, small_model):
     """SIGKILL a process that exports the model over and over: the folder always loads (all-or-nothing)."""
     import signal
-    import subprocess
-    import sys
     import time
 
     out = small_model
-    script = (
-        "import json, sys\nfrom pathlib import Path\nfrom dmarl_agent.checkpoint import load_model, write_model\n"
-        "out = Path(sys.argv[1]); actors, critic, meta = load_model(out)\nprint('ready', flush=True)\n"
-        "i = 0\nwhile True:\n    i += 1\n    meta['train']['iterations'] = i\n"
-        "    write_model(out, actors, critic, meta)\n")
+    actors, critic, meta = load_model(out)
     rng = np.random.default_rng(0)
-    for _ in range(4):
-        proc = subprocess.Popen([sys.executable, "-c", script, str(out)], stdout=subprocess.PIPE, text=True)
-        assert proc.stdout.readline().strip() == "ready"
+    exported = []
+    for _ in range(6):
+        ready, told = os.pipe()
+        pid = os.fork()  # a child of this process (torch already imported): no second start-up per kill
+        if pid == 0:
+            try:
+                os.close(ready)
+                for i in itertools.count(10**6):  # iterations no training wrote
+                    meta["train"]["iterations"] = i
+                    write_model(out, actors, critic, meta)
+                    if i == 10**6:
+                        os.write(told, b"r")  # one whole export done: now kill it at any moment
+            finally:
+                os._exit(1)
+        os.close(told)
+        assert os.read(ready, 1) == b"r"
+        os.close(ready)
         time.sleep(float(rng.uniform(0.05, 0.4)))
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-        load_model(out)  # raises CheckpointError if the kill left a mixed or half-written set
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        exported.append(load_model(out)[2]["train"]["iterations"])  # CheckpointError if a mixed or half-written set
         assert len([p for p in out.glob("weights_*") if p.is_dir()]) <= 2
+    assert min(exported) >= 10**6  # the loaded model is one the children exported
 
 
 def test_hostile_model_folders_are_named_before_anything_is_read(tmp_path, small_model):
