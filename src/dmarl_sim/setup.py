@@ -17,5 +17,6 @@ setup(
     maintainer_email="dev@dmarl.invalid",
     description="D-MARL exploration world and simulator node",
     license="Apache-2.0",
-    entry_points={"console_scripts": ["dmarl_sim = dmarl_sim.sim_node:main"]},
+    entry_points={"console_scripts": ["dmarl_sim = dmarl_sim.sim_node:main",
+                                      "dmarl_realtime = dmarl_sim.realtime_node:main"]},
 )

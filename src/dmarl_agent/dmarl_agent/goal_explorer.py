@@ -37,6 +37,14 @@ NEAR_FREE_CELLS = 2  # a robot whose own cell is not free (a wall cell beside it
 # pick (MinPos's rank, then distance - GAIN_WEIGHT x unknown cells around it: the `minpos-gain` baseline's rule);
 # both share their map whenever a teammate is in range, as a team with a map-merging node would
 GOAL_RULES = ("nearest-frontier", "minpos-gain")
+RULE_ALIASES = {"frontier": "nearest-frontier"}  # explore_lite's rule, by the baselines' name for it
+RULE_MODEL = "case5_mates"  # the network whose candidates a goal rule chooses among (the choice is the rule's)
+
+
+def goal_rule_of(policy: str) -> str | None:
+    """The goal rule a policy name names (one of GOAL_RULES, or an alias of one); None for a model."""
+    name = RULE_ALIASES.get(policy, policy)
+    return name if name in GOAL_RULES else None
 
 
 def rule_choice(rule: str, cand: Candidates) -> int:

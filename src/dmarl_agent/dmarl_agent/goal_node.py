@@ -32,7 +32,19 @@ from dmarl_msgs_py import ros, topics
 from dmarl_msgs_py.exit_codes import ExitCode
 from dmarl_msgs_py.params import declare
 
-from .goal_explorer import CellMap, Decision, GoalExplorer, MapError, MapImage, cells_of_image, check_map_image
+from .goal_explorer import (
+    GOAL_RULES,
+    RULE_ALIASES,
+    RULE_MODEL,
+    CellMap,
+    Decision,
+    GoalExplorer,
+    MapError,
+    MapImage,
+    cells_of_image,
+    check_map_image,
+    goal_rule_of,
+)
 from .model_folder import resolve_model
 from .policy import EVAL_MODES, FrontierPolicy, load_policy
 
@@ -43,7 +55,8 @@ class GoalAgentNode(Node):
         self.stopper = stopper or ros.Stopper()
         declare(self, "interface", "goal", f"which interface the agent node runs, {topics.AGENT_INTERFACES}")
         self.k = declare(self, "agent_id", 0, "index of this robot in the team (its random stream)")
-        policy_dir = declare(self, "policy", "", "frontier model name or folder, e.g. case5_mates")
+        policy_dir = declare(self, "policy", "", "frontier model name or folder (e.g. case5_mates), or a goal rule: "
+                             f"{', '.join((*GOAL_RULES, *RULE_ALIASES))}")
         seed = declare(self, "seed", 0, "seed of the policy's random stream")
         mode = declare(self, "mode", "", f"choice {EVAL_MODES}; empty: the model's eval mode")
         rate = declare(self, "decision_rate", 2.0, "decisions per second (from the latest map and pose)",
@@ -72,7 +85,8 @@ class GoalAgentNode(Node):
         for p in self.peers:
             if not p.startswith("/"):
                 raise ValueError(f"parameter peers: a teammate's namespace starts with '/', got {p!r}")
-        policy = load_policy(policy_dir, seed=seed, mode=mode or None)
+        rule = goal_rule_of(policy_dir)  # a goal-publishing baseline on the same candidates
+        policy = load_policy(RULE_MODEL if rule else policy_dir, seed=seed, mode=mode or None)
         if not isinstance(policy, FrontierPolicy):
             raise ValueError(f"{policy_dir} chooses primitive moves (one cell a step), which only the lockstep "
                              "simulator can carry out (interface:=step); the goal interface needs a frontier model, "
@@ -80,9 +94,9 @@ class GoalAgentNode(Node):
         from .frontier_scan import compile_kernels
 
         compile_kernels()
-        self.get_logger().info(f"robot {self.k}: {resolve_model(policy_dir)} on the goal interface, "
+        self.get_logger().info(f"robot {self.k}: {rule or resolve_model(policy_dir)} on the goal interface, "
                                f"{rate:g} decisions/s, teammates {self.peers or 'none'}")
-        self.explorer = GoalExplorer(policy, self.k, map_timeout, pose_timeout, mate_timeout,
+        self.explorer = GoalExplorer(policy, self.k, map_timeout, pose_timeout, mate_timeout, rule=rule,
                                      progress_timeout=progress_timeout)
         self.frame = "map"
         self.map_key: tuple | None = None

@@ -182,8 +182,8 @@ def loopback_plan(nodes: list[NodeSpec], out: Path, env: dict) -> dict[str, tupl
     plan = {}
     for spec in nodes:
         process = "sim" if spec.full_name == SIM_NODE else f"agent_{spec.overrides['agent_id']}"
-        plan[process] = ([str(installed_executable(spec.package)), *spec.ros_args()], out / f"{process}.log", None,
-                         env)
+        executable = installed_executable(spec.package, spec.executable)
+        plan[process] = ([str(executable), *spec.ros_args()], out / f"{process}.log", None, env)
     return plan
 
 
@@ -219,7 +219,7 @@ def _host_plan(run: RunParameters, nodes: list[NodeSpec], out: Path, policy: Pat
                 (folder / f"agent_{k}.json").unlink(missing_ok=True)
             (folder / "params.yaml").write_text(yaml.safe_dump({spec.full_name: {"ros__parameters": nest(own)}},
                                                                sort_keys=False))
-            exe = installed_executable(spec.package)
+            exe = installed_executable(spec.package, spec.executable)
             command = [*network.exec_prefix(role), str(exe), "--ros-args", "--params-file", str(folder / "params.yaml")]
             if not is_sim:
                 command += ["-r", f"__ns:={spec.namespace}"]

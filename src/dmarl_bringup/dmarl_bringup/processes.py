@@ -21,22 +21,24 @@ def _spawn(command: list[str], log_path: Path, env: dict, cwd: Path | None = Non
     return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env, cwd=cwd)
 
 
-def installed_executable(package: str) -> Path:
-    """The console script `ros2 run PACKAGE PACKAGE` starts: lib/PACKAGE/PACKAGE of the sourced colcon install
-    that holds the package (the ament index), else of this interpreter's prefix, else the one pip put beside it."""
+def installed_executable(package: str, executable: str | None = None) -> Path:
+    """The console script `ros2 run PACKAGE EXECUTABLE` starts (EXECUTABLE defaults to PACKAGE):
+    lib/PACKAGE/EXECUTABLE of the sourced colcon install that holds the package (the ament index), else of this
+    interpreter's prefix, else the one pip put beside it."""
+    executable = executable or package
     candidates = []
     try:
         from ament_index_python.packages import get_package_prefix
 
-        candidates.append(Path(get_package_prefix(package)) / "lib" / package / package)
+        candidates.append(Path(get_package_prefix(package)) / "lib" / package / executable)
     except (ImportError, LookupError, ValueError, OSError):
         pass  # not in a sourced install (no AMENT_PREFIX_PATH, or the package is not in it)
-    candidates += [Path(sys.prefix) / "lib" / package / package, Path(sys.executable).with_name(package)]
+    candidates += [Path(sys.prefix) / "lib" / package / executable, Path(sys.executable).with_name(executable)]
     for candidate in candidates:
         if candidate.is_file() and os.access(candidate, os.X_OK):
             return candidate
-    raise LaunchError(f"no installed executable {package} (looked at {', '.join(map(str, candidates))}): run "
-                      "scripts/setup.sh or `colcon build`")
+    raise LaunchError(f"no installed executable {executable} of {package} (looked at "
+                      f"{', '.join(map(str, candidates))}): run scripts/setup.sh or `colcon build`")
 
 
 def _netns_of(pid: int) -> str:

@@ -18,6 +18,8 @@ from dmarl_core.config import EVAL_HORIZON, EnvConfig, config_leaves
 from dmarl_msgs_py import timing, topics
 
 SIM_NODE = "/dmarl_sim"
+REALTIME_NODE = "/dmarl_realtime"
+WORLDS = ("", "realtime")  # on the goal interface: no world (the robots' own), or the real-time world
 PARAMS_FILE = Path(__file__).resolve().parents[1] / "params" / "team.params.yaml"  # the shipped one (source tree)
 DEFAULT_POLICY = "case5_mates"
 
@@ -32,8 +34,13 @@ class TeamArguments:
     params_file: str = str(PARAMS_FILE)
     use_sim_time: bool = True
     interface: str = "step"  # step: the simulator and lockstep agents; goal: robots' explorers, no simulator
+    world: str = ""  # on the goal interface: "realtime" adds the real-time world, which is also the radio
 
     def __post_init__(self) -> None:
+        if self.world not in WORLDS:
+            raise ValueError(f"world must be one of {WORLDS}, got {self.world!r}")
+        if self.world and self.interface != "goal":
+            raise ValueError("world:=realtime is a world for the goal interface (interface:=goal)")
         if self.interface not in topics.AGENT_INTERFACES:
             raise ValueError(f"interface must be one of {topics.AGENT_INTERFACES}, got {self.interface!r}")
         if self.num_agents < 1:
@@ -78,11 +85,19 @@ def team_nodes(team: TeamArguments) -> list[NodeSpec]:
     /robot_k (no simulator: the robots' SLAM, localisation and nav2, or `dmarl launch --realtime`'s world), each
     with the others as its peers."""
     if team.interface == "goal":
-        robots = [topics.robot_ns(k) for k in range(team.num_agents)]
-        return [NodeSpec("dmarl_agent", "dmarl_agent", "agent", ns, team.params_file,
-                         {"use_sim_time": team.use_sim_time, "interface": "goal", "agent_id": k,
-                          "policy": team.policy, "peers": ",".join(r for r in robots if r != ns)})
-                for k, ns in enumerate(robots)]
+        n = team.num_agents
+        # a teammate is heard in its own namespace, or, in the real-time world, where that world's radio relays it
+        hear = topics.radio_ns if team.world == "realtime" else lambda _k, j: topics.robot_ns(j)
+        agents = [NodeSpec("dmarl_agent", "dmarl_agent", "agent", topics.robot_ns(k), team.params_file,
+                           {"use_sim_time": team.use_sim_time, "interface": "goal", "agent_id": k,
+                            "policy": team.policy, "peers": ",".join(hear(k, j) for j in range(n) if j != k)})
+                  for k in range(n)]
+        if team.world != "realtime":
+            return agents
+        world = NodeSpec("dmarl_sim", "dmarl_realtime", REALTIME_NODE.lstrip("/"), "/", team.params_file,
+                         {"use_sim_time": False, "num_agents": n, "policy_name": Path(team.policy).name,
+                          **({"map": team.map} if team.map else {})})  # the world keeps the clock
+        return [world, *agents]
     common = {"use_sim_time": team.use_sim_time, "num_agents": team.num_agents}
     sim = NodeSpec("dmarl_sim", "dmarl_sim", "dmarl_sim", "/", team.params_file,
                    {**common, "policy_name": Path(team.policy).name, **({"map": team.map} if team.map else {})})

@@ -14,7 +14,8 @@ from dmarl_msgs_py.validate import parse_status
 class Watcher:
     """The launcher's node: /exploration_status for progress and, with a recording, every topic of the run."""
 
-    def __init__(self, context, num_agents: int, record: Path | None):
+    def __init__(self, context, num_agents: int, record: Path | None,
+                 recorded: list[tuple[str, topics.Topic]] | None = None):
         from rclpy.node import Node
         from std_msgs.msg import String
 
@@ -28,8 +29,9 @@ class Watcher:
             from dmarl_bringup.record import BagRecorder
 
             self.recorder = BagRecorder(record)
-            # every topic of the run, from the one table, and every node's log lines
-            for name, topic in [*topics.run_topics(num_agents), (topics.ROSOUT.name, topics.ROSOUT)]:
+            # every topic of the run (the lockstep run's by default), from the one table, and every node's log lines
+            run = topics.run_topics(num_agents) if recorded is None else recorded
+            for name, topic in [*run, (topics.ROSOUT.name, topics.ROSOUT)]:
                 depth = topic.qos if topic.qos in (qos.MAP, qos.ROSOUT) else qos.RECORD
                 self.node.create_subscription(topic.msg_type, name, partial(self._record, name), depth, raw=True)
                 own = [i for i in self.node.get_subscriptions_info_by_topic(name) if i.node_name == "dmarl_launch"]

@@ -1,8 +1,8 @@
 """A D-MARL team: the simulator node and `num_agents` agent nodes (namespaces /agent_0 ...), all reading one params
 file (`ros2 launch dmarl_bringup team.launch.py policy:=case5_mates num_agents:=6 map:=/path/map.yaml`); with
 `interface:=goal`, one explorer per robot in /robot_0 ... for robots with SLAM and nav2, no simulator
-(docs/deployment.md, "On robots"). `dmarl launch` starts exactly these nodes with exactly these parameters
-(dmarl_bringup.team.team_nodes)."""
+(docs/deployment.md, "On robots"); `interface:=goal world:=realtime` adds the real-time world. `dmarl launch`
+starts exactly these nodes with exactly these parameters (dmarl_bringup.team.team_nodes)."""
 
 import os
 
@@ -20,7 +20,7 @@ def team(context):
     nodes = team_nodes(TeamArguments(policy=arg["policy"], num_agents=int(arg["num_agents"]), map=arg["map"],
                                      params_file=arg["params_file"],
                                      use_sim_time=arg["use_sim_time"].lower() in ("true", "1"),
-                                     interface=arg["interface"]))
+                                     interface=arg["interface"], world=arg["world"]))
     return [Node(package=n.package, executable=n.executable, name=n.name, namespace=n.namespace,
                  parameters=[n.params_file, n.overrides], output="screen") for n in nodes]
 
@@ -40,5 +40,8 @@ def generate_launch_description():
         DeclareLaunchArgument("interface", default_value="step",
                               description="step: the simulator and lockstep agents; goal: one explorer per robot "
                                           "in /robot_k (map, pose in; goal_pose out), no simulator"),
+        DeclareLaunchArgument("world", default_value="",
+                              description="with interface:=goal: empty for real robots, realtime for the real-time "
+                                          "world (robots, lidar, SLAM, nav2 and radio stand-ins; map:= its map)"),
         OpaqueFunction(function=team),
     ])

@@ -115,6 +115,23 @@ def robot_ns(k: int) -> str:
     return f"/robot_{k}"
 
 
+def radio_ns(listener: int, speaker: int) -> str:
+    """In the real-time world (`dmarl launch --realtime`), what robot `listener` hears of robot `speaker` over the
+    radio: the world relays the speaker's pose and shared_map here only while the two are within r_c (the
+    listener's `peers` name these namespaces instead of the speakers' own)."""
+    return f"/radio/robot_{listener}/robot_{speaker}"
+
+
+def realtime_topics(num_agents: int) -> list[tuple[str, Topic]]:
+    """(full name, topic) of every topic of a real-time world's run: what a recorder subscribes to."""
+    out = [(CLOCK, WORLD_TOPICS[CLOCK]), (STATUS, WORLD_TOPICS[STATUS])]
+    for k in range(num_agents):
+        out += [(f"{robot_ns(k)}/{t.name}", t) for t in GOAL_TOPICS.values()]
+        out += [(f"{radio_ns(k, j)}/{GOAL_TOPICS[kind].name}", GOAL_TOPICS[kind])
+                for j in range(num_agents) if j != k for kind in ("pose", "shared_map")]
+    return out
+
+
 def local_map(k: int) -> str:
     return AGENT_TOPICS["local_map"].full_name(k)
 

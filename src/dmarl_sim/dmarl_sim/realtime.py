@@ -19,7 +19,8 @@ import numba
 import numpy as np
 from scipy import ndimage
 
-from dmarl_core.maps import EIGHT_CONNECTED
+from dmarl_core.cells import FREE, OCCUPIED, UNKNOWN
+from dmarl_core.maps import EIGHT_CONNECTED, read_map_file, read_map_yaml, sample_starts
 
 UNSEEN, SEEN_FREE, SEEN_WALL = -1, 0, 100  # a robot's map, as an OccupancyGrid holds it
 
@@ -137,10 +138,14 @@ class RealtimeWorld:
     # ------------------------------------------------------------------ driving
 
     def set_goal(self, k: int, x: float, y: float) -> bool:
-        """Plan robot k's path to the goal over the pixels its own map does not know as walls; False (the robot
-        stays) if there is none."""
+        """A new goal for robot k: its path planned (`plan`); False (the robot stays) if there is none."""
+        self.robots[k].goals += 1
+        return self.plan(k, x, y)
+
+    def plan(self, k: int, x: float, y: float) -> bool:
+        """Plan robot k's path to (x, y) over the pixels its own map does not know as walls (as nav2 plans again on
+        a map that changed); False (the robot stays) if there is none."""
         r = self.robots[k]
-        r.goals += 1
         (sy, sx), (gy, gx) = self._pixel(r.x, r.y), self._pixel(x, y)
         h, w = self.free.shape
         if not (0 <= gy < h and 0 <= gx < w and 0 <= sy < h and 0 <= sx < w):
@@ -184,6 +189,16 @@ class RealtimeWorld:
 
     def idle(self, k: int) -> bool:
         return not self.robots[k].path
+
+    def own_map(self, k: int) -> np.ndarray:
+        """Robot k's map in the project's cell values (FREE / OCCUPIED / UNKNOWN), pixel for pixel."""
+        seen = self.seen[k]
+        return np.where(seen == SEEN_FREE, FREE, np.where(seen == SEEN_WALL, OCCUPIED, UNKNOWN)).astype(np.int8)
+
+    def team_map(self) -> np.ndarray:
+        """What the team knows together: free where a robot saw free, a wall where one saw a wall, else unknown."""
+        return np.where((self.seen == SEEN_FREE).any(0), FREE,
+                        np.where((self.seen == SEEN_WALL).any(0), OCCUPIED, UNKNOWN)).astype(np.int8)
 
     def in_range(self) -> np.ndarray:
         """(N, N) bool: robots that hear each other now."""
@@ -234,4 +249,20 @@ def _bfs_path(passable: np.ndarray, sy: int, sx: int, gy: int, gx: int) -> np.nd
     for i in range(n_steps - 1, -1, -1):
         out[i, 0], out[i, 1] = c // w, c % w
         c = parent[c]
+    return out
+
+
+def starts_for(map_path, agents: int, cell_size: float, comm_range: float, seed: int) -> list[tuple[float, float]]:
+    """Clustered start points (within r_c / 2 of one another, as robots leave a base): free pixels nearest the
+    centres of the start cells `sample_starts` draws on the map's world at `cell_size`."""
+    world = read_map_yaml(map_path, cell_size)
+    pixels, res, (ox, oy, _) = read_map_file(map_path)
+    free = np.asarray(pixels) == FREE
+    cells = sample_starts(np.random.default_rng(seed), world.grid, agents, "clustered", comm_range / cell_size)
+    ys, xs = np.nonzero(free)
+    out = []
+    for cy, cx in cells:
+        x, y = ox + (cx + 0.5) * cell_size, oy + (cy + 0.5) * cell_size
+        k = int(np.argmin((ox + (xs + 0.5) * res - x) ** 2 + (oy + (ys + 0.5) * res - y) ** 2))
+        out.append((float(ox + (xs[k] + 0.5) * res), float(oy + (ys[k] + 0.5) * res)))
     return out

@@ -126,7 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--agents", type=_positive_int, default=None,
                     help="team size: any for a frontier-selection model, the checkpoint's for a primitive one")
     where = la.add_mutually_exclusive_group()
-    where.add_argument("--test-map", type=int, default=0, help="index of a shipped test map (default 0)")
+    where.add_argument("--test-map", type=int, default=None, help="index of a shipped test map (default 0)")
     where.add_argument("--map-seed", type=int, default=None, help="generate the map from this seed")
     where.add_argument("--map", type=Path, default=None,
                        help="a map_server YAML, resampled to the policy's cells (what was done is printed)")
@@ -145,6 +145,26 @@ def build_parser() -> argparse.ArgumentParser:
                     help="every node on a network host of its own (a network namespace per robot and one for the "
                          "simulator, on a bridge of the run's own; needs root, ip and nft), the radio range "
                          "enforced by nftables rules; docs/deployment.md, 'One host per robot'")
+    rt_l = la.add_argument_group("the real-time world (--realtime): robots, lidar, SLAM, nav2 and radio stand-ins; "
+                                 "agents on the goal interface")
+    rt_l.add_argument("--realtime", action="store_true",
+                      help="robots that drive to the agents' goals in simulated seconds (--map or --map-seed: a "
+                           "map_server YAML or a generated SLAM-style map); --policy also takes the goal rules "
+                           "frontier (nearest frontier, explore_lite's) and minpos-gain")
+    rt_l.add_argument("--speed-up", type=float, default=None, help="simulated seconds per wall second (default 4)")
+    rt_l.add_argument("--speed", type=float, default=None, help="m/s a robot drives (default 0.5)")
+    rt_l.add_argument("--sense-range", type=float, default=None, help="m a robot's lidar sees (default 3)")
+    rt_l.add_argument("--comm-range", type=float, default=None, help="m within which robots hear each other "
+                      "(default: the model's r_c)")
+    rt_l.add_argument("--horizon-s", type=float, default=None, help="simulated seconds before the run counts as "
+                      "failed (default 1800)")
+    rt_l.add_argument("--target", type=float, default=None, help="share of the reachable free space that ends the "
+                      "run (default 0.9)")
+    rt_l.add_argument("--map-latency", type=float, default=None, help="simulated seconds each map comes late")
+    rt_l.add_argument("--kill", action="append", default=[], metavar="ROBOT@S",
+                      help="SIGKILL robot ROBOT's agent at S simulated seconds (repeatable)")
+    rt_l.add_argument("--rejoin", action="append", default=[], metavar="ROBOT@S",
+                      help="start a killed robot's agent again at S simulated seconds (repeatable)")
 
     pf = sub.add_parser("params-file", help="write the team's params file (the world once under /**) for "
                         "launch/team.launch.py: the shipped one, or one for a model's own world")
@@ -295,12 +315,12 @@ def cmd_realtime(args: argparse.Namespace) -> int:
     from dmarl_agent.policy import load_policy
     from dmarl_sim.realtime import RealtimeSettings
 
-    from .realtime_eval import DEFAULT_MODEL, GOAL_RULES, Pace, compare_realtime, trajectories_figure
+    from .realtime_eval import GOAL_RULES, RULE_MODEL, Pace, compare_realtime, trajectories_figure
 
     if args.out is not None:
         check_writable(args.out / "realtime.json", "--out")
     policies = [args.policy] + [p.strip() for p in args.others.split(",") if p.strip()]
-    model = next((p for p in policies if p not in GOAL_RULES), DEFAULT_MODEL)
+    model = next((p for p in policies if p not in GOAL_RULES), RULE_MODEL)
     cfg = load_policy(model).cfg
     try:
         settings = RealtimeSettings(speed=args.speed, sense_range=args.sense_range,
@@ -496,13 +516,23 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+REALTIME_FLAGS = ("speed_up", "speed", "sense_range", "comm_range", "horizon_s", "target", "map_latency")
+
+
 def cmd_launch(args: argparse.Namespace) -> int:
     from dmarl_agent.model_folder import CheckpointError
     from dmarl_bringup.hosts import HostsError
     from dmarl_bringup.launch import LaunchError, LaunchRequest, launch
 
+    if args.realtime:
+        return cmd_launch_realtime(args)
+    given = [name for name in REALTIME_FLAGS if getattr(args, name) is not None] + [
+        name for name in ("kill", "rejoin") if getattr(args, name)]
+    if given:
+        raise CliError(f"{', '.join('--' + g.replace('_', '-') for g in given)}: only with --realtime")
     try:
-        metrics = launch(LaunchRequest(args.policy, args.out, agents=args.agents, test_map=args.test_map,
+        metrics = launch(LaunchRequest(args.policy, args.out, agents=args.agents,
+                                       test_map=args.test_map if args.test_map is not None else 0,
                                        map_file=args.map, map_seed=args.map_seed, record=args.record,
                                        domain=args.domain, horizon=args.horizon, seed=args.seed,
                                        drop_rate=args.drop_rate, hosts=args.hosts))
@@ -521,6 +551,42 @@ def cmd_launch(args: argparse.Namespace) -> int:
     if metrics["disturbed"]:  # finished, but not the clean run it would be alone (metrics.json: "disturbed")
         print(f"dmarl launch: the run finished but was disturbed: {json.dumps(metrics['disturbed'])}",
               file=sys.stderr)
+        return ExitCode.DISTURBED
+    return ExitCode.OK
+
+
+def cmd_launch_realtime(args: argparse.Namespace) -> int:
+    from dmarl_agent.model_folder import CheckpointError
+    from dmarl_bringup.realtime_launch import Fault, LaunchError, RealtimeRequest, launch_realtime
+
+    if args.hosts:
+        raise CliError("--realtime runs on this machine; --hosts is for the lockstep simulator")
+    if args.test_map is not None or args.horizon != EVAL_HORIZON:
+        raise CliError("--realtime takes --map or --map-seed (not --test-map) and --horizon-s (not --horizon)")
+    given = {name: getattr(args, name) for name in REALTIME_FLAGS if getattr(args, name) is not None}
+    try:
+        faults = tuple(Fault.parse("kill", f) for f in args.kill) + tuple(Fault.parse("rejoin", f) for f in args.rejoin)
+        request = RealtimeRequest(
+            str(args.policy), args.out, agents=args.agents or 3, map_file=args.map,
+            map_seed=args.map_seed if args.map_seed is not None else 1, seed=args.seed, record=args.record,
+            domain=args.domain, drop_rate=args.drop_rate, faults=faults,
+            **{("horizon" if k == "horizon_s" else k): v for k, v in given.items()})
+        metrics = launch_realtime(request)
+    except (LaunchError, CheckpointError) as exc:
+        print(f"dmarl launch: error: {exc}", file=sys.stderr)
+        return ExitCode.FAILED
+    m = metrics
+    print(f"{Path(m['map']).stem}: {m['seconds_to_target']:.1f} simulated s to {m['settings']['target']:.0%} "
+          f"({'reached' if m['success'] else 'not reached'}: {m['end']}), coverage {m['coverage']:.3f}, "
+          f"{sum(m['distance_m']):.0f} m driven, goals {m['goals']}, exchanges {m['exchanges']}, "
+          f"{m['real_time_factor']} x real time")
+    if m["launch"]["faults"]:
+        print(f"faults: {json.dumps(m['launch']['faults'])}")
+    if args.record:
+        print(f"wrote {args.record} ({m['launch']['recorded_messages']} messages)")
+    print(f"wrote {args.out}/metrics.json, final.png, agent_*.json, *.log")
+    if m["disturbed"]:
+        print(f"dmarl launch: the run finished but was disturbed: {json.dumps(m['disturbed'])}", file=sys.stderr)
         return ExitCode.DISTURBED
     return ExitCode.OK
 

@@ -14,13 +14,11 @@ from typing import Any
 
 import numpy as np
 
-from dmarl_agent.goal_explorer import GOAL_RULES, GoalExplorer, MapImage
+from dmarl_agent.goal_explorer import GOAL_RULES, RULE_MODEL, GoalExplorer, MapImage
 from dmarl_agent.policy import FrontierPolicy, load_policy
 from dmarl_core.cells import FREE
-from dmarl_core.maps import read_map_file, read_map_yaml, sample_starts
-from dmarl_sim.realtime import RealtimeSettings, RealtimeWorld
-
-DEFAULT_MODEL = "case5_mates"  # the network behind the rules' candidates (their choice is the rule's)
+from dmarl_core.maps import read_map_file
+from dmarl_sim.realtime import RealtimeSettings, RealtimeWorld, starts_for
 
 
 @dataclass(frozen=True)
@@ -31,28 +29,11 @@ class Pace:
     map_period: float = 1.0  # a SLAM map update
 
 
-def starts_for(map_path: Path, agents: int, cell_size: float, comm_range: float,
-               seed: int) -> list[tuple[float, float]]:
-    """Clustered start points (within r_c / 2 of one another, as robots leave a base): free pixels nearest the
-    centres of the start cells `sample_starts` draws on the map's world."""
-    world = read_map_yaml(map_path, cell_size)
-    pixels, res, (ox, oy, _) = read_map_file(map_path)
-    free = np.asarray(pixels) == FREE
-    cells = sample_starts(np.random.default_rng(seed), world.grid, agents, "clustered", comm_range / cell_size)
-    ys, xs = np.nonzero(free)
-    out = []
-    for cy, cx in cells:
-        x, y = ox + (cx + 0.5) * cell_size, oy + (cy + 0.5) * cell_size
-        k = int(np.argmin((ox + (xs + 0.5) * res - x) ** 2 + (oy + (ys + 0.5) * res - y) ** 2))
-        out.append((float(ox + (xs[k] + 0.5) * res), float(oy + (ys[k] + 0.5) * res)))
-    return out
-
-
 def run_team(policy_name: str, map_path: Path, starts: list[tuple[float, float]], settings: RealtimeSettings,
              pace: Pace = Pace(), seed: int = 0) -> dict[str, Any]:
     """One team (a learned frontier model, or a rule of GOAL_RULES) from `starts` until the target or the horizon."""
     rule = policy_name if policy_name in GOAL_RULES else None
-    policy = load_policy(DEFAULT_MODEL if rule else policy_name, seed=seed)
+    policy = load_policy(RULE_MODEL if rule else policy_name, seed=seed)
     if not isinstance(policy, FrontierPolicy):
         raise ValueError(f"{policy_name}: the goal interface needs a frontier model")
     pixels, res, (ox, oy, _) = read_map_file(map_path)
@@ -118,7 +99,7 @@ def compare_realtime(policies: list[str], map_path: Path, agents: int, settings:
                      pace: Pace = Pace(), seed: int = 0, log=print) -> dict[str, Any]:
     """Every policy on the same map from the same starts; simulated seconds to the target and their ratios to the
     first policy's."""
-    probe = load_policy(DEFAULT_MODEL if policies[0] in GOAL_RULES else policies[0])
+    probe = load_policy(RULE_MODEL if policies[0] in GOAL_RULES else policies[0])
     starts = starts_for(map_path, agents, probe.cfg.cell_size, settings.comm_range, seed)
     runs = {}
     for name in policies:
