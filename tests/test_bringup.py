@@ -43,7 +43,7 @@ def launched(arguments: dict[str, str]) -> list[Recorded]:
     description = runpy.run_path(str(LAUNCH_FILE))["generate_launch_description"]()
     entities = description.args[0]
     defaults = {e.args[0]: e.kwargs["default_value"] for e in entities if type(e).__name__ == "DeclareLaunchArgument"}
-    assert set(defaults) == {"policy", "num_agents", "map", "params_file", "use_sim_time", "interface"}
+    assert set(defaults) == {"policy", "num_agents", "map", "params_file", "use_sim_time", "interface", "world"}
     opaque = [e for e in entities if type(e).__name__ == "OpaqueFunction"]
     context = types.SimpleNamespace(launch_configurations={**defaults, **arguments})
     return opaque[0].kwargs["function"](context)
@@ -95,6 +95,30 @@ def test_the_goal_interface_launches_one_explorer_per_robot_with_the_others_as_p
         s.overrides for s in team_nodes(TeamArguments(num_agents=3, use_sim_time=False, interface="goal"))]
     with pytest.raises(ValueError, match="interface must be one of"):
         TeamArguments(interface="nav2")
+
+
+def test_the_realtime_world_is_the_launch_files_and_hears_teammates_only_through_its_radio(launch_modules, tmp_path):
+    from dmarl_bringup.realtime_launch import _command
+
+    params = str(tmp_path / "params.yaml")
+    arguments = {"interface": "goal", "world": "realtime", "num_agents": "3", "map": "/maps/depot.yaml",
+                 "params_file": params, "policy": "frontier"}
+    nodes = launched(arguments)
+    assert [n.kwargs["namespace"] for n in nodes] == ["/", "/robot_0", "/robot_1", "/robot_2"]
+    world = nodes[0].kwargs
+    assert (world["package"], world["executable"], world["name"]) == ("dmarl_sim", "dmarl_realtime", "dmarl_realtime")
+    assert world["parameters"][1]["use_sim_time"] is False  # the world keeps the clock; the agents follow it
+    assert [n.kwargs["parameters"][1]["peers"] for n in nodes[1:]] == [
+        "/radio/robot_0/robot_1,/radio/robot_0/robot_2", "/radio/robot_1/robot_0,/radio/robot_1/robot_2",
+        "/radio/robot_2/robot_0,/radio/robot_2/robot_1"]
+    specs = team_nodes(TeamArguments(policy="frontier", num_agents=3, map="/maps/depot.yaml", params_file=params,
+                                     interface="goal", world="realtime"))
+    for node, spec in zip(nodes, specs, strict=True):  # what `dmarl launch --realtime` starts
+        package, args = as_arguments(node)
+        command = _command(spec)
+        assert Path(command[0]).name == node.kwargs["executable"] and command[1:] == args
+    with pytest.raises(ValueError, match="a world for the goal interface"):
+        TeamArguments(world="realtime")
 
 
 def test_the_shipped_params_file_is_what_params_file_writes_with_the_world_once(tmp_path):

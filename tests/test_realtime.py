@@ -86,3 +86,25 @@ def test_dmarl_realtime_writes_its_figures_and_names_bad_values(tmp_path, capsys
     assert "simulated s to 90%" in capsys.readouterr().err
     assert main(["realtime", "--map", str(path), "--speed", "0"]) != 0
     assert "speed must be > 0, got 0.0" in capsys.readouterr().err
+
+
+def test_dmarl_launch_realtime_names_bad_values_before_anything_starts(tmp_path, capsys):
+    from dmarl_tools.cli import main
+
+    pixels = slam_style_map(np.random.default_rng(6), SlamStyle(width_px=160, height_px=160, blobs=0, margin_px=5))
+    path = str(write_map_yaml(tmp_path / "m.yaml", pixels, 0.05))
+    out = tmp_path / "run"
+    base = ["launch", "--realtime", "--map", path, "--out", str(out), "--agents", "2"]
+    for args, code, message in (
+            (["--policy", "case4"], 1, "chooses primitive moves (one cell a step), which only the lockstep"),
+            (["--policy", "case5_mates", "--kill", "5@10"], 1, "--kill 5@10: there are robots 0..1"),
+            (["--policy", "case5_mates", "--rejoin", "0@10"], 1, "robot 0 is not killed before then (--kill)"),
+            (["--policy", "case5_mates", "--kill", "0 at 10"], 1, "write ROBOT@SECONDS, e.g. 0@30"),
+            (["--policy", "case5_mates", "--speed-up", "0"], 1, "--speed-up must be > 0, got 0.0"),
+            (["--policy", "case5_mates", "--hosts"], 2, "--hosts is for the lockstep simulator"),
+            (["--policy", "nonesuch"], 1, "nonesuch")):
+        assert main(base + args) == code, args
+        assert message in capsys.readouterr().err, args
+    assert main(["launch", "--policy", "case5_mates", "--speed-up", "4", "--out", str(out)]) == 2
+    assert "--speed-up: only with --realtime" in capsys.readouterr().err
+    assert not (out / "sim.log").exists() and not (out / "metrics.json").exists()  # nothing was started

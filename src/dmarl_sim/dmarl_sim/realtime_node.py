@@ -291,7 +291,7 @@ class RealtimeWorldNode(Node):
             "simulated_seconds": round(w.t, 2), "end": self.end_reason, "coverage": round(w.coverage(), 4),
             "distance_m": [round(r.distance, 2) for r in w.robots], "goals": [len(g) for g in self.goal_log],
             "stops_before_unknown_walls": [r.stops for r in w.robots], "shares": self.shares,
-            "exchanges": self.exchanges, "present_at_end": self.present,
+            "exchanges": self.exchanges,
             "speed_up": self.speed_up, "wall_seconds": round(self.wall_seconds, 2),
             "real_time_factor": round(w.t / self.wall_seconds, 2) if self.wall_seconds > 0 else None,
             "settings": {**{k: getattr(s, k) for k in ("speed", "sense_range", "comm_range", "dt", "target",

@@ -312,15 +312,16 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_realtime(args: argparse.Namespace) -> int:
+    from dmarl_agent.goal_explorer import RULE_MODEL, goal_rule_of
     from dmarl_agent.policy import load_policy
     from dmarl_sim.realtime import RealtimeSettings
 
-    from .realtime_eval import GOAL_RULES, RULE_MODEL, Pace, compare_realtime, trajectories_figure
+    from .realtime_eval import Pace, compare_realtime, trajectories_figure
 
     if args.out is not None:
         check_writable(args.out / "realtime.json", "--out")
     policies = [args.policy] + [p.strip() for p in args.others.split(",") if p.strip()]
-    model = next((p for p in policies if p not in GOAL_RULES), RULE_MODEL)
+    model = next((p for p in policies if not goal_rule_of(p)), RULE_MODEL)
     cfg = load_policy(model).cfg
     try:
         settings = RealtimeSettings(speed=args.speed, sense_range=args.sense_range,

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from dmarl_agent.goal_explorer import GOAL_RULES, RULE_MODEL, GoalExplorer, MapImage
+from dmarl_agent.goal_explorer import RULE_MODEL, GoalExplorer, MapImage, goal_rule_of
 from dmarl_agent.policy import FrontierPolicy, load_policy
 from dmarl_core.cells import FREE
 from dmarl_core.maps import read_map_file
@@ -32,7 +32,7 @@ class Pace:
 def run_team(policy_name: str, map_path: Path, starts: list[tuple[float, float]], settings: RealtimeSettings,
              pace: Pace = Pace(), seed: int = 0) -> dict[str, Any]:
     """One team (a learned frontier model, or a rule of GOAL_RULES) from `starts` until the target or the horizon."""
-    rule = policy_name if policy_name in GOAL_RULES else None
+    rule = goal_rule_of(policy_name)
     policy = load_policy(RULE_MODEL if rule else policy_name, seed=seed)
     if not isinstance(policy, FrontierPolicy):
         raise ValueError(f"{policy_name}: the goal interface needs a frontier model")
@@ -99,7 +99,7 @@ def compare_realtime(policies: list[str], map_path: Path, agents: int, settings:
                      pace: Pace = Pace(), seed: int = 0, log=print) -> dict[str, Any]:
     """Every policy on the same map from the same starts; simulated seconds to the target and their ratios to the
     first policy's."""
-    probe = load_policy(RULE_MODEL if policies[0] in GOAL_RULES else policies[0])
+    probe = load_policy(RULE_MODEL if goal_rule_of(policies[0]) else policies[0])
     starts = starts_for(map_path, agents, probe.cfg.cell_size, settings.comm_range, seed)
     runs = {}
     for name in policies:
