@@ -149,13 +149,15 @@ class GoalExplorer:
     """Agent `agent_id` of a team exploring with a frontier model, on the maps and poses it is given."""
 
     def __init__(self, policy: FrontierPolicy, agent_id: int, map_timeout: float = 30.0, pose_timeout: float = 2.0,
-                 mate_timeout: float = 2.0, rule: str | None = None, progress_timeout: float = 30.0):
+                 mate_timeout: float = 2.0, rule: str | None = None, progress_timeout: float = 30.0,
+                 share_in_range: bool = False):
         if rule is not None:
             if rule not in GOAL_RULES:
                 raise ValueError(f"unknown goal rule {rule!r}; known: {GOAL_RULES}")
             # a rule chooses on the plain candidates (none of the model's own rules), greedy
             policy = FrontierPolicy(policy.actor, policy.cfg, name=rule, mode="greedy", allow_comm=False)
         self.policy, self.k, self.rule = policy, agent_id, rule
+        self.share_in_range = share_in_range or rule is not None  # a rule always shares with a teammate in range
         self.cell = policy.cfg.cell_size
         self.rng = policy.agent_rng(0, agent_id)
         self.map_timeout, self.pose_timeout, self.mate_timeout = map_timeout, pose_timeout, mate_timeout
@@ -325,8 +327,9 @@ class GoalExplorer:
             self.goal_cell = self.goal = None
             return Decision("done", "no frontier left that the robot can reach", None, candidates=points)
         choice = int(made.choices[0])
-        # the policy chooses when to share; a rule shares whenever a teammate is in range (a map-merging node)
-        share = choice == COMM_CHOICE if self.rule is None else self._mate_in_range(now)
+        # the policy chooses when to share; with share_in_range (a rule: always) the map also goes out whenever a
+        # teammate is in range, as a map-merging node would send it
+        share = (choice == COMM_CHOICE and self.rule is None) or (self.share_in_range and self._mate_in_range(now))
         if share:
             self.counts["shares"] += 1
         target: tuple[int, int] | None = None

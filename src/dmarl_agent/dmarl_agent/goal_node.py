@@ -68,6 +68,8 @@ class GoalAgentNode(Node):
                                positive=True)
         progress_timeout = declare(self, "progress_timeout", 30.0, "seconds without 0.1 m of progress after which "
                                    "a goal is given up (explore_lite's progress_timeout; 0: never)")
+        share_in_range = declare(self, "share_in_range", False, "share the map whenever a teammate is in range (a "
+                                 "map-merging team), not only when the policy chooses comm")
         peers = declare(self, "peers", "", "teammates' namespaces, comma-separated, e.g. /robot_1,/robot_2")
         self.exit_when_done = declare(self, "exit_when_done", False, "exit (code 0) once nothing is left to explore")
         self.out = declare(self, "out", "", "write this robot's goals, decisions and counters (JSON) here")
@@ -97,7 +99,7 @@ class GoalAgentNode(Node):
         self.get_logger().info(f"robot {self.k}: {rule or resolve_model(policy_dir)} on the goal interface, "
                                f"{rate:g} decisions/s, teammates {self.peers or 'none'}")
         self.explorer = GoalExplorer(policy, self.k, map_timeout, pose_timeout, mate_timeout, rule=rule,
-                                     progress_timeout=progress_timeout)
+                                     progress_timeout=progress_timeout, share_in_range=share_in_range)
         self.frame = "map"
         self.map_key: tuple | None = None
         self.state = ""

@@ -74,6 +74,7 @@ class RealtimeRequest:
     drop_rate: float = 0.0
     map_latency: float = 0.0
     faults: tuple[Fault, ...] = ()
+    share_in_range: bool = False  # a model's agents also share whenever a teammate is in range
     record: Path | None = None
     domain: int | None = None
     progress: bool = True
@@ -159,7 +160,8 @@ def realtime_parameters(r: RealtimeRequest, map_file: Path, comm_range: float, c
     doc = {"/**": {"ros__parameters": {"use_sim_time": True}},
            REALTIME_NODE: {"ros__parameters": nest(world)}}
     for k in range(r.agents):
-        doc[f"{topics.robot_ns(k)}/agent"] = {"ros__parameters": {"seed": r.seed, "out": str(out / f"agent_{k}.json")}}
+        doc[f"{topics.robot_ns(k)}/agent"] = {"ros__parameters": {
+            "seed": r.seed, "share_in_range": r.share_in_range, "out": str(out / f"agent_{k}.json")}}
     return doc
 
 
@@ -266,6 +268,7 @@ def _run(r: RealtimeRequest, nodes: list[NodeSpec], out: Path, env: dict, domain
                               "rejected": a["rejected"]}
     metrics["launch"] = {"wall_s": round(time.monotonic() - start, 2), "domain": domain, "params": str(params),
                          "faults": applied, "died": died, "recorded_messages": watcher.recorded,
+                         "share_in_range": r.share_in_range,
                          "agent_exit_codes": {k: p.returncode for k, p in procs.items() if k != "sim"}}
     metrics["agent_nodes"] = agents
     metrics["disturbed"] = {kind: v for kind, v in (("died", died), ("world_rejected", metrics["rejected"]))

@@ -11,9 +11,9 @@ from dmarl_core.config import EVAL_HORIZON, ConfigError, EnvConfig
 from dmarl_core.fileio import atomic_write, atomic_write_json, check_writable
 from dmarl_core.maps import MapFileError
 from dmarl_msgs_py.exit_codes import ExitCode
-from dmarl_sim.baselines import BASELINES
 from dmarl_sim.evaluation import evaluate, public, table
 from dmarl_sim.testmaps import EVAL_SETS, TESTSET_SIZE, eval_set_maps, load_map_dir, load_testset, make_testset
+from dmarl_train.named_policies import POLICY_NAMES
 from dmarl_train.train_config import TrainConfig
 
 from .config_args import add_config_arguments, config_from_args
@@ -58,7 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("eval", help="evaluate a policy (baseline name or model folder) on the test maps")
     ev.add_argument("--policy", required=True,
-                    help=f"a baseline ({', '.join(BASELINES)}), a model folder or a shipped model's name")
+                    help=f"a baseline ({', '.join(POLICY_NAMES)}), a model folder or a shipped model's name")
     ev.add_argument("--maps", type=_positive_int, default=TESTSET_SIZE, help="use the first N test maps")
     ev.add_argument("--maps-dir", type=Path, default=None, help="evaluate on every map_server YAML in DIR")
     ev.add_argument("--family", "--eval-set", dest="family", choices=tuple(EVAL_SETS), default=None,
@@ -102,6 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
     rt.add_argument("--comm-range", type=float, default=None, help="m within which robots hear each other "
                     "(default: the model's r_c)")
     rt.add_argument("--decision-rate", type=float, default=2.0, help="decisions per simulated second")
+    rt.add_argument("--share-in-range", action="store_true", help="a model also shares its map whenever a teammate "
+                    "is in range, as the rules do (default: when it chooses comm)")
     rt.add_argument("--target", type=float, default=0.9, help="share of the reachable free space that ends a run")
     rt.add_argument("--horizon", type=float, default=3600.0, help="simulated seconds before a run counts failed")
     rt.add_argument("--seed", type=int, default=0, help="the start cells and the policies' randomness")
@@ -161,6 +163,8 @@ def build_parser() -> argparse.ArgumentParser:
     rt_l.add_argument("--target", type=float, default=None, help="share of the reachable free space that ends the "
                       "run (default 0.9)")
     rt_l.add_argument("--map-latency", type=float, default=None, help="simulated seconds each map comes late")
+    rt_l.add_argument("--share-in-range", action="store_true", help="a model's agents also share their maps whenever "
+                      "a teammate is in range, as the rules do (the agents' share_in_range)")
     rt_l.add_argument("--kill", action="append", default=[], metavar="ROBOT@S",
                       help="SIGKILL robot ROBOT's agent at S simulated seconds (repeatable)")
     rt_l.add_argument("--rejoin", action="append", default=[], metavar="ROBOT@S",
@@ -327,7 +331,7 @@ def cmd_realtime(args: argparse.Namespace) -> int:
         settings = RealtimeSettings(speed=args.speed, sense_range=args.sense_range,
                                     comm_range=args.comm_range if args.comm_range is not None else cfg.comm_range,
                                     target=args.target, horizon=args.horizon)
-        pace = Pace(decision_rate=args.decision_rate)
+        pace = Pace(decision_rate=args.decision_rate, share_in_range=args.share_in_range)
         if not pace.decision_rate > 0:
             raise ValueError(f"--decision-rate must be > 0, got {args.decision_rate}")
     except ValueError as exc:
@@ -528,7 +532,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
     if args.realtime:
         return cmd_launch_realtime(args)
     given = [name for name in REALTIME_FLAGS if getattr(args, name) is not None] + [
-        name for name in ("kill", "rejoin") if getattr(args, name)]
+        name for name in ("kill", "rejoin", "share_in_range") if getattr(args, name)]
     if given:
         raise CliError(f"{', '.join('--' + g.replace('_', '-') for g in given)}: only with --realtime")
     try:
@@ -570,7 +574,7 @@ def cmd_launch_realtime(args: argparse.Namespace) -> int:
         request = RealtimeRequest(
             str(args.policy), args.out, agents=args.agents or 3, map_file=args.map,
             map_seed=args.map_seed if args.map_seed is not None else 1, seed=args.seed, record=args.record,
-            domain=args.domain, drop_rate=args.drop_rate, faults=faults,
+            domain=args.domain, drop_rate=args.drop_rate, faults=faults, share_in_range=args.share_in_range,
             **{("horizon" if k == "horizon_s" else k): v for k, v in given.items()})
         metrics = launch_realtime(request)
     except (LaunchError, CheckpointError) as exc:

@@ -27,6 +27,7 @@ class Pace:
 
     decision_rate: float = 2.0  # the goal interface's default
     map_period: float = 1.0  # a SLAM map update
+    share_in_range: bool = False  # a model also shares whenever a teammate is in range (the rules always do)
 
 
 def run_team(policy_name: str, map_path: Path, starts: list[tuple[float, float]], settings: RealtimeSettings,
@@ -41,7 +42,7 @@ def run_team(policy_name: str, map_path: Path, starts: list[tuple[float, float]]
     world = RealtimeWorld(free, res, (ox, oy), policy.cfg.cell_size, starts, settings)
     n = len(starts)
     brains = [GoalExplorer(policy, k, map_timeout=0, pose_timeout=0, mate_timeout=1.5 / pace.decision_rate,
-                           rule=rule) for k in range(n)]
+                           rule=rule, share_in_range=pace.share_in_range) for k in range(n)]
     shares = exchanges = 0
     decision_s: list[float] = []
     next_map, next_decision = 0.0, 0.0

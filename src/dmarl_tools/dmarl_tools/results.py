@@ -160,8 +160,11 @@ def baseline_report(out: Path, maps: int, log=print) -> str:
     cases = load_testset(limit=maps)
     out.mkdir(parents=True, exist_ok=True)
     results = []
-    for name in COMPARABLE_BASELINES + REFERENCE_BASELINES:
-        result = evaluate(Baseline(name, seed=0), cfg, cases)
+    from dmarl_train.teacher import STRONGEST_RULE, strongest_rule
+
+    for name in (*COMPARABLE_BASELINES, STRONGEST_RULE, *REFERENCE_BASELINES):
+        policy = strongest_rule(cfg) if name == STRONGEST_RULE else Baseline(name, seed=0)
+        result = evaluate(policy, cfg, cases)
         results.append(result)
         atomic_write_json(out / f"baseline_{name}.json", public(result))
         write_run_picture(out / f"baseline_{name}_{cases[0].name}.png", result, cfg.cell_size)

@@ -10,10 +10,14 @@ from dmarl_agent.policy import load_policy
 from dmarl_core.config import EnvConfig
 from dmarl_sim.baselines import BASELINES, Baseline
 
+from .teacher import STRONGEST_RULE, strongest_rule
+
+POLICY_NAMES = (*BASELINES, STRONGEST_RULE)  # what --policy takes besides a model
+
 
 def native_config(name: str) -> EnvConfig:
     """The world a baseline (the paper's) or a model folder (its checkpoint's) runs in, without loading weights."""
-    if name in BASELINES:
+    if name in POLICY_NAMES:
         return EnvConfig()
     try:
         folder = resolve_model(name)
@@ -26,6 +30,9 @@ def make_policy(name: str, seed: int = 0, tie_break: str = "random", env_cfg: En
     """A baseline by name or a model folder, and the env config to run it in (the model's, or the paper's)."""
     if name in BASELINES:
         return Baseline(name, seed=seed, tie_break=tie_break), env_cfg or EnvConfig()
+    if name == STRONGEST_RULE:
+        cfg = env_cfg or EnvConfig()
+        return strongest_rule(cfg, seed), cfg
     try:
         folder = resolve_model(name)
     except CheckpointError:
@@ -33,5 +40,5 @@ def make_policy(name: str, seed: int = 0, tie_break: str = "random", env_cfg: En
     if folder.is_dir():
         policy = load_policy(folder, env_cfg, seed=seed)
         return policy, env_cfg or policy.cfg
-    raise ValueError(f"--policy {name!r} is neither a baseline ({', '.join(BASELINES)}) nor a model folder or "
+    raise ValueError(f"--policy {name!r} is neither a baseline ({', '.join(POLICY_NAMES)}) nor a model folder or "
                      "shipped model's name")

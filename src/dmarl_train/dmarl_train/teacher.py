@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dmarl_agent.frontier import Candidates, FrontierActor, FrontierMemory
-from dmarl_agent.frontier_layout import COMM_CHOICE, COMM_PHASES, STAY_CHOICE, UTILITY_SLOT
+from dmarl_agent.frontier_layout import COMM_CHOICE, COMM_PHASES, STAY_CHOICE, UTILITY_SLOT, CandidateRules
 from dmarl_agent.policy import Draws, FrontierDecision, FrontierPolicy, FrontierView, carry_out, frontier_options
 from dmarl_core.config import EnvConfig
 
@@ -60,3 +60,16 @@ class TeacherPolicy(FrontierPolicy):
 
     def decide(self, view: FrontierView, draws: Draws) -> FrontierDecision:
         return self.teacher.act(self.actor, self.memory, view, draws, self.env.cfg.comm_cells, self.allow_comm)
+
+
+STRONGEST_RULE = "strongest-rule"
+# every rule the learned frontier models build on (case5_mates' recipe), together
+STRONGEST_RULES = CandidateRules(ghost_steps=20, random_ties=True, mate_windows=True)
+
+
+def strongest_rule(cfg: EnvConfig, seed: int = 0) -> TeacherPolicy:
+    """The best hand-written policy the project has, `strongest-rule`: the frontier candidates with their memory,
+    ghosts of the teammates that left range (20 steps), the teammates' sensing windows and random ties, the utility
+    candidate every step (the warm start's teacher) and comm when a teammate arrives in range. No learning: every
+    learned model is judged against it."""
+    return TeacherPolicy(Teacher("utility", 0), cfg, name=STRONGEST_RULE, seed=seed, rules=STRONGEST_RULES)
