@@ -119,3 +119,33 @@ def test_a_reward_ranks_as_steps_when_every_clear_difference_in_steps_is_one_in_
     assert ranks_as_steps(row)
     row["b"]["return"] = 5.5  # b is clearly slower but earns more than a
     assert not ranks_as_steps(row)
+
+
+def test_the_strongest_rule_is_the_shipped_models_rules_as_a_policy_of_its_own(tmp_path, capsys):
+    from dmarl_agent.frontier_layout import CandidateRules
+    from dmarl_agent.model_folder import read_config, resolve_model
+    from dmarl_train.teacher import STRONGEST_RULES
+
+    shipped = CandidateRules.from_meta(read_config(resolve_model("case5_mates")))
+    assert (STRONGEST_RULES.ghost_steps, STRONGEST_RULES.random_ties, STRONGEST_RULES.mate_windows) == (
+        shipped.ghost_steps, shipped.random_ties, shipped.mate_windows)
+    out = tmp_path / "r.json"
+    assert main(["eval", "--policy", "strongest-rule", "--maps", "2", "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["policy"] == "strongest-rule" and result["robustness"] == 1.0
+    assert result["action_shares"]["comm"] > 0  # it communicates when a teammate arrives in range
+    assert main(["compare", "--policy", "case5_mates", "--with", "strongest-rule", "--maps", "2"]) == 0
+    assert "strongest-rule:" in capsys.readouterr().out
+
+
+def test_eval_and_compare_take_the_worlds_radio_and_sensing_range(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    assert main(["eval", "--policy", "case5_mates", "--comm-range", "2.5", "--family", "rooms", "--agents", "6",
+                 "--maps", "2", "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["world"]["comm_range"] == 2.5
+    assert main(["compare", "--policy", "case5_mates", "--comm-range", "2.5", "--maps", "2"]) == 0
+    capsys.readouterr()
+    assert main(["eval", "--policy", "case5_mates", "--detection-range", "1.5", "--maps", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "trained with detection_range=1.0, the environment has 1.5: its candidates' features count" in err
+    assert main(["eval", "--policy", "minpos-gain", "--detection-range", "1.5", "--maps", "1"]) == 0  # a rule: any

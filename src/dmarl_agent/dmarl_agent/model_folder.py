@@ -101,7 +101,18 @@ def read_config(model_dir: Path) -> dict[str, Any]:
 
 
 FIT_FIELDS = ("num_agents", "reward_case", "cell_size", "detection_range", "comm_range", "grid_size")
-FRONTIER_FIT_FIELDS = ("cell_size", "detection_range", "comm_range")  # what a frontier model's features assume
+# what a frontier model's features assume: its candidates' unknown counts are taken over the sensing window of the
+# cells and detection range it was trained with (frontier_layout.SENSE_RADIUS); team size, map size and r_c (the
+# world's comm_cells, an input of the candidates) may differ
+FRONTIER_FIT_FIELDS = ("cell_size", "detection_range")
+WHY_FIELD_FITS = {
+    "cell_size": "its inputs are counted in cells of that size",
+    "detection_range": "its candidates' features count unknown cells over the sensing window of that range",
+    "num_agents": "it has one actor per agent (a frontier model runs any team size)",
+    "grid_size": "its inputs are the whole map (a frontier model runs any map size)",
+    "comm_range": "its transmission-map input marks the agents within that range (a frontier model runs any r_c)",
+    "reward_case": "its critic learned that reward's values",
+}
 
 
 def check_env_fits(meta: dict[str, Any], env_cfg: EnvConfig | None, path: Path,
@@ -118,7 +129,9 @@ def check_env_fits(meta: dict[str, Any], env_cfg: EnvConfig | None, path: Path,
         for name in fields:
             a, b = getattr(saved, name), getattr(env_cfg, name)
             if a != b:
-                raise CheckpointError(f"{path}: checkpoint was trained with {name}={a!r}, the environment has {b!r}")
+                why = f": {WHY_FIELD_FITS[name]}" if name in WHY_FIELD_FITS else ""
+                raise CheckpointError(f"{path}: checkpoint was trained with {name}={a!r}, the environment has "
+                                      f"{b!r}{why}")
     return saved
 
 

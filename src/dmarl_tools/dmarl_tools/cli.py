@@ -66,6 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "--grid-size: rect)")
     ev.add_argument("--agents", type=_positive_int, default=None, help="team size (generated maps; default 4)")
     ev.add_argument("--grid-size", type=_positive_int, default=None, help="map side in cells (generated maps)")
+    _add_world_arguments(ev)
     ev.add_argument("--horizon", type=_positive_int, default=EVAL_HORIZON, help="steps before a run counts failed")
     ev.add_argument("--out", type=Path, default=None, help="write the metrics JSON here")
     ev.add_argument("--png", type=Path, default=None, help="write a picture of the run on the first map")
@@ -84,6 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "a stream of its own)")
     cp.add_argument("--agents", type=_positive_int, default=None, help="team size (default: the policy's world)")
     cp.add_argument("--grid-size", type=_positive_int, default=None, help="map side in cells")
+    _add_world_arguments(cp)
     cp.add_argument("--horizon", type=_positive_int, default=EVAL_HORIZON, help="steps before a run counts failed")
     cp.add_argument("--seed", type=int, default=0, help="seed of both policies' randomness and of the bootstrap")
     cp.add_argument("--out", type=Path, default=None, help="write the comparison JSON here")
@@ -267,6 +269,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _add_world_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--comm-range", type=float, default=None, help="r_c, m: robots within it can exchange maps "
+                        "(default: the policy's world)")
+    parser.add_argument("--detection-range", type=float, default=None, help="sensing range, m, a whole number of "
+                        "cells (default: the policy's world)")
+
+
+def _world_overrides(args: argparse.Namespace) -> dict:
+    """The world's fields a command line gives (team size, map side, radio and sensing ranges)."""
+    return {**({"num_agents": args.agents} if args.agents else {}),
+            **({"grid_size": args.grid_size} if args.grid_size else {}),
+            **({"comm_range": args.comm_range} if args.comm_range is not None else {}),
+            **({"detection_range": args.detection_range} if args.detection_range is not None else {})}
+
+
 def _eval_cases(args: argparse.Namespace, cfg: EnvConfig):
     if args.maps_dir is not None:
         return load_map_dir(args.maps_dir, cfg.num_agents, cfg, seed=args.seed,
@@ -282,9 +299,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     if args.maps_dir is not None and (args.family or args.grid_size):
         raise CliError("--maps-dir brings its own maps: it cannot be combined with --family or --grid-size")
-    overrides = {**(EVAL_SETS[args.family][0] if args.family else {}),
-                 **({"num_agents": args.agents} if args.agents else {}),
-                 **({"grid_size": args.grid_size} if args.grid_size else {})}
+    overrides = {**(EVAL_SETS[args.family][0] if args.family else {}), **_world_overrides(args)}
     # the world to run in (the model's own, or the paper's, with the overrides); a model that cannot run there
     # says which field it was trained with
     for place, flag in ((args.out, "--out"), (args.png, "--png")):  # named now, not after the evaluation
@@ -301,6 +316,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     finally:
         pool.close()
     result["policy"] = args.policy
+    result["world"] = cfg.to_dict()  # the world it ran in: the policy's own with the command line's fields
     print(table([result]))
     if result["ig"]["mean"] is None:
         print("IG -: no map exchange added a cell on these maps (the policy never formed a cluster)")
@@ -368,15 +384,14 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
     if args.out is not None:
         check_writable(args.out, "--out")
-    overrides = {**EVAL_SETS[args.family][0], **({"num_agents": args.agents} if args.agents else {}),
-                 **({"grid_size": args.grid_size} if args.grid_size else {})}
+    overrides = {**EVAL_SETS[args.family][0], **_world_overrides(args)}
     world = native_config(args.policy).replace(**overrides)
     policy, cfg = make_policy(args.policy, args.seed, "random", world)
     reference, _ = make_policy(args.reference, args.seed, "random", cfg)
     cfg = cfg.replace(horizon=args.horizon)
     result = compare(policy, reference, cfg, eval_set_maps(args.family, args.maps, cfg), seed=args.seed)
     result["policy"]["policy"], result["reference"]["policy"] = args.policy, args.reference
-    result["family"] = args.family
+    result["family"], result["world"] = args.family, cfg.to_dict()
     print(report(result))
     if args.out:
         atomic_write_json(args.out, result)
