@@ -107,3 +107,19 @@ def test_run_pictures_are_labelled_and_sized_for_any_map():
         assert image.shape[1] <= PANELS_PER_ROW * (46 + 400 + 14) + 14 and image.shape[0] <= 30 + rows * 460 + 24
         assert (image[:20, :120] < 100).any()  # the title is drawn
         assert (image[-22:, :60] < 100).any()  # so is the legend
+
+
+def test_the_launch_takes_the_worlds_radio_and_sensing_range_and_names_what_does_not_fit(tmp_path, capsys):
+    from dmarl_bringup.spec import LaunchRequest, LaunchSpec
+    from dmarl_bringup.team import run_parameters
+    from dmarl_tools.cli import main
+
+    spec = LaunchSpec.check(LaunchRequest(Path("case5_mates"), tmp_path / "o", comm_range=2.5, agents=6,
+                                          map_seed=3))
+    assert spec.world.comm_range == 2.5 and spec.num_agents == 6
+    assert run_parameters(spec.world, spec.where).shared["comm_range"] == 2.5  # what every node reads (/**)
+    assert main(["launch", "--policy", "case5_mates", "--detection-range", "1.5", "--out", str(tmp_path / "o")]) == 1
+    assert "trained with detection_range=1.0, the environment has 1.5: its candidates'" in capsys.readouterr().err
+    assert main(["launch", "--policy", "case4", "--comm-range", "2.5", "--out", str(tmp_path / "o")]) == 1
+    assert "trained with comm_range=5.0, the environment has 2.5" in capsys.readouterr().err
+    assert not (tmp_path / "o" / "sim.log").exists()

@@ -37,6 +37,8 @@ class LaunchRequest:
     drop_rate: float = 0.0  # a lossy radio: the share of exchanged maps lost
     exchange_timeout: float = timing.EXCHANGE_TIMEOUT_S
     hosts: bool = False  # every node on a network host of its own (root)
+    comm_range: float | None = None  # the world's r_c, m; None: the model's
+    detection_range: float | None = None  # the world's sensing range, m; None: the model's
 
 
 @dataclass(frozen=True)
@@ -76,6 +78,18 @@ class LaunchSpec:
             raise LaunchError(str(exc)) from None
         meta = verify_model(policy)  # every weights file whole (raises CheckpointError naming the problem)
         world = EnvConfig.from_dict(meta["env"]).replace(horizon=r.horizon)
+        ranges = {name: value for name, value in (("comm_range", r.comm_range),
+                                                  ("detection_range", r.detection_range)) if value is not None}
+        if ranges:
+            from dmarl_agent.model_folder import FIT_FIELDS, FRONTIER_FIT_FIELDS, check_env_fits
+            from dmarl_core.config import ConfigError
+
+            try:
+                world = world.replace(**ranges)
+            except ConfigError as exc:
+                raise LaunchError(str(exc)) from None
+            frontier = meta.get("action_space") == "frontier"
+            check_env_fits(meta, world, policy, FRONTIER_FIT_FIELDS if frontier else FIT_FIELDS)  # names the field
         if r.agents is not None and meta.get("action_space") == "frontier":  # one shared actor: any team size
             world = world.replace(num_agents=r.agents)
         elif r.agents is not None and r.agents != world.num_agents:

@@ -145,6 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--domain", type=int, default=None,
                     help="ROS domain id (default: ROS_DOMAIN_ID if set, else a free one in 1..100 held for this run)")
     la.add_argument("--drop-rate", type=float, default=0.0, help="lossy radio: share of exchanged maps lost")
+    _add_world_arguments(la)
     la.add_argument("--hosts", action="store_true",
                     help="every node on a network host of its own (a network namespace per robot and one for the "
                          "simulator, on a bridge of the run's own; needs root, ip and nft), the radio range "
@@ -158,8 +159,6 @@ def build_parser() -> argparse.ArgumentParser:
     rt_l.add_argument("--speed-up", type=float, default=None, help="simulated seconds per wall second (default 4)")
     rt_l.add_argument("--speed", type=float, default=None, help="m/s a robot drives (default 0.5)")
     rt_l.add_argument("--sense-range", type=float, default=None, help="m a robot's lidar sees (default 3)")
-    rt_l.add_argument("--comm-range", type=float, default=None, help="m within which robots hear each other "
-                      "(default: the model's r_c)")
     rt_l.add_argument("--horizon-s", type=float, default=None, help="simulated seconds before the run counts as "
                       "failed (default 1800)")
     rt_l.add_argument("--target", type=float, default=None, help="share of the reachable free space that ends the "
@@ -536,7 +535,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-REALTIME_FLAGS = ("speed_up", "speed", "sense_range", "comm_range", "horizon_s", "target", "map_latency")
+REALTIME_FLAGS = ("speed_up", "speed", "sense_range", "horizon_s", "target", "map_latency")
 
 
 def cmd_launch(args: argparse.Namespace) -> int:
@@ -555,7 +554,8 @@ def cmd_launch(args: argparse.Namespace) -> int:
                                        test_map=args.test_map if args.test_map is not None else 0,
                                        map_file=args.map, map_seed=args.map_seed, record=args.record,
                                        domain=args.domain, horizon=args.horizon, seed=args.seed,
-                                       drop_rate=args.drop_rate, hosts=args.hosts))
+                                       drop_rate=args.drop_rate, hosts=args.hosts, comm_range=args.comm_range,
+                                       detection_range=args.detection_range))
     except (LaunchError, CheckpointError, HostsError) as exc:
         print(f"dmarl launch: error: {exc}", file=sys.stderr)
         return ExitCode.FAILED
@@ -583,7 +583,10 @@ def cmd_launch_realtime(args: argparse.Namespace) -> int:
         raise CliError("--realtime runs on this machine; --hosts is for the lockstep simulator")
     if args.test_map is not None or args.horizon != EVAL_HORIZON:
         raise CliError("--realtime takes --map or --map-seed (not --test-map) and --horizon-s (not --horizon)")
-    given = {name: getattr(args, name) for name in REALTIME_FLAGS if getattr(args, name) is not None}
+    given = {name: getattr(args, name) for name in (*REALTIME_FLAGS, "comm_range") if getattr(args, name) is not None}
+    if args.detection_range is not None:
+        raise CliError("--realtime: the robots' lidar range is --sense-range (the cells' detection range is the "
+                       "model's)")
     try:
         faults = tuple(Fault.parse("kill", f) for f in args.kill) + tuple(Fault.parse("rejoin", f) for f in args.rejoin)
         request = RealtimeRequest(
