@@ -210,8 +210,12 @@ def test_a_tiny_frontier_training_run_writes_a_model_any_team_can_load(tmp_path)
     for n in (2, 5):  # teams it did and did not train with
         policy = load_policy(out, EnvConfig(grid_size=20, num_agents=n))
         assert isinstance(policy, FrontierPolicy) and policy.cfg.num_agents == n
-    with pytest.raises(CheckpointError, match="comm_range"):
-        load_policy(out, EnvConfig(comm_range=3.0))
+    assert load_policy(out, EnvConfig(comm_range=3.0)).cfg.comm_cells == 6.0  # any r_c
+    with pytest.raises(CheckpointError, match="detection_range=1.0, the environment has 1.5: its candidates'"):
+        load_policy(out, EnvConfig(detection_range=1.5))
+    warm = json.loads((out / "warm_start" / "config.json").read_text())  # kept beside the final weights
+    assert warm["train"]["iterations"] == 1 and warm["stage"] == "the imitation warm start"
+    assert isinstance(load_policy(out / "warm_start"), FrontierPolicy) and warm["files"] != meta["files"]
     with pytest.raises(ValueError, match="team_sizes"):
         train(tc.updated(team_sizes=(2, 4), resume=True, total_steps=4 * 4 * 40))
     older = tmp_path / "older"  # a model from before the utility slot: 16 candidates of 10 features

@@ -134,6 +134,7 @@ def start_or_resume(tc: TrainConfig, out: Path, actors, critic, optims, critic_o
                              "continue it with --resume, or replace it with --overwrite")
         if held:
             shutil.rmtree(out / "checkpoints", ignore_errors=True)  # a fresh run keeps none of the old states
+            shutil.rmtree(out / "warm_start", ignore_errors=True)  # nor the old run's warm start
         return 0, 0.0
     loaded = load_training_state(out)
     if loaded is None:

@@ -65,6 +65,7 @@ from .run import (
 from .train_config import TrainConfig
 from .workers import make_pool
 
+WARM_START = "warm_start"  # the model folder, inside the run's, of the actor at the end of its warm start
 FRONTIER_LAYOUT = {"kind": "frontier", "block": BLOCK, "candidates": MAX_CANDIDATES, "features": CANDIDATE_FEATURES,
                    "context": CONTEXT_FEATURES}
 
@@ -233,6 +234,12 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
                 save_training_state(out, it, training_tensors([actor], critic, [resumed], learners.critic_optim,
                                                               vnorm), {"wall_clock_s": wall, "config": asdict(tc)})
                 write_model(out, [actor], critic, meta)
+            if it + 1 == tc.frontier.imitation_iterations < iterations:  # kept beside the final weights
+                meta = model_meta(tc, FRONTIER_LAYOUT, it + 1, env_steps, wall, "greedy", action_space="frontier",
+                                  team_sizes=tc.sizes("team_sizes"), grid_sizes=tc.sizes("grid_sizes"),
+                                  critic=tc.policy.critic, **tc.candidate_rules().as_meta())
+                write_model(out / WARM_START, [actor], critic, {**meta, "stage": "the imitation warm start"})
+                log(f"wrote the warm start (iteration {it + 1}) to {out / WARM_START}: a model folder of its own")
     finally:
         pool.close()
     progress(None)
