@@ -109,8 +109,12 @@ def test_bad_launch_values_are_named_before_anything_starts(args, message, tmp_p
 
 def test_bad_places_and_environment_are_named(tmp_path, capsys):
     (tmp_path / "file").write_text("x")
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "link").symlink_to(tmp_path / "elsewhere")  # a bag through a link could be written anywhere
     cases = [(["--out", str(tmp_path / "file")], {}, "is a file; name a folder"),
-             (["--record", str(tmp_path)], {}, "the folder exists and is not empty; name a new bag"),
+             (["--record", str(tmp_path)], {}, "it exists; name a new bag folder"),
+             (["--record", str(tmp_path / "empty")], {}, "it exists; name a new bag folder"),
+             (["--record", str(tmp_path / "link")], {}, "it is a link; name a new bag folder"),
              (["--record", str(tmp_path / "run.mcap")], {}, "name a bag folder (as `ros2 bag record -o` does)"),
              ([], {"ROS_DOMAIN_ID": "abc"}, "ROS_DOMAIN_ID must be an integer")]
     from dmarl_tools.cli import main  # in this process: each is refused before any process would start

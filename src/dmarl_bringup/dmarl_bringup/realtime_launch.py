@@ -29,7 +29,7 @@ from dmarl_msgs_py.exit_codes import ExitCode
 
 from .processes import _spawn, _stop_all, installed_executable
 from .report import _tail
-from .spec import LaunchError
+from .spec import LaunchError, check_new_bag
 from .team import REALTIME_NODE, NodeSpec, TeamArguments, nest, team_nodes
 from .watcher import Watcher
 
@@ -109,14 +109,14 @@ def check(r: RealtimeRequest) -> tuple[str, Path, float]:
     out = Path(r.out)
     if out.exists() and not out.is_dir():
         raise LaunchError(f"--out {out} is a file; name a folder")
+    if r.record is not None:
+        check_new_bag(Path(r.record))
     try:
         check_writable(out / "metrics.json", "--out")
         if r.record is not None:
             check_writable(Path(r.record) / "metadata.yaml", "--record")
     except OSError as exc:
         raise LaunchError(str(exc)) from None
-    if r.record is not None and Path(r.record).is_dir() and any(Path(r.record).iterdir()):
-        raise LaunchError(f"--record {r.record}: the folder exists and is not empty; name a new bag")
     rule = goal_rule_of(r.policy)
     model = resolve_model(RULE_MODEL if rule else r.policy).resolve()
     meta = verify_model(model)

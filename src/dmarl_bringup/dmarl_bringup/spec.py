@@ -116,16 +116,26 @@ def check_values(r: LaunchRequest) -> None:
     out, record = Path(r.out), None if r.record is None else Path(r.record)
     if out.exists() and not out.is_dir():
         raise LaunchError(f"--out {out} is a file; name a folder")
-    if record is not None and (record.suffix == ".mcap" or record.is_file()):
-        raise LaunchError(f"--record {record}: name a bag folder (as `ros2 bag record -o` does), not a file")
-    if record is not None and record.is_dir() and any(record.iterdir()):
-        raise LaunchError(f"--record {record}: the folder exists and is not empty; name a new bag")
+    if record is not None:
+        check_new_bag(record)
     try:  # a place that cannot be written is named now, not after the run
         check_writable(out / "metrics.json", "--out")
         if record is not None:
             check_writable(record / "metadata.yaml", "--record")
     except OSError as exc:
         raise LaunchError(str(exc)) from None
+
+
+def check_new_bag(record: Path) -> None:
+    """A bag folder that does not exist yet, as `ros2 bag record -o` wants it: never a file, an existing folder (empty
+    or not: another run's bag is never mixed in) or a link (whose target could be anywhere)."""
+    if record.suffix == ".mcap" or record.is_file():
+        raise LaunchError(f"--record {record}: name a bag folder (as `ros2 bag record -o` does), not a file")
+    if record.is_symlink():
+        raise LaunchError(f"--record {record}: it is a link; name a new bag folder")
+    if record.exists():
+        raise LaunchError(f"--record {record}: it exists; name a new bag folder (`ros2 bag record -o` refuses an "
+                          "existing one too)")
 
 
 def check_world(world: EnvConfig, r: LaunchRequest) -> None:
