@@ -278,3 +278,29 @@ def test_a_second_different_action_for_an_agent_and_step_is_counted_and_the_firs
         import rclpy
 
         rclpy.shutdown(context=context)
+
+
+def test_agents_that_refuse_a_model_at_start_stop_the_launch_at_once_and_say_why(tmp_path):
+    """NaN weights with their sha256 updated pass the launcher's hash check, then every agent refuses them (exit 2,
+    naming the file): the launcher stops the run then, with the agent's reason, not after the start-up timeout."""
+    import hashlib
+    import shutil
+    import time
+
+    from safetensors.torch import load_file, save_file
+
+    model = Path(shutil.copytree(MODEL, tmp_path / "model"))
+    meta = json.loads((model / "config.json").read_text())
+    actor = model / meta.get("weights_dir", ".") / "actor_0.safetensors"
+    tensors = load_file(str(actor))
+    name = next(iter(tensors))
+    tensors[name].view(-1)[0] = float("nan")
+    save_file(tensors, str(actor))
+    meta["files"]["actor_0.safetensors"] = hashlib.sha256(actor.read_bytes()).hexdigest()
+    (model / "config.json").write_text(json.dumps(meta))
+    started = time.monotonic()
+    r = subprocess.run([sys.executable, "-m", "dmarl_tools.cli", "launch", "--policy", str(model),
+                        "--out", str(tmp_path / "o"), "--horizon", "20"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1, r.stderr
+    assert "refused to start (exit code 2)" in r.stderr and "non-finite values" in r.stderr, r.stderr
+    assert time.monotonic() - started < 40  # the start-up timeout is 60 s

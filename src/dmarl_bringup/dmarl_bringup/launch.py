@@ -27,6 +27,7 @@ from typing import Protocol
 import yaml
 
 from dmarl_msgs_py import ros
+from dmarl_msgs_py.exit_codes import ExitCode
 
 from .processes import _netns_of, _spawn, _stop_after_end, _stop_all, installed_executable
 from .report import RunOutcome, _host_record, _tail, finish
@@ -267,6 +268,9 @@ def _run(plan: dict, ctx: RunContext, network=None) -> dict:
         for name, (command, log, cwd, env) in plan.items():
             outcome.procs[name] = _spawn(command, log, env, cwd)
         _follow(plan, ctx, watcher, stopper, outcome, hosts=network is not None)
+        if outcome.failed_start:
+            _stop_all(outcome.procs, grace=0)
+            raise LaunchError(outcome.failed_start + "; every process was stopped")
         ros.spin_until(watcher.executor, None, 0.3)  # the final status
         if network is not None and watcher.status.get("done") and not stopper.stopping:
             outcome.stopped_after_end = _stop_after_end(watcher, outcome.procs)
@@ -305,6 +309,10 @@ def _follow(plan: dict, ctx: RunContext, watcher: Watcher, stopper: ros.Stopper,
                 outcome.died[name] = p.returncode
                 watcher.get_logger().warning(f"{name} exited with code {p.returncode} at step "
                                              f"{status.get('step')}: {_tail(plan[name][1])}")
+                if p.returncode == ExitCode.BAD_INPUT:  # exit 2 comes before anything ran (the exit-code table)
+                    # refused its parameters or files at start: the run cannot be what was asked for
+                    outcome.failed_start = f"{name} refused to start (exit code 2): {_tail(plan[name][1], 2)}"
+                    return
         step = status.get("step", -1)
         if hosts and not outcome.process_netns and step >= 0:  # every node runs by now: where is each
             outcome.process_netns = {name: _netns_of(p.pid) for name, p in procs.items()}

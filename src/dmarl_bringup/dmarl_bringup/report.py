@@ -98,6 +98,7 @@ class RunOutcome:
     status: dict = field(default_factory=dict)  # the simulator's last /exploration_status
     recorded: int = 0  # messages written to the bag
     recording_cut: str = ""  # why the recording stopped early ("" if it did not)
+    failed_start: str = ""  # an agent that refused its parameters or files at start, and why
 
 
 def finish(plan: dict, ctx: RunContext, outcome: RunOutcome) -> dict:
