@@ -284,3 +284,21 @@ def test_a_run_for_another_team_size_ends_with_its_evaluation_on_maps_of_its_own
     assert result["maps_are"].startswith("25 maps of evaluation set 'rect' for its world (3 agents, 16 x 16 cells")
     assert len(result["per_map"]) == 25
     assert "evaluating on 25 maps of evaluation set 'rect'" in capsys.readouterr().out
+
+
+def test_a_robots_copy_of_a_model_holds_its_verified_files_only(tmp_path, small_model):
+    """What `dmarl launch --hosts` gives each robot: config.json and the weights it names, by content; a link to a
+    device or to a secret beside them is not followed, and a copy of a model that fails its check is refused."""
+    from dmarl_agent.model_folder import copy_verified_model, weights_files
+
+    (small_model / "notes.bin").symlink_to("/dev/zero")
+    (small_model / "shadow").symlink_to("/etc/shadow")
+    meta = json.loads((small_model / "config.json").read_text())
+    copy = copy_verified_model(small_model, tmp_path / "copy")
+    held = sorted(str(p.relative_to(copy)) for p in copy.rglob("*") if p.is_file())
+    assert held == sorted(["config.json", *(f"{meta['weights_dir']}/{n}" for n in weights_files(meta))])
+    assert not any(p.is_symlink() for p in copy.rglob("*"))
+    load_model(copy)
+    (weights(small_model) / "critic.safetensors").write_bytes(b"replaced")
+    with pytest.raises(CheckpointError, match="critic.safetensors: contents differ from the sha256"):
+        copy_verified_model(small_model, tmp_path / "copy2")

@@ -145,15 +145,37 @@ def verify_model(model_dir: str | Path) -> dict[str, Any]:
     check_env_fits(meta, None, model_dir)
     if meta.get("action_space") == "frontier":
         check_frontier_layout(meta, model_dir)
-    weights = model_dir / meta.get("weights_dir", ".")
-    needed = ["actor_0.safetensors", "critic.safetensors"] if meta.get("action_space") == "frontier" else [
-        *(f"actor_{k}.safetensors" for k in range(meta["num_agents"])), "critic.safetensors"]
-    for name in needed:
-        path = weights / name
+    for name in weights_files(meta):
+        path = model_dir / meta.get("weights_dir", ".") / name
         real = regular_file(path, model_dir, MAX_WEIGHTS_BYTES)
         if name not in meta["files"] or file_sha256(real) != meta["files"][name]:
             raise CheckpointError(f"{path}: contents differ from the sha256 in config.json (truncated or replaced)")
     return meta
+
+
+def weights_files(meta: dict[str, Any]) -> list[str]:
+    """The weights files a model's config needs, inside its weights_dir."""
+    if meta.get("action_space") == "frontier":
+        return ["actor_0.safetensors", "critic.safetensors"]
+    return [*(f"actor_{k}.safetensors" for k in range(meta["num_agents"])), "critic.safetensors"]
+
+
+def copy_verified_model(model_dir: str | Path, dest: Path) -> Path:
+    """A copy of a model holding only what it needs, verified (`verify_model`): its config and its weights files as
+    regular files of the model folder, each copied by content (no link is followed out, no other file goes along),
+    each copy's sha256 checked again. `dest` must not exist yet."""
+    model_dir = resolve_model(model_dir)
+    meta = verify_model(model_dir)
+    weights = meta.get("weights_dir", ".")
+    (dest / weights).mkdir(parents=True)
+    (dest / "config.json").write_text(json.dumps(meta, indent=1))  # the config that was verified, as it was read
+    for name in weights_files(meta):
+        real = regular_file(model_dir / weights / name, model_dir, MAX_WEIGHTS_BYTES)
+        copy = dest / weights / name
+        copy.write_bytes(real.read_bytes())
+        if file_sha256(copy) != meta["files"][name]:
+            raise CheckpointError(f"{real}: changed while it was copied to {copy}")
+    return dest
 
 
 def check_frontier_layout(meta: dict[str, Any], model_dir: Path) -> None:

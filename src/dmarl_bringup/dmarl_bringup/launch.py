@@ -194,6 +194,8 @@ def _host_plan(run: RunParameters, nodes: list[NodeSpec], out: Path, policy: Pat
     folder OUT/hosts/<host>/ (a robot's holds its copy of the model, its log and its result). Removes what a
     SIGKILLed run left first."""
 
+    from dmarl_agent.model_folder import copy_verified_model
+
     from . import hosts as hostnet
 
     hostnet.check_tools()
@@ -214,7 +216,8 @@ def _host_plan(run: RunParameters, nodes: list[NodeSpec], out: Path, policy: Pat
                 for stale in ("metrics.json", "final.png"):
                     (folder / stale).unlink(missing_ok=True)
             else:
-                shutil.copytree(policy, folder / "model", dirs_exist_ok=True)  # the robot's own copy
+                shutil.rmtree(folder / "model", ignore_errors=True)
+                copy_verified_model(policy, folder / "model")  # the robot's own copy: the verified files only
                 own["policy"] = str(folder / "model")
                 own["out"] = str(folder / f"agent_{k}.json")
                 (folder / f"agent_{k}.json").unlink(missing_ok=True)
