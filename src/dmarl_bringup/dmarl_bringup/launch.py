@@ -295,6 +295,7 @@ def _run(plan: dict, ctx: RunContext, network=None) -> dict:
         sys.stderr.write("\n")
     outcome.interrupted = stopper.stopping
     outcome.status, outcome.recorded, outcome.recording_cut = watcher.status, watcher.recorded, watcher.recording_cut
+    outcome.recording_refused = watcher.recording_refused
     return finish(plan, ctx, outcome)
 
 

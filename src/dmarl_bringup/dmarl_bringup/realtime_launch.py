@@ -205,8 +205,11 @@ def _run(r: RealtimeRequest, nodes: list[NodeSpec], out: Path, env: dict, domain
 
     stopper = ros.Stopper().install()
     context = ros.init(["dmarl_launch"], domain)
+    from dmarl_core.maps import read_map_file
+
+    pixels = read_map_file(Path(nodes[0].overrides["map"]))[0].size  # the largest message: a robot's map
     watcher = Watcher(context, r.agents, None if r.record is None else Path(r.record),
-                      recorded=topics.realtime_topics(r.agents))
+                      recorded=topics.realtime_topics(r.agents), max_message_bytes=pixels + (64 << 10))
     commands = {("sim" if spec.full_name == REALTIME_NODE else f"agent_{spec.overrides['agent_id']}"): _command(spec)
                 for spec in nodes}
     procs: dict[str, subprocess.Popen] = {}
@@ -271,8 +274,12 @@ def _run(r: RealtimeRequest, nodes: list[NodeSpec], out: Path, env: dict, domain
                          "share_in_range": r.share_in_range,
                          "agent_exit_codes": {k: p.returncode for k, p in procs.items() if k != "sim"}}
     metrics["agent_nodes"] = agents
-    metrics["disturbed"] = {kind: v for kind, v in (("died", died), ("world_rejected", metrics["rejected"]))
-                            if v}
+    if watcher.recording_refused:
+        metrics["launch"]["recording_refused"] = watcher.recording_refused
+    if watcher.recording_cut:
+        metrics["launch"]["recording_cut"] = watcher.recording_cut
+    metrics["disturbed"] = {kind: v for kind, v in (("died", died), ("world_rejected", metrics["rejected"]),
+                                                    ("oversized_messages", watcher.recording_refused)) if v}
     atomic_write_json(out / "metrics.json", metrics)
     missing = [f"agent_{k}.json" for k in range(r.agents) if str(k) not in agents
                and not any(f.robot == k and f.kind == "kill" for f in r.faults)]

@@ -11,6 +11,7 @@ never sees half of it; a recording cut by a crash stays readable up to its last 
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import yaml
@@ -123,23 +124,36 @@ def bag_file(folder: str | os.PathLike) -> Path:
     return folder / f"{folder.name}_0.mcap"
 
 
-class BagRecorder:
-    """A rosbag2 bag folder: BAG/BAG_0.mcap (an McapRecorder) and, when closed, BAG/metadata.yaml."""
+# free space a recording leaves on its disk (at most a tenth of the disk): the run's results are written there too
+RECORD_RESERVE_BYTES = 64 << 20
 
-    def __init__(self, folder: str | os.PathLike):
+
+class BagRecorder:
+    """A rosbag2 bag folder: BAG/BAG_0.mcap (an McapRecorder) and, when closed, BAG/metadata.yaml.
+
+    Bounded: a message larger than `max_message_bytes` (more than any node of the run sends) is not recorded but
+    counted (`refused`), and once the bag's disk has less than `reserve_bytes` (at most a tenth of the disk) free
+    the recording stops there, the bag is closed whole and the space is left to the run's results (`cut` says so)."""
+
+    def __init__(self, folder: str | os.PathLike, max_message_bytes: int = 1 << 30,
+                 reserve_bytes: int = RECORD_RESERVE_BYTES):
         self.folder = Path(folder)
+        self.max_message_bytes, self.reserve_bytes = max_message_bytes, reserve_bytes
+        self.refused: dict[str, int] = {}  # topic: messages over the size bound
+        self.stopped = ""  # why the recording stopped before the end (the bag is still closed whole)
         if self.folder.suffix == ".mcap" or self.folder.is_file():
             raise ValueError(f"--record {self.folder}: name a bag folder (as `ros2 bag record -o` does), not a file")
         if self.folder.is_dir() and any(self.folder.iterdir()):
             raise ValueError(f"--record {self.folder}: the folder exists and is not empty; name a new bag")
         self.folder.mkdir(parents=True, exist_ok=True)
+        self.reserve_bytes = min(reserve_bytes, shutil.disk_usage(self.folder).total // 10)
         self.mcap = McapRecorder(bag_file(self.folder))
         self.topics: dict[str, dict] = {}
         self.first_ns, self.last_ns = 0, 0
 
     @property
     def cut(self) -> str:
-        return self.mcap.cut
+        return self.mcap.cut or self.stopped
 
     @property
     def count(self) -> int:
@@ -150,6 +164,16 @@ class BagRecorder:
         return self.mcap.add_channel(topic, ros_type, qos, type_hash)
 
     def write(self, topic: str, data: bytes, log_time_ns: int) -> bool:
+        if self.stopped:
+            return False
+        if len(data) > self.max_message_bytes:
+            self.refused[topic] = self.refused.get(topic, 0) + 1
+            return False
+        if self.mcap.count % 64 == 0 and shutil.disk_usage(self.folder).free < self.reserve_bytes:
+            self.stopped = (f"the recording stopped after {self.mcap.count} messages: less than "
+                            f"{self.reserve_bytes >> 20} MiB free on {self.folder}'s disk, kept for the run's "
+                            "results; the bag is complete up to there")
+            return False
         if not self.mcap.write(topic, data, log_time_ns):
             return False
         self.topics[topic]["count"] += 1

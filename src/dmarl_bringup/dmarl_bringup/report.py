@@ -99,6 +99,7 @@ class RunOutcome:
     recorded: int = 0  # messages written to the bag
     recording_cut: str = ""  # why the recording stopped early ("" if it did not)
     failed_start: str = ""  # an agent that refused its parameters or files at start, and why
+    recording_refused: dict[str, int] = field(default_factory=dict)  # {topic: oversized messages not recorded}
 
 
 def finish(plan: dict, ctx: RunContext, outcome: RunOutcome) -> dict:
@@ -132,6 +133,9 @@ def finish(plan: dict, ctx: RunContext, outcome: RunOutcome) -> dict:
     metrics["disturbed"] = disturbances(metrics, {a["agent"]: a for a in agents_out})
     if outcome.recording_cut:
         metrics["launch"]["recording_cut"] = outcome.recording_cut
+    if outcome.recording_refused:  # no node of the run sends such a message: someone else wrote it
+        metrics["launch"]["recording_refused"] = outcome.recording_refused
+        metrics["disturbed"]["oversized_messages"] = outcome.recording_refused
     try:
         atomic_write_json(out / "metrics.json", metrics)  # with the exchanges and the launch record
     except OSError as exc:

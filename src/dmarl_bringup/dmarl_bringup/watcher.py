@@ -7,6 +7,7 @@ import time
 from functools import partial
 from pathlib import Path
 
+from dmarl_core.config import MAX_MAP_CELLS
 from dmarl_msgs_py import qos, ros, topics
 from dmarl_msgs_py.validate import parse_status
 
@@ -15,7 +16,7 @@ class Watcher:
     """The launcher's node: /exploration_status for progress and, with a recording, every topic of the run."""
 
     def __init__(self, context, num_agents: int, record: Path | None,
-                 recorded: list[tuple[str, topics.Topic]] | None = None):
+                 recorded: list[tuple[str, topics.Topic]] | None = None, max_message_bytes: int | None = None):
         from rclpy.node import Node
         from std_msgs.msg import String
 
@@ -28,7 +29,9 @@ class Watcher:
         if record is not None:
             from dmarl_bringup.record import BagRecorder
 
-            self.recorder = BagRecorder(record)
+            # no node of a run sends more than its largest map (at most MAX_MAP_CELLS cells, one byte each)
+            bound = max_message_bytes or MAX_MAP_CELLS + (64 << 10)
+            self.recorder = BagRecorder(record, max_message_bytes=bound)
             # every topic of the run (the lockstep run's by default), from the one table, and every node's log lines
             run = topics.run_topics(num_agents) if recorded is None else recorded
             for name, topic in [*run, (topics.ROSOUT.name, topics.ROSOUT)]:
@@ -76,6 +79,11 @@ class Watcher:
         status = parse_status(msg.data)
         if isinstance(status.get("step"), int):
             self.status = status
+
+    @property
+    def recording_refused(self) -> dict[str, int]:
+        """{topic: messages} not recorded: larger than any node of the run sends."""
+        return dict(self.recorder.refused) if self.recorder is not None else {}
 
     @property
     def recording_cut(self) -> str:
