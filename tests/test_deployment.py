@@ -157,7 +157,7 @@ def test_a_map_from_an_agent_out_of_range_never_enters(tmp_path):
     near_map[10:15, 16:21] = 0
     far_map = np.zeros((50, 50), dtype=np.int8)  # claims the whole map is known free
     for rnd in range(3):
-        node.inbox[(t, rnd)] = {1: near_map, 2: far_map}
+        node.inbox[(t, rnd)] = {1: (near_map, False), 2: (far_map, False)}  # (map, lost)
     node.exchange(t)
     g = brain.global_map
     assert (g[10:15, 16:21] == 0).all()  # agent 1's map entered

@@ -28,8 +28,13 @@ def test_lossy_radio_drops_the_stated_share_of_received_maps():
         msg = serialize_message(grid_to_msg(np.zeros((50, 50), np.int8), 0.5, stamp_of(5, rnd)))
         for sender in range(400):
             node._on_map(sender, msg)
-        lost += sum(grid is None for grid in node.inbox[(5, rnd)].values())
+        lost += sum(dropped for _grid, dropped in node.inbox[(5, rnd)].values())
     assert 300 <= lost <= 420  # 30 % of 1200
+    first = node.inbox[(5, 0)][7]
+    node._on_map(7, serialize_message(grid_to_msg(np.ones((50, 50), np.int8), 0.5, stamp_of(5, 0))))
+    node._on_map(7, serialize_message(grid_to_msg(np.zeros((50, 50), np.int8), 0.5, stamp_of(5, 0))))
+    assert node.inbox[(5, 0)][7] is first  # a second map for a step and round never replaces the first
+    assert node.conflicting == {"global_map": 1}  # the different one is counted (the same one again is not)
     close(node)
     r = subprocess.run([sys.executable, "-m", "dmarl_tools.cli", "launch", "--policy", str(MODEL), "--drop-rate", "2"],
                        capture_output=True, text=True, timeout=60)

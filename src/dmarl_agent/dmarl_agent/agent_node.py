@@ -159,7 +159,8 @@ class AgentNode(Node):
         self.pose_bytes = pose_wire_sizes()
         self.obs: dict[int, dict] = {}  # step -> {kind of topics.OBSERVATION: its message, decoded}
         self.partners: dict[int, list[int]] = {}  # step -> comm partners the simulator announced
-        self.inbox: dict[tuple[int, int], dict[int, np.ndarray | None]] = {}  # (step, round) -> sender -> map
+        # (step, round) -> sender -> (its map, lost by the lossy radio)
+        self.inbox: dict[tuple[int, int], dict[int, tuple[np.ndarray, bool]]] = {}
         self.conflicting: dict[str, int] = {}  # observation kind -> steps with two different messages of it
         self.ended_at: int | None = None  # the step at which the simulator's status reported the end (a report)
         self.step = 0
@@ -307,8 +308,13 @@ class AgentNode(Node):
         if not 0 <= rnd < max(1, self.N - 1):
             raise ValueError(f"relay round out of range: {rnd}")
         grid = self._grid(msg)
+        got = self.inbox.setdefault((t, rnd), {})
+        if j in got:  # one map per sender, step and round: the first is kept, a different second one counted
+            if not np.array_equal(got[j][0], grid):
+                self.conflicting["global_map"] = self.conflicting.get("global_map", 0) + 1
+            return
         lost = self.drop_rate > 0 and self.drop_rng.random() < self.drop_rate
-        self.inbox.setdefault((t, rnd), {})[j] = None if lost else grid
+        got[j] = (grid, lost)
 
     def _on_status(self, data: bytes) -> None:
         if len(data) > MAX_STATUS_BYTES:
@@ -462,10 +468,10 @@ class AgentNode(Node):
                                  self.exchange_timeout)
             if not ok:
                 self.exchanges["timeouts"] += 1
-            for j, grid in self.inbox.get((t, rnd), {}).items():
+            for j, (grid, lost) in self.inbox.get((t, rnd), {}).items():
                 if j not in partners:
                     self.exchanges["out_of_range"] += 1
-                elif grid is None:
+                elif lost:
                     self.exchanges["lost"] += 1  # arrived, but the lossy radio dropped it
                 else:
                     self.brain.merge(grid)
