@@ -170,7 +170,8 @@ def test_bench_ros_keys(tmp_path):
 
 def test_start_up_parameters_are_read_only_and_the_run_time_ones_act():
     """`set_parameters` on a running agent: the world's and the policy's parameters are refused (read-only
-    descriptors), a timeout may change and the node then uses the new value; a bad new value is refused."""
+    descriptors), a timeout may change and the node then uses the new value, recorded, and the run is reported as
+    disturbed; a bad new value is refused."""
     from rclpy.parameter import Parameter
     from ros_agents import agent_node, close
 
@@ -186,5 +187,14 @@ def test_start_up_parameters_are_read_only_and_the_run_time_ones_act():
         assert node.exchange_timeout == 2.5 and not node.describe_parameter("exchange_timeout").read_only
         bad = node.set_parameters([Parameter("sim_timeout", value=-1.0)])[0]
         assert not bad.successful and "must be > 0" in bad.reason and node.sim_timeout > 0
+        from dmarl_bringup.report import disturbances
+        from dmarl_msgs_py.params import run_time_changes
+
+        changes = run_time_changes(node)  # the accepted change is recorded, the refused one is not
+        assert [(c["parameter"], c["value"]) for c in changes] == [("exchange_timeout", 2.5)]
+        metrics = {"deployed": {"rejected": {}, "missing_actions": [], "absent_steps": {}, "stale_actions": 0,
+                                "crowded_action_topics": {}}, "launch": {"died": {}}}
+        assert disturbances(metrics, {0: {"agent": 0, "parameter_changes": changes}})["parameter_changes"] == {
+            "agent_0": changes}  # and the run is reported disturbed
     finally:
         close(node)

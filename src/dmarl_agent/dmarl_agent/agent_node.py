@@ -55,7 +55,7 @@ from dmarl_msgs_py.grid import (
     transmission_from_msg,
     wire_stamp_ns,
 )
-from dmarl_msgs_py.params import declare, declare_config
+from dmarl_msgs_py.params import declare, declare_config, run_time_changes
 from dmarl_msgs_py.validate import Rejections, finite_pose, parse_status
 
 from .model_folder import resolve_model
@@ -483,6 +483,7 @@ class AgentNode(Node):
             return write_result(self.out, {"agent": self.k, "steps": self.step,
                                          "global_map": self.brain.global_map.tolist(), "exchanges": self.exchanges,
                                          "rejected": self.rejections.as_dict(), "conflicting": self.conflicting,
+                                         "parameter_changes": run_time_changes(self),
                                          "max_rss_mib": ros.max_rss_mib(), "cpu_s": ros.cpu_seconds()},
                                 self.get_logger().error, f"agent {self.k}'s final map and counters")
         return True

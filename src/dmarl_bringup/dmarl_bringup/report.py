@@ -55,10 +55,10 @@ def _results_lost(out: Path, n: int, procs: dict[str, subprocess.Popen], status:
 
 def disturbances(metrics: dict, agents: dict[int, dict]) -> dict[str, Any]:
     """What disturbed a finished run, by kind ({} for a clean run): messages the simulator or an agent rejected,
-    two different messages for one role and step (an action, an observation), actions that came late or not at
-    all, partners' maps that did not come in time, agents absent for a while, a second publisher on an action
-    topic, a process that died before the end.
-    A disturbed run is reported as such (`dmarl launch` exits 3), never as a clean one."""
+    two different messages for one role and step (an action, an observation, a map), actions that came late or
+    not at all, a run-time parameter someone changed, partners' maps that did not come in time, agents absent for
+    a while, a second publisher on an action topic, a process that died before the end.
+    A disturbed run is reported as such (`dmarl launch` exits 6), never as a clean one."""
     deployed = metrics["deployed"]
     found: dict[str, Any] = {
         "simulator_rejected": deployed["rejected"],
@@ -72,6 +72,10 @@ def disturbances(metrics: dict, agents: dict[int, dict]) -> dict[str, Any]:
         "crowded_action_topics": deployed["crowded_action_topics"],
         "died": metrics["launch"]["died"],
         "unreachable_hosts": metrics.get("hosts", {}).get("unreachable", {}),
+        "parameter_changes": {name: changes for name, changes in
+                              [("sim", deployed.get("parameter_changes", [])),
+                               *((f"agent_{k}", a.get("parameter_changes", [])) for k, a in sorted(agents.items()))]
+                              if changes},
     }
     return {kind: value for kind, value in found.items() if value}
 

@@ -5,6 +5,7 @@ one by one; values are checked here so a bad one is named before anything starts
 from __future__ import annotations
 
 import math
+import time
 import weakref
 from collections.abc import Callable
 from typing import Any
@@ -58,6 +59,13 @@ def checked(name: str, kind: type, value: Any, positive: bool = False) -> Any:
 
 _RUN_TIME_TABLES: weakref.WeakKeyDictionary[Node, dict[str, tuple[type, bool, Callable[[Any], None]]]] = (
     weakref.WeakKeyDictionary())
+_RUN_TIME_CHANGES: weakref.WeakKeyDictionary[Node, list[dict[str, Any]]] = weakref.WeakKeyDictionary()
+
+
+def run_time_changes(node: Node) -> list[dict[str, Any]]:
+    """Every change of a run-time parameter the node accepted while it ran ({parameter, value, wall_time}): a run
+    whose node was changed by anyone (`ros2 param set`, any peer on the domain) says so in its results."""
+    return list(_RUN_TIME_CHANGES.get(node, []))
 
 
 def _run_time_parameters(node: Node) -> dict[str, tuple[type, bool, Callable[[Any], None]]]:
@@ -77,8 +85,12 @@ def _run_time_parameters(node: Node) -> dict[str, tuple[type, bool, Callable[[An
                     changes.append((apply, checked(param.name, kind, param.value, positive)))
                 except ValueError as exc:
                     return SetParametersResult(successful=False, reason=str(exc))
-            for apply, value in changes:
+            record = _RUN_TIME_CHANGES.setdefault(node, [])
+            for (apply, value), name in zip(changes, [p.name for p in params if p.name in table], strict=True):
                 apply(value)
+                record.append({"parameter": name, "value": value, "wall_time": round(time.time(), 3)})
+                node.get_logger().warning(f"parameter {name} set to {value!r} while running (recorded in the "
+                                          "results; the run is reported as disturbed)")
             return SetParametersResult(successful=True)
 
         node.add_on_set_parameters_callback(on_set)

@@ -34,7 +34,7 @@ from dmarl_core.maps import read_map_yaml, sample_starts
 from dmarl_msgs_py import ros, timing, topics
 from dmarl_msgs_py.exit_codes import ExitCode
 from dmarl_msgs_py.grid import cell_to_pose, grid_to_msg, stamp_of, transmission_to_msg
-from dmarl_msgs_py.params import declare, declare_config
+from dmarl_msgs_py.params import declare, declare_config, run_time_changes
 from dmarl_msgs_py.validate import Rejections
 
 from .batch_env import BatchEnv
@@ -357,6 +357,7 @@ class SimNode(Node):
                 "resent_observations": self.resent_observations,
                 "conflicting_actions": {str(k): n for k, n in sorted(self.conflicting.items())},
                 "rejected": self.rejections.as_dict(),
+                "parameter_changes": run_time_changes(self),
                 "crowded_action_topics": self.crowded,
                 "steps_per_s": float(len(steps) / steps.sum()) if steps.size else None,
                 "steps_per_s_all_present": rate(~had_absent),
