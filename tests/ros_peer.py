@@ -104,11 +104,13 @@ def main() -> None:
             for k, pub in enumerate(pubs):
                 pub.publish(topics.action_msg(topics.READY_STEP, k, 0))
             time.sleep(0.1)
-    elif role == "forge-done":  # SECONDS: well-formed "the run is over" statuses, latched like the simulator's
-        from std_msgs.msg import String
+    elif role == "forge-done":  # SECONDS: well-formed "the run is over" statuses, latched like the simulator's,
+        # beside a silent publisher on agent 0's action topic (a squatter)
+        from std_msgs.msg import Int32MultiArray, String
 
         from dmarl_msgs_py import topics
 
+        node.create_publisher(Int32MultiArray, topics.action(0), qos.DEFAULT)
         status = node.create_publisher(String, topics.STATUS, qos.MAP)
         print("attacking", flush=True)
         end = time.monotonic() + float(sys.argv[2])

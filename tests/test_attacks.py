@@ -205,10 +205,12 @@ def test_a_forged_status_is_data_not_an_order(tmp_path):
 
 
 def test_forged_ends_of_the_run_during_a_launch_change_nothing(tmp_path):
-    """An outsider says, again and again, that the run is over (at the horizon, and with success at every step):
-    the agents live by their observations, so the run is the in-process run and every agent exits 0."""
+    """An outsider says, again and again, that the run is over (at the horizon, and with success at every step),
+    and holds a silent publisher on /agent_0/action from before the start: the agents live by their observations,
+    so the run starts, is the in-process run and every agent exits 0; the squatter is reported (disturbed)."""
     metrics = launch_beside([str(PEER), "forge-done", "60"], tmp_path, horizon=80)
     assert metrics["deployed"]["missing_actions"] == []
+    assert "/agent_0/action" in metrics["disturbed"]["crowded_action_topics"]
     for k in range(4):
         assert json.loads((tmp_path / "run" / f"agent_{k}.json").read_text())["steps"] == 80
 

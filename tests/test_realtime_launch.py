@@ -53,27 +53,22 @@ def test_a_team_explores_the_realtime_world_over_dds_on_simulated_time(tmp_path,
     assert counts["/radio/robot_0/robot_1/pose"] >= 1  # a teammate is heard where the radio relays it
 
 
-def test_the_others_finish_when_a_robot_is_killed_and_the_radio_loses_maps(tmp_path, small_map):
-    _, m = launch(tmp_path / "run", "--policy", "case5_mates", "--agents", "3", "--map", str(small_map),
-                  "--speed-up", "8", "--kill", "2@4", "--drop-rate", "0.5")
+def test_the_others_finish_when_robots_are_killed_one_rejoins_maps_come_late_and_the_radio_loses_them(tmp_path,
+                                                                                                   small_map):
+    """Robot 2's agent is SIGKILLed for good, robot 1's is killed and started again; every map comes 2 simulated s
+    late and the radio loses half the relayed maps: the team still knows 90 %."""
+    _, m = launch(tmp_path / "run", "--policy", "frontier", "--agents", "3", "--map", str(small_map),
+                  "--speed-up", "4", "--kill", "2@3", "--kill", "1@4", "--rejoin", "1@8", "--map-latency", "2",
+                  "--drop-rate", "0.5")
     assert m["success"], m["end"]
-    assert [(f["kind"], f["robot"]) for f in m["launch"]["faults"]] == [("kill", 2)]
-    killed_at = m["launch"]["faults"][0]["at_s"]
-    assert all(g["t"] <= killed_at + 1 for g in m["goal_log"][2])  # no goal from robot 2 once it was killed
-    assert m["launch"]["died"] == {} and m["disturbed"] == {}  # a fault asked for, not a death
-    assert sorted(m["agent_nodes"]) == ["0", "1"]  # the killed agent wrote nothing; the others did
-    assert m["settings"]["drop_rate"] == 0.5
-
-
-def test_a_robot_rejoins_and_drives_again_with_maps_that_come_late(tmp_path, small_map):
-    _, m = launch(tmp_path / "run", "--policy", "frontier", "--agents", "2", "--map", str(small_map),
-                  "--speed-up", "6", "--kill", "1@4", "--rejoin", "1@10", "--map-latency", "2")
-    assert m["success"], m["end"]
-    rejoined = next(f["at_s"] for f in m["launch"]["faults"] if f["kind"] == "rejoin")
-    assert [f["kind"] for f in m["launch"]["faults"]] == ["kill", "rejoin"]
-    assert any(g["t"] > rejoined for g in m["goal_log"][1])  # its new process sent goals after it rejoined
-    assert sorted(m["agent_nodes"]) == ["0", "1"]
-    assert m["settings"]["map_latency"] == 2.0 and m["policy"] == "nearest-frontier"
+    faults = {(f["kind"], f["robot"]): f["at_s"] for f in m["launch"]["faults"]}
+    assert sorted(faults) == [("kill", 1), ("kill", 2), ("rejoin", 1)]
+    assert all(g["t"] <= faults[("kill", 2)] + 1 for g in m["goal_log"][2])  # none from robot 2 once killed
+    assert any(g["t"] > faults[("rejoin", 1)] for g in m["goal_log"][1])  # robot 1's new process sent goals
+    assert m["launch"]["died"] == {} and m["disturbed"] == {}  # faults asked for, not deaths
+    assert sorted(m["agent_nodes"]) == ["0", "1"]  # the agent killed for good wrote nothing; the others did
+    assert m["settings"]["map_latency"] == 2.0 and m["settings"]["drop_rate"] == 0.5
+    assert m["policy"] == "nearest-frontier"
 
 
 def test_the_radio_relays_only_within_range_and_loses_at_its_rate(small_map):

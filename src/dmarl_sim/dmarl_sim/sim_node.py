@@ -209,16 +209,18 @@ class SimNode(Node):
         per_agent = [p for pubs in self.agent_pubs.values() for p in pubs]
 
         def all_ready() -> bool:
-            return (len(self.ready) == self.N and not self.crowded_topics()
+            return (len(self.ready) == self.N
                     and all(p.get_subscription_count() >= 1 + extra for p in per_agent)
                     and self.clock_pub.get_subscription_count() >= extra)
 
         self.spin_until(all_ready, self.startup_timeout)
         if self.stopper.stopping:
             raise KeyboardInterrupt
-        if self.crowded_topics():
-            raise TimeoutError(f"within {self.startup_timeout:.0f} s: more than one publisher on "
-                               f"{self.crowded_topics()} (another run or an outsider on this domain); not starting")
+        if all_ready() and self.crowded_topics():
+            # a second publisher on an action topic (a squatter, another run on this domain) cannot hold the run
+            # back: it starts, the crowding is counted and the run reported as disturbed
+            self.note_crowding()
+            return
         if len(self.ready) == self.N and not all_ready():
             raise TimeoutError(f"within {self.startup_timeout:.0f} s: the agents are ready but the {extra} extra "
                                "listener(s) did not match every topic")
