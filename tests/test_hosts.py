@@ -35,6 +35,12 @@ def run_namespaces() -> list[str]:
     return [n for n in hosts.namespaces() if hosts.NAMESPACE_RE.match(n)]
 
 
+def namespaces_of_run(run_id: int) -> list[str]:
+    """The namespaces of the run built by process `run_id` (its PID names them): a test asserts on its own run's
+    only, so another `--hosts` run alive on the machine fails none of them."""
+    return [n for n in run_namespaces() if n.startswith(f"{hosts.PREFIX}-{run_id}-")]
+
+
 @pytest.fixture(scope="module")
 def hosted(tmp_path_factory):
     hosts.check_tools()  # root, ip, nft: a machine without them fails here, naming what is missing
@@ -73,7 +79,7 @@ def test_every_node_ran_in_its_own_namespace_from_its_own_folder(hosted):
         params = (folder / "params.yaml").read_text()  # its own section only, pointing into its own folder
         assert f"/agent_{k}/agent" in params and "/dmarl_sim" not in params and str(folder / "model") in params
         assert (folder / "model" / "config.json").is_file() and (folder / f"agent_{k}.log").is_file()
-    assert run_namespaces() == []  # every namespace (and with them every link and rule) is gone
+    assert namespaces_of_run(os.getpid()) == []  # every namespace of the run (every link and rule with them) is gone
 
 
 def test_the_network_not_the_agents_keeps_maps_from_out_of_range(hosted):
@@ -158,7 +164,7 @@ def test_a_link_down_for_5_s_rejoins_and_a_host_that_never_returns_is_named(tmp_
     for k in range(4):
         assert (out / f"agent_{k}.json").is_file()
     assert (out / "metrics.json").is_file() and (out / "final.png").is_file()
-    assert run_namespaces() == []
+    assert namespaces_of_run(os.getpid()) == []
 
 
 def _start_hosts_launch(out: Path) -> subprocess.Popen:
@@ -178,7 +184,7 @@ def _start_hosts_launch(out: Path) -> subprocess.Popen:
 
 
 def _namespaces_of(launcher: subprocess.Popen) -> list[str]:
-    return [n for n in run_namespaces() if n.startswith(f"dmarl-{launcher.pid}-")]
+    return namespaces_of_run(launcher.pid)
 
 
 # a launcher that builds its hosts, starts a process on each and is then SIGKILLed (its PIDs, then it waits)
@@ -206,7 +212,7 @@ def test_a_killed_launchers_hosts_go_at_the_next_start_and_ctrl_c_leaves_nothing
     inside = [int(pid) for pid in killed.stdout.readline().split()]
     killed.kill()
     killed.wait()
-    names = [n for n in run_namespaces() if n.startswith(f"dmarl-{killed.pid}-")]
+    names = namespaces_of_run(killed.pid)
     assert len(names) == 6 and all(_running(pid) for pid in inside)
     # a live run's hosts stay, whatever program holds them (here this test's process, not a `dmarl` command)
     alive = hosts.HostNetwork(1).create()
@@ -225,4 +231,6 @@ def test_a_killed_launchers_hosts_go_at_the_next_start_and_ctrl_c_leaves_nothing
         assert f"dmarl-{os.getpid()}-" not in err
     finally:
         alive.remove()
-    assert run_namespaces() == [] and not (hosts.RUN_LOCKS / f"{killed.pid}.lock").exists()
+    left = set(run_namespaces())  # none of the three runs' namespaces (another run's may be alive beside)
+    assert not left & (set(names) | set(alive.created)) and not namespaces_of_run(launcher.pid), left
+    assert not (hosts.RUN_LOCKS / f"{killed.pid}.lock").exists()
