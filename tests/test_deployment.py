@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from ros_agents import agent_node, close
 from ros_domains import fresh_domain
 
@@ -169,14 +170,20 @@ def test_a_map_from_an_agent_out_of_range_never_enters(tmp_path):
 FRONTIER_MODEL = ROOT / "models" / "case5_mates"  # the main job's model: held targets, ghosts, ties, mate windows
 
 
-def test_a_frontier_model_deploys_for_another_team_size_and_equals_eval(tmp_path):
-    """One shared checkpoint, three agents (it was trained on mixed teams): the deployed run equals `dmarl eval`."""
+def test_a_frontier_model_deploys_in_another_world_and_equals_eval(tmp_path):
+    """One shared checkpoint in a world it was not trained in: three agents (it was trained on mixed teams), r_c
+    2.5 m instead of 5 m, a generated map of the rooms family (`dmarl launch --agents 3 --comm-range 2.5 --family
+    rooms --map-seed 7`): the deployed run equals `dmarl eval` in that world."""
     from dmarl_sim.testmaps import generated_case
 
     horizon, map_seed = 150, 7
     metrics = launch(LaunchRequest(FRONTIER_MODEL, tmp_path / "run", agents=3, map_seed=map_seed, domain=fresh_domain(),
-                                   horizon=horizon, progress=False, exchange_timeout=3.0))
-    policy = load_policy(FRONTIER_MODEL, load_policy(FRONTIER_MODEL).cfg.replace(num_agents=3))
+                                   horizon=horizon, progress=False, exchange_timeout=3.0, comm_range=2.5,
+                                   family="rooms"))
+    world = load_policy(FRONTIER_MODEL).cfg.replace(num_agents=3, comm_range=2.5, map_family="rooms")
+    policy = load_policy(FRONTIER_MODEL, world)
+    shared = yaml.safe_load((tmp_path / "run" / "params.yaml").read_text())["/**"]["ros__parameters"]
+    assert (shared["comm_range"], shared["map_family"], shared["num_agents"]) == (2.5, "rooms", 3)  # every node's
     cfg = policy.cfg.replace(horizon=horizon)
     case = generated_case(np.random.default_rng(map_seed), cfg, f"seed_{map_seed}")
     ref = evaluate(policy, cfg, [case])

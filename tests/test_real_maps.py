@@ -122,4 +122,8 @@ def test_the_launch_takes_the_worlds_radio_and_sensing_range_and_names_what_does
     assert "trained with detection_range=1.0, the environment has 1.5: its candidates'" in capsys.readouterr().err
     assert main(["launch", "--policy", "case4", "--comm-range", "2.5", "--out", str(tmp_path / "o")]) == 1
     assert "trained with comm_range=5.0, the environment has 2.5" in capsys.readouterr().err
+    assert main(["launch", "--policy", "case5_mates", "--family", "rooms", "--out", str(tmp_path / "o")]) == 1
+    assert "--family rooms is a generator of maps: give --map-seed" in capsys.readouterr().err
+    rooms = LaunchSpec.check(LaunchRequest(Path("case5_mates"), tmp_path / "o", family="rooms", map_seed=3))
+    assert rooms.world.map_family == "rooms"
     assert not (tmp_path / "o" / "sim.log").exists()

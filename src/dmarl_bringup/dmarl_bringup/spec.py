@@ -38,6 +38,7 @@ class LaunchRequest:
     exchange_timeout: float = timing.EXCHANGE_TIMEOUT_S
     hosts: bool = False  # every node on a network host of its own (root)
     comm_range: float | None = None  # the world's r_c, m; None: the model's
+    family: str | None = None  # an evaluation set's world (dense, clustered, rooms, ...) for a generated map
     detection_range: float | None = None  # the world's sensing range, m; None: the model's
 
 
@@ -80,6 +81,10 @@ class LaunchSpec:
         world = EnvConfig.from_dict(meta["env"]).replace(horizon=r.horizon)
         ranges = {name: value for name, value in (("comm_range", r.comm_range),
                                                   ("detection_range", r.detection_range)) if value is not None}
+        if r.family is not None:
+            from dmarl_sim.testmaps import EVAL_SETS
+
+            ranges = {**EVAL_SETS[r.family][0], **ranges}  # the family's map generator and starts
         if ranges:
             from dmarl_agent.model_folder import FIT_FIELDS, FRONTIER_FIT_FIELDS, check_env_fits
             from dmarl_core.config import ConfigError
@@ -111,6 +116,14 @@ def check_values(r: LaunchRequest) -> None:
         raise LaunchError(f"--horizon must be >= 1, got {r.horizon}")
     if r.map_file is None and r.map_seed is None and not 0 <= r.test_map < TESTSET_SIZE:
         raise LaunchError(f"--test-map must be in 0..{TESTSET_SIZE - 1}, got {r.test_map}")
+    if r.family is not None:
+        from dmarl_sim.testmaps import EVAL_SETS
+
+        if r.family not in EVAL_SETS:
+            raise LaunchError(f"--family must be one of {tuple(EVAL_SETS)}, got {r.family!r}")
+        if r.map_seed is None:
+            raise LaunchError(f"--family {r.family} is a generator of maps: give --map-seed (the test maps and a "
+                              "map file bring their own)")
     if r.map_file is not None and not Path(r.map_file).is_file():
         raise LaunchError(f"--map {r.map_file}: not a file")
     out, record = Path(r.out), None if r.record is None else Path(r.record)

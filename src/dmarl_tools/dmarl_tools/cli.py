@@ -146,6 +146,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="ROS domain id (default: ROS_DOMAIN_ID if set, else a free one in 1..100 held for this run)")
     la.add_argument("--drop-rate", type=float, default=0.0, help="lossy radio: share of exchanged maps lost")
     _add_world_arguments(la)
+    la.add_argument("--family", choices=tuple(EVAL_SETS), default=None,
+                    help="with --map-seed: the map generated as this evaluation set's (rooms, dense, ...)")
     la.add_argument("--hosts", action="store_true",
                     help="every node on a network host of its own (a network namespace per robot and one for the "
                          "simulator, on a bridge of the run's own; needs root, ip and nft), the radio range "
@@ -555,7 +557,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
                                        map_file=args.map, map_seed=args.map_seed, record=args.record,
                                        domain=args.domain, horizon=args.horizon, seed=args.seed,
                                        drop_rate=args.drop_rate, hosts=args.hosts, comm_range=args.comm_range,
-                                       detection_range=args.detection_range))
+                                       detection_range=args.detection_range, family=args.family))
     except (LaunchError, CheckpointError, HostsError) as exc:
         print(f"dmarl launch: error: {exc}", file=sys.stderr)
         return ExitCode.FAILED
@@ -581,8 +583,9 @@ def cmd_launch_realtime(args: argparse.Namespace) -> int:
 
     if args.hosts:
         raise CliError("--realtime runs on this machine; --hosts is for the lockstep simulator")
-    if args.test_map is not None or args.horizon != EVAL_HORIZON:
-        raise CliError("--realtime takes --map or --map-seed (not --test-map) and --horizon-s (not --horizon)")
+    if args.test_map is not None or args.horizon != EVAL_HORIZON or args.family is not None:
+        raise CliError("--realtime takes --map or --map-seed (not --test-map or --family) and --horizon-s (not "
+                       "--horizon)")
     given = {name: getattr(args, name) for name in (*REALTIME_FLAGS, "comm_range") if getattr(args, name) is not None}
     if args.detection_range is not None:
         raise CliError("--realtime: the robots' lidar range is --sense-range (the cells' detection range is the "
