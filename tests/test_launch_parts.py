@@ -100,16 +100,28 @@ def test_a_run_is_disturbed_by_anything_it_rejected_missed_or_lost():
 
 
 def test_radio_links_round_trip_and_bad_ones_are_named():
+    import socket
+
     import pytest
 
     from dmarl_bringup.hosts import radio_ruleset, range_update
-    from dmarl_msgs_py import topics
+    from dmarl_msgs_py import radio_channel as rc
 
-    assert topics.parse_links(topics.links_msg(7, [(0, 2), (1, 3)]), 4) == (7, [(0, 2), (1, 3)])
-    assert topics.parse_links(topics.links_msg(0, []), 4) == (0, [])
+    assert rc.parse_links_line(rc.links_line(7, [(0, 2), (1, 3)]), 4) == (7, [(0, 2), (1, 3)])
+    assert rc.parse_links_line(rc.links_line(0, []), 4) == (0, [])
+    assert rc.parse_applied_line(rc.applied_line(9)) == 9
     for bad in ([(2, 1)], [(0, 4)], [(0, 1), (0, 1)]):
         with pytest.raises(ValueError, match="bad links"):
-            topics.parse_links(topics.links_msg(1, bad), 4)
+            rc.parse_links_line(rc.links_line(1, bad), 4)
+    a, b = socket.socketpair()  # lines arrive whole, however the bytes are cut
+    reader = rc.LineReader(b)
+    data = rc.links_line(3, [(0, 1)]) + rc.applied_line(3)
+    a.sendall(data[:10])
+    assert reader.read() == []
+    a.sendall(data[10:])
+    assert reader.read() == [data.split(b"\n")[0], data.split(b"\n")[1]]
+    a.close()
+    assert reader.read() is None
     rules = radio_ruleset(["198.18.0.11", "198.18.0.12"], [])
     # user data (odd RTPS ports) from another robot out of range is dropped; discovery and the simulator pass
     assert "ip saddr @robots ip saddr != @in_range udp dport & 1 == 1 counter drop" in rules

@@ -28,6 +28,7 @@ import os
 import re
 import signal
 import subprocess
+import threading
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
@@ -283,6 +284,58 @@ def _nft(netns: str, *args: str, script: str | None = None) -> str:
     if r.returncode != 0:
         raise HostsError(f"nft in {netns} failed: {r.stderr.strip()}")
     return r.stdout
+
+
+class RadioChannel:
+    """The simulator's private line to the radio (`dmarl_msgs_py.radio_channel`): a socket pair whose `sim_end` the
+    simulator's process inherits; a thread puts each change of the links in force and answers when it is. No topic
+    carries the links, so no one else on the network can cut or open them."""
+
+    def __init__(self, radio: Radio, num_agents: int):
+        import socket
+
+        self.radio, self.num_agents = radio, num_agents
+        self.end, self.sim_end = socket.socketpair()
+        self.refused = 0  # lines that were not the simulator's links
+        self._thread = threading.Thread(target=self._serve, name="radio-channel", daemon=True)
+
+    def start(self) -> None:
+        self.sim_end.close()  # the simulator's process holds its own copy now
+        self._thread.start()
+
+    def _serve(self) -> None:
+        from dmarl_msgs_py import radio_channel
+
+        reader = radio_channel.LineReader(self.end)
+        while True:
+            try:
+                lines = reader.read()
+            except (OSError, ValueError):
+                return
+            if lines is None:
+                return  # the simulator ended
+            for line in lines:
+                try:
+                    step, pairs = radio_channel.parse_links_line(line, self.num_agents)
+                except ValueError:
+                    self.refused += 1
+                    continue
+                self.radio.apply(pairs)
+                try:
+                    self.end.sendall(radio_channel.applied_line(step))
+                except OSError:
+                    return
+
+    def close(self) -> None:
+        import socket
+
+        try:
+            self.end.shutdown(socket.SHUT_RDWR)  # wakes the thread if the simulator's end is still open
+        except OSError:
+            pass
+        self.end.close()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5)
 
 
 class Radio:

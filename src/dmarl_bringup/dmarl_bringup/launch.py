@@ -260,16 +260,21 @@ def _run(plan: dict, ctx: RunContext, network=None) -> dict:
     context = ros.init(["dmarl_launch"], ctx.domain)
     watcher = Watcher(context, ctx.num_agents, ctx.record)
     outcome = RunOutcome(start=time.monotonic())
-    radio = None
+    radio = channel = None
     if network is not None:
         from . import hosts as hostnet
 
         radio = hostnet.Radio(network)
-        watcher.follow_radio(radio, ctx.num_agents)
+        channel = hostnet.RadioChannel(radio, ctx.num_agents)  # the simulator's alone: an inherited socket
         watcher.follow_actions(ctx.num_agents)
     try:
         for name, (command, log, cwd, env) in plan.items():
-            outcome.procs[name] = _spawn(command, log, env, cwd)
+            if name == "sim" and channel is not None:
+                fd = channel.sim_end.fileno()
+                outcome.procs[name] = _spawn([*command, "-p", f"radio_fd:={fd}"], log, env, cwd, pass_fds=(fd,))
+                channel.start()
+            else:
+                outcome.procs[name] = _spawn(command, log, env, cwd)
         _follow(plan, ctx, watcher, stopper, outcome, hosts=network is not None)
         if outcome.failed_start:
             _stop_all(outcome.procs, grace=0)
@@ -286,6 +291,8 @@ def _run(plan: dict, ctx: RunContext, network=None) -> dict:
 
         rclpy.shutdown(context=context)
         stopper.restore()
+        if channel is not None:
+            channel.close()
         outcome.host_record = _host_record(network, radio) if network is not None else None
         if radio is not None:
             radio.close()

@@ -16,9 +16,11 @@ from .spec import LaunchError
 from .watcher import Watcher
 
 
-def _spawn(command: list[str], log_path: Path, env: dict, cwd: Path | None = None) -> subprocess.Popen:
+def _spawn(command: list[str], log_path: Path, env: dict, cwd: Path | None = None,
+           pass_fds: tuple[int, ...] = ()) -> subprocess.Popen:
     log = open(log_path, "wb")
-    return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env, cwd=cwd)
+    return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env, cwd=cwd,
+                            pass_fds=pass_fds)
 
 
 def installed_executable(package: str, executable: str | None = None) -> Path:

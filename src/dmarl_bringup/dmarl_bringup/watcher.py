@@ -1,5 +1,5 @@
-"""The launcher's own node: it follows /exploration_status (and, on hosts, the actions and the radio's links)
-for the run's progress and end, and with --record writes every topic of the run to a rosbag2 MCAP bag."""
+"""The launcher's own node: it follows /exploration_status (and, on hosts, the actions) for the run's progress
+and end, and with --record writes every topic of the run to a rosbag2 MCAP bag."""
 
 from __future__ import annotations
 
@@ -58,22 +58,6 @@ class Watcher:
         for k in range(num_agents):
             self.node.create_subscription(action.msg_type, action.full_name(k), partial(on_action, f"agent_{k}"),
                                           action.qos)
-
-    def follow_radio(self, radio, num_agents: int) -> None:
-        """Put the simulator's links in force on the network as they come (`hosts.Radio`), and say so."""
-        links, applied = topics.RADIO_TOPICS[topics.RADIO_LINKS], topics.RADIO_TOPICS[topics.RADIO_APPLIED]
-        publisher = self.node.create_publisher(applied.msg_type, applied.name, applied.qos)
-
-        def on_links(msg) -> None:
-            try:
-                step, pairs = topics.parse_links(msg, num_agents)
-            except ValueError as exc:
-                self.get_logger().warning(f"ignored on {links.name}: {exc}")
-                return
-            radio.apply(pairs)
-            publisher.publish(topics.step_msg(step))
-
-        self.node.create_subscription(links.msg_type, links.name, on_links, links.qos)
 
     def _on_status(self, msg) -> None:
         status = parse_status(msg.data)

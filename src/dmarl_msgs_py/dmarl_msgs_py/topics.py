@@ -23,10 +23,6 @@ from . import qos
 MAP = "/map"  # ground truth, map QoS, for viewers
 STATUS = "/exploration_status"  # std_msgs/String JSON {step, coverage, done, absent, ...}, map QoS
 CLOCK = "/clock"  # rosgraph_msgs/Clock, simulation time
-# a network that enforces the radio range (`dmarl launch --hosts`): the simulator's direct links when they change,
-# Int32MultiArray [step, i0, j0, i1, j1, ...] (pairs i < j within r_c), and the radio's [step] once they are in force
-RADIO_LINKS = "/radio/links"
-RADIO_APPLIED = "/radio/applied"
 SIMULATOR, AGENT = "simulator", "agent"  # who publishes a topic
 
 
@@ -66,10 +62,6 @@ WORLD_TOPICS = {  # the run's shared topics, all the simulator's, by name
     # not push the simulator's heartbeat out at once (bounded: a String has no size limit)
     STATUS: Topic(STATUS, String, qos.MAP, SIMULATOR, reader_depth=qos.STEP_DATA.depth),
     CLOCK: Topic(CLOCK, Clock, qos.CLOCK, SIMULATOR),
-}
-RADIO_TOPICS = {  # only where a network enforces the range
-    RADIO_LINKS: Topic(RADIO_LINKS, Int32MultiArray, qos.STEP_DATA, SIMULATOR),
-    RADIO_APPLIED: Topic(RADIO_APPLIED, Int32MultiArray, qos.STEP_DATA, "the radio"),
 }
 ROSOUT = Topic("/rosout", Log, qos.ROSOUT, "every node")  # log lines (rcl_interfaces/Log): recorded, not read
 AGENT_TOPICS = {  # kind -> the topic of each agent, in /agent_<k>
@@ -175,42 +167,6 @@ def parse_action(msg: Int32MultiArray) -> tuple[int, int, int]:
         raise ValueError(f"bad action: expected labels {ACTION_FIELDS} and 3 values, got {labels} / {len(msg.data)}")
     step, agent, act = (int(v) for v in msg.data)
     return step, agent, act
-
-
-def links_msg(step: int, pairs: list[tuple[int, int]]) -> Int32MultiArray:
-    msg = Int32MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label="step", size=1, stride=1 + 2 * len(pairs)),
-                      MultiArrayDimension(label="pairs", size=len(pairs), stride=2)]
-    msg.data = [int(step), *(int(v) for pair in pairs for v in pair)]
-    return msg
-
-
-def parse_links(msg: Int32MultiArray, num_agents: int) -> tuple[int, list[tuple[int, int]]]:
-    """(step, pairs); ValueError('bad links: ...') when the message is not the simulator's links of a team of
-    `num_agents`."""
-    labels = tuple(d.label for d in msg.layout.dim)
-    data = [int(v) for v in msg.data]
-    if labels != ("step", "pairs") or len(data) % 2 != 1:
-        raise ValueError(f"bad links: expected labels ('step', 'pairs') and 1 + 2 * pairs values, got {labels} / "
-                         f"{len(data)}")
-    pairs = list(zip(data[1::2], data[2::2], strict=True))
-    if not all(0 <= i < j < num_agents for i, j in pairs) or len(set(pairs)) != len(pairs):
-        raise ValueError(f"bad links: pairs must be distinct i < j in 0..{num_agents - 1}, got {pairs[:8]}")
-    return data[0], pairs
-
-
-def step_msg(step: int) -> Int32MultiArray:
-    msg = Int32MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label="step", size=1, stride=1)]
-    msg.data = [int(step)]
-    return msg
-
-
-def parse_step(msg: Int32MultiArray) -> int:
-    labels = tuple(d.label for d in msg.layout.dim)
-    if labels != ("step",) or len(msg.data) != 1:
-        raise ValueError(f"bad step message: expected label ('step',) and 1 value, got {labels} / {len(msg.data)}")
-    return int(msg.data[0])
 
 
 def partners_msg(step: int, partners: list[int]) -> Int32MultiArray:

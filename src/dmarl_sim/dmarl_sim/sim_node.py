@@ -14,6 +14,8 @@ The world itself is `BatchEnv` with one world; this node only wires topics, para
 from __future__ import annotations
 
 import json
+import select
+import socket
 import sys
 import time
 from collections.abc import Callable
@@ -31,7 +33,7 @@ from dmarl_core.actions import COMM, NUM_ACTIONS, STAY
 from dmarl_core.config import EVAL_HORIZON, EnvConfig
 from dmarl_core.fileio import check_writable, write_result
 from dmarl_core.maps import read_map_yaml, sample_starts
-from dmarl_msgs_py import ros, timing, topics
+from dmarl_msgs_py import radio_channel, ros, timing, topics
 from dmarl_msgs_py.exit_codes import ExitCode
 from dmarl_msgs_py.grid import cell_to_pose, grid_to_msg, stamp_of, transmission_to_msg
 from dmarl_msgs_py.params import declare, declare_config, run_time_changes
@@ -94,8 +96,13 @@ class SimNode(Node):
         self.listeners = declare(self, "listeners", 0, "subscribers beyond the team (a recorder) that every "
                                  "topic must reach before step 0")
         self.radio = declare(self, "radio", False, "a network enforces the radio range (dmarl launch --hosts): "
-                             "publish the direct links on /radio/links when they change and wait for /radio/applied "
+                             "send the direct links to the radio when they change and wait until they are in force "
                              "before naming partners, so a map can only arrive where the radio carries it")
+        radio_fd = declare(self, "radio_fd", -1, "with radio: the private channel to the radio, a socket this "
+                           "process inherited from the launcher (no topic: no one else can set the links)")
+        if self.radio and radio_fd < 0:
+            raise ValueError("parameter radio needs radio_fd, the socket the launcher's radio hands this process "
+                             "(dmarl launch --hosts)")
         self.case, self.origin = choose_world(self.cfg, test_map, map_file, map_seed, seed,
                                               report=self.get_logger().info)
         self.N = self.cfg.num_agents
@@ -138,22 +145,37 @@ class SimNode(Node):
         self.radio_applied = -1  # the last step whose links the radio reported in force
         self.radio_waits: list[float] = []  # seconds waited for each change of the links
         self.radio_late = 0  # changes not reported in force within action_timeout
+        self.radio_sock: socket.socket | None = None
         if self.radio:
-            links, applied = topics.RADIO_TOPICS[topics.RADIO_LINKS], topics.RADIO_TOPICS[topics.RADIO_APPLIED]
-            self.links_pub = self.create_publisher(links.msg_type, links.name, links.qos)
-            self.create_subscription(applied.msg_type, applied.name,
-                                     self.rejections.guard(applied.name, self._on_radio_applied), applied.qos)
+            try:
+                self.radio_sock = socket.socket(fileno=radio_fd)
+            except OSError as exc:
+                raise ValueError(f"parameter radio_fd {radio_fd}: not a socket of this process ({exc})") from None
+            self.radio_reader = radio_channel.LineReader(self.radio_sock)
         self.executor_ = ros.executor_for(self)
 
-    def _on_radio_applied(self, msg) -> None:
-        step = topics.parse_step(msg)
-        if not 0 <= step <= int(self.env.t[0]):
-            raise ValueError(f"radio step out of range: {step}")
-        self.radio_applied = max(self.radio_applied, step)
+    def _wait_radio_applied(self, t: int, timeout: float) -> bool:
+        """Read the radio's answers until the links of step t are in force (True), for at most `timeout` seconds,
+        handing queued messages to their callbacks meanwhile."""
+        assert self.radio_sock is not None
+        end = time.monotonic() + timeout
+        while self.radio_applied < t and not self.stopper.stopping:
+            left = end - time.monotonic()
+            if left <= 0:
+                return False
+            if select.select([self.radio_sock], [], [], min(0.02, left))[0]:
+                lines = self.radio_reader.read()
+                if lines is None:
+                    raise RuntimeError("the radio closed its channel to the simulator")
+                for line in lines:
+                    self.radio_applied = max(self.radio_applied, radio_channel.parse_applied_line(line))
+            else:
+                ros.take_all(self.executor_)
+        return self.radio_applied >= t
 
     def sync_radio(self, t: int) -> None:
-        """With `radio`: when the direct links of step t differ from those in force, publish them and wait (up to
-        action_timeout, sending again every OBSERVATION_RESEND_S) until the radio reports them in force. Called once
+        """With `radio`: when the direct links of step t differ from those in force, send them to the radio over
+        the private channel and wait (up to action_timeout) until it reports them in force. Called once
         every present agent acted at t, so every exchange of t - 1 is over before a link goes away."""
         if not self.radio:
             return
@@ -163,17 +185,12 @@ class SimNode(Node):
             return
         self.radio_pairs = pairs
         start = time.monotonic()
-        end = start + self.action_timeout
-        while True:
-            self.links_pub.publish(topics.links_msg(t, pairs))
-            wait = max(0.0, min(timing.OBSERVATION_RESEND_S, end - time.monotonic()))
-            if self.spin_until(lambda: self.radio_applied >= t, wait) or self.stopper.stopping:
-                break
-            if time.monotonic() >= end:
-                self.radio_late += 1
-                self.get_logger().warning(f"the radio did not report the links of step {t} in force within "
-                                          f"{self.action_timeout} s; naming partners all the same")
-                break
+        assert self.radio_sock is not None
+        self.radio_sock.sendall(radio_channel.links_line(t, pairs))
+        if not self._wait_radio_applied(t, self.action_timeout) and not self.stopper.stopping:
+            self.radio_late += 1
+            self.get_logger().warning(f"the radio did not report the links of step {t} in force within "
+                                      f"{self.action_timeout} s; naming partners all the same")
         self.radio_waits.append(time.monotonic() - start)
 
     def _on_action(self, k: int, msg) -> None:
