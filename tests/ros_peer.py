@@ -104,6 +104,43 @@ def main() -> None:
             for k, pub in enumerate(pubs):
                 pub.publish(topics.action_msg(topics.READY_STEP, k, 0))
             time.sleep(0.1)
+    elif role == "forge-future":  # STEP SECONDS: once the run is at STEP, a status and agent 0's whole observation
+        # for step 10⁶, a few times, then silence until SECONDS
+        from std_msgs.msg import String
+
+        from dmarl_msgs_py import topics
+        from dmarl_msgs_py.grid import transmission_to_msg
+
+        far = 10**6
+        status = node.create_publisher(String, topics.STATUS, qos.MAP)
+        own = {kind: node.create_publisher(t.msg_type, t.full_name(0), t.qos)
+               for kind, t in topics.AGENT_TOPICS.items() if t.observation}
+        print("attacking", flush=True)
+        at = [-1]
+
+        def on_status(msg) -> None:
+            step = json.loads(msg.data).get("step", -1)
+            if isinstance(step, int) and step < far:
+                at[0] = max(at[0], step)
+
+        node.create_subscription(String, topics.STATUS, on_status, qos.MAP)
+        executor = ros.executor_for(node)
+        while at[0] < int(sys.argv[2]):
+            executor.spin_once(timeout_sec=0.1)
+        grid = np.full((50, 50), 2, np.int8)
+        grid[20:25, 20:25] = 0
+        here = np.zeros((50, 50), np.int8)
+        here[22, 22] = 1
+        reach = np.zeros((50, 50), bool)
+        reach[12:33, 12:33] = True
+        for _ in range(3):
+            status.publish(String(data=json.dumps({"step": far, "coverage": 0.5, "done": False})))
+            time.sleep(0.1)
+            own["local_map"].publish(grid_to_msg(grid, stamp=stamp_of(far)))
+            own["transmission_map"].publish(transmission_to_msg(here, reach, stamp=stamp_of(far)))
+            own["pose"].publish(cell_to_pose(22, 22, 0.5, stamp_of(far)))
+            time.sleep(0.2)
+        time.sleep(float(sys.argv[3]))
     elif role == "forge-done":  # SECONDS: well-formed "the run is over" statuses, latched like the simulator's,
         # beside a silent publisher on agent 0's action topic (a squatter)
         from std_msgs.msg import Int32MultiArray, String

@@ -215,6 +215,16 @@ def test_forged_ends_of_the_run_during_a_launch_change_nothing(tmp_path):
         assert json.loads((tmp_path / "run" / f"agent_{k}.json").read_text())["steps"] == 80
 
 
+def test_one_forged_observation_far_ahead_does_not_knock_an_agent_out(tmp_path):
+    """A status and agent 0's whole observation for step 10⁶, sent once the run is at step 30: agent 0 skips to
+    it, finds that the simulator and its peers go on at the older steps, goes back with its map and memory as they
+    were (counted, the run disturbed) and acts to the end: the run is the in-process run, step for step."""
+    metrics = launch_beside([str(PEER), "forge-future", "30", "90"], tmp_path, horizon=400)
+    agent = json.loads((tmp_path / "run" / "agent_0.json").read_text())
+    assert agent["forged_skips"] >= 1, agent
+    assert metrics["disturbed"]["agents_forged_skips"] == {"0": agent["forged_skips"]}
+
+
 def test_a_second_world_is_rejected_and_counted_never_adopted():
     node = agent_node(0, world=None)
     world = _subscription(node, "/map")

@@ -105,6 +105,20 @@ class AgentBrain:
         known = self.known()
         np.minimum(known, other, out=known)  # Eq. 1: union of known cells
 
+    def snapshot(self) -> dict:
+        """Everything an observation and a decision change (the map, the memory, the random stream, the last
+        observation), to go back to with `restore`."""
+        import copy
+
+        return copy.deepcopy({name: getattr(self, name) for name in MUTABLE_BRAIN if hasattr(self, name)})
+
+    def restore(self, snapshot: dict) -> None:
+        for name, value in snapshot.items():
+            setattr(self, name, value)
+
+
+MUTABLE_BRAIN = ("global_map", "memory", "rng", "local", "trans", "position")
+
 
 class AgentNode(Node):
     def __init__(self, context, stopper: ros.Stopper | None = None, parameter_overrides=None):
@@ -165,6 +179,11 @@ class AgentNode(Node):
         self.ended_at: int | None = None  # the step at which the simulator's status reported the end (a report)
         self.step = 0
         self.sim_step = -1  # newest step the simulator announced (status)
+        # after a skip ahead (`run`): the step it came from, and the newest older step heard since, with when
+        self.skip_from: int | None = None
+        self.behind: tuple[int, float] = (-1, 0.0)
+        self.forged_skips = 0  # skips ahead the simulator did not follow: taken back
+        self.before_skip: dict | None = None  # the brain as it was before the skip
         self.exchanges = {"sent": 0, "received": 0, "out_of_range": 0, "timeouts": 0, "lost": 0}
         self.drop_rng = seeds.radio_drop_rng(seed, k)  # a lossy radio: each received map lost with drop_rate
         self.rejections = Rejections(self.get_logger())
@@ -225,6 +244,8 @@ class AgentNode(Node):
         """A message for step t may change state only if t is the current step or within STEP_WINDOW ahead of
         the newest step known (older ones are stale: dropped silently); further ahead is rejected."""
         if t < self.step:
+            if self.skip_from is not None and t >= self.skip_from:  # the team is still where this agent came from
+                self.behind = (max(self.behind[0], t), time.monotonic())
             return False
         newest = max(self.step, self.sim_step, self.clock_step())
         if t > newest + STEP_WINDOW:
@@ -416,6 +437,8 @@ class AgentNode(Node):
             self.get_logger().info(f"joined a running simulation at step {self.step}; the map is rebuilt from sensing")
         while not self.stopping:
             if not self._wait_for_sim(lambda: any(s >= self.step for s in self._complete_steps()), self.sim_timeout):
+                if self._back_from_a_forged_skip():
+                    continue
                 if self.run_ended():
                     self.get_logger().info(f"the run ended at step {self.ended_at}; done")
                     return 0
@@ -427,9 +450,16 @@ class AgentNode(Node):
             t = self._complete_steps()[-1]  # normally self.step; later only if this agent fell behind
             if t > self.step:
                 self.get_logger().warning(f"fell behind: skipping from step {self.step} to {t}")
+                self.skip_from, self.behind = self.step, (-1, 0.0)
+                self.before_skip = self.brain.snapshot()  # a forged step must leave nothing in the map
             o = self.obs.pop(t)
             self.brain.observe(o["local_map"], o["transmission_map"], o["pose"])
             if t >= self.horizon:  # the final observation of a run cut at its horizon: nothing is left to decide
+                if self.skip_from is not None:  # skipped to it: the end only if the team does not go on behind
+                    self.step = t + 1  # messages of older steps are behind it from now
+                    self._wait_for_sim(lambda: self.behind[0] >= 0, self.sim_timeout)
+                    if self._back_from_a_forged_skip():
+                        continue
                 self.step = t
                 return 0
             self.brain.note_position()
@@ -444,6 +474,24 @@ class AgentNode(Node):
             for key in [key for key in self.inbox if key[0] <= t]:
                 del self.inbox[key]
         return ExitCode.INTERRUPTED
+
+    def _back_from_a_forged_skip(self) -> bool:
+        """After a skip ahead that nothing followed: if the simulator's and the peers' messages of the older steps
+        went on meanwhile (within sim_timeout), the step skipped to was not the simulator's (a forged status and
+        observation far ahead); go back to the newest step heard, counted (`forged_skips`), and wait for it."""
+        step, heard = self.behind
+        if self.skip_from is None or step < 0 or time.monotonic() - heard > self.sim_timeout:
+            return False
+        self.get_logger().warning(f"the step skipped to ({self.step - 1}) was not the simulator's, which goes on at "
+                                  f"step {step}: a forged message; back to that step")
+        self.forged_skips += 1
+        if self.before_skip is not None:
+            self.brain.restore(self.before_skip)
+        self.step = self.sim_step = step
+        self.skip_from, self.behind = None, (-1, 0.0)
+        for old in [s for s in self.obs if s > step + STEP_WINDOW]:
+            del self.obs[old]
+        return True
 
     def exchange(self, t: int) -> None:
         """Relay rounds 0..N-2 with the in-range agents that chose comm at t."""
@@ -484,6 +532,7 @@ class AgentNode(Node):
                                          "global_map": self.brain.global_map.tolist(), "exchanges": self.exchanges,
                                          "rejected": self.rejections.as_dict(), "conflicting": self.conflicting,
                                          "parameter_changes": run_time_changes(self),
+                                         "forged_skips": self.forged_skips,
                                          "max_rss_mib": ros.max_rss_mib(), "cpu_s": ros.cpu_seconds()},
                                 self.get_logger().error, f"agent {self.k}'s final map and counters")
         return True

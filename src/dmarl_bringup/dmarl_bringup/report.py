@@ -65,6 +65,7 @@ def disturbances(metrics: dict, agents: dict[int, dict]) -> dict[str, Any]:
         "agents_rejected": {str(k): a["rejected"] for k, a in sorted(agents.items()) if a.get("rejected")},
         "conflicting_actions": deployed.get("conflicting_actions", {}),
         "agents_conflicting": {str(k): a["conflicting"] for k, a in sorted(agents.items()) if a.get("conflicting")},
+        "agents_forged_skips": {str(k): a["forged_skips"] for k, a in sorted(agents.items()) if a.get("forged_skips")},
         "missing_actions": len(deployed["missing_actions"]),
         "exchange_timeouts": metrics.get("exchanges", {}).get("timeouts", 0),
         "absent_steps": deployed["absent_steps"],
