@@ -3,8 +3,6 @@ pixels): loaded as map_server reads them, resampled to the policies' 0.5 m cells
 specks dropped, and explored by `dmarl eval` (maps of different sizes in one folder)."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +12,6 @@ from dmarl_core.cells import FREE, OCCUPIED, UNKNOWN
 from dmarl_core.maps import RESAMPLING_RULE, MapFileError, free_regions, read_map_file, read_map_yaml, resample
 
 REAL_MAPS = Path(__file__).with_name("data") / "real_maps"
-DMARL = [sys.executable, "-m", "dmarl_tools.cli"]
 
 
 @pytest.mark.parametrize("name,shape,origin", [("turtlebot3_world", (39, 39), (-10.0, -10.0, 0.0)),
@@ -77,19 +74,20 @@ def test_eval_explores_a_folder_of_real_maps_of_different_sizes(tmp_path, capsys
     assert all(m["success"] for m in result["per_map"]), result["per_map"]
 
 
-def test_the_world_is_checked_before_any_process_starts_with_the_launchers_flags(tmp_path):
+def test_the_world_is_checked_before_any_process_starts_with_the_launchers_flags(tmp_path, capsys):
     """The launcher builds the world the simulator will build before it starts anything: a map that cannot hold
     the team, or a test map with starts for another team size, is named in the launcher's own terms."""
     from dmarl_core.maps import write_map_yaml
+    from dmarl_tools.cli import main  # the command line's own code, in this process
 
     write_map_yaml(tmp_path / "tiny.yaml", np.zeros((30, 30), np.int8), 0.05)  # 1.5 m: 3 x 3 cells of 0.5 m
     for args, message in ((["--agents", "3"], "test map 0 has starts for 4 agents, the world has --agents 3; use "
                                               "--map-seed or --map"),
                           (["--map", str(tmp_path / "tiny.yaml"), "--agents", "16"],
                            "exceeds the 9 free cells of the map")):
-        r = subprocess.run(DMARL + ["launch", "--policy", "case5_mates", "--out", str(tmp_path / "o"), *args],
-                           capture_output=True, text=True, timeout=120)
-        assert r.returncode == 1 and message in r.stderr, r.stderr
+        assert main(["launch", "--policy", "case5_mates", "--out", str(tmp_path / "o"), *args]) == 1
+        err = capsys.readouterr().err
+        assert message in err, err
         assert not (tmp_path / "o" / "sim.log").exists()  # nothing was started
 
 
