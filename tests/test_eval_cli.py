@@ -134,7 +134,7 @@ def test_the_strongest_rule_is_the_shipped_models_rules_as_a_policy_of_its_own(t
     result = json.loads(out.read_text())
     assert result["policy"] == "strongest-rule" and result["robustness"] == 1.0
     assert result["action_shares"]["comm"] > 0  # it communicates when a teammate arrives in range
-    assert main(["compare", "--policy", "case5_mates", "--with", "strongest-rule", "--maps", "1"]) == 0
+    assert main(["compare", "--policy", "case5_mates", "--with", "strongest-rule", "--maps", "2"]) == 0
     assert "strongest-rule:" in capsys.readouterr().out
 
 
@@ -143,7 +143,7 @@ def test_eval_and_compare_take_the_worlds_radio_and_sensing_range(tmp_path, caps
     assert main(["eval", "--policy", "case5_mates", "--comm-range", "2.5", "--family", "rooms", "--agents", "6",
                  "--maps", "1", "--out", str(out)]) == 0
     assert json.loads(out.read_text())["world"]["comm_range"] == 2.5
-    assert main(["compare", "--policy", "case5_mates", "--comm-range", "2.5", "--maps", "1"]) == 0
+    assert main(["compare", "--policy", "case5_mates", "--comm-range", "2.5", "--maps", "2"]) == 0
     capsys.readouterr()
     assert main(["eval", "--policy", "case5_mates", "--detection-range", "1.5", "--maps", "1"]) == 2
     err = capsys.readouterr().err
