@@ -44,6 +44,7 @@ from .realtime import RealtimeSettings, RealtimeWorld, starts_for
 REPLAN_PERIOD_S = 1.0  # nav2's default: the path is planned again once a second while the goal stands
 RELAY_PERIOD_S = 0.5  # the radio relays teammates' poses this often (the agents' decisions are 2 Hz)
 STATUS_PERIOD_S = 1.0
+MAX_STATUS_CHARS = 1 << 16  # an agent's explore_status is a few hundred characters
 
 
 def stamp(t: float) -> Time:
@@ -118,7 +119,6 @@ class RealtimeWorldNode(Node):
         self.planned_at = [0.0] * self.N
         self.goal_log: list[list[dict]] = [[] for _ in range(self.N)]
         self.robot_state = [""] * self.N
-        self.present = [True] * self.N
         self.pending_maps: list[deque] = [deque() for _ in range(self.N)]
         self.exchanges = {"sent": 0, "delivered": 0, "lost": 0, "out_of_range": 0}
         self.shares = [0] * self.N
@@ -153,6 +153,8 @@ class RealtimeWorldNode(Node):
                                  "planned": planned})
 
     def _on_shared(self, k: int, msg: OccupancyGrid) -> None:
+        if len(msg.data) > self.truth.size:  # a shared map is at the policy's cells, coarser than the map's pixels
+            raise ValueError(f"a shared map of {len(msg.data)} cells, more than the map's {self.truth.size} pixels")
         self.shares[k] += 1
         near = self.world.in_range()
         for j in range(self.N):
@@ -168,7 +170,10 @@ class RealtimeWorldNode(Node):
                 self.exchanges["delivered"] += 1
 
     def _on_explore_status(self, k: int, msg: String) -> None:
-        state = json.loads(msg.data).get("state", "")
+        if len(msg.data) > MAX_STATUS_CHARS:
+            raise ValueError(f"an explore_status of {len(msg.data)} characters")
+        status = json.loads(msg.data)  # a bad one raises ValueError: rejected and counted
+        state = status.get("state", "") if isinstance(status, dict) else ""
         self.robot_state[k] = state if isinstance(state, str) else ""
 
     # ------------------------------------------------------------------ what the world publishes
@@ -253,7 +258,6 @@ class RealtimeWorldNode(Node):
         if self.ticks % max(1, round(STATUS_PERIOD_S / s.dt)) == 0:
             self.curve.append((round(self.world.t, 1), round(coverage, 4)))
             running = [k for k in range(self.N) if self.count_publishers(self._robot(k, "goal_pose")) > 0]
-            self.present = [k in running for k in range(self.N)]
             if running and all(self.robot_state[k] == "done" for k in running):
                 self.end_reason = "every robot still running found nothing left to explore"
                 return True
