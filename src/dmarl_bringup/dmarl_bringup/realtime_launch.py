@@ -80,8 +80,9 @@ class RealtimeRequest:
     progress: bool = True
 
 
-def check(r: RealtimeRequest) -> tuple[str, Path, float]:
-    """(the agents' policy parameter, the map file, r_c), every value checked; a generated map is written to OUT."""
+def check(r: RealtimeRequest) -> tuple[str, Path, float, float]:
+    """(the agents' policy parameter, the map file, r_c, the model's cell size), every value checked; a generated
+    map is written to OUT."""
     from dmarl_agent.goal_explorer import RULE_MODEL, goal_rule_of
     from dmarl_agent.model_folder import resolve_model, verify_model
 
@@ -141,13 +142,14 @@ def check(r: RealtimeRequest) -> tuple[str, Path, float]:
     from dmarl_core.maps import MapFileError
     from dmarl_sim.realtime import starts_for
 
+    cell_size = float(meta["env"]["cell_size"])
     try:
-        starts_for(map_file, r.agents, float(meta["env"]["cell_size"]), comm_range, r.seed)
+        starts_for(map_file, r.agents, cell_size, comm_range, r.seed)
     except MapFileError as exc:
         raise LaunchError(f"--map {exc}") from None
     except ValueError as exc:
         raise LaunchError(f"--map {map_file}: {exc}") from None
-    return (rule or str(model)), map_file, comm_range
+    return (rule or str(model)), map_file, comm_range, cell_size
 
 
 def realtime_parameters(r: RealtimeRequest, map_file: Path, comm_range: float, cell_size: float,
@@ -167,14 +169,9 @@ def realtime_parameters(r: RealtimeRequest, map_file: Path, comm_range: float, c
 
 def launch_realtime(r: RealtimeRequest) -> dict:
     """Run the real-time world with its agents to the end and return the metrics (also in OUT/metrics.json)."""
-    policy, map_file, comm_range = check(r)
+    policy, map_file, comm_range, cell_size = check(r)
     out = Path(r.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    from dmarl_agent.goal_explorer import RULE_MODEL, goal_rule_of
-    from dmarl_agent.model_folder import read_config, resolve_model
-
-    cell_size = float(read_config(resolve_model(RULE_MODEL if goal_rule_of(r.policy) else r.policy))["env"]
-                      ["cell_size"])
     params = out / "params.yaml"
     atomic_write(params, yaml.safe_dump(realtime_parameters(r, map_file, comm_range, cell_size, out),
                                         sort_keys=False).encode())

@@ -32,7 +32,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
 from dmarl_core.cells import FREE
-from dmarl_core.fileio import check_writable, write_result
+from dmarl_core.fileio import check_writable
 from dmarl_core.maps import read_map_file
 from dmarl_msgs_py import qos, ros, topics
 from dmarl_msgs_py.exit_codes import ExitCode
@@ -40,6 +40,7 @@ from dmarl_msgs_py.params import declare
 from dmarl_msgs_py.validate import Rejections
 
 from .realtime import RealtimeSettings, RealtimeWorld, starts_for
+from .render import write_run_results
 
 REPLAN_PERIOD_S = 1.0  # nav2's default: the path is planned again once a second while the goal stands
 RELAY_PERIOD_S = 0.5  # the radio relays teammates' poses this often (the agents' decisions are 2 Hz)
@@ -343,14 +344,8 @@ def main(args: list[str] | None = None) -> int:
             metrics = node.metrics()
             if interrupted:
                 metrics["interrupted"] = {"at_seconds": round(node.world.t, 2), "signal": stopper.signal_name}
-            if not write_result(node.out, metrics, log.error, "the run's metrics"):
+            if not write_run_results(node.out, metrics, node.write_picture, log):
                 code = ExitCode.RESULT_NOT_WRITTEN
-            else:
-                try:
-                    node.write_picture(Path(node.out).with_name("final.png"))
-                except OSError as exc:
-                    log.error(f"could not write final.png ({exc.strerror or exc}): the picture is lost")
-                    code = ExitCode.RESULT_NOT_WRITTEN
         ros.spin_until(node.executor_, None, 0.3)  # let the final status out
     except TimeoutError as exc:
         log.error(str(exc))

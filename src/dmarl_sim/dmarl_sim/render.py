@@ -169,3 +169,21 @@ def run_figure(truth: np.ndarray, team_map: np.ndarray, trajectories: np.ndarray
     draw.text((x + 8, y + 2), f"1 cell = {cell_size:g} m; trajectories are the cells each agent visited",
               fill="black", font=small)
     return np.asarray(canvas)
+
+
+def write_run_results(out: str, metrics: dict, picture, log) -> bool:
+    """A world node's results: the metrics JSON at `out`, then `picture(path)` draws final.png beside it. False
+    (what was lost logged) if either could not be written; the picture is not drawn without the metrics."""
+    from pathlib import Path
+
+    from dmarl_core.fileio import write_result
+
+    if not write_result(out, metrics, log.error, "the run's metrics"):
+        return False
+    try:
+        picture(Path(out).with_name("final.png"))
+    except OSError as exc:
+        log.error(f"could not write final.png ({exc.strerror or exc}): the picture is lost; {out} holds everything "
+                  "it shows")
+        return False
+    return True

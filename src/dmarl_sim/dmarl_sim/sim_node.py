@@ -31,7 +31,7 @@ from std_msgs.msg import String
 from dmarl_core import seeds
 from dmarl_core.actions import COMM, NUM_ACTIONS, STAY
 from dmarl_core.config import EVAL_HORIZON, EnvConfig
-from dmarl_core.fileio import check_writable, write_result
+from dmarl_core.fileio import check_writable
 from dmarl_core.maps import read_map_yaml, sample_starts
 from dmarl_msgs_py import radio_channel, ros, timing, topics
 from dmarl_msgs_py.exit_codes import ExitCode
@@ -42,6 +42,7 @@ from dmarl_msgs_py.validate import Rejections
 from .batch_env import BatchEnv
 from .evaluation import result_record
 from .metrics import map_record
+from .render import write_run_results
 from .rollout import action_counts, action_shares
 from .testmaps import MapCase, generated_case, load_testset
 
@@ -440,15 +441,9 @@ def main(args: list[str] | None = None) -> int:
             metrics = sim.metrics(result)
             if sim.interrupted_at is not None:
                 metrics["interrupted"] = {"at_step": sim.interrupted_at, "signal": stopper.signal_name or "stop"}
-            if not write_result(sim.out, metrics, log.error, "the run's metrics"):
+            picture = lambda path: write_picture(path, metrics, sim.cfg.cell_size, sim.origin)  # noqa: E731
+            if not write_run_results(sim.out, metrics, picture, log):
                 code = ExitCode.RESULT_NOT_WRITTEN
-            else:
-                try:
-                    write_picture(Path(sim.out).with_name("final.png"), metrics, sim.cfg.cell_size, sim.origin)
-                except OSError as exc:
-                    log.error(f"could not write final.png ({exc.strerror or exc}): the picture is lost; "
-                              f"{sim.out} holds everything it shows")
-                    code = ExitCode.RESULT_NOT_WRITTEN
         sim.spin_until(None, 0.3)  # let the final status reach the agents
     except TimeoutError as exc:
         log.error(str(exc))
