@@ -15,14 +15,17 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 log=.venv/setup.log
-# `dmarl launch --hosts` (and its tests) builds network namespaces with ip and nft
-if ! command -v nft >/dev/null || ! command -v ip >/dev/null; then
+# `dmarl launch --hosts` (and its tests) builds network namespaces with ip and nft, and carries DDS between them
+# over WireGuard (wireguard-go: userspace, through /dev/net/tun; wg: its keys and peers)
+if ! command -v nft >/dev/null || ! command -v ip >/dev/null || ! command -v wireguard-go >/dev/null \
+    || ! command -v wg >/dev/null; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
-    say "installing Debian's iproute2 and nftables (dmarl launch --hosts)"
-    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq iproute2 nftables) >>"$log" 2>&1 \
-      || { tail -40 "$log"; exit 1; }
+    say "installing Debian's iproute2, nftables, wireguard-go and wireguard-tools (dmarl launch --hosts)"
+    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends iproute2 \
+      nftables wireguard-go wireguard-tools) >>"$log" 2>&1 || { tail -40 "$log"; exit 1; }
   else
-    echo "setup: ip or nft is missing (apt-get install iproute2 nftables); dmarl launch --hosts needs both" >&2
+    echo "setup: ip, nft, wireguard-go or wg is missing (apt-get install iproute2 nftables wireguard-go" \
+      "wireguard-tools); dmarl launch --hosts needs them" >&2
   fi
 fi
 stamp=.venv/.dmarl-setup

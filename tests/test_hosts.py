@@ -1,8 +1,9 @@
 """`dmarl launch --hosts`: every node on a network host of its own (a network namespace per robot and one for the
-simulator, on a bridge of the run's own), the radio range enforced by nftables rules in each robot's namespace.
+simulator, on a bridge of the run's own), DDS over a WireGuard overlay between them, the radio range enforced by
+nftables rules in each robot's namespace.
 
-These tests build network namespaces, which needs root, `ip` and `nft` (scripts/setup.sh installs both); where
-one is missing they fail and say so: they are never skipped."""
+These tests build network namespaces, which needs root, `ip`, `nft`, `wireguard-go` and `wg` (scripts/setup.sh
+installs them); where one is missing they fail and say so: they are never skipped."""
 
 import json
 import os
@@ -18,11 +19,12 @@ import pytest
 from ros_domains import fresh_domain
 
 from dmarl_agent.policy import load_policy
-from dmarl_bringup import hosts
+from dmarl_bringup import hosts, overlay
 from dmarl_bringup.launch import LaunchRequest, launch
 from dmarl_msgs_py import ros
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import load_testset
+from dmarl_tools import outsider
 
 pytestmark = pytest.mark.ros
 
@@ -41,17 +43,39 @@ def namespaces_of_run(run_id: int) -> list[str]:
     return [n for n in run_namespaces() if n.startswith(f"{hosts.PREFIX}-{run_id}-")]
 
 
+def _outsider_during(out: Path, domain: int, sent: dict) -> None:
+    """An outsider plugged into the run's bridge as soon as the launch has built it, until the run has ended: it
+    floods every topic with malformed messages (a forged end of run among them) and blasts UDP at every host's DDS
+    and WireGuard ports, from its own address and from robot 0's (`dmarl_tools.outsider`)."""
+    while not (out / "hosts.json").exists():
+        time.sleep(0.05)
+    net = json.loads((out / "hosts.json").read_text())
+    addresses = [h["address"] for h in net["hosts"].values()]
+    with outsider.plugged_in(net["switch"], net["bridge"], domain, addresses, [net["hosts"]["a0"]["address"]]) as done:
+        while not (out / "metrics.json").exists():
+            time.sleep(0.1)
+    sent.update(done)
+
+
 @pytest.fixture(scope="module")
 def hosted(tmp_path_factory):
     hosts.check_tools()  # root, ip, nft: a machine without them fails here, naming what is missing
+    overlay.check_tools()  # wireguard-go, wg
     out = tmp_path_factory.mktemp("hosts")
-    metrics = launch(LaunchRequest(MODEL, out, test_map=0, domain=fresh_domain(), progress=False, exchange_timeout=3.0,
-                                   hosts=True))
-    return out, metrics
+    domain, sent = fresh_domain(), {}
+    attack = threading.Thread(target=_outsider_during, args=(out, domain, sent))
+    attack.start()
+    try:
+        metrics = launch(LaunchRequest(MODEL, out, test_map=0, domain=domain, progress=False, exchange_timeout=3.0,
+                                       hosts=True))
+    finally:
+        attack.join(timeout=60)
+    return out, metrics, sent
 
 
 def test_a_run_across_hosts_equals_eval_step_for_step(hosted):
-    out, metrics = hosted
+    """... with an outsider on the bridge all along: the run alone (eval) step for step, and clean."""
+    out, metrics, _ = hosted
     policy = load_policy(MODEL)
     ref = evaluate(policy, policy.cfg, load_testset(limit=1))
     np.testing.assert_array_equal(np.array(metrics["trajectories_yx"]), ref["_recorded"]["trajectories"])
@@ -66,7 +90,7 @@ def test_a_run_across_hosts_equals_eval_step_for_step(hosted):
 
 
 def test_every_node_ran_in_its_own_namespace_from_its_own_folder(hosted):
-    out, metrics = hosted
+    out, metrics, _ = hosted
     h = metrics["hosts"]
     own = os.readlink("/proc/self/ns/net")
     where = h["process_netns"]
@@ -83,7 +107,7 @@ def test_every_node_ran_in_its_own_namespace_from_its_own_folder(hosted):
 
 
 def test_the_network_not_the_agents_keeps_maps_from_out_of_range(hosted):
-    _, metrics = hosted
+    _, metrics, _ = hosted
     h = metrics["hosts"]
     # the hosts dropped user data from robots out of range, so no out-of-range map ever reached an agent
     assert sum(h["radio_dropped_packets"].values()) > 0, h["radio_dropped_packets"]
@@ -91,14 +115,74 @@ def test_the_network_not_the_agents_keeps_maps_from_out_of_range(hosted):
     radio = metrics["deployed"]["radio"]
     assert radio["link_changes"] == h["radio_apply_ms"]["changes"] > 1 and radio["late"] == 0
     # the run's traffic went over the bridge; the machine's own interfaces saw (next to) none of it
-    bridged = sum(p["rx_bytes"] for p in h["ports"].values())
-    datagrams = sum(p["rx_packets"] for p in h["ports"].values())
+    own = [p for role, p in h["ports"].items() if role in h["hosts"]]  # not the outsider's port
+    bridged = sum(p["rx_bytes"] for p in own)
+    datagrams = sum(p["rx_packets"] for p in own)
     assert bridged > 1_000_000 and datagrams > 5_000, h["ports"]
     # RTPS is UDP, so a leak would show in the machine's UDP counters as a share of the run's datagrams. Its byte
     # counters are not checked, nor a handful of datagrams: the other half of the suite runs beside this one (in
     # CI its loopback TCP made 360 kB in one run, with 2 datagrams; the colcon test starts a few short-lived nodes)
     machine = h["machine_interfaces"]
     assert machine["udp_in"] + machine["udp_out"] < datagrams / 10, (machine, datagrams)
+
+
+def test_dds_runs_on_the_overlay_only_and_an_outsider_reaches_no_node(hosted):
+    out, metrics, sent = hosted
+    h = metrics["hosts"]
+    over = h["overlay"]["hosts"]
+    # every host: an overlay address of its own and its own public key, as hosts.json says
+    assert set(over) == set(h["hosts"]) and json.loads((out / "hosts.json").read_text())["overlay"] == h["overlay"]
+    assert sorted(v["address"] for v in over.values()) == sorted(
+        f"198.19.0.{a['address'].rsplit('.', 1)[1]}" for a in h["hosts"].values())
+    keys = [v["public_key"] for v in over.values()]
+    assert len(set(keys)) == len(keys) and all(len(k) == 44 and k.endswith("=") for k in keys), keys
+    for role in h["hosts"]:  # DDS on the overlay address alone, its discovery peers the run's hosts
+        profile = (out / "hosts" / role / "fastdds.xml").read_text()
+        assert f"<interfaceWhiteList><address>{over[role]['address']}</address>" in profile
+        assert all(f"<address>{v['address']}</address>" in profile for v in over.values())
+    # the outsider sent a lot and every packet of it was dropped at the hosts' bridge ports, counted by source
+    assert sent["flood_messages"] > 1000 and sent["blast_datagrams"] > 10_000, sent
+    dropped = h["dropped"]
+    assert dropped["outsiders"].get(outsider.OUTSIDER_ADDRESS, 0) > 10_000, dropped
+    assert set(dropped["outsiders"]) == {outsider.OUTSIDER_ADDRESS}, dropped  # no host of the run was dropped
+    assert dropped["rate_limited"] == {} and dropped["leaked"] == 0, dropped  # nothing but WireGuard left a host
+    # the private keys and wireguard-go's sockets went with the run; no key is in the run's folder
+    assert not (hosts.RUN_LOCKS / str(os.getpid())).exists()
+    assert not list(overlay.SOCKETS.glob(f"wg{os.getpid()}[as]*.sock"))
+    assert not [p for p in out.rglob("*") if "private" in p.name]
+
+
+def test_a_robot_that_floods_is_bounded_named_and_the_team_finishes(tmp_path):
+    """A compromised robot: a real peer (robot 1's host, its key) floods 10^7-cell maps on every global_map topic
+    at full rate. Its traffic is cut to its rate limit at every other host; the team finishes and the run is
+    reported disturbed, naming the peer."""
+    overlay.check_tools()
+    out, domain = tmp_path / "run", fresh_domain()
+    launcher = subprocess.Popen([sys.executable, "-m", "dmarl_tools.cli", "launch", "--hosts", "--policy", str(MODEL),
+                                 "--out", str(out), "--domain", str(domain)], stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, text=True)
+    end = time.monotonic() + 60
+    sim_log = out / "hosts" / "sim" / "sim.log"
+    while not (sim_log.is_file() and "running" in sim_log.read_text()):
+        assert time.monotonic() < end and launcher.poll() is None, launcher.stderr.read() if launcher.poll() else ""
+        time.sleep(0.1)
+    net = json.loads((out / "hosts.json").read_text())
+    env = {**ros.hosts_environment(domain), "FASTRTPS_DEFAULT_PROFILES_FILE": str(out / "hosts" / "a1" / "fastdds.xml")}
+    flood = subprocess.Popen(["ip", "netns", "exec", net["hosts"]["a1"]["netns"], "nice", "-n", "19", sys.executable,
+                              "-m", "dmarl_tools.flood", "huge", "300", "4", "0"], stdout=subprocess.PIPE, text=True,
+                             env=env)
+    try:
+        assert flood.stdout.readline().strip() == "attacking"
+        _, err = launcher.communicate(timeout=300)
+    finally:
+        flood.kill()
+        flood.wait()
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["per_map"][0]["success"], metrics["per_map"]
+    assert launcher.returncode == 6 and "rate_limited_peers" in err, err  # ExitCode.DISTURBED
+    assert set(metrics["disturbed"]["rate_limited_peers"]) == {"a1"}, metrics["disturbed"]
+    assert metrics["disturbed"]["rate_limited_peers"]["a1"] > 1000
+    assert metrics["hosts"]["dropped"]["outsiders"] == {}
 
 
 def _follow(out: Path, domain: int, timeout: float = 120.0):
@@ -108,9 +192,11 @@ def _follow(out: Path, domain: int, timeout: float = 120.0):
         assert time.monotonic() < end, "the launch built no hosts"
         time.sleep(0.1)
     net = json.loads((out / "hosts.json").read_text())
+    profile = out / "hosts" / "sim" / "fastdds.xml"  # the simulator's host's DDS profile: on its overlay address
     follower = subprocess.Popen(["ip", "netns", "exec", net["hosts"]["sim"]["netns"], sys.executable,
                                  str(Path(__file__).with_name("ros_peer.py")), "status"],
-                                env=ros.hosts_environment(domain), stdout=subprocess.PIPE, text=True)
+                                env={**ros.hosts_environment(domain), "FASTRTPS_DEFAULT_PROFILES_FILE": str(profile)},
+                                stdout=subprocess.PIPE, text=True)
     return net, follower
 
 
@@ -189,8 +275,9 @@ def _namespaces_of(launcher: subprocess.Popen) -> list[str]:
 
 # a launcher that builds its hosts, starts a process on each and is then SIGKILLed (its PIDs, then it waits)
 LEFT_BEHIND = """import subprocess, sys
-from dmarl_bringup import hosts
+from dmarl_bringup import hosts, overlay
 net = hosts.HostNetwork(4).create()
+overlay.Overlay(net).create()  # a wireguard-go in each namespace, its socket and the hosts' keys
 inside = [subprocess.Popen([*net.exec_prefix(role), "sleep", "600"], env=hosts._TOOL_ENV) for role in net.hosts]
 print(" ".join(str(p.pid) for p in inside), flush=True)
 sys.stdin.read()
@@ -214,6 +301,8 @@ def test_a_killed_launchers_hosts_go_at_the_next_start_and_ctrl_c_leaves_nothing
     killed.wait()
     names = namespaces_of_run(killed.pid)
     assert len(names) == 6 and all(_running(pid) for pid in inside)
+    sockets = list(overlay.SOCKETS.glob(f"wg{killed.pid}[as]*.sock"))
+    assert len(sockets) == 5 and (hosts.RUN_LOCKS / str(killed.pid) / "a0" / "private.key").is_file()
     # a live run's hosts stay, whatever program holds them (here this test's process, not a `dmarl` command)
     alive = hosts.HostNetwork(1).create()
     try:
@@ -224,6 +313,8 @@ def test_a_killed_launchers_hosts_go_at_the_next_start_and_ctrl_c_leaves_nothing
             assert time.monotonic() < end, inside
             time.sleep(0.05)
         assert set(alive.created) <= set(run_namespaces())
+        assert not any(p.exists() for p in sockets) and not (hosts.RUN_LOCKS / str(killed.pid)).exists()
+        assert len(list(overlay.SOCKETS.glob(f"wg{launcher.pid}[as]*.sock"))) == 5  # the new run's own
         launcher.send_signal(signal.SIGINT)
         _, err = launcher.communicate(timeout=60)
         assert launcher.returncode == 1 and "interrupted" in err, err
@@ -234,3 +325,6 @@ def test_a_killed_launchers_hosts_go_at_the_next_start_and_ctrl_c_leaves_nothing
     left = set(run_namespaces())  # none of the three runs' namespaces (another run's may be alive beside)
     assert not left & (set(names) | set(alive.created)) and not namespaces_of_run(launcher.pid), left
     assert not (hosts.RUN_LOCKS / f"{killed.pid}.lock").exists()
+    # Ctrl-C: the run's wireguard-go processes went with its namespaces, their sockets and keys with them
+    assert not list(overlay.SOCKETS.glob(f"wg{launcher.pid}[as]*.sock"))
+    assert not (hosts.RUN_LOCKS / str(launcher.pid)).exists()

@@ -128,3 +128,43 @@ def test_radio_links_round_trip_and_bad_ones_are_named():
     assert "elements = { 198.18.0.11, 198.18.0.12 }" in rules
     assert range_update([]) == "flush set inet dmarl_radio in_range\n"
     assert "add element inet dmarl_radio in_range { 198.18.0.12 }" in range_update(["198.18.0.12"])
+
+
+def test_the_overlay_names_a_missing_wireguard_tool(monkeypatch, tmp_path):
+    from dmarl_bringup import overlay
+    from dmarl_bringup.hosts import HostsError
+
+    monkeypatch.setenv("PATH", str(tmp_path))  # neither wireguard-go nor wg
+    with pytest.raises(HostsError, match=r"needs `wireguard-go`: apt-get install wireguard-go"):
+        overlay.check_tools()
+    (tmp_path / "wireguard-go").write_text("#!/bin/sh\n")
+    (tmp_path / "wireguard-go").chmod(0o755)
+    with pytest.raises(HostsError, match=r"needs `wg`: apt-get install wireguard-tools"):
+        overlay.check_tools()
+
+
+def test_the_overlay_guard_and_dds_profile_are_what_nft_and_an_xml_reader_take():
+    import shutil
+    import xml.etree.ElementTree as ET
+
+    from dmarl_bringup import overlay
+    from dmarl_msgs_py import ros
+
+    peers = {"sim": "198.18.0.1", "a1": "198.18.0.11"}
+    rates = overlay.peer_rates(peers, cells=50 * 50)
+    assert rates == {"sim": 2_500_000, "a1": 1_250_000}
+    assert overlay.peer_rates(["a0"], cells=10 * 10) == {"a0": overlay.FLOOR_RATE}
+    rules = overlay.guard_ruleset(peers, rates)
+    assert 'ip saddr 198.18.0.11 udp dport 51820 limit rate over 1250000 bytes/second' in rules
+    if shutil.which("nft") and subprocess.run(["nft", "list", "tables"], capture_output=True).returncode == 0:
+        checked = subprocess.run(["nft", "-c", "-f", "-"], input=rules, capture_output=True, text=True)
+        assert checked.returncode == 0, checked.stderr  # -c: parsed and checked by the kernel, not applied
+    profile = overlay.fastdds_profile(ros.FASTDDS_PROFILE_FILE.read_text(), "198.19.0.11",
+                                      ["198.19.0.1", "198.19.0.11"])
+    root = ET.fromstring(profile)
+    for element in root.iter():  # the profile's namespace off every tag
+        element.tag = element.tag.rsplit("}", 1)[-1]
+    assert [a.text for a in root.iterfind(".//interfaceWhiteList/address")] == ["198.19.0.11"]
+    assert [a.text for a in root.iterfind(".//initialPeersList/locator/udpv4/address")] == [
+        "198.19.0.1", "198.19.0.11"]
+    assert root.find(".//useBuiltinTransports").text == "false"

@@ -94,7 +94,7 @@ def namespaces() -> list[str]:
 RUN_LOCKS = Path("/run/dmarl-hosts")  # root's runtime folder: building hosts needs root anyway
 
 
-def _alive_launcher(run_id: int) -> bool:
+def launcher_alive(run_id: int) -> bool:
     """Whether the process that built run `run_id` still holds its lock (a dead one's lock is free or gone)."""
     try:
         fd = os.open(RUN_LOCKS / f"{run_id}.lock", os.O_RDWR)
@@ -125,7 +125,7 @@ def _remove_namespaces(names: Iterable[str]) -> None:
 
 def remove_stale(report: Callable[[str], None] = lambda _line: None) -> list[str]:
     """Remove the namespaces of runs whose launcher is gone (a SIGKILLed `dmarl launch --hosts`); their names."""
-    stale = [n for n in namespaces() if (m := NAMESPACE_RE.match(n)) and not _alive_launcher(int(m.group(1)))]
+    stale = [n for n in namespaces() if (m := NAMESPACE_RE.match(n)) and not launcher_alive(int(m.group(1)))]
     if stale:
         report(f"removing what a stopped run left: namespaces {', '.join(stale)} and the processes inside")
         _remove_namespaces(stale)
@@ -197,6 +197,9 @@ class HostNetwork:
     def _add_netns(self, name: str) -> None:
         _ip("netns", "add", name)
         self.created.append(name)
+        # IPv4 only: DDS uses no IPv6, and a link's own IPv6 chatter would only blur what the guards count
+        for conf in ("all", "default"):
+            _ip("netns", "exec", name, "sh", "-c", f"echo 1 > /proc/sys/net/ipv6/conf/{conf}/disable_ipv6")
 
     def remove(self) -> None:
         _remove_namespaces(reversed(self.created))
@@ -341,13 +344,15 @@ class RadioChannel:
 class Radio:
     """The radio range in force on the network: which robots' user data reaches which (`apply`)."""
 
-    def __init__(self, network: HostNetwork):
+    def __init__(self, network: HostNetwork, addresses: list[str] | None = None):
+        """`addresses`: the robots' addresses the rules match (their overlay's, `overlay.Overlay`); default: their
+        bridge addresses."""
         self.network = network
         self.robots = network.robots()
         self.in_range: dict[int, frozenset[int]] = {}
         self.pool = ThreadPoolExecutor(max(1, len(self.robots)))
         self.apply_s: list[float] = []  # seconds each change took to be in force on every host
-        addrs = [h.address for h in self.robots]
+        self.addresses = addrs = addresses or [h.address for h in self.robots]
         for k, host in enumerate(self.robots):
             _nft(host.netns, "-f", "-", script=radio_ruleset([a for j, a in enumerate(addrs) if j != k], []))
             self.in_range[k] = frozenset()
@@ -362,7 +367,7 @@ class Radio:
             wanted[j].add(i)
         changed = {k: frozenset(v) for k, v in wanted.items() if frozenset(v) != self.in_range[k]}
         jobs = [self.pool.submit(_nft, self.robots[k].netns, "-f", "-",
-                                 script=range_update([self.robots[j].address for j in sorted(v)]))
+                                 script=range_update([self.addresses[j] for j in sorted(v)]))
                 for k, v in changed.items()]
         for job in jobs:
             job.result()

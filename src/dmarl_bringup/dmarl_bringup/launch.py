@@ -60,7 +60,7 @@ def launch(request: LaunchRequest) -> dict:
     for stale in ["metrics.json", "final.png", "hosts.json", *(f"agent_{k}.json" for k in range(n))]:
         (out / stale).unlink(missing_ok=True)
     ctx = RunContext(out, n, None if r.record is None else Path(r.record), domain, r.progress, r.drop_rate, params)
-    deployment: Deployment = Hosts(run, nodes, ctx, spec.policy) if r.hosts else Loopback(nodes, ctx)
+    deployment: Deployment = Hosts(run, nodes, ctx, spec.policy, r.overlay) if r.hosts else Loopback(nodes, ctx)
     try:
         return deployment.run()
     finally:
@@ -96,25 +96,29 @@ class Loopback:
 @dataclass
 class Hosts:
     """Every node on a network host of its own (`hosts.HostNetwork`: a network namespace per robot and one for the
-    simulator, on a bridge of the run's own), the radio range enforced by nftables rules."""
+    simulator, on a bridge of the run's own), DDS over the hosts' WireGuard overlay (`overlay.Overlay`), the radio
+    range enforced by nftables rules."""
 
     parameters: RunParameters
     nodes: list[NodeSpec]
     ctx: RunContext
     policy: Path  # each robot gets its own copy of the model
+    overlay: bool = True  # False: DDS on the bare bridge (the benchmark's comparison only)
 
     def run(self) -> dict:
-        return _launch_on_hosts(self.parameters, self.nodes, self.ctx, self.policy)
+        return _launch_on_hosts(self.parameters, self.nodes, self.ctx, self.policy, self.overlay)
 
 
-def _launch_on_hosts(run: RunParameters, nodes: list[NodeSpec], ctx: RunContext, policy: Path) -> dict:
+def _launch_on_hosts(run: RunParameters, nodes: list[NodeSpec], ctx: RunContext, policy: Path,
+                     overlay: bool = True) -> dict:
     """Build the hosts, run the launcher's own node (progress, radio, recorder) as a station process on the
     simulator's host, and remove every namespace at the end, whatever happened. This process does no DDS: a
     participant remembers the interfaces of the namespace where its process first used DDS."""
     from . import hosts as hostnet
+    from . import overlay as wireguard
 
     out = ctx.out
-    network, plan, env = _host_plan(run, nodes, out, policy, ctx.domain)
+    network, plan, env = _host_plan(run, nodes, out, policy, ctx.domain, overlay)
     station = out / "hosts" / hostnet.SIM / "station.json"
     result = station.with_name("station_result.json")
     result.unlink(missing_ok=True)
@@ -127,7 +131,7 @@ def _launch_on_hosts(run: RunParameters, nodes: list[NodeSpec], ctx: RunContext,
                                        "out": str(out), "num_agents": ctx.num_agents, "run_id": network.run_id,
                                        "record": str(ctx.record) if ctx.record is not None else None,
                                        "domain": ctx.domain, "progress": ctx.progress, "drop_rate": ctx.drop_rate,
-                                       "params": str(ctx.params)}))
+                                       "params": str(ctx.params), "overlay": overlay}))
         before = hostnet.machine_counters()
         child = subprocess.Popen([*network.exec_prefix(hostnet.SIM), sys.executable, "-m", "dmarl_bringup.launch",
                                   str(station)], env=env)
@@ -140,6 +144,7 @@ def _launch_on_hosts(run: RunParameters, nodes: list[NodeSpec], ctx: RunContext,
     finally:
         stopper.restore()
         network.remove()
+        wireguard.remove_run(network.run_id)  # its keys and sockets, once every wireguard-go is gone
     if result.is_file():
         outcome = json.loads(result.read_text())
     elif stopper.stopping:  # stopped before the station could say anything: the hosts, with every node, are gone
@@ -169,7 +174,7 @@ def station_main(station: Path) -> int:
     try:
         ctx = RunContext(Path(spec["out"]), spec["num_agents"], Path(spec["record"]) if spec["record"] else None,
                          spec["domain"], spec["progress"], spec["drop_rate"], Path(spec["params"]))
-        _run(plan, ctx, network)
+        _run(plan, ctx, network, overlay=spec["overlay"])
     except LaunchError as exc:
         result.write_text(json.dumps({"error": str(exc)}))
         return 1
@@ -188,20 +193,25 @@ def loopback_plan(nodes: list[NodeSpec], out: Path, env: dict) -> dict[str, tupl
     return plan
 
 
-def _host_plan(run: RunParameters, nodes: list[NodeSpec], out: Path, policy: Path, domain: int):
+def _host_plan(run: RunParameters, nodes: list[NodeSpec], out: Path, policy: Path, domain: int, overlay: bool):
     """The network of a run on hosts, and each host's process as `ros2 run` starts it: the installed executable
     with `--ros-args --params-file` of the host's own params.yaml (every parameter of its node), in the host's own
     folder OUT/hosts/<host>/ (a robot's holds its copy of the model, its log and its result). Removes what a
-    SIGKILLed run left first."""
+    SIGKILLed run left first. With `overlay`, each host's DDS profile puts every packet on the overlay."""
 
     from dmarl_agent.model_folder import copy_verified_model
 
     from . import hosts as hostnet
+    from . import overlay as wireguard
 
     hostnet.check_tools()
-    hostnet.remove_stale(report=lambda line: print(f"dmarl launch: {line}", file=sys.stderr))
+    if overlay:
+        wireguard.check_tools()
+    wireguard.remove_stale(report=lambda line: print(f"dmarl launch: {line}", file=sys.stderr))
     network = hostnet.HostNetwork(len(nodes) - 1).create()
     try:
+        cells = int(run.shared["grid_size"]) ** 2
+        tunnels = wireguard.Overlay(network, cells).create() if overlay else None
         plan = {}
         for spec in nodes:
             is_sim = spec.full_name == SIM_NODE
@@ -227,14 +237,19 @@ def _host_plan(run: RunParameters, nodes: list[NodeSpec], out: Path, policy: Pat
             command = [*network.exec_prefix(role), str(exe), "--ros-args", "--params-file", str(folder / "params.yaml")]
             if not is_sim:
                 command += ["-r", f"__ns:={spec.namespace}"]
-            shutil.copyfile(ros.FASTDDS_PROFILE_FILE, folder / "fastdds.xml")  # a host shares no file
+            if tunnels is not None:  # a host shares no file
+                (folder / "fastdds.xml").write_text(tunnels.profile(role, ros.FASTDDS_PROFILE_FILE.read_text()))
+            else:
+                shutil.copyfile(ros.FASTDDS_PROFILE_FILE, folder / "fastdds.xml")
             env = {**ros.hosts_environment(domain), "FASTRTPS_DEFAULT_PROFILES_FILE": str(folder / "fastdds.xml")}
             plan[process] = (command, folder / f"{process}.log", folder, env)
         from dmarl_core.fileio import atomic_write_json
 
-        atomic_write_json(out / "hosts.json", network.describe())
+        atomic_write_json(out / "hosts.json", {**network.describe(),
+                                               **({"overlay": tunnels.describe()} if tunnels is not None else {})})
     except BaseException:
         network.remove()
+        wireguard.remove_run(network.run_id)
         raise
     return network, plan, plan["sim"][3]
 
@@ -253,18 +268,20 @@ def _gather(out: Path, network, n: int) -> None:
                 shutil.copyfile(folder / name, out / name)
 
 
-def _run(plan: dict, ctx: RunContext, network=None) -> dict:
+def _run(plan: dict, ctx: RunContext, network=None, overlay: bool = False) -> dict:
     """Start the processes of `plan`, follow the run to its end, stop them, and return the metrics (the run's
     report, `report.finish`)."""
     stopper = ros.Stopper().install()
     context = ros.init(["dmarl_launch"], ctx.domain)
     watcher = Watcher(context, ctx.num_agents, ctx.record)
     outcome = RunOutcome(start=time.monotonic())
-    radio = channel = None
+    radio = channel = tunnels = None
     if network is not None:
         from . import hosts as hostnet
+        from . import overlay as wireguard
 
-        radio = hostnet.Radio(network)
+        tunnels = wireguard.Overlay(network) if overlay else None  # read here: the launcher built it
+        radio = hostnet.Radio(network, tunnels.addresses(h.role for h in network.robots()) if tunnels else None)
         channel = hostnet.RadioChannel(radio, ctx.num_agents)  # the simulator's alone: an inherited socket
         watcher.follow_actions(ctx.num_agents)
     try:
@@ -293,7 +310,7 @@ def _run(plan: dict, ctx: RunContext, network=None) -> dict:
         stopper.restore()
         if channel is not None:
             channel.close()
-        outcome.host_record = _host_record(network, radio) if network is not None else None
+        outcome.host_record = _host_record(network, radio, tunnels) if network is not None else None
         if radio is not None:
             radio.close()
         if network is not None:

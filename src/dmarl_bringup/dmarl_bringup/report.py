@@ -16,11 +16,13 @@ from dmarl_msgs_py.exit_codes import ExitCode
 from .spec import LaunchError, RunContext
 
 
-def _host_record(network, radio) -> dict:
-    """What the network did: every host, what each bridge port carried, and the radio: packets dropped out of
-    range, how long each change of the links took (the launcher adds what the machine's own interfaces saw)."""
+def _host_record(network, radio, overlay=None) -> dict:
+    """What the network did: every host, what each bridge port carried, the overlay (each host's address and
+    public key, what the guards dropped, by source) and the radio: packets dropped out of range, how long each
+    change of the links took (the launcher adds what the machine's own interfaces saw)."""
     applied = radio.apply_s if radio is not None else []
     return {**network.describe(), "ports": network.port_counters(),
+            **({"overlay": overlay.describe(), "dropped": overlay.dropped()} if overlay is not None else {}),
             "radio_dropped_packets": radio.dropped() if radio is not None else {},
             "radio_apply_ms": {"changes": len(applied),
                                "mean": round(1e3 * sum(applied) / len(applied), 2) if applied else None,
@@ -57,7 +59,8 @@ def disturbances(metrics: dict, agents: dict[int, dict]) -> dict[str, Any]:
     """What disturbed a finished run, by kind ({} for a clean run): messages the simulator or an agent rejected,
     two different messages for one role and step (an action, an observation, a map), actions that came late or
     not at all, a run-time parameter someone changed, partners' maps that did not come in time, agents absent for
-    a while, a second publisher on an action topic, a process that died before the end.
+    a while, a second publisher on an action topic, a process that died before the end, a peer host whose traffic
+    went over its rate limit (on hosts).
     A disturbed run is reported as such (`dmarl launch` exits 6), never as a clean one."""
     deployed = metrics["deployed"]
     found: dict[str, Any] = {
@@ -73,6 +76,7 @@ def disturbances(metrics: dict, agents: dict[int, dict]) -> dict[str, Any]:
         "crowded_action_topics": deployed["crowded_action_topics"],
         "died": metrics["launch"]["died"],
         "unreachable_hosts": metrics.get("hosts", {}).get("unreachable", {}),
+        "rate_limited_peers": metrics.get("hosts", {}).get("dropped", {}).get("rate_limited", {}),
         "parameter_changes": {name: changes for name, changes in
                               [("sim", deployed.get("parameter_changes", [])),
                                *((f"agent_{k}", a.get("parameter_changes", [])) for k, a in sorted(agents.items()))]

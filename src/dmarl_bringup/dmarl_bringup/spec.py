@@ -37,6 +37,7 @@ class LaunchRequest:
     drop_rate: float = 0.0  # a lossy radio: the share of exchanged maps lost
     exchange_timeout: float = timing.EXCHANGE_TIMEOUT_S
     hosts: bool = False  # every node on a network host of its own (root)
+    overlay: bool = True  # with hosts: DDS over WireGuard; False (the bare bridge) only for `dmarl bench launch`
     comm_range: float | None = None  # the world's r_c, m; None: the model's
     family: str | None = None  # an evaluation set's world (dense, clustered, rooms, ...) for a generated map
     detection_range: float | None = None  # the world's sensing range, m; None: the model's

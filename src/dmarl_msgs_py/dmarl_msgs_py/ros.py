@@ -250,11 +250,43 @@ def leave_process(code: int) -> NoReturn:
     os._exit(code)
 
 
+def exit_at_deadline(seconds: float, code: int) -> bool:
+    """Arm a timer that ends the process with `code` after `seconds`, whatever Python is doing: the kernel's timer
+    calls libc's `_exit` on a thread of its own, so it fires even while a C call (Fast DDS tearing down a writer
+    matched with a dead peer) holds the GIL, when neither a Python thread's timeout nor a signal handler can run.
+    False where the platform has no POSIX timers (the caller's own timeout is all there is)."""
+    import ctypes
+
+    class TimeSpec(ctypes.Structure):
+        _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+    class ITimerSpec(ctypes.Structure):
+        _fields_ = [("it_interval", TimeSpec), ("it_value", TimeSpec)]
+
+    class SigEvent(ctypes.Structure):  # struct sigevent with SIGEV_THREAD: 64 bytes on Linux
+        _fields_ = [("sigev_value", ctypes.c_void_p), ("sigev_signo", ctypes.c_int), ("sigev_notify", ctypes.c_int),
+                    ("function", ctypes.c_void_p), ("attribute", ctypes.c_void_p), ("_pad", ctypes.c_int * 8)]
+
+    sigev_thread, clock_monotonic = 2, 1
+    try:
+        libc = ctypes.CDLL(None)
+        event = SigEvent(sigev_value=code, sigev_notify=sigev_thread,
+                         function=ctypes.cast(libc._exit, ctypes.c_void_p).value)
+        timer = ctypes.c_void_p()
+        if libc.timer_create(clock_monotonic, ctypes.byref(event), ctypes.byref(timer)) != 0:
+            return False
+        whole = int(seconds)
+        when = ITimerSpec(it_value=TimeSpec(whole, int((seconds - whole) * 1e9)))
+        return libc.timer_settime(timer, 0, ctypes.byref(when), None) == 0
+    except (AttributeError, OSError):
+        return False
+
+
 def close_and_exit(nodes: list, context, code: int, timeout_s: float = 5.0) -> NoReturn:
     """Destroy the nodes, shut rclpy down and end the process with `code` (`leave_process`). Fast DDS can block for
     tens of seconds while it tears down endpoints matched with a peer that died (a SIGKILLed agent): results are
     written before this is called, so past `timeout_s`, or on SIGINT or SIGTERM meanwhile, the process leaves
-    without waiting for it."""
+    without waiting for it (`exit_at_deadline` where the teardown holds the GIL)."""
     import rclpy
 
     def teardown() -> None:
@@ -269,6 +301,8 @@ def close_and_exit(nodes: list, context, code: int, timeout_s: float = 5.0) -> N
     if threading.current_thread() is threading.main_thread():  # a signal now: leave at once, the results are out
         for signum in (signal.SIGINT, signal.SIGTERM):
             signal.signal(signum, leave)
+    # the teardown may hold the GIL while it blocks (then the join below never returns, nor a signal handler runs)
+    exit_at_deadline(timeout_s + 0.5, code)
     worker = threading.Thread(target=teardown, daemon=True)
     worker.start()
     worker.join(timeout_s)

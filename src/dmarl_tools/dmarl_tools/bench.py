@@ -231,8 +231,9 @@ def bench_launch(policy, steps: int = 300, hosts: bool = False) -> dict[str, Any
     """Steps/s of the deployed system (simulator + one rclpy process per agent, loopback) as a user runs it, of
     the same deployment recorded (`--record`: one more reader on every topic), and of the in-process env with the
     same actors on the same map; bytes on the wire per step from the recording. `hosts`: the same run on one
-    network host per robot as well (`dmarl launch --hosts`), with what its bridge carried and what the radio
-    rules cost."""
+    network host per robot as well (`dmarl launch --hosts`), on the bare bridge and over the WireGuard overlay
+    (what `--hosts` runs), and over the overlay again with an outsider on the bridge (`dmarl_tools.outsider`),
+    with what each bridge carried and what the radio rules cost."""
     import tempfile
     from pathlib import Path
 
@@ -243,8 +244,7 @@ def bench_launch(policy, steps: int = 300, hosts: bool = False) -> dict[str, Any
 
     with tempfile.TemporaryDirectory() as tmp:
         plain = launch(LaunchRequest(Path(policy), Path(tmp) / "plain", horizon=steps, progress=False))
-        hosted = launch(LaunchRequest(Path(policy), Path(tmp) / "hosts", horizon=steps, progress=False,
-                                      hosts=True)) if hosts else None
+        across = _bench_hosts(policy, steps, Path(tmp), plain) if hosts else {}
         rec = Path(tmp) / "bag"
         metrics = launch(LaunchRequest(Path(policy), Path(tmp) / "out", horizon=steps, record=rec, progress=False))
         from mcap.reader import make_reader
@@ -265,23 +265,6 @@ def bench_launch(policy, steps: int = 300, hosts: bool = False) -> dict[str, Any
     start = time.perf_counter()
     evaluate(policy_obj, policy_obj.cfg.replace(horizon=steps), load_testset(limit=1))
     inproc = n / (time.perf_counter() - start)
-    across = {}
-    if hosted is not None:
-        h, hn = hosted["hosts"], hosted["per_map"][0]["n_steps"]
-        wire = sum(port["rx_bytes"] for port in h["ports"].values())  # every frame a host put on the bridge
-        packets = sum(port["rx_packets"] for port in h["ports"].values())
-        across = {"hosts_steps_per_s": round(hosted["deployed"]["steps_per_s"], 1),
-                  "hosts_wire_bytes_per_step": round(wire / max(hn, 1)),
-                  "hosts_packets_per_step": round(packets / max(hn, 1), 1),
-                  "hosts_same_run": hosted["trajectories_yx"] == plain["trajectories_yx"],
-                  "radio_link_changes": hosted["deployed"]["radio"]["link_changes"],
-                  "radio_apply_ms_mean": h["radio_apply_ms"]["mean"], "radio_apply_ms_max": h["radio_apply_ms"]["max"],
-                  "radio_wait_ms_per_step": hosted["deployed"]["radio"]["wait_ms_per_step"],
-                  "radio_dropped_packets": sum(h["radio_dropped_packets"].values()),
-                  "machine_interface_bytes_during_hosts_run": (h["machine_interfaces"]["rx_bytes"]
-                                                               + h["machine_interfaces"]["loopback_rx_bytes"]),
-                  "machine_udp_datagrams_during_hosts_run": (h["machine_interfaces"]["udp_in"]
-                                                             + h["machine_interfaces"]["udp_out"])}
     return {
         **across,
         "deployed_steps_per_s": round(plain["deployed"]["steps_per_s"], 1),
@@ -293,8 +276,88 @@ def bench_launch(policy, steps: int = 300, hosts: bool = False) -> dict[str, Any
         "agents": len(metrics["global_maps"]),
         "note": "deployed: without recording; bytes and messages: payload of every topic but /map (CDR), from the "
         "MCAP recording of the recorded run" + ("; hosts_wire_bytes: Ethernet frames into the bridge (RTPS headers, "
-                                                "acknowledgements and discovery included)" if hosts else ""),
+                                                "acknowledgements, discovery and, over the overlay, WireGuard's "
+                                                "own included)" if hosts else ""),
     }
+
+
+def _bench_hosts(policy, steps: int, tmp, loopback: dict, repeats: int = 3) -> dict[str, Any]:
+    """The `--hosts` part of `bench_launch`: the bare bridge and the overlay `repeats` times each, alternated
+    (medians), then the overlay with an outsider (its ratio: to the overlay's median)."""
+    import json
+    import statistics
+    import threading
+    from pathlib import Path
+
+    from dmarl_bringup.launch import LaunchRequest, launch
+    from dmarl_tools import outsider
+
+    def hosted(name: str, overlay: bool, attacked: bool = False) -> tuple[dict, dict]:
+        out, sent = tmp / name, {}
+
+        def attack() -> None:
+            while not (out / "hosts.json").exists():
+                time.sleep(0.05)
+            net = json.loads((out / "hosts.json").read_text())
+            addresses = [h["address"] for h in net["hosts"].values()]
+            with outsider.plugged_in(net["switch"], net["bridge"], 0, addresses, [net["hosts"]["a0"]["address"]],
+                                     num_agents=len(addresses) - 1) as done:
+                while not (out / "metrics.json").exists():
+                    time.sleep(0.1)
+            sent.update(done)
+
+        thread = threading.Thread(target=attack) if attacked else None
+        if thread is not None:
+            thread.start()
+        try:
+            metrics = launch(LaunchRequest(Path(policy), out, horizon=steps, progress=False, hosts=True,
+                                           overlay=overlay))
+        finally:
+            if thread is not None:
+                thread.join(timeout=120)
+        return metrics, sent
+
+    # alternated, and the median of each: one run's steps/s on a shared 2-core machine varies by up to 1.5 x
+    bares, overs = [], []
+    for r in range(repeats):
+        bares.append(hosted(f"bare{r}", overlay=False)[0])
+        overs.append(hosted(f"overlay{r}", overlay=True)[0])
+    over = overs[0]
+    attacked, sent = hosted("outsider", overlay=True, attacked=True)
+
+    def wire(m: dict) -> dict:
+        h, n = m["hosts"], m["per_map"][0]["n_steps"]
+        ports = [p for role, p in h["ports"].items() if role in h["hosts"]]  # the run's own hosts' ports
+        return {"steps_per_s": round(m["deployed"]["steps_per_s"], 1),
+                "wire_bytes_per_step": round(sum(p["rx_bytes"] for p in ports) / max(n, 1)),
+                "packets_per_step": round(sum(p["rx_packets"] for p in ports) / max(n, 1), 1)}
+
+    def median_of(runs: list[dict]) -> dict:
+        each = [wire(m) for m in runs]
+        return {**{k: statistics.median(w[k] for w in each) for k in each[0]},
+                "steps_per_s_each": [w["steps_per_s"] for w in each]}
+
+    b, o, a = median_of(bares), median_of(overs), wire(attacked)
+    h = over["hosts"]
+    return {"hosts_steps_per_s": o["steps_per_s"], "hosts_wire_bytes_per_step": o["wire_bytes_per_step"],
+            "hosts_packets_per_step": o["packets_per_step"], "overlay": o,
+            "bare_bridge": b,
+            "overlay_steps_per_s_ratio": round(o["steps_per_s"] / b["steps_per_s"], 2),
+            "overlay_bytes_per_step_ratio": round(o["wire_bytes_per_step"] / b["wire_bytes_per_step"], 2),
+            "hosts_same_run": all(m["trajectories_yx"] == loopback["trajectories_yx"] for m in bares + overs),
+            "outsider": {**a, "steps_per_s_ratio": round(a["steps_per_s"] / o["steps_per_s"], 2),
+                         "same_run_step_for_step": attacked["trajectories_yx"] == over["trajectories_yx"]
+                         and attacked["per_map"] == over["per_map"],
+                         "sent": sent, "dropped_by_source": attacked["hosts"]["dropped"]["outsiders"],
+                         "disturbed": attacked["disturbed"]},
+            "radio_link_changes": over["deployed"]["radio"]["link_changes"],
+            "radio_apply_ms_mean": h["radio_apply_ms"]["mean"], "radio_apply_ms_max": h["radio_apply_ms"]["max"],
+            "radio_wait_ms_per_step": over["deployed"]["radio"]["wait_ms_per_step"],
+            "radio_dropped_packets": sum(h["radio_dropped_packets"].values()),
+            "machine_interface_bytes_during_hosts_run": (h["machine_interfaces"]["rx_bytes"]
+                                                         + h["machine_interfaces"]["loopback_rx_bytes"]),
+            "machine_udp_datagrams_during_hosts_run": (h["machine_interfaces"]["udp_in"]
+                                                       + h["machine_interfaces"]["udp_out"])}
 
 
 FLOODS = {  # name -> (kind, rounds per second; 0: as fast as the outsider's rclpy publishes)
