@@ -97,6 +97,10 @@ def test_a_run_is_disturbed_by_anything_it_rejected_missed_or_lost():
     slow_radio = {**clean, "exchanges": {"timeouts": 2}}
     agents[2]["conflicting"] = {}
     assert disturbances(slow_radio, agents) == {"exchange_timeouts": 2}  # partners' maps merged late or never
+    agents[3]["exchanges"] = {"received": 5, "out_of_range": 2}
+    assert disturbances(clean, agents) == {}  # on one machine every agent hears every map, and drops these
+    on_hosts = {**clean, "hosts": {"dropped": {"rate_limited": {}}}}
+    assert disturbances(on_hosts, agents) == {"out_of_range_maps": {"3": 2}}  # the network carries none of them
 
 
 def test_radio_links_round_trip_and_bad_ones_are_named():

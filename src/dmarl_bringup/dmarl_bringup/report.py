@@ -57,7 +57,8 @@ def _results_lost(out: Path, n: int, procs: dict[str, subprocess.Popen], status:
 
 def disturbances(metrics: dict, agents: dict[int, dict]) -> dict[str, Any]:
     """What disturbed a finished run, by kind ({} for a clean run): messages the simulator or an agent rejected,
-    two different messages for one role and step (an action, an observation, a map), actions that came late or
+    two different messages for one role and step (an action, an observation, a map), maps from robots out of radio
+    range (on hosts), actions that came late or
     not at all, a run-time parameter someone changed, partners' maps that did not come in time, agents absent for
     a while, a second publisher on an action topic, a process that died before the end, a peer host whose traffic
     went over its rate limit (on hosts).
@@ -68,6 +69,10 @@ def disturbances(metrics: dict, agents: dict[int, dict]) -> dict[str, Any]:
         "agents_rejected": {str(k): a["rejected"] for k, a in sorted(agents.items()) if a.get("rejected")},
         "conflicting_actions": deployed.get("conflicting_actions", {}),
         "agents_conflicting": {str(k): a["conflicting"] for k, a in sorted(agents.items()) if a.get("conflicting")},
+        # on hosts the network carries no map between robots out of radio range, so one that came was sent by
+        # someone the radio rules do not know (on one machine every agent hears every map and drops those)
+        "out_of_range_maps": {str(k): a["exchanges"]["out_of_range"] for k, a in sorted(agents.items())
+                              if "hosts" in metrics and a.get("exchanges", {}).get("out_of_range")},
         "agents_forged_skips": {str(k): a["forged_skips"] for k, a in sorted(agents.items()) if a.get("forged_skips")},
         "missing_actions": len(deployed["missing_actions"]),
         "exchange_timeouts": metrics.get("exchanges", {}).get("timeouts", 0),

@@ -286,27 +286,48 @@ def _bench_hosts(policy, steps: int, tmp, loopback: dict, repeats: int = 3) -> d
     (medians), then the overlay with an outsider (its ratio: to the overlay's median)."""
     import json
     import statistics
+    import subprocess
+    import sys
     import threading
     from pathlib import Path
 
     from dmarl_bringup.launch import LaunchRequest, launch
+    from dmarl_msgs_py import ros
     from dmarl_tools import outsider
 
-    def hosted(name: str, overlay: bool, attacked: bool = False) -> tuple[dict, dict]:
-        out, sent = tmp / name, {}
+    def hosted(name: str, overlay: bool, attack: str = "", sample: bool = False) -> tuple[dict, dict]:
+        """One run on hosts; `attack`: "outsider" (a host without a key on the bridge) or "compromised" (robot
+        1's host, its key and DDS profile, flooding 10^7-cell maps); `sample`: each peer's busiest second."""
+        out, seen = tmp / name, {}
 
-        def attack() -> None:
+        def run_beside() -> None:
             while not (out / "hosts.json").exists():
                 time.sleep(0.05)
             net = json.loads((out / "hosts.json").read_text())
-            addresses = [h["address"] for h in net["hosts"].values()]
-            with outsider.plugged_in(net["switch"], net["bridge"], 0, addresses, [net["hosts"]["a0"]["address"]],
-                                     num_agents=len(addresses) - 1) as done:
+            if attack == "outsider":
+                addresses = [h["address"] for h in net["hosts"].values()]
+                with outsider.plugged_in(net["switch"], net["bridge"], 0, addresses, [net["hosts"]["a0"]["address"]],
+                                         num_agents=len(addresses) - 1) as done:
+                    while not (out / "metrics.json").exists():
+                        time.sleep(0.1)
+                seen.update(done)
+            elif attack == "compromised":
+                sim_log, done = out / "hosts" / "sim" / "sim.log", out / "metrics.json"
+                while not (sim_log.is_file() and "running" in sim_log.read_text()) and not done.exists():
+                    time.sleep(0.05)
+                profile = out / "hosts" / "a1" / "fastdds.xml"  # the robot's own: DDS on its overlay address
+                env = {**ros.hosts_environment(0), "FASTRTPS_DEFAULT_PROFILES_FILE": str(profile)}  # domain 0 on hosts
+                flood = subprocess.Popen(["ip", "netns", "exec", net["hosts"]["a1"]["netns"], "nice", "-n", "19",
+                                          sys.executable, "-m", "dmarl_tools.flood", "huge", "600", "4", "0"],
+                                         stdout=subprocess.DEVNULL, env=env)
                 while not (out / "metrics.json").exists():
                     time.sleep(0.1)
-            sent.update(done)
+                flood.kill()
+                flood.wait()
+            elif sample:
+                seen.update(_busiest_second_by_peer(net, out))
 
-        thread = threading.Thread(target=attack) if attacked else None
+        thread = threading.Thread(target=run_beside) if attack or sample else None
         if thread is not None:
             thread.start()
         try:
@@ -315,7 +336,7 @@ def _bench_hosts(policy, steps: int, tmp, loopback: dict, repeats: int = 3) -> d
         finally:
             if thread is not None:
                 thread.join(timeout=120)
-        return metrics, sent
+        return metrics, seen
 
     # alternated, and the median of each: one run's steps/s on a shared 2-core machine varies by up to 1.5 x
     bares, overs = [], []
@@ -323,7 +344,9 @@ def _bench_hosts(policy, steps: int, tmp, loopback: dict, repeats: int = 3) -> d
         bares.append(hosted(f"bare{r}", overlay=False)[0])
         overs.append(hosted(f"overlay{r}", overlay=True)[0])
     over = overs[0]
-    attacked, sent = hosted("outsider", overlay=True, attacked=True)
+    _, busiest = hosted("overlay_sampled", overlay=True, sample=True)
+    attacked, sent = hosted("outsider", overlay=True, attack="outsider")
+    compromised, _ = hosted("compromised", overlay=True, attack="compromised")
 
     def wire(m: dict) -> dict:
         h, n = m["hosts"], m["per_map"][0]["n_steps"]
@@ -350,6 +373,12 @@ def _bench_hosts(policy, steps: int, tmp, loopback: dict, repeats: int = 3) -> d
                          and attacked["per_map"] == over["per_map"],
                          "sent": sent, "dropped_by_source": attacked["hosts"]["dropped"]["outsiders"],
                          "disturbed": attacked["disturbed"]},
+            "compromised_robot": {**wire(compromised), "n_steps": compromised["per_map"][0]["n_steps"],
+                                  "alone_n_steps": over["per_map"][0]["n_steps"],
+                                  "success": compromised["per_map"][0]["success"],
+                                  "disturbed": compromised["disturbed"]},
+            "peer_busiest_second_bytes": busiest,
+            "peer_rate_limits": overlay_limits(over),
             "radio_link_changes": over["deployed"]["radio"]["link_changes"],
             "radio_apply_ms_mean": h["radio_apply_ms"]["mean"], "radio_apply_ms_max": h["radio_apply_ms"]["max"],
             "radio_wait_ms_per_step": over["deployed"]["radio"]["wait_ms_per_step"],
@@ -358,6 +387,40 @@ def _bench_hosts(policy, steps: int, tmp, loopback: dict, repeats: int = 3) -> d
                                                          + h["machine_interfaces"]["loopback_rx_bytes"]),
             "machine_udp_datagrams_during_hosts_run": (h["machine_interfaces"]["udp_in"]
                                                        + h["machine_interfaces"]["udp_out"])}
+
+
+def _busiest_second_by_peer(net: dict, out) -> dict[str, int]:
+    """{"robot": bytes, "sim": bytes}: the most WireGuard bytes any host received from one robot (one simulator)
+    in one second of the run, from `wg show all transfer` every 0.2 s (what `overlay.peer_rates` is sized from)."""
+    import subprocess
+
+    keys = {h["public_key"]: role for role, h in net["overlay"]["hosts"].items()}
+    series: dict[tuple[str, str], list[tuple[float, int]]] = {}
+    while not (out / "metrics.json").exists():
+        now = time.monotonic()
+        shown = subprocess.run(["wg", "show", "all", "transfer"], capture_output=True, text=True).stdout
+        for line in shown.splitlines():
+            iface, key, rx, _tx = line.split("\t")
+            if key in keys:
+                series.setdefault((iface, keys[key]), []).append((now, int(rx)))
+        time.sleep(0.2)
+    busiest = {"robot": 0, "sim": 0}
+    for (_iface, sender), points in series.items():
+        first = 0
+        for last in range(len(points)):
+            while points[last][0] - points[first][0] > 1.0:
+                first += 1
+            kind = "sim" if sender == "sim" else "robot"
+            busiest[kind] = max(busiest[kind], points[last][1] - points[first][1])
+    return busiest
+
+
+def overlay_limits(metrics: dict) -> dict[str, int]:
+    """The per-peer rate limits of a run on hosts of this world (`overlay.peer_rates`), by kind of sender."""
+    from dmarl_bringup import overlay
+
+    cells = int(np.asarray(metrics["truth"]).size)  # the run's grid
+    return {"robot": overlay.peer_rates(["a0"], cells)["a0"], "sim": overlay.peer_rates(["sim"], cells)["sim"]}
 
 
 FLOODS = {  # name -> (kind, rounds per second; 0: as fast as the outsider's rclpy publishes)
