@@ -146,6 +146,7 @@ def test_dds_runs_on_the_overlay_only_and_an_outsider_reaches_no_node(hosted):
     assert dropped["outsiders"].get(outsider.OUTSIDER_ADDRESS, 0) > 10_000, dropped
     assert set(dropped["outsiders"]) == {outsider.OUTSIDER_ADDRESS}, dropped  # no host of the run was dropped
     assert dropped["rate_limited"] == {} and dropped["leaked"] == 0, dropped  # nothing but WireGuard left a host
+    assert dropped["oversized"] == {}, dropped  # no node's datagram was IP-fragmented or claimed an oversized sample
     # the private keys and wireguard-go's sockets went with the run; no key is in the run's folder
     assert not (hosts.RUN_LOCKS / str(os.getpid())).exists()
     assert not list(overlay.SOCKETS.glob(f"wg{os.getpid()}[as]*.sock"))
@@ -183,6 +184,9 @@ def test_a_robot_that_floods_is_bounded_named_and_the_team_finishes(tmp_path):
     assert set(metrics["disturbed"]["rate_limited_peers"]) == {"a1"}, metrics["disturbed"]
     assert metrics["disturbed"]["rate_limited_peers"]["a1"] > 1000
     assert metrics["hosts"]["dropped"]["outsiders"] == {}
+    # the 10 MB samples' fragments were refused on the overlay, before Fast DDS allocated a sample for them
+    assert set(metrics["hosts"]["dropped"]["oversized"]) == {"a1"}, metrics["hosts"]["dropped"]
+    assert set(metrics["disturbed"]["oversized_from_peers"]) == {"a1"}
 
 
 def _follow(out: Path, domain: int, timeout: float = 120.0):

@@ -147,8 +147,18 @@ def test_the_overlay_names_a_missing_wireguard_tool(monkeypatch, tmp_path):
         overlay.check_tools()
 
 
-def test_the_overlay_guard_and_dds_profile_are_what_nft_and_an_xml_reader_take():
+def nft_ok(rules: str) -> bool:
+    """The ruleset as the kernel checks it (`nft -c`: parsed and checked, not applied), where nft may run."""
     import shutil
+
+    if not shutil.which("nft") or subprocess.run(["nft", "list", "tables"], capture_output=True).returncode != 0:
+        return True  # no nft here: the rules' text is checked above
+    checked = subprocess.run(["nft", "-c", "-f", "-"], input=rules, capture_output=True, text=True)
+    assert checked.returncode == 0, checked.stderr
+    return True
+
+
+def test_the_overlay_guard_and_dds_profile_are_what_nft_and_an_xml_reader_take():
     import xml.etree.ElementTree as ET
 
     from dmarl_bringup import overlay
@@ -158,11 +168,16 @@ def test_the_overlay_guard_and_dds_profile_are_what_nft_and_an_xml_reader_take()
     rates = overlay.peer_rates(peers, cells=50 * 50)
     assert rates == {"sim": 2_500_000, "a1": 1_250_000}
     assert overlay.peer_rates(["a0"], cells=10 * 10) == {"a0": overlay.FLOOR_RATE}
-    rules = overlay.guard_ruleset(peers, rates)
+    rules = overlay.guard_ruleset(peers, rates, "wg1a0", overlay.max_sample_bytes(50 * 50))
     assert 'ip saddr 198.18.0.11 udp dport 51820 limit rate over 1250000 bytes/second' in rules
-    if shutil.which("nft") and subprocess.run(["nft", "list", "tables"], capture_output=True).returncode == 0:
-        checked = subprocess.run(["nft", "-c", "-f", "-"], input=rules, capture_output=True, text=True)
-        assert checked.returncode == 0, checked.stderr  # -c: parsed and checked by the kernel, not applied
+    assert overlay.max_sample_bytes(50 * 50) == 128 * 1024 and overlay.max_sample_bytes(300 * 300) == 256 * 1024
+    assert 'iifname "wg1a0" ip frag-off & 0x3fff != 0 update @oversized' in rules  # no node sends an IP fragment
+    # a DATA_FRAG after an INFO_TS, little-endian, claiming 128 KiB or more: its third byte >= 2 (or its top != 0)
+    assert ("@th,64,32 0x52545053 @th,224,8 9 @th,320,8 22 @th,328,8 & 0x01 0x01 @th,592,8 >= 2 update @oversized"
+            in rules)
+    huge = overlay.guard_ruleset(peers, rates, "wg1a0", 64 * 2 ** 20)  # 64 MiB: on the top byte alone
+    assert "@th,600,8 >= 4 update" in huge and nft_ok(huge)
+    assert nft_ok(rules)
     profile = overlay.fastdds_profile(ros.FASTDDS_PROFILE_FILE.read_text(), "198.19.0.11",
                                       ["198.19.0.1", "198.19.0.11"])
     root = ET.fromstring(profile)
@@ -172,3 +187,4 @@ def test_the_overlay_guard_and_dds_profile_are_what_nft_and_an_xml_reader_take()
     assert [a.text for a in root.iterfind(".//initialPeersList/locator/udpv4/address")] == [
         "198.19.0.1", "198.19.0.11"]
     assert root.find(".//useBuiltinTransports").text == "false"
+    assert int(root.find(".//maxMessageSize").text) + 28 == overlay.WIREGUARD_MTU  # one datagram, one packet

@@ -90,11 +90,56 @@ def _in(netns: str, *command: str, stdin: str | None = None) -> str:
     return r.stdout
 
 
-def guard_ruleset(peers: dict[str, str], rates: dict[str, int]) -> str:
+WIREGUARD_MTU = 1420  # wireguard-go's default, set explicitly: what DDS's datagrams are sized to
+# The largest UDP payload in one overlay packet: DDS fragments its samples itself to this size, so no datagram of
+# the run is ever IP-fragmented on the overlay and a host drops every IP fragment that arrives there. (A flood cut
+# by a rate limit leaves partial datagrams that fill the kernel's reassembly memory for 30 s; every legitimate
+# datagram of two fragments was then lost: the team stalled for 100 steps at a time.)
+DDS_MAX_MESSAGE = WIREGUARD_MTU - 20 - 8
+RTPS_DATA_FRAG, RTPS_INFO_DST, RTPS_INFO_TS = 0x16, 0x0E, 0x09  # submessage ids; a DATA_FRAG's sampleSize is at +32
+# Where a DATA_FRAG starts in the RTPS messages Fast DDS sends, with the submessages before it: after the 20-byte
+# header, an INFO_DST of 16 and an INFO_TS of 12 bytes, either, both or neither (seen on the overlay with a packet
+# reader in a host's namespace). Each is matched with what precedes it, so no other field is taken for an id.
+DATA_FRAG_LAYOUTS = ((20, ()), (32, ((20, RTPS_INFO_TS),)), (36, ((20, RTPS_INFO_DST),)),
+                     (48, ((20, RTPS_INFO_DST), (36, RTPS_INFO_TS))))
+
+
+def max_sample_bytes(cells: int) -> int:
+    """The largest sample a node of a run on `cells` cells sends, with room to spare (a map is a byte a cell and
+    a header; a status at most 64 KiB), in whole 64 KiB: the bound on the sampleSize a fragment may claim."""
+    need = 2 * cells + 65536
+    return max(2, -(-need // 65536)) * 65536
+
+
+def oversized_rules(interface: str, max_sample: int) -> str:
+    """nftables rules that drop, on the decrypted side (`interface`), every fragment of a sample that claims to be
+    larger than `max_sample` bytes (a multiple of 64 KiB), counting its source in the set `oversized` (with the IP
+    fragments the `fragments` chain drops: no node of the run sends one on the overlay). Fast DDS
+    allocates a whole sample's buffer at its first fragment, so a peer with a key that floods fragments of 10 MB
+    samples costs a reader 10 MB each, whatever the rate limit lets through; dropped here, none is allocated."""
+    third = max_sample // 65536  # the claimed size's third byte (in the sender's byte order) from which it is over
+    rules = []
+    for at, before in DATA_FRAG_LAYOUTS:
+        sub, size = (8 + at) * 8, (8 + at + 32) * 8  # bit offsets from the UDP header (8 bytes) to the fields
+        chain = "".join(f"@th,{(8 + o) * 8},8 {sid} " for o, sid in before)
+        head = (f'    iifname "{interface}" meta l4proto udp @th,64,32 0x52545053 {chain}@th,{sub},8 {RTPS_DATA_FRAG} '
+                f'@th,{sub + 8},8 & 0x01')
+        for endian, top, third_byte in (("0x01", size + 24, size + 16), ("0x00", size, size + 8)):
+            if third <= 255:  # over 16 MiB (the top byte), or over the bound below it
+                rules.append(f"{head} {endian} @th,{top},8 != 0 update @oversized {{ ip saddr }} drop\n")
+                rules.append(f"{head} {endian} @th,{third_byte},8 >= {third} update @oversized {{ ip saddr }} drop\n")
+            else:  # a bound of 16 MiB or more: on the top byte alone, in whole 16 MiB
+                rules.append(f"{head} {endian} @th,{top},8 >= {-(-third // 256)} update @oversized {{ ip saddr }} "
+                             "drop\n")
+    return "".join(rules)
+
+
+def guard_ruleset(peers: dict[str, str], rates: dict[str, int], interface: str = "", max_sample: int = 0) -> str:
     """The nftables table that keeps a host's bridge port to WireGuard: `peers` {role: bridge address} of the
     run's other hosts, `rates` {role: bytes/s} each one's bound. Over the bound, a peer's packets are dropped and
     counted by the peer's rule; anything else that is not WireGuard from a peer is dropped and its source counted
-    in the `outsiders` sets."""
+    in the `outsiders` sets. With `interface` (the host's WireGuard interface), fragments of samples larger than
+    `max_sample` are dropped there (`oversized_rules`)."""
     limits = "".join(
         f'    iifname "{hostnet.HOST_IF}" ip saddr {addr} udp dport {WIREGUARD_PORT} '
         f'limit rate over {rates[role]} bytes/second burst {rates[role]} bytes counter drop comment "{role}"\n'
@@ -103,15 +148,21 @@ def guard_ruleset(peers: dict[str, str], rates: dict[str, int]) -> str:
             f"  set peers {{ type ipv4_addr; elements = {{ {', '.join(peers.values())} }}; }}\n"
             "  set outsiders { type ipv4_addr; size 65536; flags dynamic; counter; }\n"
             "  set outsiders6 { type ipv6_addr; size 65536; flags dynamic; counter; }\n"
+            "  set oversized { type ipv4_addr; size 256; flags dynamic; counter; }\n"
             "  chain input {\n"
             "    type filter hook input priority filter - 10; policy accept;\n"
             f"{limits}"
+            f"{oversized_rules(interface, max_sample) if interface else ''}"
             f'    iifname "{hostnet.HOST_IF}" ip saddr @peers udp sport {WIREGUARD_PORT} udp dport {WIREGUARD_PORT} '
             "accept\n"
             f'    iifname "{hostnet.HOST_IF}" update @outsiders {{ ip saddr }} drop\n'
             f'    iifname "{hostnet.HOST_IF}" update @outsiders6 {{ ip6 saddr }} drop\n'
             f'    iifname "{hostnet.HOST_IF}" counter drop comment "other"\n'
             "  }\n"
+            + (f"  chain fragments {{\n"
+               "    type filter hook prerouting priority raw; policy accept;\n"
+               f'    iifname "{interface}" ip frag-off & 0x3fff != 0 update @oversized {{ ip saddr }} drop\n'
+               "  }\n" if interface else "") +
             "  chain output {\n"
             "    type filter hook output priority filter - 10; policy accept;\n"
             f'    oifname "{hostnet.HOST_IF}" ip daddr @peers udp sport {WIREGUARD_PORT} udp dport {WIREGUARD_PORT} '
@@ -130,6 +181,7 @@ def fastdds_profile(base: str, own: str, discovery_peers: Iterable[str]) -> str:
         "  <transport_descriptors>\n"
         "    <transport_descriptor><transport_id>overlay</transport_id><type>UDPv4</type>\n"
         f"      <interfaceWhiteList><address>{escape(own)}</address></interfaceWhiteList>\n"
+        f"      <maxMessageSize>{DDS_MAX_MESSAGE}</maxMessageSize>\n"
         "    </transport_descriptor>\n"
         "  </transport_descriptors>\n"
         '  <participant profile_name="dmarl_overlay" is_default_profile="true">\n'
@@ -190,6 +242,7 @@ class Overlay:
             _in(h.netns, "env", "WG_I_PREFER_BUGGY_USERSPACE_TO_POLISHED_KMOD=1", "GOMAXPROCS=1", "wireguard-go",
                 h.interface)
             _in(h.netns, "wg", "set", h.interface, "private-key", str(key), "listen-port", str(WIREGUARD_PORT))
+            _in(h.netns, "ip", "link", "set", h.interface, "mtu", str(WIREGUARD_MTU))
             _in(h.netns, "ip", "addr", "add", f"{h.address}/24", "dev", h.interface)
             _in(h.netns, "ip", "link", "set", h.interface, "up")
             _in(h.netns, "ip", "route", "replace", "224.0.0.0/4", "dev", h.interface)  # DDS's multicast: not eth0
@@ -199,7 +252,8 @@ class Overlay:
                     _in(h.netns, "wg", "set", h.interface, "peer", public[other], "endpoint",
                         f"{o.bridge_address}:{WIREGUARD_PORT}", "allowed-ips", f"{o.address}/32")
             peers = {other: o.bridge_address for other, o in self.hosts.items() if other != role}
-            _in(h.netns, "nft", "-f", "-", stdin=guard_ruleset(peers, peer_rates(peers, self.cells)))
+            _in(h.netns, "nft", "-f", "-", stdin=guard_ruleset(peers, peer_rates(peers, self.cells), h.interface,
+                                                           max_sample_bytes(self.cells)))
         return self
 
     def profile(self, role: str, base: str) -> str:
@@ -223,9 +277,11 @@ class Overlay:
 
     def dropped(self) -> dict:
         """What the hosts' guards dropped: {"outsiders": {source address: packets, over every host},
-        "rate_limited": {peer role: packets over its bound, over every host}, "leaked": packets a host tried to
+        "rate_limited": {peer role: packets over its bound, over every host}, "oversized": {peer role: fragments
+        of samples over the run's bound (`oversized_rules`)}, "leaked": packets a host tried to
         send on the bridge that were not WireGuard, "other": packets with no IP source}."""
         outsiders: dict[str, int] = {}
+        oversized: dict[str, int] = {}  # by overlay address
         limited: dict[str, int] = {}
         leaked = other = 0
         for h in self.hosts.values():
@@ -235,10 +291,11 @@ class Overlay:
                 continue  # a host already gone
             for item in table:
                 if "set" in item:
+                    into = oversized if item["set"].get("name") == "oversized" else outsiders
                     for elem in item["set"].get("elem", []):
                         e = elem.get("elem", {}) if isinstance(elem, dict) else {}
                         if "val" in e:
-                            outsiders[e["val"]] = outsiders.get(e["val"], 0) + e.get("counter", {}).get("packets", 0)
+                            into[e["val"]] = into.get(e["val"], 0) + e.get("counter", {}).get("packets", 0)
                 elif "rule" in item:
                     rule = item["rule"]
                     packets = sum(x.get("counter", {}).get("packets", 0) for x in rule.get("expr", [])
@@ -250,7 +307,9 @@ class Overlay:
                         other += packets
                     elif comment in self.hosts and packets:
                         limited[comment] = limited.get(comment, 0) + packets
+        role_of = {h.address: role for role, h in self.hosts.items()}
         return {"outsiders": {a: n for a, n in sorted(outsiders.items()) if n}, "rate_limited": limited,
+                "oversized": {role_of.get(a, a): n for a, n in sorted(oversized.items()) if n},
                 "leaked": leaked, "other": other}
 
     def remove(self) -> None:

@@ -61,7 +61,7 @@ def disturbances(metrics: dict, agents: dict[int, dict]) -> dict[str, Any]:
     range (on hosts), actions that came late or
     not at all, a run-time parameter someone changed, partners' maps that did not come in time, agents absent for
     a while, a second publisher on an action topic, a process that died before the end, a peer host whose traffic
-    went over its rate limit (on hosts).
+    went over its rate limit or that sent fragments of samples larger than any node sends (on hosts).
     A disturbed run is reported as such (`dmarl launch` exits 6), never as a clean one."""
     deployed = metrics["deployed"]
     found: dict[str, Any] = {
@@ -82,6 +82,7 @@ def disturbances(metrics: dict, agents: dict[int, dict]) -> dict[str, Any]:
         "died": metrics["launch"]["died"],
         "unreachable_hosts": metrics.get("hosts", {}).get("unreachable", {}),
         "rate_limited_peers": metrics.get("hosts", {}).get("dropped", {}).get("rate_limited", {}),
+        "oversized_from_peers": metrics.get("hosts", {}).get("dropped", {}).get("oversized", {}),
         "parameter_changes": {name: changes for name, changes in
                               [("sim", deployed.get("parameter_changes", [])),
                                *((f"agent_{k}", a.get("parameter_changes", [])) for k, a in sorted(agents.items()))]
