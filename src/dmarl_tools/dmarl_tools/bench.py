@@ -394,11 +394,14 @@ def _busiest_second_by_peer(net: dict, out) -> dict[str, int]:
     in one second of the run, from `wg show all transfer` every 0.2 s (what `overlay.peer_rates` is sized from)."""
     import subprocess
 
+    from dmarl_msgs_py import ros
+
     keys = {h["public_key"]: role for role, h in net["overlay"]["hosts"].items()}
     series: dict[tuple[str, str], list[tuple[float, int]]] = {}
     while not (out / "metrics.json").exists():
         now = time.monotonic()
-        shown = subprocess.run(["wg", "show", "all", "transfer"], capture_output=True, text=True).stdout
+        shown = subprocess.run(["wg", "show", "all", "transfer"], capture_output=True, text=True,
+                               env=ros.loopback_environment()).stdout
         for line in shown.splitlines():
             iface, key, rx, _tx = line.split("\t")
             if key in keys:
