@@ -144,7 +144,7 @@ def table(results: list[dict[str, Any]], labels: list[str] | None = None, markdo
         lines = ["| " + " | ".join([*TABLE_COLUMNS[:-1], "robustness"]) + " |", "|" + " --- |" * len(TABLE_COLUMNS)]
         lines += ["| " + " | ".join([label, *table_cells(r, "–")]) + " |" for label, r in zip(labels, results)]
         return "\n".join(lines)
-    widths = (22, 12, 8, 7, 5, 8, 7, 6)
+    widths = (max(22, *(len(label) for label in labels)), 12, 8, 7, 5, 8, 7, 6)  # the longest name fits
     head = " ".join(f"{c:<{w}}" if i == 0 else f"{c:>{w}}" for i, (c, w) in enumerate(zip(TABLE_COLUMNS, widths)))
     lines = [head, "-" * len(head)]
     for label, r in zip(labels, results):
