@@ -138,6 +138,24 @@ def test_the_strongest_rule_is_the_shipped_models_rules_as_a_policy_of_its_own(t
     assert "strongest-rule:" in capsys.readouterr().out
 
 
+def test_each_ablation_of_the_strongest_rule_takes_out_its_part_alone():
+    from dataclasses import asdict
+
+    from dmarl_train.named_policies import make_policy
+    from dmarl_train.teacher import STRONGEST_RULE_ABLATIONS
+
+    full, _ = make_policy("strongest-rule")
+    parts = {"ghost_steps", "mate_windows", "random_ties", "target", "comm_period"}
+    for name in STRONGEST_RULE_ABLATIONS:
+        ablated, _ = make_policy(name)
+        before = {**asdict(full.rules), **asdict(full.teacher)}
+        after = {**asdict(ablated.rules), **asdict(ablated.teacher)}
+        changed = {k for k in before if before[k] != after[k]}
+        assert len(changed) == 1 and changed <= parts, (name, changed)  # one part out, the rest as it was
+    with pytest.raises(ValueError, match="strongest-rule-no-ghosts"):  # the names are listed for a wrong one
+        make_policy("strongest-rule-no-such-part")
+
+
 def test_eval_and_compare_take_the_worlds_radio_and_sensing_range(tmp_path, capsys):
     out = tmp_path / "r.json"
     assert main(["eval", "--policy", "case5_mates", "--comm-range", "2.5", "--family", "rooms", "--agents", "6",

@@ -13,7 +13,7 @@ from dmarl_core.maps import MapFileError
 from dmarl_msgs_py.exit_codes import ExitCode
 from dmarl_sim.evaluation import evaluate, public, table
 from dmarl_sim.testmaps import EVAL_SETS, TESTSET_SIZE, eval_set_maps, load_map_dir, load_testset, make_testset
-from dmarl_train.named_policies import POLICY_NAMES
+from dmarl_train.named_policies import ABLATION_NAMES, POLICY_NAMES
 from dmarl_train.train_config import TrainConfig
 
 from .config_args import add_config_arguments, config_from_args
@@ -58,7 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("eval", help="evaluate a policy (baseline name or model folder) on the test maps")
     ev.add_argument("--policy", required=True,
-                    help=f"a baseline ({', '.join(POLICY_NAMES)}), a model folder or a shipped model's name")
+                    help=f"a baseline ({', '.join(POLICY_NAMES)}), an ablation of strongest-rule "
+                    f"({', '.join(ABLATION_NAMES)}), a model folder or a shipped model's name")
     ev.add_argument("--maps", type=_positive_int, default=TESTSET_SIZE, help="use the first N test maps")
     ev.add_argument("--maps-dir", type=Path, default=None, help="evaluate on every map_server YAML in DIR")
     ev.add_argument("--family", "--eval-set", dest="family", choices=tuple(EVAL_SETS), default=None,

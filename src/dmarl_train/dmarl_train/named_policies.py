@@ -10,14 +10,15 @@ from dmarl_agent.policy import load_policy
 from dmarl_core.config import EnvConfig
 from dmarl_sim.baselines import BASELINES, Baseline
 
-from .teacher import STRONGEST_RULE, strongest_rule
+from .teacher import STRONGEST_RULE, STRONGEST_RULE_ABLATIONS, strongest_rule, strongest_rule_ablation
 
-POLICY_NAMES = (*BASELINES, STRONGEST_RULE)  # what --policy takes besides a model
+POLICY_NAMES = (*BASELINES, STRONGEST_RULE)  # what --policy takes besides a model (and the ablations below)
+ABLATION_NAMES = tuple(STRONGEST_RULE_ABLATIONS)  # strongest-rule with one part out
 
 
 def native_config(name: str) -> EnvConfig:
     """The world a baseline (the paper's) or a model folder (its checkpoint's) runs in, without loading weights."""
-    if name in POLICY_NAMES:
+    if name in POLICY_NAMES or name in ABLATION_NAMES:
         return EnvConfig()
     try:
         folder = resolve_model(name)
@@ -33,6 +34,9 @@ def make_policy(name: str, seed: int = 0, tie_break: str = "random", env_cfg: En
     if name == STRONGEST_RULE:
         cfg = env_cfg or EnvConfig()
         return strongest_rule(cfg, seed), cfg
+    if name in ABLATION_NAMES:
+        cfg = env_cfg or EnvConfig()
+        return strongest_rule_ablation(name, cfg, seed), cfg
     try:
         folder = resolve_model(name)
     except CheckpointError:
@@ -40,5 +44,5 @@ def make_policy(name: str, seed: int = 0, tie_break: str = "random", env_cfg: En
     if folder.is_dir():
         policy = load_policy(folder, env_cfg, seed=seed)
         return policy, env_cfg or policy.cfg
-    raise ValueError(f"--policy {name!r} is neither a baseline ({', '.join(POLICY_NAMES)}) nor a model folder or "
-                     "shipped model's name")
+    raise ValueError(f"--policy {name!r} is neither a baseline ({', '.join(POLICY_NAMES)}), an ablation of "
+                     f"{STRONGEST_RULE} ({', '.join(ABLATION_NAMES)}) nor a model folder or shipped model's name")

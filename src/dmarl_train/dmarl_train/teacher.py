@@ -5,7 +5,7 @@ range). It is the trainer's, never the deployed agent's; `TeacherPolicy` runs it
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -73,3 +73,25 @@ def strongest_rule(cfg: EnvConfig, seed: int = 0) -> TeacherPolicy:
     candidate every step (the warm start's teacher) and comm when a teammate arrives in range. No learning: every
     learned model is judged against it."""
     return TeacherPolicy(Teacher("utility", 0), cfg, name=STRONGEST_RULE, seed=seed, rules=STRONGEST_RULES)
+
+
+# strongest-rule with one of its parts taken out, each by name (`dmarl compare --policy strongest-rule --with
+# NAME` measures what that part is worth): {name: (the teacher, the candidate rules, what is taken out)}
+STRONGEST_RULE_ABLATIONS: dict[str, tuple[Teacher, CandidateRules, str]] = {
+    f"{STRONGEST_RULE}-no-ghosts": (Teacher("utility", 0), replace(STRONGEST_RULES, ghost_steps=0),
+                                    "no ghosts of the teammates that left range"),
+    f"{STRONGEST_RULE}-no-windows": (Teacher("utility", 0), replace(STRONGEST_RULES, mate_windows=False),
+                                     "the teammates' sensing windows not counted as known"),
+    f"{STRONGEST_RULE}-no-random-ties": (Teacher("utility", 0), replace(STRONGEST_RULES, random_ties=False),
+                                         "ties broken by the lowest index"),
+    f"{STRONGEST_RULE}-minpos-target": (Teacher("minpos", 0), STRONGEST_RULES,
+                                        "MinPos's pick among the candidates instead of the utility candidate"),
+    f"{STRONGEST_RULE}-periodic-comm": (Teacher("utility", COMM_PHASES), STRONGEST_RULES,
+                                        f"comm every {COMM_PHASES} steps with a teammate in range, not on arrival"),
+}
+
+
+def strongest_rule_ablation(name: str, cfg: EnvConfig, seed: int = 0) -> TeacherPolicy:
+    """`strongest-rule` with the part `name` names taken out (STRONGEST_RULE_ABLATIONS)."""
+    teacher, rules, _what = STRONGEST_RULE_ABLATIONS[name]
+    return TeacherPolicy(teacher, cfg, name=name, seed=seed, rules=rules)
