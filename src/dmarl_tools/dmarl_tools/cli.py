@@ -151,8 +151,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="with --map-seed: the map generated as this evaluation set's (rooms, dense, ...)")
     la.add_argument("--hosts", action="store_true",
                     help="every node on a network host of its own (a network namespace per robot and one for the "
-                         "simulator, on a bridge of the run's own; needs root, ip and nft), the radio range "
-                         "enforced by nftables rules; docs/deployment.md, 'One host per robot'")
+                         "simulator, on a bridge of the run's own; needs root, ip, nft, wireguard-go and wg), every "
+                         "DDS packet over a WireGuard overlay between the run's hosts, the radio range enforced by "
+                         "nftables rules; docs/deployment.md, 'One host per robot'")
     rt_l = la.add_argument_group("the real-time world (--realtime): robots, lidar, SLAM, nav2 and radio stand-ins; "
                                  "agents on the goal interface")
     rt_l.add_argument("--realtime", action="store_true",
@@ -227,7 +228,9 @@ def build_parser() -> argparse.ArgumentParser:
     bl2.add_argument("--policy", type=Path, default=Path("models/case4"))
     bl2.add_argument("--steps", type=_positive_int, default=300)
     bl2.add_argument("--hosts", action="store_true", help="the same run on one network host per robot too "
-                     "(dmarl launch --hosts: root, ip, nft): its steps/s, bytes per step and the radio rules' cost")
+                     "(dmarl launch --hosts: root, ip, nft, wireguard-go, wg): the bare bridge against the "
+                     "overlay (medians of 3 each), an outsider on the bridge, a compromised robot, each peer's "
+                     "busiest second beside its rate limit, and the radio rules' cost")
 
     bm = bsub.add_parser("map", help="loading a SLAM-style map_server map of SIDE x SIDE pixels: seconds, peak "
                          "memory against a process that only imports the loader")
