@@ -58,10 +58,10 @@ def _results_lost(out: Path, n: int, procs: dict[str, subprocess.Popen], status:
 def disturbances(metrics: dict, agents: dict[int, dict]) -> dict[str, Any]:
     """What disturbed a finished run, by kind ({} for a clean run): messages the simulator or an agent rejected,
     two different messages for one role and step (an action, an observation, a map), maps from robots out of radio
-    range (on hosts), actions that came late or
-    not at all, a run-time parameter someone changed, partners' maps that did not come in time, agents absent for
-    a while, a second publisher on an action topic, a process that died before the end, a peer host whose traffic
-    went over its rate limit or that sent fragments of samples larger than any node sends (on hosts).
+    range (on hosts), actions that came late or not at all, a run-time parameter someone changed, partners' maps
+    that did not come in time, agents absent for a while, a second publisher on an action topic, a process that
+    died before the end, a peer host whose traffic went over its rate limit or that sent fragments of samples
+    larger than any node sends (on hosts).
     A disturbed run is reported as such (`dmarl launch` exits 6), never as a clean one."""
     deployed = metrics["deployed"]
     found: dict[str, Any] = {
