@@ -109,7 +109,7 @@ def launcher_alive(run_id: int) -> bool:
     return False
 
 
-def _remove_namespaces(names: Iterable[str]) -> None:
+def remove_namespaces(names: Iterable[str]) -> None:
     """Kill every process inside each namespace, then delete it (its veth ends and rules go with it)."""
     me = os.getpid()
     for name in names:
@@ -128,7 +128,7 @@ def remove_stale(report: Callable[[str], None] = lambda _line: None) -> list[str
     stale = [n for n in namespaces() if (m := NAMESPACE_RE.match(n)) and not launcher_alive(int(m.group(1)))]
     if stale:
         report(f"removing what a stopped run left: namespaces {', '.join(stale)} and the processes inside")
-        _remove_namespaces(stale)
+        remove_namespaces(stale)
         for run_id in {m.group(1) for n in stale if (m := NAMESPACE_RE.match(n))}:
             (RUN_LOCKS / f"{run_id}.lock").unlink(missing_ok=True)
     return stale
@@ -202,7 +202,7 @@ class HostNetwork:
             _ip("netns", "exec", name, "sh", "-c", f"echo 1 > /proc/sys/net/ipv6/conf/{conf}/disable_ipv6")
 
     def remove(self) -> None:
-        _remove_namespaces(reversed(self.created))
+        remove_namespaces(reversed(self.created))
         self.created = []
         if self._lock is not None:  # the namespaces are gone: the lock goes last
             (RUN_LOCKS / f"{self.run_id}.lock").unlink(missing_ok=True)

@@ -55,7 +55,7 @@ _TOOL_ENV = ros.loopback_environment()  # no DDS process, but every child gets t
 
 def peer_rates(roles: Iterable[str], cells: int) -> dict[str, int]:
     """{role: bytes/s} the bound on what a host accepts from each of `roles` in a run on a grid of `cells` cells."""
-    return {r: max(FLOOR_RATE, PEER_BYTES_PER_CELL[_role_kind(r)] * cells) for r in roles}
+    return {r: max(FLOOR_RATE, PEER_BYTES_PER_CELL[role_kind(r)] * cells) for r in roles}
 
 
 def overlay_address(host: hostnet.Host) -> str:
@@ -196,7 +196,8 @@ def fastdds_profile(base: str, own: str, discovery_peers: Iterable[str]) -> str:
         + participant + base[at:]
 
 
-def _role_kind(role: str) -> str:
+def role_kind(role: str) -> str:
+    """"sim" for the simulator's host, "robot" for a robot's: what a peer's rate limit is sized by."""
     return "sim" if role == hostnet.SIM else "robot"
 
 

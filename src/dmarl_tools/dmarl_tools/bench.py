@@ -320,7 +320,7 @@ def _bench_hosts(policy, steps: int, tmp, loopback: dict, repeats: int = 3) -> d
                 flood = subprocess.Popen(["ip", "netns", "exec", net["hosts"]["a1"]["netns"], "nice", "-n", "19",
                                           sys.executable, "-m", "dmarl_tools.flood", "huge", "600", "4", "0"],
                                          stdout=subprocess.DEVNULL, env=env)
-                while not (out / "metrics.json").exists():
+                while not done.exists():
                     time.sleep(0.1)
                 flood.kill()
                 flood.wait()
@@ -394,6 +394,7 @@ def _busiest_second_by_peer(net: dict, out) -> dict[str, int]:
     in one second of the run, from `wg show all transfer` every 0.2 s (what `overlay.peer_rates` is sized from)."""
     import subprocess
 
+    from dmarl_bringup.overlay import role_kind
     from dmarl_msgs_py import ros
 
     keys = {h["public_key"]: role for role, h in net["overlay"]["hosts"].items()}
@@ -413,7 +414,7 @@ def _busiest_second_by_peer(net: dict, out) -> dict[str, int]:
         for last in range(len(points)):
             while points[last][0] - points[first][0] > 1.0:
                 first += 1
-            kind = "sim" if sender == "sim" else "robot"
+            kind = role_kind(sender)
             busiest[kind] = max(busiest[kind], points[last][1] - points[first][1])
     return busiest
 
@@ -423,7 +424,7 @@ def overlay_limits(metrics: dict) -> dict[str, int]:
     from dmarl_bringup import overlay
 
     cells = int(np.asarray(metrics["truth"]).size)  # the run's grid
-    return {"robot": overlay.peer_rates(["a0"], cells)["a0"], "sim": overlay.peer_rates(["sim"], cells)["sim"]}
+    return {overlay.role_kind(role): rate for role, rate in overlay.peer_rates(["a0", "sim"], cells).items()}
 
 
 FLOODS = {  # name -> (kind, rounds per second; 0: as fast as the outsider's rclpy publishes)

@@ -18,12 +18,13 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+from dmarl_bringup.hosts import remove_namespaces
+from dmarl_bringup.overlay import WIREGUARD_PORT
 from dmarl_msgs_py import ros
 
 OUTSIDER_ADDRESS = "198.18.0.250"
 PORT = "outsider"  # its port on the run's bridge
 DDS_PORTS = (7400, 7401, 7410, 7411, 7412, 7413, 7414, 7415)  # domain 0's discovery and user-data ports
-WIREGUARD_PORT = 51820
 _RTPS = b"RTPS\x02\x03\x01\x0f" + bytes(12) + b"\x15\x05\x00\x20" + bytes(32)  # an RTPS header and a DATA stub
 
 
@@ -104,13 +105,7 @@ def plugged_in(switch: str, bridge: str, domain: int, addresses: list[str], forg
                 sent[name] = int(out[-1]) if out and out[-1].isdigit() else None
             except subprocess.TimeoutExpired:
                 p.kill()
-        pids = subprocess.run(["ip", "netns", "pids", netns], capture_output=True, text=True, env=env).stdout.split()
-        for pid in pids:
-            try:
-                os.kill(int(pid), 9)
-            except (ProcessLookupError, ValueError):
-                pass
-        subprocess.run(["ip", "netns", "delete", netns], capture_output=True, env=env)
+        remove_namespaces([netns])  # with whatever still runs inside
 
 
 def main(argv: list[str] | None = None) -> int:
