@@ -282,8 +282,9 @@ def bench_launch(policy, steps: int = 300, hosts: bool = False) -> dict[str, Any
 
 
 def _bench_hosts(policy, steps: int, tmp, loopback: dict, repeats: int = 3) -> dict[str, Any]:
-    """The `--hosts` part of `bench_launch`: the bare bridge and the overlay `repeats` times each, alternated
-    (medians), then the overlay with an outsider (its ratio: to the overlay's median)."""
+    """The `--hosts` part of `bench_launch`: the bare bridge, the overlay and the overlay with an outsider
+    `repeats` times each, alternated (medians; `sent` and `dropped_by_source` of the first outsider run), then a
+    run sampled for each peer's busiest second and one with a compromised robot."""
     import json
     import statistics
     import subprocess
@@ -339,13 +340,14 @@ def _bench_hosts(policy, steps: int, tmp, loopback: dict, repeats: int = 3) -> d
         return metrics, seen
 
     # alternated, and the median of each: one run's steps/s on a shared 2-core machine varies by up to 1.5 x
-    bares, overs = [], []
+    bares, overs, attacks = [], [], []
     for r in range(repeats):
         bares.append(hosted(f"bare{r}", overlay=False)[0])
         overs.append(hosted(f"overlay{r}", overlay=True)[0])
+        attacks.append(hosted(f"outsider{r}", overlay=True, attack="outsider"))
     over = overs[0]
+    attacked, sent = attacks[0]
     _, busiest = hosted("overlay_sampled", overlay=True, sample=True)
-    attacked, sent = hosted("outsider", overlay=True, attack="outsider")
     compromised, _ = hosted("compromised", overlay=True, attack="compromised")
 
     def wire(m: dict) -> dict:
@@ -360,7 +362,7 @@ def _bench_hosts(policy, steps: int, tmp, loopback: dict, repeats: int = 3) -> d
         return {**{k: statistics.median(w[k] for w in each) for k in each[0]},
                 "steps_per_s_each": [w["steps_per_s"] for w in each]}
 
-    b, o, a = median_of(bares), median_of(overs), wire(attacked)
+    b, o, a = median_of(bares), median_of(overs), median_of([m for m, _sent in attacks])
     h = over["hosts"]
     return {"hosts_steps_per_s": o["steps_per_s"], "hosts_wire_bytes_per_step": o["wire_bytes_per_step"],
             "hosts_packets_per_step": o["packets_per_step"], "overlay": o,
@@ -369,10 +371,10 @@ def _bench_hosts(policy, steps: int, tmp, loopback: dict, repeats: int = 3) -> d
             "overlay_bytes_per_step_ratio": round(o["wire_bytes_per_step"] / b["wire_bytes_per_step"], 2),
             "hosts_same_run": all(m["trajectories_yx"] == loopback["trajectories_yx"] for m in bares + overs),
             "outsider": {**a, "steps_per_s_ratio": round(a["steps_per_s"] / o["steps_per_s"], 2),
-                         "same_run_step_for_step": attacked["trajectories_yx"] == over["trajectories_yx"]
-                         and attacked["per_map"] == over["per_map"],
+                         "same_run_step_for_step": all(m["trajectories_yx"] == over["trajectories_yx"]
+                                                       and m["per_map"] == over["per_map"] for m, _sent in attacks),
                          "sent": sent, "dropped_by_source": attacked["hosts"]["dropped"]["outsiders"],
-                         "disturbed": attacked["disturbed"]},
+                         "disturbed": [m["disturbed"] for m, _sent in attacks]},
             "compromised_robot": {**wire(compromised), "n_steps": compromised["per_map"][0]["n_steps"],
                                   "alone_n_steps": over["per_map"][0]["n_steps"],
                                   "success": compromised["per_map"][0]["success"],
