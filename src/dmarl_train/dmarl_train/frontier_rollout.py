@@ -18,7 +18,7 @@ from dmarl_agent.frontier import (
     choice_mask,
 )
 from dmarl_agent.frontier_layout import STAY_CHOICE
-from dmarl_agent.policy import Draws, FrontierView, act_frontier
+from dmarl_agent.policy import Draws, FrontierView, act_frontier, carry_out, frontier_options
 from dmarl_core.actions import COMM
 from dmarl_core.observation import BatchObs
 from dmarl_sim.batch_env import BatchEnv
@@ -49,6 +49,7 @@ class FrontierRollout:
     counts: np.ndarray  # (3,) moves, stays, comms of the live worlds
     grid_size: int
     team: tuple[torch.Tensor, ...] = ()  # team critic: state (T+1, B, 2, H, W), cells, targets (T+1, B, N, 2)
+    labels: torch.Tensor | None = None  # (T, B, N) the oracle's choice in each state (DAgger), None: not labelled
 
     def critic_inputs(self, steps: slice) -> tuple[torch.Tensor, ...]:
         """(feats, context, valid, world[, state, positions, targets]) of the given steps, flattened over (step,
@@ -93,13 +94,17 @@ def merge_rollouts(parts: list[FrontierRollout]) -> FrontierRollout:
     return FrontierRollout(cat("feats", True), cat("context", True), cat("masks", True), cat("world", True),
                            cat("choices", False), cat("logp", False), cat("rewards", False), cat("alive", False),
                            cat("terminal", False), np.concatenate([p.episode for p in parts]),
-                           np.sum([p.counts for p in parts], axis=0), parts[0].grid_size, team)
+                           np.sum([p.counts for p in parts], axis=0), parts[0].grid_size, team,
+                           None if parts[0].labels is None else cat("labels", False))
 
 
 def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: torch.Generator,
-            teacher: bool, shard: Shard | None = None) -> FrontierRollout:
+            teacher: bool, shard: Shard | None = None, dagger_beta: float | None = None) -> FrontierRollout:
     """Roll the worlds of `cases` out with the actor (or the teacher). `shard`: these are worlds [first, first +
-    count) of an iteration of `total` (a rollout worker's part); the draws are made for all and cut to them."""
+    count) of an iteration of `total` (a rollout worker's part); the draws are made for all and cut to them.
+    `dagger_beta` (DAgger): every state is labelled with the oracle's choice (`dagger_labels`, comm by the
+    teacher's rule), and each agent row carries out the label with probability beta, else the actor's greedy
+    choice."""
     B, N, T = env.num_worlds, env.num_agents, env.cfg.horizon
     shard = shard or Shard.whole(B)
     env.reset(maps=[c.grid for c in cases], starts=[c.starts for c in cases])
@@ -115,11 +120,20 @@ def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: to
                 store.append(torch.from_numpy(x.copy()))
 
     rule = Teacher(tc.frontier.teacher_target, tc.frontier.teacher_comm_period)
+    oracle = Teacher(tc.frontier.dagger_labels, tc.frontier.teacher_comm_period)
+    labels: list[torch.Tensor] = []
 
     def decide(obs: BatchObs, _t: int) -> np.ndarray:
-        u = shard.rows(torch.rand(shard.total * N, 2, generator=gen, dtype=torch.float64), N).numpy()
+        u = shard.rows(torch.rand(shard.total * N, 2 if dagger_beta is None else 3, generator=gen,
+                                  dtype=torch.float64), N).numpy()
         view, draws = FrontierView.of_batch(obs), Draws(u[:, 0], u[:, 1])
-        if teacher:
+        if dagger_beta is not None:
+            options = frontier_options(actor, memory, view, Draws(None, u[:, 1]), env.cfg.comm_cells)
+            label = oracle.choices(options.candidates, memory, options.comm_allowed, (env.state(), env.pos))
+            own = options.log_probs.argmax(-1).numpy()
+            d = carry_out(options, np.where(u[:, 2] < dagger_beta, label, own), memory, view, draws)
+            labels.append(torch.from_numpy(label).view(B, N))
+        elif teacher:
             d = rule.act(actor, memory, view, draws, env.cfg.comm_cells)
         else:
             d = act_frontier(actor, memory, view, draws, env.cfg.comm_cells)
@@ -154,7 +168,8 @@ def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: to
     return FrontierRollout(torch.stack(feats), torch.stack(context), torch.stack(masks), torch.stack(world),
                            torch.stack(choices), torch.stack(logp),
                            torch.stack(rewards).float(), torch.stack(alive), torch.stack(terminal), episode,
-                           rollout.counts.copy(), env.height, tuple(torch.stack(x) for x in team if x))
+                           rollout.counts.copy(), env.height, tuple(torch.stack(x) for x in team if x),
+                           torch.stack(labels) if labels else None)
 
 
 def agent_samples(r: FrontierRollout, adv: torch.Tensor, k: int) -> AgentSamples:
@@ -172,15 +187,16 @@ def agent_samples(r: FrontierRollout, adv: torch.Tensor, k: int) -> AgentSamples
 
 
 def collect_shard(cache: dict, tc: TrainConfig, cfg, weights: dict, gen_state: torch.Tensor, cases, shard: Shard,
-                  teacher: bool) -> FrontierRollout:
+                  teacher: bool, dagger_beta: float | None = None) -> FrontierRollout:
     """`collect` of one shard, in whichever process the pool runs it (`workers.ShardFn`)."""
     actor = shard_network(lambda: FrontierActor(tc.policy.hidden), weights)
-    return collect(shard_env(cache, cfg, shard.count), actor, tc, cases, shard_generator(gen_state), teacher, shard)
+    return collect(shard_env(cache, cfg, shard.count), actor, tc, cases, shard_generator(gen_state), teacher, shard,
+                   dagger_beta)
 
 
 def collect_shards(pool, tc: TrainConfig, cfg, actor: FrontierActor, cases, gen: torch.Generator,
-                   teacher: bool) -> FrontierRollout:
+                   teacher: bool, dagger_beta: float | None = None) -> FrontierRollout:
     """`collect` of an iteration's worlds in shards of `shard_worlds` on the pool's workers, merged."""
     shards = split_worlds(len(cases), tc.run.shard_worlds)
-    return merge_rollouts(pool.map(collect_shard, [(s.take(cases), s, teacher) for s in shards],
+    return merge_rollouts(pool.map(collect_shard, [(s.take(cases), s, teacher, dagger_beta) for s in shards],
                                    shared=(tc, cfg, actor.state_dict(), gen.get_state())))

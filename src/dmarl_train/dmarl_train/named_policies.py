@@ -10,9 +10,18 @@ from dmarl_agent.policy import load_policy
 from dmarl_core.config import EnvConfig
 from dmarl_sim.baselines import BASELINES, Baseline
 
-from .teacher import STRONGEST_RULE, STRONGEST_RULE_ABLATIONS, strongest_rule, strongest_rule_ablation
+from .teacher import (
+    STRONGEST_RULE,
+    STRONGEST_RULE_ABLATIONS,
+    STRONGEST_RULE_ORACLE,
+    strongest_rule,
+    strongest_rule_ablation,
+    strongest_rule_oracle,
+)
 
-POLICY_NAMES = (*BASELINES, STRONGEST_RULE)  # what --policy takes besides a model (and the ablations below)
+# what --policy takes besides a model (and the ablations below); strongest-rule-oracle is a bound, as the
+# baselines' oracles are
+POLICY_NAMES = (*BASELINES, STRONGEST_RULE, STRONGEST_RULE_ORACLE)
 ABLATION_NAMES = tuple(STRONGEST_RULE_ABLATIONS)  # strongest-rule with one part out
 
 
@@ -34,6 +43,9 @@ def make_policy(name: str, seed: int = 0, tie_break: str = "random", env_cfg: En
     if name == STRONGEST_RULE:
         cfg = env_cfg or EnvConfig()
         return strongest_rule(cfg, seed), cfg
+    if name == STRONGEST_RULE_ORACLE:
+        cfg = env_cfg or EnvConfig()
+        return strongest_rule_oracle(cfg, seed), cfg
     if name in ABLATION_NAMES:
         cfg = env_cfg or EnvConfig()
         return strongest_rule_ablation(name, cfg, seed), cfg

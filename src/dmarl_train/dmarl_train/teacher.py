@@ -14,19 +14,32 @@ from dmarl_agent.frontier_layout import COMM_CHOICE, COMM_PHASES, STAY_CHOICE, U
 from dmarl_agent.policy import Draws, FrontierDecision, FrontierPolicy, FrontierView, carry_out, frontier_options
 from dmarl_core.config import EnvConfig
 
+from .oracle import oracle_choices
 from .train_config import TeacherTarget
+
+ORACLE_TARGETS = ("oracle", "oracle-corrected")  # teachers that read the whole team's map (training only)
+Union = tuple[np.ndarray, np.ndarray]  # BatchEnv.state() (B, 2, H, W) and the agents' cells (B, N, 2)
 
 
 @dataclass(frozen=True)
 class Teacher:
     target: TeacherTarget = "minpos"
-    """'minpos' (MinPos's pick among the candidates) or 'utility' (the utility candidate)"""
+    """'minpos' (MinPos's pick among the candidates), 'utility' (the utility candidate), 'oracle' (the team-union
+    oracle's pick among the candidates, `oracle.oracle_choices`) or 'oracle-corrected' (the utility candidate
+    unless a teammate has mapped it, then the oracle's pick); both oracles need the worlds' union state"""
     comm_period: int = COMM_PHASES
     """steps of the shared clock between comm decisions (a divisor of COMM_PHASES); 0: when a teammate arrives"""
 
-    def choices(self, cand: Candidates, memory: FrontierMemory, comm_allowed: np.ndarray) -> np.ndarray:
-        """(M,) the teacher's choice per row: its target (stay where there is none), comm when due."""
-        if self.target == "utility":
+    def choices(self, cand: Candidates, memory: FrontierMemory, comm_allowed: np.ndarray,
+                union: Union | None = None) -> np.ndarray:
+        """(M,) the teacher's choice per row: its target (stay where there is none), comm when due. `union`: the
+        worlds' state and agents' cells (BatchEnv.state(), pos), which only the 'oracle' target reads."""
+        if self.target in ORACLE_TARGETS:
+            if union is None:
+                raise ValueError("the oracle teacher needs the worlds' union state")
+            rule = np.where(cand.valid[:, UTILITY_SLOT].numpy(), UTILITY_SLOT, STAY_CHOICE)
+            choices = oracle_choices(cand, *union, keep=rule if self.target == "oracle-corrected" else None)
+        elif self.target == "utility":
             choices = np.where(cand.valid[:, UTILITY_SLOT].numpy(), UTILITY_SLOT, STAY_CHOICE)
         else:
             choices = cand.minpos_choice.copy()
@@ -36,12 +49,12 @@ class Teacher:
         return choices.astype(np.int64)
 
     def act(self, actor: FrontierActor, memory: FrontierMemory, view: FrontierView, draws: Draws,
-            comm_cells: float, allow_comm: bool = True) -> FrontierDecision:
+            comm_cells: float, allow_comm: bool = True, union: Union | None = None) -> FrontierDecision:
         """The teacher's choices carried out by the planner; the decision's log-probabilities are the actor's
         (what imitation raises). A teacher holds no target: it chooses anew every step."""
         options = frontier_options(actor, memory, view, draws, comm_cells, allow_comm)
-        return carry_out(options, self.choices(options.candidates, memory, options.comm_allowed), memory, view,
-                         draws)
+        return carry_out(options, self.choices(options.candidates, memory, options.comm_allowed, union), memory,
+                         view, draws)
 
 
 class TeacherPolicy(FrontierPolicy):
@@ -59,7 +72,9 @@ class TeacherPolicy(FrontierPolicy):
                    allow_comm=policy.allow_comm, rules=policy.rules)
 
     def decide(self, view: FrontierView, draws: Draws) -> FrontierDecision:
-        return self.teacher.act(self.actor, self.memory, view, draws, self.env.cfg.comm_cells, self.allow_comm)
+        union = (self.env.state(), self.env.pos) if self.teacher.target in ORACLE_TARGETS else None
+        return self.teacher.act(self.actor, self.memory, view, draws, self.env.cfg.comm_cells, self.allow_comm,
+                                union)
 
 
 STRONGEST_RULE = "strongest-rule"
@@ -73,6 +88,16 @@ def strongest_rule(cfg: EnvConfig, seed: int = 0) -> TeacherPolicy:
     candidate every step (the warm start's teacher) and comm when a teammate arrives in range. No learning: every
     learned model is judged against it."""
     return TeacherPolicy(Teacher("utility", 0), cfg, name=STRONGEST_RULE, seed=seed, rules=STRONGEST_RULES)
+
+
+STRONGEST_RULE_ORACLE = "strongest-rule-oracle"
+
+
+def strongest_rule_oracle(cfg: EnvConfig, seed: int = 0) -> TeacherPolicy:
+    """A reference bound, never a comparable result: strongest-rule's candidates and comm, with the team-union
+    oracle's pick among the candidates (it reads the whole team's map and cells, `oracle.oracle_choices`). What
+    a decentralised actor distilled from that oracle (`frontier_learner="dagger"`) could at most reach."""
+    return TeacherPolicy(Teacher("oracle", 0), cfg, name=STRONGEST_RULE_ORACLE, seed=seed, rules=STRONGEST_RULES)
 
 
 # strongest-rule with one of its parts taken out, each by name (`dmarl compare --policy strongest-rule --with

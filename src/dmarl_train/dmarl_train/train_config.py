@@ -17,8 +17,8 @@ if TYPE_CHECKING:
     from dmarl_agent.frontier_layout import CandidateRules
 
 ActionSpace = Literal["primitive", "frontier"]
-FrontierLearner = Literal["happo", "es"]
-TeacherTarget = Literal["minpos", "utility"]
+FrontierLearner = Literal["happo", "es", "dagger"]
+TeacherTarget = Literal["minpos", "utility", "oracle", "oracle-corrected"]
 CriticKind = Literal["local", "team"]
 LayoutKind = Literal["centred", "plain"]
 
@@ -100,11 +100,26 @@ class FrontierConfig:
     imitation_iterations: int = 0
     """first iterations that imitate the teacher over the candidates (warm start) before HAPPO or ES"""
     frontier_learner: FrontierLearner = "happo"
-    """after the warm start: 'happo' (clipped sequential updates of the whole actor) or 'es' (evolution
-    strategies on the actor's preference term: whole greedy episodes scored by the reward case)"""
+    """after the warm start: 'happo' (clipped sequential updates of the whole actor), 'es' (evolution strategies on
+    the actor's preference term: whole greedy episodes scored by the reward case) or 'dagger' (the team-union
+    oracle's choice among the actor's own candidates, learned by cross-entropy on the actor's own states)"""
     teacher_target: TeacherTarget = "minpos"
-    """the target the warm start's teacher takes: 'minpos' (MinPos over the candidates) or 'utility' (the utility
-    candidate, the minpos-gain rule over every frontier cell)"""
+    """the target the warm start's teacher takes: 'minpos' (MinPos over the candidates), 'utility' (the utility
+    candidate, the minpos-gain rule over every frontier cell) or 'oracle' (the team-union oracle's pick among the
+    candidates: training only, it reads the whole team's map)"""
+    dagger_labels: TeacherTarget = "oracle"
+    """DAgger: the teacher whose choices label the actor's states: 'oracle' (the team-union oracle's pick among
+    the actor's candidates) or 'oracle-corrected' (the utility candidate unless a teammate has mapped it, then the
+    oracle's pick)"""
+    dagger_beta: float = 0.5
+    """DAgger: the share of agent rows that carry out the oracle's label in the first DAgger iteration (the rest
+    the actor's greedy choice); it falls linearly to 0 over dagger_decay iterations"""
+    dagger_decay: int = 10
+    """DAgger: iterations over which the oracle's share of the acting falls from dagger_beta to 0"""
+    dagger_buffer: int = 8
+    """DAgger: the latest iterations whose labelled samples the actor is fitted on (the aggregated data set)"""
+    dagger_epochs: int = 4
+    """DAgger: passes over the aggregated samples per iteration (minibatches of 1024)"""
     teacher_comm_period: int = 10
     """steps of the shared clock between the warm start teacher's comm decisions (a divisor of
     dmarl_agent.frontier_layout.COMM_PHASES = 10, so that the actor's clock-phase inputs can follow it); 0: when a
@@ -244,6 +259,18 @@ class TrainConfig:
         if period < 0 or (period and COMM_PHASES % period):
             raise ValueError(f"--teacher-comm-period must be 0 (on arrival) or divide {COMM_PHASES} (the actor's "
                              f"clock phases), got {period}")
+        if frontier.frontier_learner == "dagger":
+            if primitive:
+                raise ValueError("--frontier-learner dagger needs --action-space frontier")
+            if frontier.hold_steps:
+                raise ValueError("--frontier-learner dagger labels every step: --hold-steps must be 0")
+        if frontier.dagger_labels not in ("oracle", "oracle-corrected"):
+            raise ValueError(f"--dagger-labels must be oracle or oracle-corrected, got {frontier.dagger_labels!r}")
+        if not 0 <= frontier.dagger_beta <= 1:
+            raise ValueError(f"--dagger-beta must be in [0, 1], got {frontier.dagger_beta}")
+        for name in ("dagger_decay", "dagger_buffer", "dagger_epochs"):
+            if getattr(frontier, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(frontier, name)}")
         if frontier.hold_steps < 0:
             raise ValueError(f"--hold-steps must be >= 0, got {frontier.hold_steps}")
         if frontier.hold_steps and primitive:

@@ -14,22 +14,26 @@ entropy while the critic learns the teacher's returns. Without the warm start HA
 target every step, which only dithers. Everything after it is HAPPO on the reward case of `env`, or, with
 `frontier_learner="es"`, evolution strategies on the actor's linear preference term (`es_update`): each iteration
 scores antithetic perturbations by whole greedy episodes of the reward case on shared maps, so a change that only
-pays when it is kept for a whole episode (prefer the larger unknown area, every step) is credited as a whole. The
-candidates follow the run's `CandidateRules` (ghosts, random ties, teammates' windows), which the model records and
-keeps when deployed.
+pays when it is kept for a whole episode (prefer the larger unknown area, every step) is credited as a whole; or,
+with `frontier_learner="dagger"`, distillation of a privileged teacher (`dagger_iteration`): the actor acts, the
+team-union oracle labels every state it reaches with its pick among the actor's own candidates (`oracle`), and
+the actor is fitted on the latest iterations' labels. The candidates follow the run's `CandidateRules` (ghosts,
+random ties, teammates' windows), which the model records and keeps when deployed.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import asdict, dataclass
 from functools import partial
 from pathlib import Path
+from typing import cast
 
 import torch
 
-from dmarl_agent.checkpoint import save_training_state, training_tensors, write_model
+from dmarl_agent.checkpoint import load_training_state, save_training_state, training_tensors, write_model
 from dmarl_agent.frontier import (
     BLOCK,
     CANDIDATE_FEATURES,
@@ -48,7 +52,15 @@ from dmarl_sim.evaluation import evaluate
 from .es import es_update
 from .frontier_rollout import agent_samples, collect_shards
 from .happo import ValueNorm, critic_update, gae, happo_actor_updates, macro_gae
-from .imitation import IMITATION_LR, imitation_update
+from .imitation import (
+    IMITATION_LR,
+    Samples,
+    imitation_fit,
+    imitation_samples,
+    imitation_update,
+    samples_from_tensors,
+    samples_tensors,
+)
 from .run import (
     MetricsLog,
     agent_order,
@@ -65,6 +77,7 @@ from .run import (
 from .train_config import TrainConfig
 from .workers import make_pool
 
+DAGGER_MINIBATCH = 1024  # samples per DAgger minibatch
 WARM_START = "warm_start"  # the model folder, inside the run's, of the actor at the end of its warm start
 FRONTIER_LAYOUT = {"kind": "frontier", "block": BLOCK, "candidates": MAX_CANDIDATES, "features": CANDIDATE_FEATURES,
                    "context": CONTEXT_FEATURES}
@@ -111,14 +124,15 @@ class Learners:
         critic = TeamCritic(tc.policy.hidden) if tc.policy.critic == "team" else FrontierCritic(tc.policy.hidden)
         return cls(actor, critic, torch.optim.Adam(actor.parameters(), lr=tc.happo.lr, eps=1e-5),
                    torch.optim.Adam(critic.parameters(), lr=tc.happo.critic_lr, eps=1e-5),
-                   # not part of the --resume state: a run resumed inside the warm start restarts its moments
+                   # --resume restores it with DAgger (its learner); otherwise a run resumed inside the warm start
+                   # restarts its moments
                    torch.optim.Adam(actor.parameters(), lr=IMITATION_LR),
                    torch.optim.Adam([actor.preference], lr=tc.es.lr),
                    ValueNorm(1))  # one scale for every agent: teams differ in size from iteration to iteration
 
     def resumed_optim(self, tc: TrainConfig) -> torch.optim.Optimizer:
         """The actor's optimiser whose state --resume restores: the learner's after the warm start."""
-        return self.es_optim if tc.frontier.frontier_learner == "es" else self.optim
+        return {"es": self.es_optim, "dagger": self.imitation_optim}.get(tc.frontier.frontier_learner, self.optim)
 
 
 @dataclass
@@ -134,6 +148,38 @@ class Iteration:
 
     def label(self, learner: str) -> str:
         return f"{learner} N={self.team} G={self.grid}"
+
+
+def dagger_beta(tc: TrainConfig, it: int) -> float:
+    """The oracle's share of the acting in DAgger iteration `it`: dagger_beta at the first, falling linearly to 0
+    over dagger_decay iterations."""
+    k = it - tc.frontier.imitation_iterations
+    return tc.frontier.dagger_beta * max(0.0, 1.0 - k / tc.frontier.dagger_decay)
+
+
+def dagger_iteration(tc: TrainConfig, pool, learners: Learners, step: Iteration,
+                     buffer: deque[Samples]) -> tuple[dict, int, str]:
+    """One DAgger step: the worlds rolled out by the actor (the oracle acting for a share beta of the rows), every
+    state labelled with the oracle's choice, the labelled samples added to the latest dagger_buffer iterations'
+    and the actor fitted on them all (cross-entropy). The critic is not trained: DAgger has no use for it."""
+    beta = dagger_beta(tc, step.it)
+    t0 = time.perf_counter()
+    rollout = collect_shards(pool, tc, step.world, learners.actor, step.cases, step.gen, False, beta)
+    t1 = time.perf_counter()
+    buffer.append(imitation_samples(rollout))
+    merged = cast(Samples, tuple(torch.cat(part) for part in zip(*buffer)))
+    metrics = imitation_fit(learners.actor, learners.imitation_optim, merged, tc, tc.frontier.dagger_epochs,
+                            max(1, math.ceil(len(merged[3]) / DAGGER_MINIBATCH)))
+    t2 = time.perf_counter()
+    samples = int(rollout.alive.sum()) * step.team
+    labels = cast(torch.Tensor, rollout.labels)
+    alive = rollout.alive[:, :, None].expand_as(labels)
+    metrics.update(rollout.stats)
+    metrics.update({"charts/dagger_beta": beta, "charts/dagger_samples": len(merged[3]),
+                    "charts/label_agreement": float((labels == rollout.choices)[alive].float().mean()),
+                    "charts/rollout_samples_per_s": samples / (t1 - t0),
+                    "charts/update_samples_per_s": len(merged[3]) * tc.frontier.dagger_epochs / (t2 - t1)})
+    return metrics, samples, step.label("dagger") + f" steps/ep {rollout.stats['charts/episode_steps']:.0f}"
 
 
 def es_iteration(tc: TrainConfig, pool, learners: Learners, step: Iteration) -> tuple[dict, int, str]:
@@ -200,6 +246,9 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
     t_start = time.perf_counter()
     latest_eval = "-"
     env_steps = sum(iteration_env_steps(tc, i) for i in range(start_it))
+    dagger_buffer: deque[Samples] = deque(maxlen=tc.frontier.dagger_buffer)
+    if start_it and tc.frontier.frontier_learner == "dagger":  # --resume fits on the samples the run had
+        dagger_buffer.extend(samples_from_tensors(cast(tuple, load_training_state(out))[0]))
     try:
         for it in range(start_it, iterations):
             t0 = time.perf_counter()
@@ -209,7 +258,12 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
             gen = iteration_generators(tc.run.seed, it)
             step = Iteration(it, n, g, world, training_maps(tc.run.seed, it, world, tc.run.num_worlds), gen)
             env_steps += iteration_env_steps(tc, it)
-            learner = es_iteration if is_es_iteration(tc, it) else rollout_iteration
+            if is_es_iteration(tc, it):
+                learner = es_iteration
+            elif tc.frontier.frontier_learner == "dagger" and it >= tc.frontier.imitation_iterations:
+                learner = partial(dagger_iteration, buffer=dagger_buffer)
+            else:
+                learner = rollout_iteration
             metrics, samples, kind = learner(tc, pool, learners, step)
             t2 = time.perf_counter()
             metrics.update({"charts/team_size": n, "charts/grid_size": g, "charts/env_steps": env_steps,
@@ -231,8 +285,9 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
                 meta = model_meta(tc, FRONTIER_LAYOUT, it + 1, env_steps, wall, "greedy", action_space="frontier",
                                   team_sizes=tc.sizes("team_sizes"), grid_sizes=tc.sizes("grid_sizes"),
                                   critic=tc.policy.critic, **tc.candidate_rules().as_meta())
-                save_training_state(out, it, training_tensors([actor], critic, [resumed], learners.critic_optim,
-                                                              vnorm), {"wall_clock_s": wall, "config": asdict(tc)})
+                tensors = training_tensors([actor], critic, [resumed], learners.critic_optim, vnorm)
+                save_training_state(out, it, {**tensors, **samples_tensors(dagger_buffer)},
+                                    {"wall_clock_s": wall, "config": asdict(tc)})
                 write_model(out, [actor], critic, meta)
             if it + 1 == tc.frontier.imitation_iterations < iterations:  # kept beside the final weights
                 meta = model_meta(tc, FRONTIER_LAYOUT, it + 1, env_steps, wall, "greedy", action_space="frontier",
