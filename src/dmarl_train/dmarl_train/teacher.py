@@ -11,7 +11,15 @@ import numpy as np
 
 from dmarl_agent.frontier import Candidates, FrontierActor, FrontierMemory
 from dmarl_agent.frontier_layout import COMM_CHOICE, COMM_PHASES, STAY_CHOICE, UTILITY_SLOT, CandidateRules
-from dmarl_agent.policy import Draws, FrontierDecision, FrontierPolicy, FrontierView, carry_out, frontier_options
+from dmarl_agent.policy import (
+    Draws,
+    FrontierDecision,
+    FrontierPolicy,
+    FrontierView,
+    Worlds,
+    carry_out,
+    frontier_options,
+)
 from dmarl_core.config import EnvConfig
 
 from .oracle import oracle_choices
@@ -19,6 +27,15 @@ from .train_config import TeacherTarget
 
 ORACLE_TARGETS = ("oracle", "oracle-corrected")  # teachers that read the whole team's map (training only)
 Union = tuple[np.ndarray, np.ndarray]  # BatchEnv.state() (B, 2, H, W) and the agents' cells (B, N, 2)
+
+
+def union_of(env: Worlds) -> Union:
+    """The worlds' union state and agents' cells, for an oracle teacher; a clear error where `env` has none."""
+    state = getattr(env, "state", None)
+    if not callable(state):
+        raise TypeError("an oracle teacher needs worlds with the team's state (BatchEnv.state()), "
+                        f"got {type(env).__name__}")
+    return state(), env.pos
 
 
 @dataclass(frozen=True)
@@ -72,7 +89,7 @@ class TeacherPolicy(FrontierPolicy):
                    allow_comm=policy.allow_comm, rules=policy.rules)
 
     def decide(self, view: FrontierView, draws: Draws) -> FrontierDecision:
-        union = (self.env.state(), self.env.pos) if self.teacher.target in ORACLE_TARGETS else None
+        union = union_of(self.env) if self.teacher.target in ORACLE_TARGETS else None
         return self.teacher.act(self.actor, self.memory, view, draws, self.env.cfg.comm_cells, self.allow_comm,
                                 union)
 
