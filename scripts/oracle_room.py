@@ -1,0 +1,232 @@
+"""Where the room between strongest-rule and the team-union oracle lies: three measurements for docs/experiments.md
+(issue "Learning that beats every rule"), each against strongest-rule on the same maps and starts.
+
+    .venv/bin/python scripts/oracle_room.py corrected            # the oracle only corrects targets a teammate mapped
+    .venv/bin/python scripts/oracle_room.py comm --when target   # comm when a teammate's map would change a target
+    .venv/bin/python scripts/oracle_room.py comm --when news --news 50   # ... when it holds >= 50 cells I lack
+    .venv/bin/python scripts/oracle_room.py predict --weight 2 5 10 20   # learn P(mapped) from the union map
+
+`corrected` and `comm` are reference bounds that read what no deployed agent has (the team's union map, the maps
+of teammates in range); `predict` asks whether an agent's own inputs carry what the first needs: it records, on
+the trainers' validation maps, the inputs of every candidate at strongest-rule's decisions (the actor's and
+what the agent remembers) and whether the team's union map has that candidate mapped, fits a network on one part,
+reports its area under the ROC curve on the next, and runs strongest-rule with `weight` x that learned probability
+added to each candidate's utility cost on a third part (and, with --paired, on the paired maps)."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+from scipy import ndimage
+
+from dmarl_agent.frontier import Candidates, FrontierMemory
+from dmarl_agent.frontier_layout import COMM_CHOICE, DIST_SCALE, SENSE_SIDE, SIGHT_DECAY, STAY_CHOICE, UTILITY_SLOT
+from dmarl_agent.policy import Draws, FrontierDecision, FrontierView, carry_out, frontier_options
+from dmarl_core.cells import FREE, UNKNOWN
+from dmarl_core.config import EVAL_HORIZON, GAIN_WEIGHT, EnvConfig
+from dmarl_sim.evaluation import evaluate
+from dmarl_sim.testmaps import eval_set_maps
+from dmarl_tools.compare import compare, report
+from dmarl_train.named_policies import make_policy, native_config
+from dmarl_train.run import validation_maps
+from dmarl_train.teacher import STRONGEST_RULE, STRONGEST_RULES, Teacher, TeacherPolicy
+
+
+def is_frontier(maps: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """(R,) whether cells[r] [y, x] is a frontier cell (free, an unknown 8-neighbour) of maps[r] (R, H, W)."""
+    near_unknown = ndimage.maximum_filter(maps == UNKNOWN, size=(1, 3, 3), mode="constant")
+    r = np.arange(len(cells))
+    return (maps[r, cells[:, 0], cells[:, 1]] == FREE) & near_unknown[r, cells[:, 0], cells[:, 1]]
+
+
+def rule_choices(cand: Candidates, comm: np.ndarray) -> np.ndarray:
+    """strongest-rule's choices: the utility candidate (stay where there is none), comm where `comm` says."""
+    choices = np.where(cand.valid[:, UTILITY_SLOT].numpy(), UTILITY_SLOT, STAY_CHOICE).astype(np.int64)
+    choices[comm] = COMM_CHOICE
+    return choices
+
+
+class CommOracle(TeacherPolicy):
+    """strongest-rule's targets; comm decided by peeking at the maps of the teammates in range: for each pair in
+    range, both choose comm when merging their maps would make either one's target no longer a frontier cell
+    ('target'), or when one holds at least `news` known cells the other lacks ('news'). Symmetric in the pair,
+    so both sides choose comm in the same step."""
+
+    def __init__(self, cfg: EnvConfig, when: str, news: int):
+        super().__init__(Teacher("utility", 0), cfg, name=f"strongest-rule, oracle comm ({when})", seed=0,
+                         rules=STRONGEST_RULES)
+        self.when, self.news = when, news
+
+    def decide(self, view: FrontierView, draws: Draws) -> FrontierDecision:
+        options = frontier_options(self.actor, self.memory, view, draws, self.env.cfg.comm_cells, self.allow_comm)
+        cand = options.candidates
+        B, N = self.env.num_worlds, self.env.num_agents
+        maps = view.global_map.reshape(B, N, *view.global_map.shape[1:])
+        worlds, ks, js = np.nonzero(self.env.within & ~np.eye(N, dtype=bool)[None])
+        want = np.zeros((B, N), dtype=bool)
+        if len(worlds):
+            merged = np.minimum(maps[worlds, ks], maps[worlds, js])  # the cell-wise union of two maps
+            if self.when == "target":
+                target = cand.cells.numpy()[:, UTILITY_SLOT].reshape(B, N, 2)
+                has = cand.valid[:, UTILITY_SLOT].numpy().reshape(B, N)
+                pair = ((has[worlds, ks] & ~is_frontier(merged, target[worlds, ks]))
+                        | (has[worlds, js] & ~is_frontier(merged, target[worlds, js])))
+            else:
+                unknown = (merged == UNKNOWN).sum((1, 2))
+                lack = np.maximum((maps[worlds, ks] == UNKNOWN).sum((1, 2)), (maps[worlds, js] == UNKNOWN).sum((1, 2)))
+                pair = lack - unknown >= self.news
+            want[worlds[pair], ks[pair]] = True
+        choices = rule_choices(cand, options.comm_allowed & want.reshape(-1))
+        return carry_out(options, choices, self.memory, view, draws)
+
+
+def remembered(cand: Candidates, memory: FrontierMemory) -> np.ndarray:
+    """(M, K, 5) what each agent remembers about each of its candidates beyond the actor's inputs: the freshness
+    of its latest teammate sighting within 10 and within 20 cells of the candidate, steps since its last comm, its
+    clock, and how many cells it saw a teammate on in the last 30 steps."""
+    M, K = cand.valid.shape
+    cells = cand.cells.numpy()
+    fresh = []
+    for radius in (10, 20):
+        latest = ndimage.maximum_filter(memory.sighted, size=(1, 2 * radius + 1, 2 * radius + 1), mode="nearest")
+        at = latest[np.arange(M)[:, None], cells[..., 0], cells[..., 1]]
+        fresh.append(np.exp(-(memory.t[:, None] - at) / SIGHT_DECAY))
+    per_agent = np.stack([np.minimum(memory.t - memory.last_comm, 200) / 200.0, memory.t / 200.0,
+                          (memory.sighted > memory.t[:, None, None] - 30).reshape(M, -1).sum(1) / 100.0], 1)
+    return np.concatenate([np.stack(fresh, -1), np.broadcast_to(per_agent[:, None], (M, K, 3))], -1)
+
+
+def candidate_inputs(cand: Candidates, memory: FrontierMemory) -> np.ndarray:
+    """(M, K, 34) float32: each candidate's features, the agent's context, what it remembers (`remembered`)."""
+    M, K = cand.valid.shape
+    context = np.broadcast_to(cand.context.numpy()[:, None], (M, K, cand.context.shape[1]))
+    return np.concatenate([cand.features.numpy(), context, remembered(cand, memory)], -1).astype(np.float32)
+
+
+class MappedCost(TeacherPolicy):
+    """strongest-rule whose target is the candidate of least own-map utility cost (teammates in range closer,
+    path length, minus GAIN_WEIGHT x unknown cells in its window, as the utility pick) plus `weight` x the learned
+    probability that a teammate has mapped it (`net`, fitted on the union map); comm on arrival. With
+    `record=True` it records each valid candidate's inputs and whether the union map has it mapped."""
+
+    def __init__(self, cfg: EnvConfig, net: torch.nn.Module | None = None, weight: float = 0.0,
+                 record: bool = False):
+        super().__init__(Teacher("utility", 0), cfg, seed=0, rules=STRONGEST_RULES,
+                         name=f"strongest-rule + {weight:g} x learned P(mapped)")
+        self.net, self.weight, self.record = net, weight, record
+        self.rows: list[np.ndarray] = []
+
+    def decide(self, view: FrontierView, draws: Draws) -> FrontierDecision:
+        options = frontier_options(self.actor, self.memory, view, draws, self.env.cfg.comm_cells, self.allow_comm)
+        cand = options.candidates
+        valid = cand.valid.numpy()
+        choices = rule_choices(cand, options.comm_allowed & cand.arrived)
+        if self.record:
+            rows, slots = np.nonzero(valid)
+            union = self.env.state()[:, 0][rows // self.env.num_agents]
+            mapped = ~is_frontier(union, cand.cells.numpy()[rows, slots])
+            inputs = candidate_inputs(cand, self.memory)[rows, slots]
+            self.rows.append(np.concatenate([inputs, mapped[:, None]], 1).astype(np.float32))
+        elif self.net is not None and self.weight > 0:
+            with torch.no_grad():
+                p_mapped = torch.sigmoid(self.net(torch.from_numpy(candidate_inputs(cand, self.memory)))).numpy()
+            features = cand.features.numpy()
+            closer = np.round(features[..., 4] * 3)  # teammates in range closer (capped at 3): first, as the rule
+            cost = (closer * 1e6 + features[..., 0] * DIST_SCALE - GAIN_WEIGHT * features[..., 2] * SENSE_SIDE**2
+                    + self.weight * p_mapped[..., 0])
+            target = np.where(valid, cost, np.inf).argmin(1)
+            move = choices != COMM_CHOICE
+            choices[move] = np.where(valid.any(1), target, STAY_CHOICE)[move]
+        return carry_out(options, choices, self.memory, view, draws)
+
+
+def roc_auc(score: np.ndarray, label: np.ndarray) -> float:
+    """The area under the ROC curve (the Mann-Whitney statistic; ties broken by order)."""
+    rank = np.empty(len(score))
+    rank[np.argsort(score, kind="stable")] = np.arange(1, len(score) + 1)
+    pos = label > 0.5
+    return float((rank[pos].sum() - pos.sum() * (pos.sum() + 1) / 2) / (pos.sum() * (~pos).sum()))
+
+
+def fit_mapped(data: np.ndarray, hidden: int = 64, epochs: int = 6, seed: int = 0) -> torch.nn.Module:
+    """A two-layer network from a candidate's inputs (data[:, :-1], standardised inside) to the logit of
+    P(mapped) (data[:, -1]), by binary cross-entropy."""
+    torch.manual_seed(seed)
+    x, y = torch.from_numpy(data[:, :-1]), torch.from_numpy(data[:, -1])
+    mean, std = x.mean(0), x.std(0) + 1e-6
+
+    class Standardise(torch.nn.Module):
+        def forward(self, v: torch.Tensor) -> torch.Tensor:
+            return (v - mean) / std
+
+    net = torch.nn.Sequential(Standardise(), torch.nn.Linear(x.shape[1], hidden), torch.nn.ReLU(),
+                              torch.nn.Linear(hidden, hidden), torch.nn.ReLU(), torch.nn.Linear(hidden, 1))
+    optim = torch.optim.Adam(net.parameters(), 1e-3)
+    for _epoch in range(epochs):
+        order = torch.randperm(len(x))
+        for i in range(0, len(x), 1024):
+            batch = order[i : i + 1024]
+            loss = torch.nn.functional.binary_cross_entropy_with_logits(net(x[batch]).squeeze(1), y[batch])
+            optim.zero_grad()
+            loss.backward()
+            optim.step()
+    return net
+
+
+def predict(cfg: EnvConfig, maps: int, weights: list[float], paired: bool) -> None:
+    """Fit P(mapped) on `maps` validation maps, its AUC on the next `maps`, then the cost policy at each weight
+    against strongest-rule on the `maps` validation maps after those (and, with `paired`, the paired maps)."""
+    cases = validation_maps(cfg, 3 * maps)
+    halves = []
+    for part in (cases[:maps], cases[maps : 2 * maps]):
+        recorder = MappedCost(cfg, record=True)
+        evaluate(recorder, cfg, part, record=None)
+        halves.append(np.concatenate(recorder.rows))
+    fit, test = halves
+    net = fit_mapped(fit)
+    with torch.no_grad():
+        p = torch.sigmoid(net(torch.from_numpy(test[:, :-1]))).numpy()[:, 0]
+    calls = p > 0.5
+    print(f"P(mapped) fitted on {len(fit)} candidates ({maps} validation maps), tested on {len(test)} (the next "
+          f"{maps}); mapped: {fit[:, -1].mean():.3f} / {test[:, -1].mean():.3f}; AUC {roc_auc(p, test[:, -1]):.3f}; "
+          f"'mapped' called on {calls.mean():.3f}, right on {test[calls, -1].mean():.2f} of them")
+    for weight in weights:
+        sets = [("validation maps", cases[2 * maps :])]
+        if paired:
+            sets.append(("paired maps", eval_set_maps("paired", 100, cfg)))
+        for name, part in sets:
+            reference, _ = make_policy(STRONGEST_RULE, 0, "random", cfg)
+            print(f"weight {weight:g}, {name}:")
+            print(report(compare(MappedCost(cfg, net, weight), reference, cfg, part)))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("what", choices=("corrected", "comm", "predict"), help="the measurement")
+    parser.add_argument("--when", choices=("target", "news"), default="target", help="comm: the oracle's rule")
+    parser.add_argument("--news", type=int, default=50, help="comm --when news: cells a teammate holds that I lack")
+    parser.add_argument("--maps", type=int, default=100,
+                        help="paired maps (corrected, comm), or validation maps per part (predict)")
+    parser.add_argument("--weight", type=float, nargs="*", default=[5.0],
+                        help="predict: the cost of a certainly mapped candidate, cells of path (one run each)")
+    parser.add_argument("--paired", action="store_true", help="predict: the cost policy on the paired maps too")
+    args = parser.parse_args()
+    if args.maps < 1 or args.news < 1:
+        parser.error("--maps and --news must be >= 1")
+    reference, cfg = make_policy(STRONGEST_RULE, 0, "random", native_config(STRONGEST_RULE))
+    cfg = cfg.replace(horizon=EVAL_HORIZON)
+    if args.what == "predict":
+        predict(cfg, args.maps, args.weight, args.paired)
+        return
+    if args.what == "corrected":
+        policy: TeacherPolicy = TeacherPolicy(Teacher("oracle-corrected", 0), cfg, seed=0, rules=STRONGEST_RULES,
+                                              name="strongest-rule, oracle-corrected targets")
+    else:
+        policy = CommOracle(cfg, args.when, args.news)
+    print(report(compare(policy, reference, cfg, eval_set_maps("paired", args.maps, cfg))))
+
+
+if __name__ == "__main__":
+    main()
