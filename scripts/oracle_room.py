@@ -4,6 +4,7 @@
     .venv/bin/python scripts/oracle_room.py corrected            # the oracle only corrects targets a teammate mapped
     .venv/bin/python scripts/oracle_room.py comm --when target   # comm when a teammate's map would change a target
     .venv/bin/python scripts/oracle_room.py comm --when news --news 50   # ... when it holds >= 50 cells I lack
+    .venv/bin/python scripts/oracle_room.py rendezvous --reach 30  # walk to a teammate that mapped my target
     .venv/bin/python scripts/oracle_room.py predict --weight 2 5 10 20   # learn P(mapped) from the union map
 
 `corrected` and `comm` are reference bounds that read what no deployed agent has (the team's union map, the maps
@@ -24,7 +25,7 @@ from scipy import ndimage
 from dmarl_agent.frontier import Candidates, FrontierMemory
 from dmarl_agent.frontier_layout import COMM_CHOICE, DIST_SCALE, SENSE_SIDE, SIGHT_DECAY, STAY_CHOICE, UTILITY_SLOT
 from dmarl_agent.policy import Draws, FrontierDecision, FrontierView, carry_out, frontier_options
-from dmarl_core.cells import FREE, UNKNOWN
+from dmarl_core.cells import FREE, OCCUPIED, UNKNOWN
 from dmarl_core.config import EVAL_HORIZON, GAIN_WEIGHT, EnvConfig
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import eval_set_maps
@@ -80,6 +81,65 @@ class CommOracle(TeacherPolicy):
             want[worlds[pair], ks[pair]] = True
         choices = rule_choices(cand, options.comm_allowed & want.reshape(-1))
         return carry_out(options, choices, self.memory, view, draws)
+
+
+class RendezvousOracle(TeacherPolicy):
+    """strongest-rule, except that an agent whose target a teammate out of range has already mapped (the union
+    map says so) walks towards that teammate (its true cell; the nearest such teammate within `reach` cells,
+    over the agent's free and unknown cells) until the two are in range, where comm on arrival brings the map.
+    What moving for information could at most be worth, timed by an oracle: the room a learned rendezvous has."""
+
+    def __init__(self, cfg: EnvConfig, reach: float):
+        super().__init__(Teacher("utility", 0), cfg, seed=0, rules=STRONGEST_RULES,
+                         name=f"strongest-rule, oracle rendezvous within {reach:g} cells")
+        self.reach = reach
+
+    def decide(self, view: FrontierView, draws: Draws) -> FrontierDecision:
+        from dmarl_agent.frontier import choices_to_actions
+        from dmarl_agent.frontier_scan import wavefront
+        from dmarl_core.actions import ACTION_DELTAS, NUM_MOVES
+
+        options = frontier_options(self.actor, self.memory, view, draws, self.env.cfg.comm_cells, self.allow_comm)
+        cand = options.candidates
+        choices = rule_choices(cand, options.comm_allowed & cand.arrived)
+        N = self.env.num_agents
+        H, W = view.global_map.shape[1:]
+        rows = np.flatnonzero(choices == UTILITY_SLOT)
+        target = cand.cells.numpy()[rows, UTILITY_SLOT]
+        union = self.env.state()[:, 0]
+        rows, target = rows[~is_frontier(union[rows // N], target)], target[~is_frontier(union[rows // N], target)]
+        goal = np.full((len(rows), 2), -1)
+        for i, (row, cell) in enumerate(zip(rows, target)):
+            b, k = divmod(int(row), N)
+            best = self.reach
+            for j in range(N):
+                if j == k or self.env.within[b, k, j]:
+                    continue
+                merged = np.minimum(view.global_map[row], view.global_map[b * N + j])[None]
+                gap = float(np.abs(self.env.pos[b, j] - self.env.pos[b, k]).max())
+                if gap <= best and not is_frontier(merged, cell[None])[0]:
+                    best, goal[i] = gap, self.env.pos[b, j]
+        walk = goal[:, 0] >= 0
+        rows, goal = rows[walk], goal[walk]
+        actions = choices_to_actions(cand, choices, view.position, view.action_mask,
+                                     self.memory.collided(view.position), draws.move)
+        if rows.size:
+            at_goal = np.zeros((len(rows), H, W), dtype=bool)
+            at_goal[np.arange(len(rows)), goal[:, 0], goal[:, 1]] = True
+            passable = np.ascontiguousarray(view.global_map[rows] != OCCUPIED)  # free or unknown on its own map
+            to_goal = wavefront(passable, at_goal)
+            for i, row in enumerate(rows):
+                y, x = view.position[row]
+                allowed = np.flatnonzero(np.asarray(view.action_mask[row, :NUM_MOVES]).astype(bool))
+                if allowed.size == 0:
+                    continue
+                ny = np.clip(y + ACTION_DELTAS[allowed, 0], 0, H - 1)
+                nx = np.clip(x + ACTION_DELTAS[allowed, 1], 0, W - 1)
+                actions[row] = allowed[to_goal[i, ny, nx].argmin()]
+        self.memory.remember(actions, view.position,
+                             (view.global_map == UNKNOWN).reshape(len(view.position), -1).sum(1))
+        log_prob = options.log_probs.gather(1, torch.from_numpy(choices)[:, None]).squeeze(1)
+        return FrontierDecision(actions, choices, cand, options.mask, log_prob)
 
 
 def remembered(cand: Candidates, memory: FrontierMemory) -> np.ndarray:
@@ -204,7 +264,10 @@ def predict(cfg: EnvConfig, maps: int, weights: list[float], paired: bool) -> No
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=("corrected", "comm", "predict"), help="the measurement")
+    parser.add_argument("what", choices=("corrected", "comm", "rendezvous", "predict"), help="the measurement")
+    parser.add_argument("--reach", type=float, default=30.0,
+                        help="rendezvous: how far (cells, Chebyshev) an agent walks to a teammate that mapped its "
+                        "target")
     parser.add_argument("--when", choices=("target", "news"), default="target", help="comm: the oracle's rule")
     parser.add_argument("--news", type=int, default=50, help="comm --when news: cells a teammate holds that I lack")
     parser.add_argument("--maps", type=int, default=100,
@@ -223,6 +286,8 @@ def main() -> None:
     if args.what == "corrected":
         policy: TeacherPolicy = TeacherPolicy(Teacher("oracle-corrected", 0), cfg, seed=0, rules=STRONGEST_RULES,
                                               name="strongest-rule, oracle-corrected targets")
+    elif args.what == "rendezvous":
+        policy = RendezvousOracle(cfg, args.reach)
     else:
         policy = CommOracle(cfg, args.when, args.news)
     print(report(compare(policy, reference, cfg, eval_set_maps("paired", args.maps, cfg))))
