@@ -62,7 +62,11 @@ class CommOracle(TeacherPolicy):
 
     def decide(self, view: FrontierView, draws: Draws) -> FrontierDecision:
         options = frontier_options(self.actor, self.memory, view, draws, self.env.cfg.comm_cells, self.allow_comm)
-        cand = options.candidates
+        choices = rule_choices(options.candidates, options.comm_allowed & self.comm_wanted(view, options.candidates))
+        return carry_out(options, choices, self.memory, view, draws)
+
+    def comm_wanted(self, view: FrontierView, cand: Candidates) -> np.ndarray:
+        """(M,) bool: the oracle would have the agent communicate now."""
         B, N = self.env.num_worlds, self.env.num_agents
         maps = view.global_map.reshape(B, N, *view.global_map.shape[1:])
         worlds, ks, js = np.nonzero(self.env.within & ~np.eye(N, dtype=bool)[None])
@@ -79,20 +83,21 @@ class CommOracle(TeacherPolicy):
                 lack = np.maximum((maps[worlds, ks] == UNKNOWN).sum((1, 2)), (maps[worlds, js] == UNKNOWN).sum((1, 2)))
                 pair = lack - unknown >= self.news
             want[worlds[pair], ks[pair]] = True
-        choices = rule_choices(cand, options.comm_allowed & want.reshape(-1))
-        return carry_out(options, choices, self.memory, view, draws)
+        return want.reshape(-1)
 
 
 class RendezvousOracle(TeacherPolicy):
     """strongest-rule, except that an agent whose target a teammate out of range has already mapped (the union
     map says so) walks towards that teammate (its true cell; the nearest such teammate within `reach` cells,
-    over the agent's free and unknown cells) until the two are in range, where comm on arrival brings the map.
-    What moving for information could at most be worth, timed by an oracle: the room a learned rendezvous has."""
+    over the agent's free and unknown cells) until the two are in range, where comm on arrival (or `comm`'s
+    oracle) brings the map. What moving for information could at most be worth, timed by an oracle: the room a
+    learned rendezvous has."""
 
-    def __init__(self, cfg: EnvConfig, reach: float):
+    def __init__(self, cfg: EnvConfig, reach: float, comm: CommOracle | None = None):
         super().__init__(Teacher("utility", 0), cfg, seed=0, rules=STRONGEST_RULES,
-                         name=f"strongest-rule, oracle rendezvous within {reach:g} cells")
-        self.reach = reach
+                         name=f"strongest-rule, oracle rendezvous within {reach:g} cells"
+                              + (f", oracle comm ({comm.when})" if comm else ""))
+        self.reach, self.comm = reach, comm
 
     def decide(self, view: FrontierView, draws: Draws) -> FrontierDecision:
         from dmarl_agent.frontier import choices_to_actions
@@ -101,7 +106,10 @@ class RendezvousOracle(TeacherPolicy):
 
         options = frontier_options(self.actor, self.memory, view, draws, self.env.cfg.comm_cells, self.allow_comm)
         cand = options.candidates
-        choices = rule_choices(cand, options.comm_allowed & cand.arrived)
+        if self.comm is not None:
+            self.comm.env = self.env
+        wanted = cand.arrived if self.comm is None else self.comm.comm_wanted(view, cand)
+        choices = rule_choices(cand, options.comm_allowed & wanted)
         N = self.env.num_agents
         H, W = view.global_map.shape[1:]
         rows = np.flatnonzero(choices == UTILITY_SLOT)
@@ -268,6 +276,8 @@ def main() -> None:
     parser.add_argument("--reach", type=float, default=30.0,
                         help="rendezvous: how far (cells, Chebyshev) an agent walks to a teammate that mapped its "
                         "target")
+    parser.add_argument("--oracle-comm", action="store_true",
+                        help="rendezvous: comm by the oracle of `comm` (--when, --news) instead of on arrival")
     parser.add_argument("--when", choices=("target", "news"), default="target", help="comm: the oracle's rule")
     parser.add_argument("--news", type=int, default=50, help="comm --when news: cells a teammate holds that I lack")
     parser.add_argument("--maps", type=int, default=100,
@@ -287,7 +297,7 @@ def main() -> None:
         policy: TeacherPolicy = TeacherPolicy(Teacher("oracle-corrected", 0), cfg, seed=0, rules=STRONGEST_RULES,
                                               name="strongest-rule, oracle-corrected targets")
     elif args.what == "rendezvous":
-        policy = RendezvousOracle(cfg, args.reach)
+        policy = RendezvousOracle(cfg, args.reach, CommOracle(cfg, args.when, args.news) if args.oracle_comm else None)
     else:
         policy = CommOracle(cfg, args.when, args.news)
     print(report(compare(policy, reference, cfg, eval_set_maps("paired", args.maps, cfg))))
