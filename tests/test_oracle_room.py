@@ -1,0 +1,39 @@
+"""The oracles of `scripts/oracle_room.py` (where the room between strongest-rule and the team-union oracle lies)
+run against strongest-rule on real maps and report a paired comparison; an oracle teacher says what it lacks."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dmarl_train.teacher import union_of
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("args", [
+    ["rendezvous", "--reach", "15", "--oracle-comm", "--when", "news", "--news", "20"],
+    ["comm", "--when", "target"],
+])
+def test_an_oracle_of_the_room_runs_against_strongest_rule(args):
+    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "oracle_room.py"), *args, "--maps", "2"],
+                         capture_output=True, text=True, timeout=240)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "2 maps, 4 agents, 50 x 50" in out.stdout and "strongest-rule: " in out.stdout
+    assert "ratio " in out.stdout and "maps better / equal / worse" in out.stdout
+
+
+def test_bad_measurement_settings_are_named():
+    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "oracle_room.py"), "corrected", "--maps", "0"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "--maps and --news must be >= 1" in out.stderr
+
+
+def test_an_oracle_teacher_in_worlds_without_the_teams_state_says_so():
+    class Robots:  # what a deployed agent has: cells, no team map
+        pos = np.zeros((1, 2, 2), dtype=np.int64)
+
+    with pytest.raises(TypeError, match="an oracle teacher needs worlds with the team's state"):
+        union_of(Robots())  # type: ignore[arg-type]
