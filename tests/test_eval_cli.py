@@ -145,7 +145,7 @@ def test_each_ablation_of_the_strongest_rule_takes_out_its_part_alone():
     from dmarl_train.teacher import STRONGEST_RULE_ABLATIONS
 
     full, _ = make_policy("strongest-rule")
-    parts = {"ghost_steps", "mate_windows", "random_ties", "target", "comm_period"}
+    parts = {"ghost_steps", "mate_windows", "random_ties", "target", "comm_period", "hold_steps"}
     for name in STRONGEST_RULE_ABLATIONS:
         ablated, _ = make_policy(name)
         before = {**asdict(full.rules), **asdict(full.teacher)}
@@ -154,6 +154,34 @@ def test_each_ablation_of_the_strongest_rule_takes_out_its_part_alone():
         assert len(changed) == 1 and changed <= parts, (name, changed)  # one part out, the rest as it was
     with pytest.raises(ValueError, match="strongest-rule-no-ghosts"):  # the names are listed for a wrong one
         make_policy("strongest-rule-no-such-part")
+
+
+def test_strongest_rule_held_keeps_its_targets_as_the_models_do_and_strongest_rule_never():
+    """strongest-rule-held holds the utility target (HOLD_CHOICE) as case5_mates does (its hold_steps); the rule
+    itself chooses anew every step. On a real test map, a hundred steps of each."""
+    from dmarl_agent.frontier_layout import HOLD_CHOICE, CandidateRules
+    from dmarl_agent.model_folder import read_config, resolve_model
+    from dmarl_agent.policy import FrontierView
+    from dmarl_sim.batch_env import BatchEnv
+    from dmarl_sim.testmaps import load_testset
+    from dmarl_train.named_policies import make_policy
+
+    case = load_testset(limit=1)[0]
+    held_steps = CandidateRules.from_meta(read_config(resolve_model("case5_mates"))).hold_steps
+    for name, expect_holds in (("strongest-rule-held", True), ("strongest-rule", False)):
+        policy, cfg = make_policy(name)
+        assert policy.rules.hold_steps == (held_steps if expect_holds else 0)
+        env = BatchEnv(cfg, 1, autoreset=False)
+        obs = env.reset(maps=[case.grid], starts=[case.starts])
+        policy.reset(env)
+        holds = 0
+        for _ in range(100):
+            decision = policy.decide(FrontierView.of_batch(obs), policy.draws())
+            holds += int((decision.choices == HOLD_CHOICE).sum())
+            obs, _r, terminated, _t, _info = env.step(decision.actions.reshape(1, -1))
+            if terminated.all():
+                break
+        assert (holds > 0) == expect_holds, (name, holds)
 
 
 def test_eval_and_compare_take_the_worlds_radio_and_sensing_range(tmp_path, capsys):

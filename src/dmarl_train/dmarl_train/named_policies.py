@@ -22,7 +22,7 @@ from .teacher import (
 # what --policy takes besides a model (and the ablations below); strongest-rule-oracle is a bound, as the
 # baselines' oracles are
 POLICY_NAMES = (*BASELINES, STRONGEST_RULE, STRONGEST_RULE_ORACLE)
-ABLATION_NAMES = tuple(STRONGEST_RULE_ABLATIONS)  # strongest-rule with one part out
+ABLATION_NAMES = tuple(STRONGEST_RULE_ABLATIONS)  # strongest-rule with one part out (or the held targets in)
 
 
 def native_config(name: str) -> EnvConfig:

@@ -19,6 +19,7 @@ from dmarl_agent.policy import (
     Worlds,
     carry_out,
     frontier_options,
+    hold_or_choose,
 )
 from dmarl_core.config import EnvConfig
 
@@ -89,14 +90,23 @@ class TeacherPolicy(FrontierPolicy):
                    allow_comm=policy.allow_comm, rules=policy.rules)
 
     def decide(self, view: FrontierView, draws: Draws) -> FrontierDecision:
+        """The teacher's choices; with `rules.hold_steps` > 0 a chosen target is held as a model's is
+        (`hold_or_choose`; only here: a teacher that labels a warm start chooses anew every step)."""
         union = union_of(self.env) if self.teacher.target in ORACLE_TARGETS else None
-        return self.teacher.act(self.actor, self.memory, view, draws, self.env.cfg.comm_cells, self.allow_comm,
-                                union)
+        if self.rules.hold_steps == 0:
+            return self.teacher.act(self.actor, self.memory, view, draws, self.env.cfg.comm_cells,
+                                    self.allow_comm, union)
+        options = frontier_options(self.actor, self.memory, view, draws, self.env.cfg.comm_cells, self.allow_comm)
+        choices = self.teacher.choices(options.candidates, self.memory, options.comm_allowed, union)
+        choices = hold_or_choose(options.candidates, self.memory, view.position, choices, self.rules.hold_steps)
+        return carry_out(options, choices, self.memory, view, draws)
 
 
 STRONGEST_RULE = "strongest-rule"
 # every rule the learned frontier models build on (case5_mates' recipe), together
+# (the models' held targets are a variant, `strongest-rule-held`: they help in some worlds and cost in others)
 STRONGEST_RULES = CandidateRules(ghost_steps=20, random_ties=True, mate_windows=True)
+HELD_TARGET_STEPS = 8  # how long case5_mates holds a target (its recipe's hold_steps)
 
 
 def strongest_rule(cfg: EnvConfig, seed: int = 0) -> TeacherPolicy:
@@ -117,8 +127,9 @@ def strongest_rule_oracle(cfg: EnvConfig, seed: int = 0) -> TeacherPolicy:
     return TeacherPolicy(Teacher("oracle", 0), cfg, name=STRONGEST_RULE_ORACLE, seed=seed, rules=STRONGEST_RULES)
 
 
-# strongest-rule with one of its parts taken out, each by name (`dmarl compare --policy strongest-rule --with
-# NAME` measures what that part is worth): {name: (the teacher, the candidate rules, what is taken out)}
+# strongest-rule with one of its parts taken out (or, `-held`, the models' held targets added), each by name
+# (`dmarl compare --policy strongest-rule --with NAME` measures what that part is worth):
+# {name: (the teacher, the candidate rules, what is changed)}
 STRONGEST_RULE_ABLATIONS: dict[str, tuple[Teacher, CandidateRules, str]] = {
     f"{STRONGEST_RULE}-no-ghosts": (Teacher("utility", 0), replace(STRONGEST_RULES, ghost_steps=0),
                                     "no ghosts of the teammates that left range"),
@@ -128,12 +139,14 @@ STRONGEST_RULE_ABLATIONS: dict[str, tuple[Teacher, CandidateRules, str]] = {
                                          "ties broken by the lowest index"),
     f"{STRONGEST_RULE}-minpos-target": (Teacher("minpos", 0), STRONGEST_RULES,
                                         "MinPos's pick among the candidates instead of the utility candidate"),
+    f"{STRONGEST_RULE}-held": (Teacher("utility", 0), replace(STRONGEST_RULES, hold_steps=HELD_TARGET_STEPS),
+                               f"the models' held targets added: a target kept up to {HELD_TARGET_STEPS} steps"),
     f"{STRONGEST_RULE}-periodic-comm": (Teacher("utility", COMM_PHASES), STRONGEST_RULES,
                                         f"comm every {COMM_PHASES} steps with a teammate in range, not on arrival"),
 }
 
 
 def strongest_rule_ablation(name: str, cfg: EnvConfig, seed: int = 0) -> TeacherPolicy:
-    """`strongest-rule` with the part `name` names taken out (STRONGEST_RULE_ABLATIONS)."""
+    """`strongest-rule` with the part `name` names taken out or added (STRONGEST_RULE_ABLATIONS)."""
     teacher, rules, _what = STRONGEST_RULE_ABLATIONS[name]
     return TeacherPolicy(teacher, cfg, name=name, seed=seed, rules=rules)
