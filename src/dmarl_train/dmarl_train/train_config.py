@@ -105,8 +105,9 @@ class FrontierConfig:
     oracle's choice among the actor's own candidates, learned by cross-entropy on the actor's own states)"""
     teacher_target: TeacherTarget = "minpos"
     """the target the warm start's teacher takes: 'minpos' (MinPos over the candidates), 'utility' (the utility
-    candidate, the minpos-gain rule over every frontier cell) or 'oracle' (the team-union oracle's pick among the
-    candidates: training only, it reads the whole team's map)"""
+    candidate, the minpos-gain rule over every frontier cell), 'oracle' (the team-union oracle's pick among the
+    candidates) or 'oracle-corrected' (the utility candidate unless a teammate has mapped it, then the oracle's
+    pick): both oracles for training only, they read the whole team's map"""
     dagger_labels: TeacherTarget = "oracle"
     """DAgger: the teacher whose choices label the actor's states: 'oracle' (the team-union oracle's pick among
     the actor's candidates) or 'oracle-corrected' (the utility candidate unless a teammate has mapped it, then the
