@@ -51,7 +51,7 @@ class Teacher:
     def choices(self, cand: Candidates, memory: FrontierMemory, comm_allowed: np.ndarray,
                 union: Union | None = None) -> np.ndarray:
         """(M,) the teacher's choice per row: its target (stay where there is none), comm when due. `union`: the
-        worlds' state and agents' cells (BatchEnv.state(), pos), which only the 'oracle' target reads."""
+        worlds' state and agents' cells (BatchEnv.state(), pos), which only the oracle targets read."""
         if self.target in ORACLE_TARGETS:
             if union is None:
                 raise ValueError("the oracle teacher needs the worlds' union state")
@@ -93,12 +93,10 @@ class TeacherPolicy(FrontierPolicy):
         """The teacher's choices; with `rules.hold_steps` > 0 a chosen target is held as a model's is
         (`hold_or_choose`; only here: a teacher that labels a warm start chooses anew every step)."""
         union = union_of(self.env) if self.teacher.target in ORACLE_TARGETS else None
-        if self.rules.hold_steps == 0:
-            return self.teacher.act(self.actor, self.memory, view, draws, self.env.cfg.comm_cells,
-                                    self.allow_comm, union)
         options = frontier_options(self.actor, self.memory, view, draws, self.env.cfg.comm_cells, self.allow_comm)
         choices = self.teacher.choices(options.candidates, self.memory, options.comm_allowed, union)
-        choices = hold_or_choose(options.candidates, self.memory, view.position, choices, self.rules.hold_steps)
+        if self.rules.hold_steps:
+            choices = hold_or_choose(options.candidates, self.memory, view.position, choices, self.rules.hold_steps)
         return carry_out(options, choices, self.memory, view, draws)
 
 
