@@ -1,4 +1,4 @@
-"""Where the room between strongest-rule and the team-union oracle lies: three measurements for docs/experiments.md
+"""Where the room between strongest-rule and the team-union oracle lies: four measurements for docs/experiments.md
 (issue "Learning that beats every rule"), each against strongest-rule on the same maps and starts.
 
     .venv/bin/python scripts/oracle_room.py corrected            # the oracle only corrects targets a teammate mapped
@@ -7,7 +7,7 @@
     .venv/bin/python scripts/oracle_room.py rendezvous --reach 30  # walk to a teammate that mapped my target
     .venv/bin/python scripts/oracle_room.py predict --weight 2 5 10 20   # learn P(mapped) from the union map
 
-`corrected` and `comm` are reference bounds that read what no deployed agent has (the team's union map, the maps
+`corrected`, `comm` and `rendezvous` are reference bounds that read what no deployed agent has (the union map, maps
 of teammates in range); `predict` asks whether an agent's own inputs carry what the first needs: it records, on
 the trainers' validation maps, the inputs of every candidate at strongest-rule's decisions (the actor's and
 what the agent remembers) and whether the team's union map has that candidate mapped, fits a network on one part,
