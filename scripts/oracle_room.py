@@ -25,8 +25,9 @@ from scipy import ndimage
 from dmarl_agent.frontier import Candidates, FrontierMemory
 from dmarl_agent.frontier_layout import COMM_CHOICE, DIST_SCALE, SENSE_SIDE, SIGHT_DECAY, STAY_CHOICE, UTILITY_SLOT
 from dmarl_agent.policy import Draws, FrontierDecision, FrontierView, carry_out, frontier_options
-from dmarl_core.cells import FREE, OCCUPIED, UNKNOWN
+from dmarl_core.cells import OCCUPIED, UNKNOWN
 from dmarl_core.config import EVAL_HORIZON, GAIN_WEIGHT, EnvConfig
+from dmarl_sim.baselines import frontier_cells
 from dmarl_sim.evaluation import evaluate
 from dmarl_sim.testmaps import eval_set_maps
 from dmarl_tools.compare import compare, report
@@ -37,9 +38,7 @@ from dmarl_train.teacher import STRONGEST_RULE, STRONGEST_RULES, Teacher, Teache
 
 def is_frontier(maps: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """(R,) whether cells[r] [y, x] is a frontier cell (free, an unknown 8-neighbour) of maps[r] (R, H, W)."""
-    near_unknown = ndimage.maximum_filter(maps == UNKNOWN, size=(1, 3, 3), mode="constant")
-    r = np.arange(len(cells))
-    return (maps[r, cells[:, 0], cells[:, 1]] == FREE) & near_unknown[r, cells[:, 0], cells[:, 1]]
+    return frontier_cells(maps)[np.arange(len(cells)), cells[:, 0], cells[:, 1]]
 
 
 def rule_choices(cand: Candidates, comm: np.ndarray) -> np.ndarray:
@@ -115,7 +114,8 @@ class RendezvousOracle(TeacherPolicy):
         rows = np.flatnonzero(choices == UTILITY_SLOT)
         target = cand.cells.numpy()[rows, UTILITY_SLOT]
         union = self.env.state()[:, 0]
-        rows, target = rows[~is_frontier(union[rows // N], target)], target[~is_frontier(union[rows // N], target)]
+        mapped = ~is_frontier(union[rows // N], target)
+        rows, target = rows[mapped], target[mapped]
         goal = np.full((len(rows), 2), -1)
         for i, (row, cell) in enumerate(zip(rows, target)):
             b, k = divmod(int(row), N)

@@ -84,8 +84,9 @@ class GridGraph:
 
 
 def frontier_cells(grid: np.ndarray) -> np.ndarray:
-    """Bool (H, W): known free cells with an unknown 8-neighbour."""
-    unknown_near = ndimage.binary_dilation(grid == UNKNOWN, structure=np.ones((3, 3), dtype=bool))
+    """Bool (..., H, W): known free cells with an unknown 8-neighbour, of one map (H, W) or of a stack of them."""
+    structure = np.ones((1,) * (grid.ndim - 2) + (3, 3), dtype=bool)  # neighbours within each map only
+    unknown_near = ndimage.binary_dilation(grid == UNKNOWN, structure=structure)
     return (grid == FREE) & unknown_near
 
 

@@ -14,14 +14,13 @@ know). The labels are the trainer's only: no deployed agent sees the union map.
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
 
 from dmarl_agent.frontier import Candidates
 from dmarl_agent.frontier_layout import SENSE_SIDE, STAY_CHOICE
 from dmarl_agent.frontier_scan import wavefront
 from dmarl_core.cells import FREE, UNKNOWN
 from dmarl_core.config import GAIN_WEIGHT
-from dmarl_sim.baselines import unknown_in_window
+from dmarl_sim.baselines import frontier_cells, unknown_in_window
 
 _RANK = 1e6  # one teammate closer outweighs any path length
 
@@ -36,7 +35,7 @@ def oracle_choices(cand: Candidates, state: np.ndarray, position: np.ndarray,
     M = B * N
     union = state[:, 0]
     free, unknown = union == FREE, union == UNKNOWN
-    frontier = free & ndimage.maximum_filter(unknown, size=(1, 3, 3), mode="constant")
+    frontier = frontier_cells(union)
     gain = unknown_in_window(unknown, SENSE_SIDE).astype(np.float64)
     H, W = union.shape[1:]
     rows = np.arange(M)

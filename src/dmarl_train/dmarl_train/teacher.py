@@ -67,12 +67,16 @@ class Teacher:
         return choices.astype(np.int64)
 
     def act(self, actor: FrontierActor, memory: FrontierMemory, view: FrontierView, draws: Draws,
-            comm_cells: float, allow_comm: bool = True, union: Union | None = None) -> FrontierDecision:
+            comm_cells: float, allow_comm: bool = True, union: Union | None = None,
+            hold_steps: int = 0) -> FrontierDecision:
         """The teacher's choices carried out by the planner; the decision's log-probabilities are the actor's
-        (what imitation raises). A teacher holds no target: it chooses anew every step."""
+        (what imitation raises). A teacher labelling a warm start holds no target (it chooses anew every step);
+        `hold_steps` > 0 holds a chosen target as a model does (`hold_or_choose`: strongest-rule-held)."""
         options = frontier_options(actor, memory, view, draws, comm_cells, allow_comm)
-        return carry_out(options, self.choices(options.candidates, memory, options.comm_allowed, union), memory,
-                         view, draws)
+        choices = self.choices(options.candidates, memory, options.comm_allowed, union)
+        if hold_steps:
+            choices = hold_or_choose(options.candidates, memory, view.position, choices, hold_steps)
+        return carry_out(options, choices, memory, view, draws)
 
 
 class TeacherPolicy(FrontierPolicy):
@@ -93,11 +97,8 @@ class TeacherPolicy(FrontierPolicy):
         """The teacher's choices; with `rules.hold_steps` > 0 a chosen target is held as a model's is
         (`hold_or_choose`; only here: a teacher that labels a warm start chooses anew every step)."""
         union = union_of(self.env) if self.teacher.target in ORACLE_TARGETS else None
-        options = frontier_options(self.actor, self.memory, view, draws, self.env.cfg.comm_cells, self.allow_comm)
-        choices = self.teacher.choices(options.candidates, self.memory, options.comm_allowed, union)
-        if self.rules.hold_steps:
-            choices = hold_or_choose(options.candidates, self.memory, view.position, choices, self.rules.hold_steps)
-        return carry_out(options, choices, self.memory, view, draws)
+        return self.teacher.act(self.actor, self.memory, view, draws, self.env.cfg.comm_cells, self.allow_comm,
+                                union, self.rules.hold_steps)
 
 
 STRONGEST_RULE = "strongest-rule"
