@@ -12,7 +12,11 @@ of teammates in range); `predict` asks whether an agent's own inputs carry what 
 the trainers' validation maps, the inputs of every candidate at strongest-rule's decisions (the actor's and
 what the agent remembers) and whether the team's union map has that candidate mapped, fits a network on one part,
 reports its area under the ROC curve on the next, and runs strongest-rule with `weight` x that learned probability
-added to each candidate's utility cost on a third part (and, with --paired, on the paired maps)."""
+added to each candidate's utility cost on a third part (and, with --paired, on the --family maps).
+
+Each runs in strongest-rule's world on the paired maps unless told otherwise: `--family` (an evaluation set of
+`dmarl compare`), `--agents`, `--grid-size`, `--comm-range`, `--detection-range` and `--horizon` give another,
+as they do to `dmarl compare` (`predict` then records and fits on that world's validation maps)."""
 
 from __future__ import annotations
 
@@ -29,7 +33,8 @@ from dmarl_core.cells import OCCUPIED, UNKNOWN
 from dmarl_core.config import EVAL_HORIZON, GAIN_WEIGHT, EnvConfig
 from dmarl_sim.baselines import frontier_cells
 from dmarl_sim.evaluation import evaluate
-from dmarl_sim.testmaps import eval_set_maps
+from dmarl_sim.testmaps import EVAL_SETS, eval_set_maps
+from dmarl_tools.cli import add_world_arguments, world_overrides
 from dmarl_tools.compare import compare, report
 from dmarl_train.named_policies import make_policy, native_config
 from dmarl_train.run import validation_maps
@@ -243,9 +248,10 @@ def fit_mapped(data: np.ndarray, hidden: int = 64, epochs: int = 6, seed: int = 
     return net
 
 
-def predict(cfg: EnvConfig, maps: int, weights: list[float], paired: bool) -> None:
-    """Fit P(mapped) on `maps` validation maps, its AUC on the next `maps`, then the cost policy at each weight
-    against strongest-rule on the `maps` validation maps after those (and, with `paired`, the paired maps)."""
+def predict(cfg: EnvConfig, maps: int, weights: list[float], family: str | None) -> None:
+    """Fit P(mapped) on `maps` validation maps of `cfg`'s world, its AUC on the next `maps`, then the cost policy
+    at each weight against strongest-rule on the `maps` validation maps after those (and on 100 maps of the
+    evaluation set `family` where given)."""
     cases = validation_maps(cfg, 3 * maps)
     halves = []
     for part in (cases[:maps], cases[maps : 2 * maps]):
@@ -262,8 +268,8 @@ def predict(cfg: EnvConfig, maps: int, weights: list[float], paired: bool) -> No
           f"'mapped' called on {calls.mean():.3f}, right on {test[calls, -1].mean():.2f} of them")
     for weight in weights:
         sets = [("validation maps", cases[2 * maps :])]
-        if paired:
-            sets.append(("paired maps", eval_set_maps("paired", 100, cfg)))
+        if family is not None:
+            sets.append((f"{family} maps", eval_set_maps(family, 100, cfg)))
         for name, part in sets:
             reference, _ = make_policy(STRONGEST_RULE, 0, "random", cfg)
             print(f"weight {weight:g}, {name}:")
@@ -284,14 +290,22 @@ def main() -> None:
                         help="paired maps (corrected, comm), or validation maps per part (predict)")
     parser.add_argument("--weight", type=float, nargs="*", default=[5.0],
                         help="predict: the cost of a certainly mapped candidate, cells of path (one run each)")
-    parser.add_argument("--paired", action="store_true", help="predict: the cost policy on the paired maps too")
+    parser.add_argument("--paired", action="store_true",
+                        help="predict: the cost policy on the --family maps too")
+    parser.add_argument("--family", choices=tuple(EVAL_SETS), default="paired",
+                        help="the evaluation set whose maps the measurement runs on, and whose world it is")
+    parser.add_argument("--agents", type=int, default=None, help="team size (default: strongest-rule's world)")
+    parser.add_argument("--grid-size", type=int, default=None, help="map side in cells")
+    add_world_arguments(parser)
+    parser.add_argument("--horizon", type=int, default=EVAL_HORIZON, help="steps before a run counts failed")
     args = parser.parse_args()
-    if args.maps < 1 or args.news < 1:
-        parser.error("--maps and --news must be >= 1")
-    reference, cfg = make_policy(STRONGEST_RULE, 0, "random", native_config(STRONGEST_RULE))
-    cfg = cfg.replace(horizon=EVAL_HORIZON)
+    if min(args.maps, args.news, args.horizon, args.agents or 1, args.grid_size or 1) < 1:
+        parser.error("--maps, --news, --horizon, --agents and --grid-size must be >= 1")
+    world = native_config(STRONGEST_RULE).replace(**EVAL_SETS[args.family][0], **world_overrides(args))
+    reference, cfg = make_policy(STRONGEST_RULE, 0, "random", world)
+    cfg = cfg.replace(horizon=args.horizon)
     if args.what == "predict":
-        predict(cfg, args.maps, args.weight, args.paired)
+        predict(cfg, args.maps, args.weight, args.family if args.paired else None)
         return
     if args.what == "corrected":
         policy: TeacherPolicy = TeacherPolicy(Teacher("oracle-corrected", 0), cfg, seed=0, rules=STRONGEST_RULES,
@@ -300,7 +314,7 @@ def main() -> None:
         policy = RendezvousOracle(cfg, args.reach, CommOracle(cfg, args.when, args.news) if args.oracle_comm else None)
     else:
         policy = CommOracle(cfg, args.when, args.news)
-    print(report(compare(policy, reference, cfg, eval_set_maps("paired", args.maps, cfg))))
+    print(report(compare(policy, reference, cfg, eval_set_maps(args.family, args.maps, cfg))))
 
 
 if __name__ == "__main__":

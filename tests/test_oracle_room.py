@@ -16,19 +16,21 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.mark.parametrize("args", [
     ["rendezvous", "--reach", "15", "--oracle-comm", "--when", "news", "--news", "20"],
     ["comm", "--when", "target"],
+    ["corrected", "--family", "rooms", "--agents", "6", "--comm-range", "2.5"],
 ])
 def test_an_oracle_of_the_room_runs_against_strongest_rule(args):
     out = subprocess.run([sys.executable, str(ROOT / "scripts" / "oracle_room.py"), *args, "--maps", "2"],
                          capture_output=True, text=True, timeout=240)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert "2 maps, 4 agents, 50 x 50" in out.stdout and "strongest-rule: " in out.stdout
+    agents = args[args.index("--agents") + 1] if "--agents" in args else "4"
+    assert f"2 maps, {agents} agents, 50 x 50" in out.stdout and "strongest-rule: " in out.stdout
     assert "ratio " in out.stdout and "maps better / equal / worse" in out.stdout
 
 
 def test_bad_measurement_settings_are_named():
     out = subprocess.run([sys.executable, str(ROOT / "scripts" / "oracle_room.py"), "corrected", "--maps", "0"],
                          capture_output=True, text=True, timeout=120)
-    assert out.returncode == 2 and "--maps and --news must be >= 1" in out.stderr
+    assert out.returncode == 2 and "--maps, --news, --horizon, --agents and --grid-size must be >= 1" in out.stderr
 
 
 def test_an_oracle_teacher_in_worlds_without_the_teams_state_says_so():

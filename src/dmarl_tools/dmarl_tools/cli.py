@@ -67,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "--grid-size: rect)")
     ev.add_argument("--agents", type=_positive_int, default=None, help="team size (generated maps; default 4)")
     ev.add_argument("--grid-size", type=_positive_int, default=None, help="map side in cells (generated maps)")
-    _add_world_arguments(ev)
+    add_world_arguments(ev)
     ev.add_argument("--horizon", type=_positive_int, default=EVAL_HORIZON, help="steps before a run counts failed")
     ev.add_argument("--out", type=Path, default=None, help="write the metrics JSON here")
     ev.add_argument("--png", type=Path, default=None, help="write a picture of the run on the first map")
@@ -86,7 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "a stream of its own)")
     cp.add_argument("--agents", type=_positive_int, default=None, help="team size (default: the policy's world)")
     cp.add_argument("--grid-size", type=_positive_int, default=None, help="map side in cells")
-    _add_world_arguments(cp)
+    add_world_arguments(cp)
     cp.add_argument("--horizon", type=_positive_int, default=EVAL_HORIZON, help="steps before a run counts failed")
     cp.add_argument("--seed", type=int, default=0, help="seed of both policies' randomness and of the bootstrap")
     cp.add_argument("--out", type=Path, default=None, help="write the comparison JSON here")
@@ -146,7 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
     la.add_argument("--domain", type=int, default=None,
                     help="ROS domain id (default: ROS_DOMAIN_ID if set, else a free one in 1..100 held for this run)")
     la.add_argument("--drop-rate", type=float, default=0.0, help="lossy radio: share of exchanged maps lost")
-    _add_world_arguments(la)
+    add_world_arguments(la)
     la.add_argument("--family", choices=tuple(EVAL_SETS), default=None,
                     help="with --map-seed: the map generated as this evaluation set's (rooms, dense, ...)")
     la.add_argument("--hosts", action="store_true",
@@ -274,14 +274,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _add_world_arguments(parser: argparse.ArgumentParser) -> None:
+def add_world_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--comm-range", type=float, default=None, help="r_c, m: robots within it can exchange maps "
                         "(default: the policy's world)")
     parser.add_argument("--detection-range", type=float, default=None, help="sensing range, m, a whole number of "
                         "cells (default: the policy's world)")
 
 
-def _world_overrides(args: argparse.Namespace) -> dict:
+def world_overrides(args: argparse.Namespace) -> dict:
     """The world's fields a command line gives (team size, map side, radio and sensing ranges)."""
     return {**({"num_agents": args.agents} if args.agents else {}),
             **({"grid_size": args.grid_size} if args.grid_size else {}),
@@ -304,7 +304,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     if args.maps_dir is not None and (args.family or args.grid_size):
         raise CliError("--maps-dir brings its own maps: it cannot be combined with --family or --grid-size")
-    overrides = {**(EVAL_SETS[args.family][0] if args.family else {}), **_world_overrides(args)}
+    overrides = {**(EVAL_SETS[args.family][0] if args.family else {}), **world_overrides(args)}
     # the world to run in (the model's own, or the paper's, with the overrides); a model that cannot run there
     # says which field it was trained with
     for place, flag in ((args.out, "--out"), (args.png, "--png")):  # named now, not after the evaluation
@@ -389,7 +389,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
     if args.out is not None:
         check_writable(args.out, "--out")
-    overrides = {**EVAL_SETS[args.family][0], **_world_overrides(args)}
+    overrides = {**EVAL_SETS[args.family][0], **world_overrides(args)}
     world = native_config(args.policy).replace(**overrides)
     policy, cfg = make_policy(args.policy, args.seed, "random", world)
     reference, _ = make_policy(args.reference, args.seed, "random", cfg)
