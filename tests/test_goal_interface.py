@@ -45,7 +45,8 @@ def test_one_agent_node_explores_a_standin_robot_through_goals(tmp_path):
     assert robot.returncode == 0, robot_log[-3000:]
     record = json.loads((tmp_path / "robot.json").read_text())
     result = json.loads((tmp_path / "agent.json").read_text())
-    assert record["final_coverage"] >= 0.9, (record["final_coverage"], record["coverage"][-5:])
+    assert record["final_coverage"] >= 0.9, (record["final_coverage"], record["coverage"][-5:],
+                                             agent.stderr[-2000:], robot_log[-1000:])
     goals = record["goals"]
     assert goals and len(goals) == len(result["goals"]), (len(goals), len(result["goals"]))
     assert goals[0]["t"] <= 30.0 and time.monotonic() - started > goals[0]["t"]

@@ -4,6 +4,7 @@ result files were lost, the tail of a process's log; `finish` writes it."""
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import time
 from dataclasses import dataclass, field
@@ -99,6 +100,27 @@ def _tail(log: Path, lines: int = 3) -> str:
     return " | ".join(text[-lines:]) + f" (see {log})"
 
 
+def _named_agents(plan: dict, procs: dict[str, subprocess.Popen]) -> str:
+    """What the agents the simulator's last lines name (`agents [k, ...] never started` / `did not report ready`)
+    were doing: exited with a code or still running, and the end of each one's own log. '' where none is named."""
+    try:
+        lines = plan["sim"][1].read_text(errors="replace").strip().splitlines()[-3:]
+    except OSError:
+        return ""
+    named = sorted({int(k) for line in lines for group in re.findall(r"agents \[([\d, ]+)\]", line)
+                    for k in group.split(",")})
+    parts = []
+    for k in named:
+        name = f"agent_{k}"
+        if name not in plan:
+            continue
+        proc = procs.get(name)
+        state = ("not started" if proc is None else "running" if proc.poll() is None
+                 else f"exited with code {proc.returncode}")
+        parts.append(f"{name} {state}: {_tail(plan[name][1], 2)}")
+    return "".join(f"; {part}" for part in parts)
+
+
 @dataclass
 class RunOutcome:
     """What the launcher saw of a run, for its report."""
@@ -129,7 +151,8 @@ def finish(plan: dict, ctx: RunContext, outcome: RunOutcome) -> dict:
     if procs["sim"].returncode == ExitCode.RESULT_NOT_WRITTEN:
         raise LaunchError(_results_lost(out, n, procs, outcome.status))
     if procs["sim"].returncode != 0:
-        raise LaunchError(f"the simulator exited with code {procs['sim'].returncode}: {_tail(plan['sim'][1])}")
+        raise LaunchError(f"the simulator exited with code {procs['sim'].returncode}: {_tail(plan['sim'][1])}"
+                          + _named_agents(plan, procs))
     metrics = json.loads((out / "metrics.json").read_text())
     agents_out = [json.loads((out / f"agent_{k}.json").read_text()) for k in range(n)
                   if (out / f"agent_{k}.json").exists()]
