@@ -140,6 +140,8 @@ def main() -> None:
             own["transmission_map"].publish(transmission_to_msg(here, reach, stamp=stamp_of(far)))
             own["pose"].publish(cell_to_pose(22, 22, 0.5, stamp_of(far)))
             time.sleep(0.2)
+        matched = {kind: pub.get_subscription_count() for kind, pub in own.items()}
+        print(f"forged step {far} at step {at[0]}; subscribers {matched}", flush=True)  # what the test reports
         time.sleep(float(sys.argv[3]))
     elif role == "forge-done":  # SECONDS: well-formed "the run is over" statuses, latched like the simulator's,
         # beside a silent publisher on agent 0's action topic (a squatter)

@@ -59,7 +59,8 @@ def test_malformed_messages_change_no_state_of_an_agent():
 
 def launch_beside(outsider_args: list[str], tmp_path: Path, horizon: int) -> dict:
     """A launch on test map 0 while an outsider process (`python OUTSIDER_ARGS`) acts on the run's domain; asserts
-    that the run is the in-process run, step for step, and that every agent exited 0. Returns its metrics."""
+    that the run is the in-process run, step for step, and that every agent exited 0. Returns its metrics, with
+    what the outsider printed after "attacking" under "outsider_said" (for the tests' messages)."""
     domain = fresh_domain()
     outsider = subprocess.Popen([sys.executable, *outsider_args], env=ros.loopback_environment(domain=domain),
                                 stdout=subprocess.PIPE, text=True)
@@ -71,12 +72,13 @@ def launch_beside(outsider_args: list[str], tmp_path: Path, horizon: int) -> dic
         assert outsider.poll() is None, f"the outsider stopped before the run ended (code {outsider.returncode})"
     finally:
         outsider.kill()
+    said = outsider.communicate(timeout=30)[0]
     policy = load_policy(MODEL)
     ref = evaluate(policy, policy.cfg.replace(horizon=horizon), load_testset(limit=1))
     assert metrics["per_map"][0] == ref["per_map"][0]
     np.testing.assert_array_equal(np.array(metrics["trajectories_yx"]), ref["_recorded"]["trajectories"])
     assert all(code == 0 for code in metrics["launch"]["agent_exit_codes"].values())
-    return metrics
+    return {**metrics, "outsider_said": said}
 
 
 def test_a_malformed_flood_during_a_launch_changes_nothing(tmp_path):
@@ -221,7 +223,8 @@ def test_one_forged_observation_far_ahead_does_not_knock_an_agent_out(tmp_path):
     were (counted, the run disturbed) and acts to the end: the run is the in-process run, step for step."""
     metrics = launch_beside([str(PEER), "forge-future", "30", "90"], tmp_path, horizon=400)
     agent = json.loads((tmp_path / "run" / "agent_0.json").read_text())
-    assert agent["forged_skips"] >= 1, agent
+    assert "forged step" in metrics["outsider_said"], "the forger never saw the run reach step 30"
+    assert agent["forged_skips"] >= 1, (metrics["outsider_said"], {k: v for k, v in agent.items() if k != "global_map"})
     assert metrics["disturbed"]["agents_forged_skips"] == {"0": agent["forged_skips"]}
 
 
