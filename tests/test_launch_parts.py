@@ -3,7 +3,6 @@ a disturbed run, the radio's link messages."""
 
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -192,31 +191,19 @@ def test_the_overlay_guard_and_dds_profile_are_what_nft_and_an_xml_reader_take()
 
 
 def test_a_failed_start_names_what_each_missing_agent_was_doing(tmp_path):
-    """The simulator's start-up failure names agents; the launcher's error adds each one's state and log end."""
+    """The simulator's start-up failure names agents; the launcher's error adds what each one was doing (exited
+    on its own, as the launcher saw it, or still running) and the end of its own log."""
     from dmarl_bringup.report import _named_agents
 
     sim_log = tmp_path / "sim.log"
     sim_log.write_text("[sim] waiting\nTimeoutError: within 60 s: agents [1] never started (nothing publishes "
                        "their action topic); agents [2] run but did not report ready\n")
     plan = {"sim": ([], sim_log, None, {})}
-    procs = {}
-    for k, code in ((0, None), (1, "raise SystemExit(4)"), (2, "import time; time.sleep(30)")):
-        log = tmp_path / f"agent_{k}.log"
-        plan[f"agent_{k}"] = ([], log, None, {})
-        if code is not None:
-            with log.open("w") as out:
-                procs[f"agent_{k}"] = subprocess.Popen(
-                    [sys.executable, "-c", f"print('agent {k} loading the model', flush=True); {code}"],
-                    stdout=out, stderr=subprocess.STDOUT)
-    procs["agent_1"].wait(timeout=30)
-    deadline = time.monotonic() + 30
-    while "loading" not in (tmp_path / "agent_2.log").read_text() and time.monotonic() < deadline:
-        time.sleep(0.1)
-    try:
-        text = _named_agents(plan, procs)
-    finally:
-        procs["agent_2"].kill()
-        procs["agent_2"].wait(timeout=30)
-    assert "agent_1 exited with code 4: agent 1 loading the model" in text, text
-    assert "agent_2 running: agent 2 loading the model" in text, text
+    for k in range(3):
+        plan[f"agent_{k}"] = ([], tmp_path / f"agent_{k}.log", None, {})
+        (tmp_path / f"agent_{k}.log").write_text(f"[agent_{k}] started\n[agent_{k}] agent {k} loading the model\n")
+    text = _named_agents(plan, {"agent_1": 4})
+    assert "; agent_1 had exited with code 4: [agent_1] started | [agent_1] agent 1 loading the model" in text, text
+    assert "; agent_2 was still running: [agent_2] started | [agent_2] agent 2 loading the model" in text, text
     assert "agent_0" not in text  # not named by the simulator
+    assert _named_agents({"sim": ([], tmp_path / "none.log", None, {})}, {}) == ""  # no log: nothing to add

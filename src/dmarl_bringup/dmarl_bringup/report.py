@@ -100,9 +100,10 @@ def _tail(log: Path, lines: int = 3) -> str:
     return " | ".join(text[-lines:]) + f" (see {log})"
 
 
-def _named_agents(plan: dict, procs: dict[str, subprocess.Popen]) -> str:
+def _named_agents(plan: dict, died: dict[str, int]) -> str:
     """What the agents the simulator's last lines name (`agents [k, ...] never started` / `did not report ready`)
-    were doing: exited with a code or still running, and the end of each one's own log. '' where none is named."""
+    were doing when it gave up: exited on their own with a code (`died`, as the launcher saw them) or still
+    running, and the end of each one's own log. '' where none is named."""
     try:
         lines = plan["sim"][1].read_text(errors="replace").strip().splitlines()[-3:]
     except OSError:
@@ -110,14 +111,10 @@ def _named_agents(plan: dict, procs: dict[str, subprocess.Popen]) -> str:
     named = sorted({int(k) for line in lines for group in re.findall(r"agents \[([\d, ]+)\]", line)
                     for k in group.split(",")})
     parts = []
-    for k in named:
-        name = f"agent_{k}"
-        if name not in plan:
-            continue
-        proc = procs.get(name)
-        state = ("not started" if proc is None else "running" if proc.poll() is None
-                 else f"exited with code {proc.returncode}")
-        parts.append(f"{name} {state}: {_tail(plan[name][1], 2)}")
+    for name in (f"agent_{k}" for k in named):
+        if name in plan:
+            state = f"had exited with code {died[name]}" if name in died else "was still running"
+            parts.append(f"{name} {state}: {_tail(plan[name][1], 2)}")
     return "".join(f"; {part}" for part in parts)
 
 
@@ -152,7 +149,7 @@ def finish(plan: dict, ctx: RunContext, outcome: RunOutcome) -> dict:
         raise LaunchError(_results_lost(out, n, procs, outcome.status))
     if procs["sim"].returncode != 0:
         raise LaunchError(f"the simulator exited with code {procs['sim'].returncode}: {_tail(plan['sim'][1])}"
-                          + _named_agents(plan, procs))
+                          + _named_agents(plan, outcome.died))
     metrics = json.loads((out / "metrics.json").read_text())
     agents_out = [json.loads((out / f"agent_{k}.json").read_text()) for k in range(n)
                   if (out / f"agent_{k}.json").exists()]
