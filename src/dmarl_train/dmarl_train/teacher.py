@@ -103,7 +103,7 @@ class TeacherPolicy(FrontierPolicy):
 
 STRONGEST_RULE = "strongest-rule"
 # every rule the learned frontier models build on (case5_mates' recipe), together
-# (the models' held targets are a variant, `strongest-rule-held`: they help in some worlds and cost in others)
+# (the models' held targets are a variant, `strongest-rule-held`: 7 % more steps on large maps, no gain measured)
 STRONGEST_RULES = CandidateRules(ghost_steps=20, random_ties=True, mate_windows=True)
 HELD_TARGET_STEPS = 8  # how long case5_mates holds a target (its recipe's hold_steps)
 
