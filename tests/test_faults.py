@@ -273,6 +273,14 @@ def test_an_agent_that_never_starts_is_named(tmp_path):
     assert procs["sim"].wait(timeout=60) == 3
     log = (tmp_path / "sim.log").read_text()
     assert "agents [1] never started" in log and "agents [0, 2, 3] run but did not report ready" in log, log
+    # what a launcher adds to that failure reads the simulator's own words: each agent it names, with its log's end
+    from dmarl_bringup.report import _named_agents
+
+    plan = {"sim": ([], tmp_path / "sim.log", None, {}),
+            **{f"agent_{k}": ([], tmp_path / f"agent_{k}.log", None, {}) for k in (0, 2, 3)}}
+    named = _named_agents(plan, {})
+    for k in (0, 2, 3):
+        assert f"agent_{k} was still running: " in named and f"(see {tmp_path / f'agent_{k}.log'})" in named, named
     for k in (0, 2, 3):
         procs[k].terminate()
         procs[k].wait(timeout=30)
