@@ -1,5 +1,5 @@
 """The HAPPO pieces: per-agent GAE (and over macro-actions), the correction factor, the sequential update with
-held samples, value normalisation."""
+held samples and with a KL anchor, value normalisation."""
 
 from pathlib import Path
 
@@ -11,7 +11,7 @@ from dmarl_agent.features import ObsLayout
 from dmarl_core.config import EnvConfig
 from dmarl_sim.batch_env import BatchEnv
 from dmarl_sim.testmaps import MapCase
-from dmarl_train.happo import ValueNorm, correction_factor, gae, happo_actor_updates, macro_gae
+from dmarl_train.happo import ValueNorm, anchor_kl, correction_factor, gae, happo_actor_updates, macro_gae
 from dmarl_train.train_config import HappoConfig, PolicyConfig, RunConfig, TrainConfig
 from dmarl_train.train_primitive import agent_samples, collect
 
@@ -99,6 +99,55 @@ def test_held_macro_action_samples_change_nothing_in_the_happo_update():
         happo_actor_updates([actor], [optim], lambda k, s=samples: s, tc, np.array([0]))
         weights.append(torch.cat([p.detach().flatten() for p in actor.parameters()]))
     torch.testing.assert_close(weights[0], weights[1], rtol=1e-4, atol=1e-5)  # the held rows weigh nothing
+
+
+def test_kl_anchor_holds_the_update_near_the_warm_start():
+    import copy
+
+    from dmarl_agent.frontier import FrontierActor
+    from dmarl_agent.frontier_layout import CANDIDATE_FEATURES, CONTEXT_FEATURES, MAX_CANDIDATES, NUM_CHOICES
+    from dmarl_train.happo import AgentSamples
+
+    g = torch.Generator().manual_seed(1)
+    S = 64
+    feats = torch.randn(S, MAX_CANDIDATES, CANDIDATE_FEATURES, generator=g)
+    context = torch.randn(S, CONTEXT_FEATURES, generator=g)
+    mask = torch.rand(S, NUM_CHOICES, generator=g) > 0.3
+    mask[:, 0] = True
+    actions = torch.zeros(S, dtype=torch.long)  # always the first choice, always a large advantage
+    adv = torch.linspace(1.0, 2.0, S)
+    torch.manual_seed(0)
+    warm = FrontierActor(16)
+    with torch.no_grad():
+        warm_logits = warm(feats, context, mask)
+        old = torch.log_softmax(warm_logits, -1)[:, 0]
+    # the same network: KL 0, and masked choices (probability ~0 under both) add nothing
+    assert anchor_kl(torch.log_softmax(warm_logits, -1), warm_logits).abs().max() < 1e-6
+    drift = {}
+    for coef in (0.0, 5.0):
+        actor = copy.deepcopy(warm)
+        optim = torch.optim.Adam(actor.parameters(), lr=3e-2)
+        tc = TrainConfig(happo=HappoConfig(epochs=20, minibatches=1, clip=10.0, kl_coef=coef))
+        samples = AgentSamples((feats, context), mask, actions, old, adv)
+        stats = happo_actor_updates([actor], [optim], lambda k, s=samples: s, tc, np.array([0]),
+                                    anchor=copy.deepcopy(warm).requires_grad_(False))
+        assert ("losses/anchor_kl" in stats) == (coef > 0)
+        with torch.no_grad():
+            drift[coef] = float(anchor_kl(torch.log_softmax(actor(feats, context, mask), -1), warm_logits).mean())
+    assert drift[0.0] > 0.5  # unanchored, the update runs far from the warm start
+    assert drift[5.0] < 0.25 * drift[0.0]
+
+
+def test_kl_coef_is_checked():
+    from dmarl_train.train_config import FrontierConfig
+
+    with pytest.raises(ValueError, match="--kl-coef must be >= 0"):
+        TrainConfig(happo=HappoConfig(kl_coef=-0.1)).validate()
+    with pytest.raises(ValueError, match="--kl-coef anchors HAPPO"):
+        TrainConfig(happo=HappoConfig(kl_coef=0.1)).validate()  # the primitive trainer has no warm start
+    with pytest.raises(ValueError, match="--kl-coef anchors HAPPO"):
+        TrainConfig(happo=HappoConfig(kl_coef=0.1), policy=PolicyConfig(action_space="frontier"),
+                    frontier=FrontierConfig(frontier_learner="es", imitation_iterations=2)).validate()
 
 
 def test_happo_update_carries_the_factor_only_when_policies_change():

@@ -114,14 +114,25 @@ class AgentSamples:
     chosen: torch.Tensor | None = None  # (S,) bool: the agent drew this action (False: a held macro-action)
 
 
-def happo_actor_updates(actors, optims, samples_of, tc: TrainConfig, order: np.ndarray) -> dict:
+def anchor_kl(logp_all: torch.Tensor, anchor_logits: torch.Tensor) -> torch.Tensor:
+    """(S,) KL(pi || pi_anchor) per sample from the new log-probabilities and the anchor's logits (masked
+    choices carry probability ~0 under both, so they add nothing)."""
+    anchor_logp = torch.log_softmax(anchor_logits, -1)
+    return (logp_all.exp() * (logp_all - anchor_logp)).sum(-1)
+
+
+def happo_actor_updates(actors, optims, samples_of, tc: TrainConfig, order: np.ndarray,
+                        anchor: nn.Module | None = None) -> dict:
     """Sequential HAPPO update. The agent order is a random permutation each iteration; the correction factor
     M (Eq. 3) starts at 1 and is multiplied by each updated agent's ratio pi_new/pi_old before the next agent
     optimises its clipped objective (Eq. 2) on M * A. `samples_of(k)` gives agent k's AgentSamples; `actors[k]`
     may be one shared network for every k (the frontier policy), updated k after k in the same order. Samples with
-    `chosen` False (a step of a held macro-action) keep ratio 1: they enter neither the objective nor M."""
+    `chosen` False (a step of a held macro-action) keep ratio 1: they enter neither the objective nor M.
+    With `anchor` (a frozen network with the actors' inputs: the warm start) and happo.kl_coef > 0 the loss adds
+    kl_coef x KL(pi || pi_anchor) on the same samples, so that the update cannot wander far from the anchor."""
     factor: torch.Tensor | None = None
-    losses, entropies, clipfracs = [], [], []
+    losses, entropies, clipfracs, kls = [], [], [], []
+    anchored = anchor is not None and tc.happo.kl_coef > 0
     for k in order:
         s = samples_of(k)
         S = len(s.actions)
@@ -140,13 +151,16 @@ def happo_actor_updates(actors, optims, samples_of, tc: TrainConfig, order: np.n
                     new = torch.where(s.chosen[mb], new, s.old_logp[mb])
                 ratio = torch.exp(new - s.old_logp[mb])
                 surr = torch.min(ratio * A[mb], torch.clamp(ratio, 1 - tc.happo.clip, 1 + tc.happo.clip) * A[mb])
-                if s.chosen is None:
-                    entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
-                    loss = -(factor[mb] * surr).mean() - tc.happo.ent_coef * entropy
-                else:
-                    w = s.chosen[mb].float()
-                    entropy = -((logp_all.exp() * logp_all).sum(-1) * w).sum() / w.sum().clamp(min=1.0)
-                    loss = -(factor[mb] * surr * w).sum() / w.sum().clamp(min=1.0) - tc.happo.ent_coef * entropy
+                w = torch.ones(len(mb)) if s.chosen is None else s.chosen[mb].float()
+                weight = w / w.sum().clamp(min=1.0)  # the mean over the samples the agent drew
+                entropy = -((logp_all.exp() * logp_all).sum(-1) * weight).sum()
+                loss = -(factor[mb] * surr * weight).sum() - tc.happo.ent_coef * entropy
+                if anchored:
+                    with torch.no_grad():
+                        anchor_logits = anchor(*(x[mb] for x in s.inputs), None if s.mask is None else s.mask[mb])
+                    kl = (anchor_kl(logp_all, anchor_logits) * weight).sum()
+                    loss = loss + tc.happo.kl_coef * kl
+                    kls.append(kl.item())
                 optims[k].zero_grad()
                 loss.backward()
                 nn.utils.clip_grad_norm_(actors[k].parameters(), tc.happo.max_grad_norm)
@@ -161,7 +175,7 @@ def happo_actor_updates(actors, optims, samples_of, tc: TrainConfig, order: np.n
                 new_all = torch.where(s.chosen, new_all, s.old_logp)
             factor = correction_factor(factor, new_all, s.old_logp)
     return {"losses/policy": float(np.mean(losses)), "losses/entropy": float(np.mean(entropies)),
-            "losses/clipfrac": float(np.mean(clipfracs)),
+            "losses/clipfrac": float(np.mean(clipfracs)), **({"losses/anchor_kl": float(np.mean(kls))} if kls else {}),
             "losses/factor_std": float(factor.std()) if factor is not None else 0.0}
 
 

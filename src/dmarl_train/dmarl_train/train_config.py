@@ -161,6 +161,8 @@ class HappoConfig:
     """entropy bonus"""
     max_grad_norm: float = 10.0
     """gradient clipping (global norm)"""
+    kl_coef: float = 0.0
+    """> 0 (frontier HAPPO): the actor's loss adds this x KL(pi || the warm start's pi), an anchor against collapse"""
 
 
 @dataclass
@@ -236,6 +238,12 @@ class TrainConfig:
         if happo.ent_coef < 0 or happo.max_grad_norm <= 0:
             raise ValueError(f"--ent-coef must be >= 0 and --max-grad-norm > 0, got {happo.ent_coef}, "
                              f"{happo.max_grad_norm}")
+        if happo.kl_coef < 0:
+            raise ValueError(f"--kl-coef must be >= 0, got {happo.kl_coef}")
+        if happo.kl_coef and (policy.action_space != "frontier" or frontier.frontier_learner != "happo"
+                              or not frontier.imitation_iterations):
+            raise ValueError("--kl-coef anchors HAPPO to a warm start: it needs --action-space frontier, "
+                             "--frontier-learner happo and --imitation-iterations >= 1")
         for section, name, kind in ((policy, "action_space", ActionSpace), (policy, "layout", LayoutKind),
                                     (policy, "critic", CriticKind), (frontier, "frontier_learner", FrontierLearner),
                                     (frontier, "teacher_target", TeacherTarget)):

@@ -23,6 +23,7 @@ random ties, teammates' windows), which the model records and keeps when deploye
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from collections import deque
@@ -33,7 +34,7 @@ from typing import cast
 
 import torch
 
-from dmarl_agent.checkpoint import load_training_state, save_training_state, training_tensors, write_model
+from dmarl_agent.checkpoint import load_model, load_training_state, save_training_state, training_tensors, write_model
 from dmarl_agent.frontier import (
     BLOCK,
     CANDIDATE_FEATURES,
@@ -117,6 +118,11 @@ class Learners:
     imitation_optim: torch.optim.Optimizer
     es_optim: torch.optim.Optimizer
     vnorm: ValueNorm
+    anchor: FrontierActor | None = None  # the warm start's actor, frozen: HAPPO's KL anchor (happo.kl_coef)
+
+    def freeze_anchor(self) -> None:
+        """Keep a frozen copy of the actor as it is now (the end of the warm start) as the KL anchor."""
+        self.anchor = copy.deepcopy(self.actor).requires_grad_(False)
 
     @classmethod
     def build(cls, tc: TrainConfig) -> Learners:
@@ -209,7 +215,7 @@ def rollout_iteration(tc: TrainConfig, pool, learners: Learners, step: Iteration
     else:
         order = agent_order(tc.run.seed, step.it, n)
         metrics = happo_actor_updates([learners.actor] * n, [learners.optim] * n,
-                                      partial(agent_samples, rollout, adv), tc, order)
+                                      partial(agent_samples, rollout, adv), tc, order, learners.anchor)
         metrics["charts/agent_order"] = "".join(map(str, order))
     alive = rollout.alive.reshape(-1)
     inputs = tuple(x.view(T * tc.run.num_worlds, *x.shape[1:])[alive] for x in rollout.critic_inputs(slice(0, T)))
@@ -247,6 +253,9 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
     latest_eval = "-"
     env_steps = sum(iteration_env_steps(tc, i) for i in range(start_it))
     dagger_buffer: deque[Samples] = deque(maxlen=tc.frontier.dagger_buffer)
+    if tc.happo.kl_coef and start_it >= tc.frontier.imitation_iterations:  # --resume: the anchor the run had
+        warm, _critic, _meta = load_model(out / WARM_START)
+        learners.anchor = cast(FrontierActor, warm[0]).requires_grad_(False)
     if start_it and tc.frontier.frontier_learner == "dagger":  # --resume fits on the samples the run had
         dagger_buffer.extend(samples_from_tensors(cast(tuple, load_training_state(out))[0]))
     try:
@@ -294,6 +303,8 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
                                   team_sizes=tc.sizes("team_sizes"), grid_sizes=tc.sizes("grid_sizes"),
                                   critic=tc.policy.critic, **tc.candidate_rules().as_meta())
                 write_model(out / WARM_START, [actor], critic, {**meta, "stage": "the imitation warm start"})
+                if tc.happo.kl_coef:
+                    learners.freeze_anchor()
                 log(f"wrote the warm start (iteration {it + 1}) to {out / WARM_START}: a model folder of its own")
     finally:
         pool.close()
