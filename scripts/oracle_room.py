@@ -248,10 +248,10 @@ def fit_mapped(data: np.ndarray, hidden: int = 64, epochs: int = 6, seed: int = 
     return net
 
 
-def predict(cfg: EnvConfig, maps: int, weights: list[float], family: str | None) -> None:
+def predict(cfg: EnvConfig, maps: int, weights: list[float], family: str | None, family_maps: int = 100) -> None:
     """Fit P(mapped) on `maps` validation maps of `cfg`'s world, its AUC on the next `maps`, then the cost policy
-    at each weight against strongest-rule on the `maps` validation maps after those (and on 100 maps of the
-    evaluation set `family` where given)."""
+    at each weight against strongest-rule on the `maps` validation maps after those (and on `family_maps` maps of
+    the evaluation set `family` where given)."""
     cases = validation_maps(cfg, 3 * maps)
     halves = []
     for part in (cases[:maps], cases[maps : 2 * maps]):
@@ -269,7 +269,7 @@ def predict(cfg: EnvConfig, maps: int, weights: list[float], family: str | None)
     for weight in weights:
         sets = [("validation maps", cases[2 * maps :])]
         if family is not None:
-            sets.append((f"{family} maps", eval_set_maps(family, 100, cfg)))
+            sets.append((f"{family} maps", eval_set_maps(family, family_maps, cfg)))
         for name, part in sets:
             reference, _ = make_policy(STRONGEST_RULE, 0, "random", cfg)
             print(f"weight {weight:g}, {name}:")
@@ -292,6 +292,7 @@ def main() -> None:
                         help="predict: the cost of a certainly mapped candidate, cells of path (one run each)")
     parser.add_argument("--paired", action="store_true",
                         help="predict: the cost policy on the --family maps too")
+    parser.add_argument("--paired-maps", type=int, default=100, help="predict --paired: how many --family maps")
     parser.add_argument("--family", choices=tuple(EVAL_SETS), default="paired",
                         help="the evaluation set whose maps the measurement runs on, and whose world it is")
     parser.add_argument("--agents", type=int, default=None, help="team size (default: strongest-rule's world)")
@@ -299,13 +300,13 @@ def main() -> None:
     add_world_arguments(parser)
     parser.add_argument("--horizon", type=int, default=EVAL_HORIZON, help="steps before a run counts failed")
     args = parser.parse_args()
-    if min(args.maps, args.news, args.horizon, args.agents or 1, args.grid_size or 1) < 1:
-        parser.error("--maps, --news, --horizon, --agents and --grid-size must be >= 1")
+    if min(args.maps, args.paired_maps, args.news, args.horizon, args.agents or 1, args.grid_size or 1) < 1:
+        parser.error("--maps, --paired-maps, --news, --horizon, --agents and --grid-size must be >= 1")
     world = native_config(STRONGEST_RULE).replace(**EVAL_SETS[args.family][0], **world_overrides(args))
     reference, cfg = make_policy(STRONGEST_RULE, 0, "random", world)
     cfg = cfg.replace(horizon=args.horizon)
     if args.what == "predict":
-        predict(cfg, args.maps, args.weight, args.family if args.paired else None)
+        predict(cfg, args.maps, args.weight, args.family if args.paired else None, args.paired_maps)
         return
     if args.what == "corrected":
         policy: TeacherPolicy = TeacherPolicy(Teacher("oracle-corrected", 0), cfg, seed=0, rules=STRONGEST_RULES,

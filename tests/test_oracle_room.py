@@ -17,6 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
     ["rendezvous", "--reach", "15", "--oracle-comm", "--when", "news", "--news", "20"],
     ["comm", "--when", "target"],
     ["corrected", "--family", "rooms", "--agents", "6", "--comm-range", "2.5"],
+    ["predict", "--weight", "5", "--paired", "--paired-maps", "2"],
 ])
 def test_an_oracle_of_the_room_runs_against_strongest_rule(args):
     out = subprocess.run([sys.executable, str(ROOT / "scripts" / "oracle_room.py"), *args, "--maps", "2"],
@@ -30,7 +31,8 @@ def test_an_oracle_of_the_room_runs_against_strongest_rule(args):
 def test_bad_measurement_settings_are_named():
     out = subprocess.run([sys.executable, str(ROOT / "scripts" / "oracle_room.py"), "corrected", "--maps", "0"],
                          capture_output=True, text=True, timeout=120)
-    assert out.returncode == 2 and "--maps, --news, --horizon, --agents and --grid-size must be >= 1" in out.stderr
+    assert out.returncode == 2
+    assert "--maps, --paired-maps, --news, --horizon, --agents and --grid-size must be >= 1" in out.stderr
 
 
 def test_an_oracle_teacher_in_worlds_without_the_teams_state_says_so():
