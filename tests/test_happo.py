@@ -138,8 +138,12 @@ def test_kl_anchor_holds_the_update_near_the_warm_start():
     assert drift[5.0] < 0.25 * drift[0.0]
 
 
-def test_kl_coef_is_checked():
+def test_kl_coef_and_shared_draws_are_checked():
     from dmarl_train.train_config import FrontierConfig
+
+    with pytest.raises(ValueError, match="--shared-draws shapes HAPPO's sampled rollouts"):
+        TrainConfig(policy=PolicyConfig(action_space="frontier"),
+                    frontier=FrontierConfig(shared_draws=True, frontier_learner="es")).validate()
 
     with pytest.raises(ValueError, match="--kl-coef must be >= 0"):
         TrainConfig(happo=HappoConfig(kl_coef=-0.1)).validate()
@@ -182,3 +186,31 @@ def test_value_norm_learns_the_targets_scale_and_inverts():
     np.testing.assert_allclose(std, [5.0, 0.5], rtol=0.2)
     x = torch.tensor([[12.0, -2.0]])
     np.testing.assert_allclose(vn.denormalize(vn.normalize(x)), x, rtol=1e-5)
+
+
+def test_shared_draws_make_teammates_comm_together():
+    """With --shared-draws the agents of a world sample from one uniform a step: two agents in range, each with
+    comm at about even odds, then choose comm in the same steps far more often than with a uniform each."""
+    from dmarl_agent.frontier import FrontierActor
+    from dmarl_agent.frontier_layout import CANDIDATE_FEATURES, COMM_CHOICE
+    from dmarl_train.frontier_rollout import collect
+    from dmarl_train.train_config import FrontierConfig
+
+    cfg = EnvConfig(grid_size=20, horizon=30, num_agents=2, coverage_target=1.0)
+    grid = np.zeros((20, 20), np.int8)
+    cases = [MapCase(f"open{i}", grid, np.array([[9, 9], [9, 10]])) for i in range(4)]
+    torch.manual_seed(0)
+    actor = FrontierActor(16)
+    with torch.no_grad():
+        actor.preference[CANDIDATE_FEATURES + 1] = 2.0  # comm's bias: about even odds against the targets
+    agree = {}
+    for shared in (False, True):
+        tc = TrainConfig(env=cfg, run=RunConfig(num_worlds=4), policy=PolicyConfig(action_space="frontier", hidden=16),
+                         frontier=FrontierConfig(shared_draws=shared))
+        r = collect(BatchEnv(cfg, 4, autoreset=False), actor, tc, cases, torch.Generator().manual_seed(3), False)
+        comm = r.choices == COMM_CHOICE  # (T, B, 2)
+        both_allowed = r.masks[:-1, :, :, COMM_CHOICE].all(-1) & r.alive
+        share = comm[..., 0][both_allowed].float().mean()
+        assert 0.2 < share < 0.8  # comm really is at even odds
+        agree[shared] = float((comm[..., 0] == comm[..., 1])[both_allowed].float().mean())
+    assert agree[True] > 0.85 and agree[True] > agree[False] + 0.2, agree

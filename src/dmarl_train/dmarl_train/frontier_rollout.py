@@ -126,6 +126,8 @@ def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: to
     def decide(obs: BatchObs, _t: int) -> np.ndarray:
         u = shard.rows(torch.rand(shard.total * N, 2 if dagger_beta is None else 3, generator=gen,
                                   dtype=torch.float64), N).numpy()
+        if tc.frontier.shared_draws:  # the world's first agent's choice uniform for all its agents
+            u[:, 0] = np.repeat(u[::N, 0], N)
         view, draws = FrontierView.of_batch(obs), Draws(u[:, 0], u[:, 1])
         if dagger_beta is not None:
             options = frontier_options(actor, memory, view, Draws(None, u[:, 1]), env.cfg.comm_cells)

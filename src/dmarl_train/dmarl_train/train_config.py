@@ -137,6 +137,10 @@ class FrontierConfig:
     mate_windows: bool = False
     """the unknown cells in the sensing window of a teammate an agent sees in range (its transmission map) count
     as known to the team, so they are not offered nor counted as gain"""
+    shared_draws: bool = False
+    """HAPPO's rollouts: the agents of a world sample their choices from one uniform a step (each agent's choice
+    still follows its own pi), so teammates that would both choose comm do so in the same step instead of wasting
+    the comm one of them drew alone; evaluation and deployment are greedy and unaffected"""
 
 
 @dataclass
@@ -238,6 +242,9 @@ class TrainConfig:
         if happo.ent_coef < 0 or happo.max_grad_norm <= 0:
             raise ValueError(f"--ent-coef must be >= 0 and --max-grad-norm > 0, got {happo.ent_coef}, "
                              f"{happo.max_grad_norm}")
+        if frontier.shared_draws and (policy.action_space != "frontier" or frontier.frontier_learner != "happo"):
+            raise ValueError("--shared-draws shapes HAPPO's sampled rollouts: it needs --action-space frontier and "
+                             "--frontier-learner happo")
         if happo.kl_coef < 0:
             raise ValueError(f"--kl-coef must be >= 0, got {happo.kl_coef}")
         if happo.kl_coef and (policy.action_space != "frontier" or frontier.frontier_learner != "happo"
