@@ -59,8 +59,29 @@ def test_dmarl_train_takes_a_recipe_with_its_run_settings_only(tmp_path, capsys)
     assert "--recipe case5_mates fixes --hidden" in capsys.readouterr().err
     assert main(["train", "--recipe", "case5_mates", "--no-masks"]) == 2
     assert "fixes --masks" in capsys.readouterr().err
+    assert main(["train", "--recipe", "case5_mates", "--detection-range", "2"]) == 2
+    assert "fixes --detection-range" in capsys.readouterr().err  # the features assume the recipe's sensor
     assert main(["train", "--recipe", "nowhere"]) == 2
     assert "no such recipe (shipped: case1" in capsys.readouterr().err
+
+
+def test_a_recipe_is_trained_for_the_world_given_beside_it():
+    from dmarl_tools.cli import recipe_config
+
+    argv = ["--recipe", "case5_mates", "--comm-range", "2.5", "--num-agents", "6", "--map-family", "rooms",
+            "--team-sizes", "6", "--seed", "1"]
+    args = build_parser().parse_args(["train", *argv])
+    args.argv = argv
+    tc = recipe_config(args)
+    assert (tc.env.comm_range, tc.env.num_agents, tc.env.map_family) == (2.5, 6, "rooms")
+    assert tc.frontier.team_sizes == (6,) and tc.run.seed == 1
+    assert tc.es.pairs == 4 and tc.frontier.hold_steps == 8 and tc.env.reward_case == 5  # the rest is the recipe's
+    tc.validate()
+    argv = ["--recipe", "case5_mates", "--num-agents", "6"]  # the world's team; the iterations keep 2, 4 and 8
+    args = build_parser().parse_args(["train", *argv])
+    args.argv = argv
+    tc = recipe_config(args)
+    assert tc.env.num_agents == 6 and tc.frontier.team_sizes == (2, 4, 8)
 
 
 @pytest.mark.parametrize("text,message", [

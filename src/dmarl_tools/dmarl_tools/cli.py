@@ -121,7 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "recipe (recipes/NAME.toml). Without --recipe every TrainConfig field and every field of "
                         "its EnvConfig (the training world) is one flag below; docs/training.md says what they do.")
     tr.add_argument("--recipe", default=None, help="a recipe's name (recipes/NAME.toml) or a .toml file; beside it "
-                    f"only {', '.join('--' + n.replace('_', '-') for n in RECIPE_MAY_CHANGE)} may be given "
+                    f"only {', '.join('--' + n.replace('_', '-') for n in RECIPE_MAY_CHANGE)} and the world's "
+                    f"{', '.join('--' + n.replace('_', '-') for n in RECIPE_WORLD)} may be given "
                     "(default --out: out/models/NAME, NAME_seedS for a seed other than 0)")
     add_config_arguments(tr, TrainConfig, aliases={"reward_case": ["--case"]})
 
@@ -485,11 +486,17 @@ def trainer_for(tc: TrainConfig):
 
 
 RECIPE_MAY_CHANGE = ("seed", "out", "resume", "overwrite", "workers", "ray_address", "log_tensorboard", "eval_at_end")
+# The world a recipe may be trained for (generated maps): its team, map size, radio, obstacles and starts. The
+# sensor and cell size stay the recipe's (a frontier model's features assume them), as do rewards and horizon.
+RECIPE_WORLD = ("comm_range", "num_agents", "grid_size", "obstacle_density", "map_family", "start_placement",
+                "team_sizes", "grid_sizes")
 
 
 def recipe_config(args: argparse.Namespace) -> TrainConfig:
-    """The recipe's TrainConfig with the run settings given beside --recipe (any other flag is refused: a recipe
-    fixes what is learned; edit a copy of it instead)."""
+    """The recipe's TrainConfig with the run settings and the world's fields given beside --recipe (any other
+    flag is refused: a recipe fixes what is learned; edit a copy of it instead). The world's flags replace the
+    recipe's world: `--num-agents` and `--grid-size` set its validation and end-of-run maps, `--team-sizes` and
+    `--grid-sizes` what the iterations draw (the recipe's, unless given)."""
     from dmarl_core.config import config_leaves
     from dmarl_train.recipe import find_recipe, load_recipe
 
@@ -499,13 +506,14 @@ def recipe_config(args: argparse.Namespace) -> TrainConfig:
     given = {token.split("=")[0] for token in args.argv if token.startswith("--")} - {"--recipe"}
     given = {"--" + f[5:] if f.startswith("--no-") and "--" + f[5:] in flags else f for f in given}
     flags["--case"] = ("env", "reward_case")
-    refused = sorted(f for f in given if f in flags and flags[f][-1] not in RECIPE_MAY_CHANGE)
+    may = RECIPE_MAY_CHANGE + RECIPE_WORLD
+    refused = sorted(f for f in given if f in flags and flags[f][-1] not in may)
     if refused:
         raise CliError(f"--recipe {args.recipe} fixes {', '.join(refused)}: beside a recipe only "
-                       f"{', '.join('--' + n.replace('_', '-') for n in RECIPE_MAY_CHANGE)} may be given "
+                       f"{', '.join('--' + n.replace('_', '-') for n in may)} may be given "
                        "(or train from a copy of the recipe file)")
     flat = config_from_args(TrainConfig, args)
-    changes = {path[-1]: getattr(flat.run, path[-1]) for f, path in flags.items() if f in given}
+    changes = {path[-1]: getattr(getattr(flat, path[0]), path[-1]) for f, path in flags.items() if f in given}
     tc = load_recipe(args.recipe)
     if "--out" not in given:
         name = find_recipe(args.recipe).stem
