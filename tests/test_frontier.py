@@ -328,17 +328,20 @@ def test_a_held_target_lasts_at_most_hold_steps_and_the_deployed_brain_takes_the
         TrainConfig(frontier=FrontierConfig(hold_steps=4)).validate()
 
 
-def test_happo_over_held_targets_with_the_team_critic_trains_resumes_and_keeps_its_hold(tmp_path):
+@pytest.mark.parametrize("kl_coef,shared_draws", [(0.0, False), (0.5, True)])
+def test_happo_over_held_targets_with_the_team_critic_trains_resumes_and_keeps_its_hold(tmp_path, kl_coef,
+                                                                                        shared_draws):
+    """... and, anchored to its warm start, resumes with the same anchor (read back from warm_start/)."""
     def config(out, iterations: int, resume: bool = False) -> TrainConfig:
         return TrainConfig(env=EnvConfig(grid_size=16, horizon=40),
                            policy=PolicyConfig(action_space='frontier', critic='team', hidden=16),
                            frontier=FrontierConfig(team_sizes=(2, 3), grid_sizes=(16, 20), imitation_iterations=1,
-                                                   hold_steps=3),
+                                                   hold_steps=3, shared_draws=shared_draws),
                            run=RunConfig(total_steps=iterations * 4 * 40, num_worlds=4, eval_interval=10, eval_maps=1,
                                          eval_horizon=40, checkpoint_interval=1,
                                          out=str(out), log_tensorboard=False, threads=1,
                                          eval_at_end=False, resume=resume),
-                           happo=HappoConfig(epochs=1))
+                           happo=HappoConfig(epochs=1, kl_coef=kl_coef))
 
     train(config(tmp_path / "whole", 4), log=lambda *_: None)
     train(config(tmp_path / "parts", 2), log=lambda *_: None)
@@ -348,6 +351,7 @@ def test_happo_over_held_targets_with_the_team_critic_trains_resumes_and_keeps_i
     assert meta["files"] == json.loads((tmp_path / "parts" / "config.json").read_text())["files"]  # bit for bit
     rows = (tmp_path / "whole" / "logs" / "metrics.csv").read_text().splitlines()
     assert "losses/policy" in rows[0] and len(rows) == 5
+    assert ("losses/anchor_kl" in rows[0]) == (kl_coef > 0)
     assert load_policy(tmp_path / "whole").rules.hold_steps == 3  # the team critic loads with it (never deployed)
     with pytest.raises(ValueError, match="--critic must be"):
         TrainConfig(policy=PolicyConfig(action_space="frontier", critic="global")).validate()

@@ -121,8 +121,9 @@ class Learners:
     anchor: FrontierActor | None = None  # the warm start's actor, frozen: HAPPO's KL anchor (happo.kl_coef)
 
     def freeze_anchor(self) -> None:
-        """Keep a frozen copy of the actor as it is now (the end of the warm start) as the KL anchor."""
-        self.anchor = copy.deepcopy(self.actor).requires_grad_(False)
+        """Keep a frozen copy of the actor as it is now (the end of the warm start) as the KL anchor, in eval mode
+        as `load_model` gives it back on --resume (attention's inference path rounds differently)."""
+        self.anchor = copy.deepcopy(self.actor).eval().requires_grad_(False)
 
     @classmethod
     def build(cls, tc: TrainConfig) -> Learners:
@@ -254,7 +255,8 @@ def train_frontier(tc: TrainConfig, log=print) -> Path:
     env_steps = sum(iteration_env_steps(tc, i) for i in range(start_it))
     dagger_buffer: deque[Samples] = deque(maxlen=tc.frontier.dagger_buffer)
     if tc.happo.kl_coef and start_it >= tc.frontier.imitation_iterations:  # --resume: the anchor the run had
-        warm, _critic, _meta = load_model(out / WARM_START)
+        with torch.random.fork_rng():  # building the networks draws from the RNG state the resume restored
+            warm, _critic, _meta = load_model(out / WARM_START)
         learners.anchor = cast(FrontierActor, warm[0]).requires_grad_(False)
     if start_it and tc.frontier.frontier_learner == "dagger":  # --resume fits on the samples the run had
         dagger_buffer.extend(samples_from_tensors(cast(tuple, load_training_state(out))[0]))
