@@ -132,7 +132,6 @@ def happo_actor_updates(actors, optims, samples_of, tc: TrainConfig, order: np.n
     kl_coef x KL(pi || pi_anchor) on the same samples, so that the update cannot wander far from the anchor."""
     factor: torch.Tensor | None = None
     losses, entropies, clipfracs, kls = [], [], [], []
-    anchored = anchor is not None and tc.happo.kl_coef > 0
     for k in order:
         s = samples_of(k)
         S = len(s.actions)
@@ -155,7 +154,7 @@ def happo_actor_updates(actors, optims, samples_of, tc: TrainConfig, order: np.n
                 weight = w / w.sum().clamp(min=1.0)  # the mean over the samples the agent drew
                 entropy = -((logp_all.exp() * logp_all).sum(-1) * weight).sum()
                 loss = -(factor[mb] * surr * weight).sum() - tc.happo.ent_coef * entropy
-                if anchored:
+                if anchor is not None and tc.happo.kl_coef > 0:
                     with torch.no_grad():
                         anchor_logits = anchor(*(x[mb] for x in s.inputs), None if s.mask is None else s.mask[mb])
                     kl = (anchor_kl(logp_all, anchor_logits) * weight).sum()
