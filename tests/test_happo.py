@@ -122,7 +122,7 @@ def test_kl_anchor_holds_the_update_near_the_warm_start():
         warm_logits = warm(feats, context, mask)
         old = torch.log_softmax(warm_logits, -1)[:, 0]
     # the same network: KL 0, and masked choices (probability ~0 under both) add nothing
-    assert anchor_kl(torch.log_softmax(warm_logits, -1), warm_logits).abs().max() < 1e-6
+    assert anchor_kl(torch.log_softmax(warm_logits, -1), torch.log_softmax(warm_logits, -1)).abs().max() < 1e-6
     drift = {}
     for coef in (0.0, 5.0):
         actor = copy.deepcopy(warm)
@@ -133,7 +133,8 @@ def test_kl_anchor_holds_the_update_near_the_warm_start():
                                     anchor=copy.deepcopy(warm).requires_grad_(False))
         assert ("losses/anchor_kl" in stats) == (coef > 0)
         with torch.no_grad():
-            drift[coef] = float(anchor_kl(torch.log_softmax(actor(feats, context, mask), -1), warm_logits).mean())
+            drift[coef] = float(anchor_kl(torch.log_softmax(actor(feats, context, mask), -1),
+                                          torch.log_softmax(warm_logits, -1)).mean())
     assert drift[0.0] > 0.5  # unanchored, the update runs far from the warm start
     assert drift[5.0] < 0.25 * drift[0.0]
 

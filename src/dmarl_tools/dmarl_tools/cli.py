@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Iterable
 from pathlib import Path
 
 from dmarl_core.config import EVAL_HORIZON, ConfigError, EnvConfig
@@ -121,8 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "recipe (recipes/NAME.toml). Without --recipe every TrainConfig field and every field of "
                         "its EnvConfig (the training world) is one flag below; docs/training.md says what they do.")
     tr.add_argument("--recipe", default=None, help="a recipe's name (recipes/NAME.toml) or a .toml file; beside it "
-                    f"only {', '.join('--' + n.replace('_', '-') for n in RECIPE_MAY_CHANGE)} and the world's "
-                    f"{', '.join('--' + n.replace('_', '-') for n in RECIPE_WORLD)} may be given "
+                    f"only {as_flags(RECIPE_MAY_CHANGE)} and the world's {as_flags(RECIPE_WORLD)} may be given "
                     "(default --out: out/models/NAME, NAME_seedS for a seed other than 0)")
     add_config_arguments(tr, TrainConfig, aliases={"reward_case": ["--case"]})
 
@@ -485,6 +485,11 @@ def trainer_for(tc: TrainConfig):
     return train_primitive
 
 
+def as_flags(names: Iterable[str]) -> str:
+    """'--seed, --out, ...' for the field names ('seed', 'out', ...)."""
+    return ", ".join("--" + n.replace("_", "-") for n in names)
+
+
 RECIPE_MAY_CHANGE = ("seed", "out", "resume", "overwrite", "workers", "ray_address", "log_tensorboard", "eval_at_end")
 # The world a recipe may be trained for (generated maps): its team, map size, radio, obstacles and starts. The
 # sensor and cell size stay the recipe's (a frontier model's features assume them), as do rewards and horizon.
@@ -510,7 +515,7 @@ def recipe_config(args: argparse.Namespace) -> TrainConfig:
     refused = sorted(f for f in given if f in flags and flags[f][-1] not in may)
     if refused:
         raise CliError(f"--recipe {args.recipe} fixes {', '.join(refused)}: beside a recipe only "
-                       f"{', '.join('--' + n.replace('_', '-') for n in may)} may be given "
+                       f"{as_flags(may)} may be given "
                        "(or train from a copy of the recipe file)")
     flat = config_from_args(TrainConfig, args)
     changes = {path[-1]: getattr(getattr(flat, path[0]), path[-1]) for f, path in flags.items() if f in given}
@@ -562,7 +567,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
     given = [name for name in REALTIME_FLAGS if getattr(args, name) is not None] + [
         name for name in ("kill", "rejoin", "share_in_range") if getattr(args, name)]
     if given:
-        raise CliError(f"{', '.join('--' + g.replace('_', '-') for g in given)}: only with --realtime")
+        raise CliError(f"{as_flags(given)}: only with --realtime")
     try:
         metrics = launch(LaunchRequest(args.policy, args.out, agents=args.agents,
                                        test_map=args.test_map if args.test_map is not None else 0,

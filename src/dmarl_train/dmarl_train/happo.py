@@ -114,10 +114,9 @@ class AgentSamples:
     chosen: torch.Tensor | None = None  # (S,) bool: the agent drew this action (False: a held macro-action)
 
 
-def anchor_kl(logp_all: torch.Tensor, anchor_logits: torch.Tensor) -> torch.Tensor:
-    """(S,) KL(pi || pi_anchor) per sample from the new log-probabilities and the anchor's logits (masked
-    choices carry probability ~0 under both, so they add nothing)."""
-    anchor_logp = torch.log_softmax(anchor_logits, -1)
+def anchor_kl(logp_all: torch.Tensor, anchor_logp: torch.Tensor) -> torch.Tensor:
+    """(S,) KL(pi || pi_anchor) per sample from both log-probabilities over the choices (masked choices carry
+    probability ~0 under both, so they add nothing)."""
     return (logp_all.exp() * (logp_all - anchor_logp)).sum(-1)
 
 
@@ -140,6 +139,10 @@ def happo_actor_updates(actors, optims, samples_of, tc: TrainConfig, order: np.n
             A = (s.adv - s.adv.mean()) / (s.adv.std() + 1e-8)
         else:
             A = torch.where(s.chosen, (s.adv - s.adv[s.chosen].mean()) / (s.adv[s.chosen].std() + 1e-8), 0.0)
+        anchor_logp = None  # the anchor's log-probabilities of these samples: fixed, so computed once
+        if anchor is not None and tc.happo.kl_coef > 0:
+            with torch.no_grad():
+                anchor_logp = torch.log_softmax(anchor(*s.inputs, s.mask), -1)
         for _ in range(tc.happo.epochs):
             perm = torch.randperm(S)
             for mb in perm.chunk(tc.happo.minibatches):
@@ -154,10 +157,8 @@ def happo_actor_updates(actors, optims, samples_of, tc: TrainConfig, order: np.n
                 weight = w / w.sum().clamp(min=1.0)  # the mean over the samples the agent drew
                 entropy = -((logp_all.exp() * logp_all).sum(-1) * weight).sum()
                 loss = -(factor[mb] * surr * weight).sum() - tc.happo.ent_coef * entropy
-                if anchor is not None and tc.happo.kl_coef > 0:
-                    with torch.no_grad():
-                        anchor_logits = anchor(*(x[mb] for x in s.inputs), None if s.mask is None else s.mask[mb])
-                    kl = (anchor_kl(logp_all, anchor_logits) * weight).sum()
+                if anchor_logp is not None:
+                    kl = (anchor_kl(logp_all, anchor_logp[mb]) * weight).sum()
                     loss = loss + tc.happo.kl_coef * kl
                     kls.append(kl.item())
                 optims[k].zero_grad()
