@@ -1,4 +1,4 @@
-"""Where the room between strongest-rule and the team-union oracle lies: four measurements for docs/experiments.md
+"""Where the room between strongest-rule and the team-union oracle lies: five measurements for docs/experiments.md
 (issue "Learning that beats every rule"), each against strongest-rule on the same maps and starts.
 
     .venv/bin/python scripts/oracle_room.py corrected            # the oracle only corrects targets a teammate mapped
@@ -6,13 +6,16 @@
     .venv/bin/python scripts/oracle_room.py comm --when news --news 50   # ... when it holds >= 50 cells I lack
     .venv/bin/python scripts/oracle_room.py rendezvous --reach 30  # walk to a teammate that mapped my target
     .venv/bin/python scripts/oracle_room.py predict --weight 2 5 10 20   # learn P(mapped) from the union map
+    .venv/bin/python scripts/oracle_room.py ghost-rendezvous --threshold 0.6   # walk to a ghost when it pays
 
 `corrected`, `comm` and `rendezvous` are reference bounds that read what no deployed agent has (the union map, maps
 of teammates in range); `predict` asks whether an agent's own inputs carry what the first needs: it records, on
 the trainers' validation maps, the inputs of every candidate at strongest-rule's decisions (the actor's and
 what the agent remembers) and whether the team's union map has that candidate mapped, fits a network on one part,
 reports its area under the ROC curve on the next, and runs strongest-rule with `weight` x that learned probability
-added to each candidate's utility cost on a third part (and, with --paired, on the --family maps).
+added to each candidate's utility cost on a third part (and, with --paired, on the --family maps);
+`ghost-rendezvous` is the decentralised rendezvous: the same learned probability (fitted on --maps validation
+maps) as the trigger, and the agent's own ghost of a teammate as where it walks.
 
 Each runs in strongest-rule's world on the paired maps unless told otherwise: `--family` (an evaluation set of
 `dmarl compare`), `--agents`, `--grid-size`, `--comm-range`, `--detection-range` and `--horizon` give another,
@@ -26,7 +29,7 @@ import numpy as np
 import torch
 from scipy import ndimage
 
-from dmarl_agent.frontier import Candidates, FrontierMemory
+from dmarl_agent.frontier import Candidates, FrontierMemory, choices_to_actions
 from dmarl_agent.frontier_layout import COMM_CHOICE, DIST_SCALE, SENSE_SIDE, SIGHT_DECAY, STAY_CHOICE, UTILITY_SLOT
 from dmarl_agent.policy import Draws, FrontierDecision, FrontierView, carry_out, frontier_options
 from dmarl_core.cells import OCCUPIED, UNKNOWN
@@ -90,6 +93,29 @@ class CommOracle(TeacherPolicy):
         return want.reshape(-1)
 
 
+def walk_towards(view: FrontierView, rows: np.ndarray, goal: np.ndarray, actions: np.ndarray) -> None:
+    """Overwrite actions[rows] with the move that shortens the walk to goal (R, 2) [y, x] over each row's free
+    and unknown cells."""
+    from dmarl_agent.frontier_scan import wavefront
+    from dmarl_core.actions import ACTION_DELTAS, NUM_MOVES
+
+    if not rows.size:
+        return
+    H, W = view.global_map.shape[1:]
+    at_goal = np.zeros((len(rows), H, W), dtype=bool)
+    at_goal[np.arange(len(rows)), goal[:, 0], goal[:, 1]] = True
+    passable = np.ascontiguousarray(view.global_map[rows] != OCCUPIED)  # free or unknown on its own map
+    to_goal = wavefront(passable, at_goal)
+    for i, row in enumerate(rows):
+        y, x = view.position[row]
+        allowed = np.flatnonzero(np.asarray(view.action_mask[row, :NUM_MOVES]).astype(bool))
+        if allowed.size == 0:
+            continue
+        ny = np.clip(y + ACTION_DELTAS[allowed, 0], 0, H - 1)
+        nx = np.clip(x + ACTION_DELTAS[allowed, 1], 0, W - 1)
+        actions[row] = allowed[to_goal[i, ny, nx].argmin()]
+
+
 class RendezvousOracle(TeacherPolicy):
     """strongest-rule, except that an agent whose target a teammate out of range has already mapped (the union
     map says so) walks towards that teammate (its true cell; the nearest such teammate within `reach` cells,
@@ -104,10 +130,6 @@ class RendezvousOracle(TeacherPolicy):
         self.reach, self.comm = reach, comm
 
     def decide(self, view: FrontierView, draws: Draws) -> FrontierDecision:
-        from dmarl_agent.frontier import choices_to_actions
-        from dmarl_agent.frontier_scan import wavefront
-        from dmarl_core.actions import ACTION_DELTAS, NUM_MOVES
-
         options = frontier_options(self.actor, self.memory, view, draws, self.env.cfg.comm_cells, self.allow_comm)
         cand = options.candidates
         if self.comm is not None:
@@ -115,7 +137,6 @@ class RendezvousOracle(TeacherPolicy):
         wanted = cand.arrived if self.comm is None else self.comm.comm_wanted(view, cand)
         choices = rule_choices(cand, options.comm_allowed & wanted)
         N = self.env.num_agents
-        H, W = view.global_map.shape[1:]
         rows = np.flatnonzero(choices == UTILITY_SLOT)
         target = cand.cells.numpy()[rows, UTILITY_SLOT]
         union = self.env.state()[:, 0]
@@ -136,19 +157,7 @@ class RendezvousOracle(TeacherPolicy):
         rows, goal = rows[walk], goal[walk]
         actions = choices_to_actions(cand, choices, view.position, view.action_mask,
                                      self.memory.collided(view.position), draws.move)
-        if rows.size:
-            at_goal = np.zeros((len(rows), H, W), dtype=bool)
-            at_goal[np.arange(len(rows)), goal[:, 0], goal[:, 1]] = True
-            passable = np.ascontiguousarray(view.global_map[rows] != OCCUPIED)  # free or unknown on its own map
-            to_goal = wavefront(passable, at_goal)
-            for i, row in enumerate(rows):
-                y, x = view.position[row]
-                allowed = np.flatnonzero(np.asarray(view.action_mask[row, :NUM_MOVES]).astype(bool))
-                if allowed.size == 0:
-                    continue
-                ny = np.clip(y + ACTION_DELTAS[allowed, 0], 0, H - 1)
-                nx = np.clip(x + ACTION_DELTAS[allowed, 1], 0, W - 1)
-                actions[row] = allowed[to_goal[i, ny, nx].argmin()]
+        walk_towards(view, rows, goal, actions)
         self.memory.remember(actions, view.position,
                              (view.global_map == UNKNOWN).reshape(len(view.position), -1).sum(1))
         log_prob = options.log_probs.gather(1, torch.from_numpy(choices)[:, None]).squeeze(1)
@@ -215,6 +224,48 @@ class MappedCost(TeacherPolicy):
         return carry_out(options, choices, self.memory, view, draws)
 
 
+class GhostRendezvous(TeacherPolicy):
+    """The decentralised rendezvous: strongest-rule, except that an agent whose utility target is likely mapped by
+    a teammate walks towards the nearest of its ghosts (where it simulates a teammate that left its range) within
+    `reach` cells, until the ghost is dropped (in range, or older than strongest-rule's ghost_steps), where comm
+    on arrival brings the teammate's map if the teammate is there. 'likely mapped': the learned P(mapped) of
+    `net` (the agent's own inputs) above `threshold`; or, with `net` None, the union map (the oracle's trigger,
+    so that the ghost's destination is measured alone)."""
+
+    def __init__(self, cfg: EnvConfig, reach: float, net: torch.nn.Module | None = None, threshold: float = 0.5):
+        trigger = f"P(mapped) > {threshold:g}" if net is not None else "the union map's trigger"
+        super().__init__(Teacher("utility", 0), cfg, seed=0, rules=STRONGEST_RULES,
+                         name=f"strongest-rule, rendezvous with a ghost within {reach:g} cells ({trigger})")
+        self.reach, self.net, self.threshold = reach, net, threshold
+
+    def decide(self, view: FrontierView, draws: Draws) -> FrontierDecision:
+        options = frontier_options(self.actor, self.memory, view, draws, self.env.cfg.comm_cells, self.allow_comm)
+        cand = options.candidates
+        choices = rule_choices(cand, options.comm_allowed & cand.arrived)
+        rows = np.flatnonzero(choices == UTILITY_SLOT)
+        if self.net is None:
+            union = self.env.state()[:, 0]
+            likely = ~is_frontier(union[rows // self.env.num_agents], cand.cells.numpy()[rows, UTILITY_SLOT])
+        else:
+            with torch.no_grad():
+                inputs = torch.from_numpy(candidate_inputs(cand, self.memory)[rows, UTILITY_SLOT])
+                likely = torch.sigmoid(self.net(inputs)).numpy()[:, 0] > self.threshold
+        rows = rows[likely]
+        ghosts = self.memory.ghosts[rows]
+        gap = np.abs(ghosts[..., :2] - view.position[rows, None, :]).max(-1).astype(float)
+        gap[(ghosts[..., 2] < 0) | (gap > self.reach)] = np.inf
+        nearest = gap.argmin(1)
+        walk = np.isfinite(gap[np.arange(len(rows)), nearest])
+        rows, goal = rows[walk], ghosts[walk, nearest[walk], :2]
+        actions = choices_to_actions(cand, choices, view.position, view.action_mask,
+                                     self.memory.collided(view.position), draws.move)
+        walk_towards(view, rows, goal, actions)
+        self.memory.remember(actions, view.position,
+                             (view.global_map == UNKNOWN).reshape(len(view.position), -1).sum(1))
+        log_prob = options.log_probs.gather(1, torch.from_numpy(choices)[:, None]).squeeze(1)
+        return FrontierDecision(actions, choices, cand, options.mask, log_prob)
+
+
 def roc_auc(score: np.ndarray, label: np.ndarray) -> float:
     """The area under the ROC curve (the Mann-Whitney statistic; ties broken by order)."""
     rank = np.empty(len(score))
@@ -248,17 +299,31 @@ def fit_mapped(data: np.ndarray, hidden: int = 64, epochs: int = 6, seed: int = 
     return net
 
 
+def recorded_candidates(cfg: EnvConfig, cases: list) -> np.ndarray:
+    """(R, 35) every valid candidate's inputs at strongest-rule's decisions on `cases`, with whether the union
+    map has it mapped (last column)."""
+    recorder = MappedCost(cfg, record=True)
+    evaluate(recorder, cfg, cases, record=None)
+    return np.concatenate(recorder.rows)
+
+
+def ghost_rendezvous(cfg: EnvConfig, maps: int, reach: float, thresholds: list[float], family: str,
+                     family_maps: int) -> None:
+    """Fit P(mapped) on `maps` validation maps of `cfg`'s world, then `GhostRendezvous` at each threshold (and
+    with the union map's trigger) against strongest-rule on `family_maps` maps of `family`."""
+    net = fit_mapped(recorded_candidates(cfg, validation_maps(cfg, maps)))
+    cases = eval_set_maps(family, family_maps, cfg)
+    for policy in [GhostRendezvous(cfg, reach)] + [GhostRendezvous(cfg, reach, net, t) for t in thresholds]:
+        reference, _ = make_policy(STRONGEST_RULE, 0, "random", cfg)
+        print(report(compare(policy, reference, cfg, cases)))
+
+
 def predict(cfg: EnvConfig, maps: int, weights: list[float], family: str | None, family_maps: int = 100) -> None:
     """Fit P(mapped) on `maps` validation maps of `cfg`'s world, its AUC on the next `maps`, then the cost policy
     at each weight against strongest-rule on the `maps` validation maps after those (and on `family_maps` maps of
     the evaluation set `family` where given)."""
     cases = validation_maps(cfg, 3 * maps)
-    halves = []
-    for part in (cases[:maps], cases[maps : 2 * maps]):
-        recorder = MappedCost(cfg, record=True)
-        evaluate(recorder, cfg, part, record=None)
-        halves.append(np.concatenate(recorder.rows))
-    fit, test = halves
+    fit, test = (recorded_candidates(cfg, part) for part in (cases[:maps], cases[maps : 2 * maps]))
     net = fit_mapped(fit)
     with torch.no_grad():
         p = torch.sigmoid(net(torch.from_numpy(test[:, :-1]))).numpy()[:, 0]
@@ -278,7 +343,8 @@ def predict(cfg: EnvConfig, maps: int, weights: list[float], family: str | None,
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=("corrected", "comm", "rendezvous", "predict"), help="the measurement")
+    parser.add_argument("what", choices=("corrected", "comm", "rendezvous", "predict", "ghost-rendezvous"),
+                        help="the measurement")
     parser.add_argument("--reach", type=float, default=30.0,
                         help="rendezvous: how far (cells, Chebyshev) an agent walks to a teammate that mapped its "
                         "target")
@@ -287,12 +353,16 @@ def main() -> None:
     parser.add_argument("--when", choices=("target", "news"), default="target", help="comm: the oracle's rule")
     parser.add_argument("--news", type=int, default=50, help="comm --when news: cells a teammate holds that I lack")
     parser.add_argument("--maps", type=int, default=100,
-                        help="paired maps (corrected, comm), or validation maps per part (predict)")
+                        help="paired maps (corrected, comm, rendezvous), or validation maps per part (predict, "
+                        "ghost-rendezvous)")
+    parser.add_argument("--threshold", type=float, nargs="*", default=[0.6],
+                        help="ghost-rendezvous: the learned P(mapped) of the target above which the agent walks")
     parser.add_argument("--weight", type=float, nargs="*", default=[5.0],
                         help="predict: the cost of a certainly mapped candidate, cells of path (one run each)")
     parser.add_argument("--paired", action="store_true",
                         help="predict: the cost policy on the --family maps too")
-    parser.add_argument("--paired-maps", type=int, default=100, help="predict --paired: how many --family maps")
+    parser.add_argument("--paired-maps", type=int, default=100,
+                        help="predict --paired, ghost-rendezvous: how many --family maps")
     parser.add_argument("--family", choices=tuple(EVAL_SETS), default="paired",
                         help="the evaluation set whose maps the measurement runs on, and whose world it is")
     parser.add_argument("--agents", type=int, default=None, help="team size (default: strongest-rule's world)")
@@ -307,6 +377,11 @@ def main() -> None:
     cfg = cfg.replace(horizon=args.horizon)
     if args.what == "predict":
         predict(cfg, args.maps, args.weight, args.family if args.paired else None, args.paired_maps)
+        return
+    if args.what == "ghost-rendezvous":
+        if not all(0.0 < t < 1.0 for t in args.threshold):
+            parser.error(f"--threshold must lie in (0, 1), got {args.threshold}")
+        ghost_rendezvous(cfg, args.maps, args.reach, args.threshold, args.family, args.paired_maps)
         return
     if args.what == "corrected":
         policy: TeacherPolicy = TeacherPolicy(Teacher("oracle-corrected", 0), cfg, seed=0, rules=STRONGEST_RULES,

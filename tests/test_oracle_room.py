@@ -18,6 +18,8 @@ ROOT = Path(__file__).resolve().parents[1]
     ["comm", "--when", "target"],
     ["corrected", "--family", "rooms", "--agents", "6", "--comm-range", "2.5"],
     ["predict", "--weight", "5", "--paired", "--paired-maps", "2"],
+    ["ghost-rendezvous", "--threshold", "0.5", "--paired-maps", "2", "--family", "rooms", "--agents", "6",
+     "--comm-range", "2.5"],
 ])
 def test_an_oracle_of_the_room_runs_against_strongest_rule(args):
     out = subprocess.run([sys.executable, str(ROOT / "scripts" / "oracle_room.py"), *args, "--maps", "2"],
@@ -33,6 +35,9 @@ def test_bad_measurement_settings_are_named():
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     assert "--maps, --paired-maps, --news, --horizon, --agents and --grid-size must be >= 1" in out.stderr
+    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "oracle_room.py"), "ghost-rendezvous",
+                          "--threshold", "1.5"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "--threshold must lie in (0, 1), got [1.5]" in out.stderr
 
 
 def test_an_oracle_teacher_in_worlds_without_the_teams_state_says_so():
