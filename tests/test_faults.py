@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -273,14 +274,22 @@ def test_an_agent_that_never_starts_is_named(tmp_path):
     assert procs["sim"].wait(timeout=60) == 3
     log = (tmp_path / "sim.log").read_text()
     assert "agents [1] never started" in log and "agents [0, 2, 3] run but did not report ready" in log, log
-    # what a launcher adds to that failure reads the simulator's own words: each agent it names, with its log's end
+    # what a launcher adds to that failure reads the simulator's own words: each agent it names, with what it was
+    # doing (asked before it is stopped: its CPU time, and where its main thread waits) and its log's end
+    from dmarl_bringup.processes import where_stuck
     from dmarl_bringup.report import _named_agents
 
+    stuck = {f"agent_{k}": where_stuck(procs[k], tmp_path / f"agent_{k}.log") for k in (0, 2, 3)}
+    for k in (0, 2, 3):  # each waits in its handshake for the peer that never came
+        pattern = r"[\d.]+ CPU-s in \d+ s, .* at .*, in .*dmarl_agent/agent_node.py:\d+ handshake.*"
+        assert re.fullmatch(pattern, stuck[f"agent_{k}"]), stuck
+        assert procs[k].poll() is None  # asking does not stop it
     plan = {"sim": ([], tmp_path / "sim.log", None, {}),
             **{f"agent_{k}": ([], tmp_path / f"agent_{k}.log", None, {}) for k in (0, 2, 3)}}
-    named = _named_agents(plan, {})
+    named = _named_agents(plan, {}, stuck)
     for k in (0, 2, 3):
-        assert f"agent_{k} was still running: " in named and f"(see {tmp_path / f'agent_{k}.log'})" in named, named
+        assert f"agent_{k} was still running ({stuck[f'agent_{k}']}): " in named, named
+        assert f"(see {tmp_path / f'agent_{k}.log'})" in named, named
     for k in (0, 2, 3):
         procs[k].terminate()
         procs[k].wait(timeout=30)

@@ -1,8 +1,11 @@
 """Parts of a deployment without a launch: the lossy radio of an agent, the domains a run claims, what counts as
 a disturbed run, the radio's link messages."""
 
+import re
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -188,6 +191,22 @@ def test_the_overlay_guard_and_dds_profile_are_what_nft_and_an_xml_reader_take()
         "198.19.0.1", "198.19.0.11"]
     assert root.find(".//useBuiltinTransports").text == "false"
     assert int(root.find(".//maxMessageSize").text) + 28 == overlay.WIREGUARD_MTU  # one datagram, one packet
+
+
+def test_a_silent_process_without_the_stack_handler_is_described_and_ended(tmp_path):
+    """`where_stuck` on a process that never registered faulthandler (an agent still importing): its CPU time and
+    state, and that no stack came; SIGUSR1 ends it, as the launcher's stop would."""
+    from dmarl_bringup.processes import where_stuck
+
+    log = tmp_path / "silent.log"
+    proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"], stdout=open(log, "wb"),
+                            stderr=subprocess.STDOUT)
+    time.sleep(0.5)
+    text = where_stuck(proc, log, wait=0.5)
+    assert re.fullmatch(r"[\d.]+ CPU-s in \d+ s, sleeping \(.+\); no stack dumped \(it had not reached its main\)",
+                        text), text
+    assert proc.wait(timeout=10) == -signal.SIGUSR1
+    assert where_stuck(proc, log) == "gone before it could be asked"
 
 
 def test_a_failed_start_names_what_each_missing_agent_was_doing(tmp_path):

@@ -23,6 +23,8 @@ With `-p interface:=goal` the same executable runs the goal interface for robots
 
 from __future__ import annotations
 
+import faulthandler
+import signal
 import sys
 import time
 from pathlib import Path
@@ -551,6 +553,8 @@ def main(args: list[str] | None = None) -> int:
     from .goal_node import GoalAgentNode
     from .model_folder import CheckpointError
 
+    # a launcher whose simulator gives up at start-up asks each silent agent where it is (processes.where_stuck)
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     torch.set_num_threads(1)
     started = ros.start_node("dmarl_agent", args, make_agent_node, (CheckpointError, ValueError, OSError))
     if isinstance(started, int):

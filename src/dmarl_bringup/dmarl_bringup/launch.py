@@ -29,7 +29,7 @@ import yaml
 from dmarl_msgs_py import ros
 from dmarl_msgs_py.exit_codes import ExitCode
 
-from .processes import _netns_of, _spawn, _stop_after_end, _stop_all, installed_executable
+from .processes import _netns_of, _spawn, _stop_after_end, _stop_all, installed_executable, where_stuck
 from .report import RunOutcome, _host_record, _tail, finish
 from .spec import LaunchError, LaunchRequest, LaunchSpec, RunContext
 from .team import SIM_NODE, NodeSpec, RunParameters, RunSettings, TeamArguments, nest, run_parameters, team_nodes
@@ -293,6 +293,10 @@ def _run(plan: dict, ctx: RunContext, network=None, overlay: bool = False) -> di
             else:
                 outcome.procs[name] = _spawn(command, log, env, cwd)
         _follow(plan, ctx, watcher, stopper, outcome, hosts=network is not None)
+        if network is None and outcome.procs["sim"].poll() == ExitCode.STARTUP_TIMEOUT:
+            # before they are stopped: what each agent still running was doing (the report names the silent ones)
+            outcome.stuck = {name: where_stuck(p, plan[name][1]) for name, p in outcome.procs.items()
+                             if name != "sim" and p.poll() is None}
         if outcome.failed_start:
             _stop_all(outcome.procs, grace=0)
             raise LaunchError(outcome.failed_start + "; every process was stopped")

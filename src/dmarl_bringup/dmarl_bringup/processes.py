@@ -4,6 +4,7 @@ stopping them (on their own, then SIGTERM, then SIGKILL)."""
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -41,6 +42,60 @@ def installed_executable(package: str, executable: str | None = None) -> Path:
             return candidate
     raise LaunchError(f"no installed executable {executable} of {package} (looked at "
                       f"{', '.join(map(str, candidates))}): run scripts/setup.sh or `colcon build`")
+
+
+def where_stuck(proc: subprocess.Popen, log_path: Path, wait: float = 1.0) -> str:
+    """What a process that is still running but silent is doing, for a start-up failure's report: the CPU time it
+    has used since it started, its kernel state and wait channel, and (for an agent, whose main registers
+    faulthandler on SIGUSR1, which makes it write its threads' stacks to its log) its main thread's innermost
+    frame and the project's own innermost three (innermost first). A process that has not registered the handler yet is
+    ended by SIGUSR1: call this only on processes about to be stopped."""
+    try:
+        stat = Path(f"/proc/{proc.pid}/stat").read_text()
+        fields = stat[stat.rindex(")") + 2 :].split()  # after "pid (comm) ": state is field 3 of stat(5)
+        ticks = os.sysconf("SC_CLK_TCK")
+        cpu = (int(fields[11]) + int(fields[12])) / ticks
+        age = float(Path("/proc/uptime").read_text().split()[0]) - int(fields[19]) / ticks
+        wchan = Path(f"/proc/{proc.pid}/wchan").read_text().strip() or "-"
+    except (OSError, ValueError, IndexError):
+        return "gone before it could be asked"
+    state = {"R": "running", "S": "sleeping", "D": "in uninterruptible wait"}.get(fields[0], f"state {fields[0]}")
+    seen = log_path.stat().st_size if log_path.exists() else 0
+    proc.send_signal(signal.SIGUSR1)
+    end, dump, frames = time.monotonic() + wait, "", []
+    while time.monotonic() < end:
+        time.sleep(0.1)
+        try:
+            with open(log_path, "rb") as log:
+                log.seek(seen)
+                grown = log.read().decode(errors="replace")
+        except OSError:
+            break
+        if grown == dump and re.search(r"^(Current thread|Thread) 0x", dump, re.M):
+            break  # the whole dump is written
+        dump = grown
+    lines = dump.splitlines()
+    heads = [i for i, line in enumerate(lines) if re.match(r"(Current thread|Thread) 0x", line)]
+    if heads:  # faulthandler lists the newest thread first: the main thread's frames come last
+        for line in lines[heads[-1] + 1 :]:
+            if not line.startswith("  File "):
+                break
+            frames.append(_frame(line))
+    if not frames:
+        return f"{cpu:.1f} CPU-s in {age:.0f} s, {state} ({wchan}); no stack dumped (it had not reached its main)"
+    ours = [f for f in frames if f.startswith("dmarl_")][:3]  # the project's innermost calls, innermost first
+    where = frames[0] + (f", in {' < '.join(ours)}" if ours and ours[0] != frames[0] else "")
+    return f"{cpu:.1f} CPU-s in {age:.0f} s, {state} ({wchan}) at {where}"
+
+
+def _frame(line: str) -> str:
+    """'  File "/x/dmarl_agent/agent_node.py", line 386 in handshake' -> 'dmarl_agent/agent_node.py:386 handshake'
+    (the package folder and file, where the line names one)."""
+    match = re.match(r'\s*File "(.*)", line (\d+) in (.*)', line)
+    if not match:
+        return line.strip()
+    path = Path(match[1])
+    return f"{path.parent.name}/{path.name}:{match[2]} {match[3]}"
 
 
 def _netns_of(pid: int) -> str:

@@ -100,10 +100,11 @@ def _tail(log: Path, lines: int = 3) -> str:
     return " | ".join(text[-lines:]) + f" (see {log})"
 
 
-def _named_agents(plan: dict, died: dict[str, int]) -> str:
+def _named_agents(plan: dict, died: dict[str, int], stuck: dict[str, str] | None = None) -> str:
     """What the agents the simulator's last lines name (`agents [k, ...] never started` / `did not report ready`)
     were doing when it gave up: exited on their own with a code (`died`, as the launcher saw them) or still
-    running, and the end of each one's own log. '' where none is named."""
+    running (with what `stuck` says it was doing, `processes.where_stuck`), and the end of each one's own log.
+    '' where none is named."""
     try:
         lines = plan["sim"][1].read_text(errors="replace").strip().splitlines()[-3:]
     except OSError:
@@ -114,6 +115,8 @@ def _named_agents(plan: dict, died: dict[str, int]) -> str:
     for name in (f"agent_{k}" for k in named):
         if name in plan:
             state = f"had exited with code {died[name]}" if name in died else "was still running"
+            if name not in died and stuck and name in stuck:
+                state += f" ({stuck[name]})"
             parts.append(f"{name} {state}: {_tail(plan[name][1], 2)}")
     return "".join(f"; {part}" for part in parts)
 
@@ -134,6 +137,7 @@ class RunOutcome:
     recording_cut: str = ""  # why the recording stopped early ("" if it did not)
     failed_start: str = ""  # an agent that refused its parameters or files at start, and why
     recording_refused: dict[str, int] = field(default_factory=dict)  # {topic: oversized messages not recorded}
+    stuck: dict[str, str] = field(default_factory=dict)  # agents still running when the simulator gave up at start
 
 
 def finish(plan: dict, ctx: RunContext, outcome: RunOutcome) -> dict:
@@ -149,7 +153,7 @@ def finish(plan: dict, ctx: RunContext, outcome: RunOutcome) -> dict:
         raise LaunchError(_results_lost(out, n, procs, outcome.status))
     if procs["sim"].returncode != 0:
         raise LaunchError(f"the simulator exited with code {procs['sim'].returncode}: {_tail(plan['sim'][1])}"
-                          + _named_agents(plan, outcome.died))
+                          + _named_agents(plan, outcome.died, outcome.stuck))
     metrics = json.loads((out / "metrics.json").read_text())
     agents_out = [json.loads((out / f"agent_{k}.json").read_text()) for k in range(n)
                   if (out / f"agent_{k}.json").exists()]
