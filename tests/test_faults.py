@@ -290,6 +290,8 @@ def test_an_agent_that_never_starts_is_named(tmp_path):
     for k in (0, 2, 3):
         assert f"agent_{k} was still running ({stuck[f'agent_{k}']}): " in named, named
         assert f"(see {tmp_path / f'agent_{k}.log'})" in named, named
+    assert "(most recent call first)" in (tmp_path / "agent_0.log").read_text()  # the stacks are in the log, kept
+    assert "most recent call first" not in named and 'File "' not in named  # the log's end: the agent's own words
     for k in (0, 2, 3):
         procs[k].terminate()
         procs[k].wait(timeout=30)

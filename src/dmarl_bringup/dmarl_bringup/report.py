@@ -93,11 +93,18 @@ def disturbances(metrics: dict, agents: dict[int, dict]) -> dict[str, Any]:
 
 
 def _tail(log: Path, lines: int = 3) -> str:
+    """The last `lines` lines of a process's log, leaving out the stacks it wrote when asked where it was
+    (`processes.where_stuck`; the report says that apart)."""
     try:
         text = log.read_text(errors="replace").strip().splitlines()
     except OSError:
         return f"see {log}"
-    return " | ".join(text[-lines:]) + f" (see {log})"
+    kept, in_dump = [], False
+    for line in text:
+        in_dump = bool(re.match(r"(Current thread|Thread) 0x", line)) or (in_dump and line.startswith("  File "))
+        if not in_dump and line.strip():
+            kept.append(line)
+    return " | ".join(kept[-lines:]) + f" (see {log})"
 
 
 def _named_agents(plan: dict, died: dict[str, int], stuck: dict[str, str] | None = None) -> str:
