@@ -108,6 +108,13 @@ class FrontierMemory:
             self.claimed_at = np.full((num, height, width), _NEVER, dtype=np.int64)  # step a ghost claimed a cell
         if rules.mate_windows:
             self.mate_sensed = np.zeros((num, height, width), dtype=bool)  # cells a teammate in range sensed
+        self.heading = np.full((num, 2), np.nan)  # [y, x] unit: the heading convention's (`assign_headings`)
+
+    def assign_headings(self, index: np.ndarray, team_size: int) -> None:
+        """Each row's heading for `rules.heading_cost`: agent index[m] of a team of `team_size` heads at the angle
+        2 pi index / team_size (0: +x, the map's columns; a quarter turn: +y, its rows)."""
+        angle = 2 * np.pi * np.asarray(index, dtype=np.float64) / team_size
+        self.heading = np.stack([np.sin(angle), np.cos(angle)], 1)
 
     def move_canvas(self, dy: int, dx: int, height: int, width: int) -> None:
         """Put what is remembered on a larger map, whose cell [y + dy, x + dx] is cell [y, x] of the current one
@@ -217,6 +224,11 @@ def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, 
         open_unknown = open_unknown & (memory.claimed_at < claim_after[:, None, None])
     memory.seen_mates, memory.seen_mates_valid = mates.copy(), mates_valid.copy()
 
+    heading_cost = memory.rules.heading_cost
+    if heading_cost and np.isnan(memory.heading).any():
+        raise ValueError("the heading convention (heading_cost > 0) needs each agent's index: "
+                         "FrontierMemory.assign_headings")
+    heading = np.nan_to_num(memory.heading)
     ties = np.full(M, -1.0)  # < 0: the lowest index, as every model before random ties was trained
     if memory.rules.random_ties and tie_uniforms is not None:
         ties = np.asarray(tie_uniforms, dtype=np.float64)
@@ -225,7 +237,7 @@ def candidates(global_map: np.ndarray, trans: np.ndarray, position: np.ndarray, 
         return list(scan_candidates(
             free[rows], unknown_cells[rows], position[rows].astype(np.int64), mates[rows], mates_valid[rows],
             memory.sighted[rows], BLOCK, TILE_CANDIDATES, MAX_CANDIDATES, SENSE_RADIUS, WIDE_RADIUS, int(comm_cells),
-            GAIN_WEIGHT, ties[rows]))
+            GAIN_WEIGHT, ties[rows], heading[rows], heading_cost))
 
     scanned = scan(slice(None), open_unknown)
     none = H * W + 1  # "no frontier cell" distance

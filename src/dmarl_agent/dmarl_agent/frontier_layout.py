@@ -6,6 +6,7 @@ against them without importing torch (`model_folder.verify_model`, which a launc
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 from dmarl_core.config import EnvConfig
@@ -40,20 +41,30 @@ class CandidateRules:
     random_ties: bool = False  # the utility candidate breaks ties at random (the planner's uniform), not lowest index
     mate_windows: bool = False  # the sensing window of a teammate seen in range counts as known to the team
     hold_steps: int = 0  # > 0: a chosen target is kept until reached, no longer a frontier, or this many steps
+    # > 0: the heading convention: agent k of a team of n leans towards its own heading (the angle 2 pi k / n),
+    # a frontier cell costing up to this many steps of path more the further its bearing turns from it, so that
+    # teammates who cannot hear each other spread out by index alone
+    heading_cost: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("ghost_steps", "hold_steps"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not (math.isfinite(self.heading_cost) and self.heading_cost >= 0):
+            raise ValueError(f"heading_cost must be a finite number >= 0, got {self.heading_cost}")
 
     @classmethod
     def from_meta(cls, meta: dict) -> CandidateRules:
         """The rules a model folder's config.json records (absent keys: the defaults)."""
         return cls(int(meta.get("ghost_steps", 0)), bool(meta.get("random_ties", False)),
-                   bool(meta.get("mate_windows", False)), int(meta.get("hold_steps", 0)))
+                   bool(meta.get("mate_windows", False)), int(meta.get("hold_steps", 0)),
+                   float(meta.get("heading_cost", 0.0)))
 
     def as_meta(self) -> dict:
-        return asdict(self)
+        meta = asdict(self)
+        if not self.heading_cost:
+            del meta["heading_cost"]  # as every model trained before the convention records its rules
+        return meta
 
 
 DEFAULT_RULES = CandidateRules()  # the rules of a model that records none

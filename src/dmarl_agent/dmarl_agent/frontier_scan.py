@@ -84,13 +84,15 @@ def wavefront(passable, sources):
 
 @numba.njit(cache=True)
 def scan_candidates(free, unknown, position, mates, mates_valid, sighted, block, tile_count, slots, sense_radius,
-                    wide_radius, sight_radius, gain_weight, tie_uniforms):
+                    wide_radius, sight_radius, gain_weight, tie_uniforms, heading, heading_cost):
     """Per row m of (M, H, W) `free`/`unknown` with the agent at position[m] and teammates mates[m][mates_valid[m]]:
     dist (M, H, W) float32, BFS from the agent over free cells;
     cells (M, slots, 2): the frontier cells of the `tile_count` nearest tiles (nearest first, ties: lower tile
       index; a tile's cell is its nearest reachable frontier cell, ties: lowest index in the tile), then in the
       last slot the `minpos-gain` pick (ties: the lowest index where tie_uniforms[m] < 0, else the one at that
-      share of the tied cells in row-major order); (0, 0) where a slot has none;
+      share of the tied cells in row-major order; where heading_cost > 0 its utility adds heading_cost x (1 -
+      cos of the cell's bearing from heading[m], a unit [y, x]) / 2, the heading convention); (0, 0) where a slot
+      has none;
     cand_d (M, slots): BFS distance of each cell, H * W + 1 where a slot has none;
     near (M, slots), wide (M, slots): unknown cells within sense_radius and wide_radius of each cell (clipped);
     seen_at (M, slots): the latest step in `sighted` within sight_radius of each cell."""
@@ -139,6 +141,10 @@ def scan_candidates(free, unknown, position, mates, mates_valid, sighted, block,
                     if mates_valid[m, p] and max(abs(y - mates[m, p, 0]), abs(x - mates[m, p, 1])) < d[y, x]:
                         closer += 1
                 utility = float(closer * 4 * H * W + di) - gain_weight * _box(integral, y, x, sense_radius)
+                if heading_cost > 0:  # the heading convention: the bearing's turn from the row's heading
+                    ry, rx = y - py, x - px
+                    turn = 1.0 - (ry * heading[m, 0] + rx * heading[m, 1]) / np.sqrt(ry * ry + rx * rx)
+                    utility += heading_cost * turn / 2
                 keys[y, x] = utility
                 if utility < best_key:
                     best_key, pick_y, pick_x = utility, y, x
@@ -301,7 +307,7 @@ def compile_kernels() -> bool:
     wavefront(free, unknown)
     teammate_cells(np.zeros((1, 6, 6), dtype=np.int8), here, 1)
     scan_candidates(free, unknown, here, np.zeros((1, 1, 2), dtype=np.int64), np.zeros((1, 1), dtype=np.bool_),
-                    np.zeros((1, 6, 6), dtype=np.int64), 5, 16, 17, 2, 7, 10, 0.5, np.zeros(1))
+                    np.zeros((1, 6, 6), dtype=np.int64), 5, 16, 17, 2, 7, 10, 0.5, np.zeros(1), np.zeros((1, 2)), 0.0)
     advance_ghosts(free, unknown, np.zeros((1, 6, 6), dtype=np.int64), np.array([[[1, 1, 0]]], dtype=np.int64),
                    np.ones(1, dtype=np.int64), np.zeros(1, dtype=np.int64), 2, 0.5)
     steps_toward(free, unknown, here, np.array([[4, 4]], dtype=np.int64), np.array([2.0], dtype=np.float32),

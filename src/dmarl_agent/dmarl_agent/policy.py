@@ -306,6 +306,7 @@ class FrontierPolicy(_PolicyBase):
         self.env = env
         B, N = env.num_worlds, env.num_agents
         self.memory = FrontierMemory(B * N, env.height, env.width, self.rules)
+        self.memory.assign_headings(np.tile(np.arange(N), B), N)  # row b * N + k is agent k of world b
         self.rngs = [self.agent_rng(b, k) for b in range(B) for k in range(N)]
 
     def draws(self) -> Draws:
@@ -337,6 +338,8 @@ class FrontierPolicy(_PolicyBase):
     def decide_one(self, k: int, memory: FrontierMemory, local: np.ndarray, global_map: np.ndarray,
                    trans: np.ndarray, position: np.ndarray, mask: np.ndarray, rng: np.random.Generator) -> int:
         u = rng.random(2)  # two uniforms a step, as `act` draws them
+        if np.isnan(memory.heading).any():  # a memory of `agent_memory`: this agent's own heading
+            memory.assign_headings(np.array([k]), self.team_size)
         view = FrontierView(global_map[None], trans[None], position[None], mask[None])
         draws = Draws(None if self.mode == "greedy" else u[:1], u[1:])
         return int(act_frontier(self.actor, memory, view, draws, self.cfg.comm_cells, self.allow_comm).actions[0])

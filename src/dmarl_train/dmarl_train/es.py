@@ -38,6 +38,7 @@ def es_scores(env: BatchEnv, actor: FrontierActor, preferences: torch.Tensor, ca
     shard = shard or Shard.whole(env.num_worlds)
     env.reset(maps=[c.grid for c in cases], starts=[c.starts for c in cases])
     memory = FrontierMemory(env.num_worlds * N, env.height, env.width, rules)
+    memory.assign_headings(np.tile(np.arange(N), env.num_worlds), N)
     rows = preferences.repeat_interleave(N, 0)  # agent rows inside each world
 
     def decide(obs: BatchObs, _t: int) -> np.ndarray:

@@ -110,6 +110,7 @@ def collect(env: BatchEnv, actor: FrontierActor, tc: TrainConfig, cases, gen: to
     env.reset(maps=[c.grid for c in cases], starts=[c.starts for c in cases])
     M = B * N
     memory = FrontierMemory(M, env.height, env.width, tc.candidate_rules())
+    memory.assign_headings(np.tile(np.arange(N), B), N)
     feats, context, masks, world = [], [], [], []
     choices, logp, rewards, alive, terminal = [], [], [], [], []
     team: tuple[list, list, list] = ([], [], [])  # the team critic's inputs (tc.policy.critic == "team")

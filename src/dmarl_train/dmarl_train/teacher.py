@@ -106,6 +106,7 @@ STRONGEST_RULE = "strongest-rule"
 # (the models' held targets are a variant, `strongest-rule-held`: 7 % more steps on large maps, no gain measured)
 STRONGEST_RULES = CandidateRules(ghost_steps=20, random_ties=True, mate_windows=True)
 HELD_TARGET_STEPS = 8  # how long case5_mates holds a target (its recipe's hold_steps)
+HEADING_COST = 4.0  # the heading convention's weight, `strongest-rule-heading` (of 2, 3, 4, 6, 8 measured: docs)
 
 
 def strongest_rule(cfg: EnvConfig, seed: int = 0) -> TeacherPolicy:
@@ -126,7 +127,7 @@ def strongest_rule_oracle(cfg: EnvConfig, seed: int = 0) -> TeacherPolicy:
     return TeacherPolicy(Teacher("oracle", 0), cfg, name=STRONGEST_RULE_ORACLE, seed=seed, rules=STRONGEST_RULES)
 
 
-# strongest-rule with one of its parts taken out (or, `-held`, the models' held targets added), each by name
+# strongest-rule with one of its parts taken out (or, `-held` and `-heading`, a rule added), each by name
 # (`dmarl compare --policy strongest-rule --with NAME` measures what that part is worth):
 # {name: (the teacher, the candidate rules, what is changed)}
 STRONGEST_RULE_ABLATIONS: dict[str, tuple[Teacher, CandidateRules, str]] = {
@@ -142,6 +143,9 @@ STRONGEST_RULE_ABLATIONS: dict[str, tuple[Teacher, CandidateRules, str]] = {
                                f"the models' held targets added: a target kept up to {HELD_TARGET_STEPS} steps"),
     f"{STRONGEST_RULE}-periodic-comm": (Teacher("utility", COMM_PHASES), STRONGEST_RULES,
                                         f"comm every {COMM_PHASES} steps with a teammate in range, not on arrival"),
+    f"{STRONGEST_RULE}-heading": (Teacher("utility", 0), replace(STRONGEST_RULES, heading_cost=HEADING_COST),
+                                  f"the heading convention added: agent k of n leans towards the angle 2 pi k / n, "
+                                  f"up to {HEADING_COST:g} steps of path"),
 }
 
 
