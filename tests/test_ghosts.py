@@ -3,6 +3,7 @@ range) and no longer sees (ghosts and their claims), and how its utility candida
 themselves (`CandidateRules`), and that the deployed brain follows them step for step."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -157,8 +158,59 @@ def test_a_teammate_arriving_in_range_is_an_input_both_agents_see_and_the_teache
                     frontier=FrontierConfig(teacher_comm_period=-1)).validate()
 
 
-def test_a_model_with_its_candidate_rules_records_them_and_the_deployed_brains_decide_as_evaluation(tmp_path):
+def brains_decide_as_evaluation(actor, cfg: EnvConfig, case, rules: CandidateRules) -> int:
+    """Run one map with the batch policy and, beside it, one deployed brain per agent (what the agent node runs),
+    asserting that they decide the same at every step; returns how many ghost-steps the team's memory held."""
     from dmarl_agent.agent_node import AgentBrain
+
+    policy = FrontierPolicy(actor, cfg, mode="greedy", rules=rules)
+    env = BatchEnv(cfg, 1, autoreset=False)
+    obs = env.reset(maps=[case.grid], starts=[case.starts])
+    policy.reset(env)
+    brains = [AgentBrain(FrontierPolicy(actor, cfg, mode="greedy", rules=rules), k) for k in range(cfg.num_agents)]
+    ghosts_seen = 0
+    for _ in range(cfg.horizon):
+        mine = []
+        for k, brain in enumerate(brains):
+            maps = obs.maps[0, k]
+            brain.observe(maps[0], maps[2], tuple(obs.position[0, k]))
+            brain.merge(maps[1])  # what the radio brought (the env's global map holds every merge)
+            brain.note_position()
+            mine.append(brain.decide())
+        actions = policy.act(obs)
+        assert mine == actions[0].tolist(), "the deployed brains decide as evaluation does"
+        ghosts_seen += int((policy.memory.ghosts[..., 2] >= 0).sum())
+        obs, _, term, trunc, _ = env.step(actions)
+        if term[0] or trunc[0]:
+            break
+    return ghosts_seen
+
+
+def test_the_heading_convention_sends_two_agents_on_one_cell_apart():
+    """Two agents on one cell of a known corridor with unknown cells on both sides: by the utility alone both take
+    the same neighbour (the lowest index of the tie); with the heading convention agent 0 of 2 (heading +x) goes
+    east and agent 1 (heading -x) west. Without the agents' indices the convention is refused by name."""
+    grid = np.full((2, SIZE, SIZE), UNKNOWN, dtype=np.int8)
+    grid[:, 15, 5:25] = FREE
+    position = np.array([[15, 15], [15, 15]])
+    picks = {}
+    for cost in (0.0, 4.0):
+        memory = FrontierMemory(2, SIZE, SIZE, CandidateRules(heading_cost=cost))
+        memory.assign_headings(np.arange(2), 2)
+        c = candidates(grid, np.zeros_like(grid), position, memory, np.zeros(2, bool), 10.0)
+        picks[cost] = c.cells[:, UTILITY_SLOT].numpy()
+    assert (picks[0.0][0] == picks[0.0][1]).all()
+    assert picks[4.0][0, 1] > 15 > picks[4.0][1, 1], picks[4.0]
+    unassigned = FrontierMemory(2, SIZE, SIZE, CandidateRules(heading_cost=4.0))
+    with pytest.raises(ValueError, match="needs each agent's index: FrontierMemory.assign_headings"):
+        candidates(grid, np.zeros_like(grid), position, unassigned, np.zeros(2, bool), 10.0)
+    with pytest.raises(ValueError, match="heading_cost must be a finite number >= 0, got -1"):
+        CandidateRules(heading_cost=-1)
+    assert "heading_cost" not in CandidateRules().as_meta()  # the rules every older model records
+    assert CandidateRules.from_meta(CandidateRules(heading_cost=4.0).as_meta()).heading_cost == 4.0
+
+
+def test_a_model_with_its_candidate_rules_records_them_and_the_deployed_brains_decide_as_evaluation(tmp_path):
 
     tc = TrainConfig(env=EnvConfig(grid_size=16, horizon=40),
                      policy=PolicyConfig(action_space='frontier', hidden=16),
@@ -178,31 +230,19 @@ def test_a_model_with_its_candidate_rules_records_them_and_the_deployed_brains_d
 
     cfg = EnvConfig(num_agents=3, grid_size=30, horizon=120)
     case = eval_set_maps("rect", 1, cfg)[0]
-    policy = FrontierPolicy(loaded.actor, cfg, mode="greedy", rules=rules)
-    env = BatchEnv(cfg, 1, autoreset=False)
-    obs = env.reset(maps=[case.grid], starts=[case.starts])
-    policy.reset(env)
-    brains = [AgentBrain(FrontierPolicy(loaded.actor, cfg, mode="greedy", rules=rules), k)
-              for k in range(3)]
-    ghosts_seen = 0
-    for _ in range(cfg.horizon):
-        mine = []
-        for k, brain in enumerate(brains):
-            maps = obs.maps[0, k]
-            brain.observe(maps[0], maps[2], tuple(obs.position[0, k]))
-            brain.merge(maps[1])  # what the radio brought (the env's global map holds every merge)
-            brain.note_position()
-            mine.append(brain.decide())
-        actions = policy.act(obs)
-        assert mine == actions[0].tolist(), "the deployed brains decide as evaluation does"
-        ghosts_seen += int((policy.memory.ghosts[..., 2] >= 0).sum())
-        obs, _, term, trunc, _ = env.step(actions)
-        if term[0] or trunc[0]:
-            break
+    ghosts_seen = brains_decide_as_evaluation(loaded.actor, cfg, case, rules)
     assert ghosts_seen > 0, "the run had teammates out of range"
+    # with the heading convention added, each deployed brain takes its own agent's heading as evaluation does
+    assert brains_decide_as_evaluation(loaded.actor, cfg, case, replace(rules, heading_cost=4.0)) > 0
     with pytest.raises(ValueError, match="--ghost-steps needs --action-space frontier"):
         TrainConfig(frontier=FrontierConfig(ghost_steps=4)).validate()
     with pytest.raises(ValueError, match="--random-ties needs --action-space frontier"):
         TrainConfig(frontier=FrontierConfig(random_ties=True)).validate()
     with pytest.raises(ValueError, match="--mate-windows needs --action-space frontier"):
         TrainConfig(frontier=FrontierConfig(mate_windows=True)).validate()
+    with pytest.raises(ValueError, match="--heading-cost needs --action-space frontier"):
+        TrainConfig(frontier=FrontierConfig(heading_cost=4.0)).validate()
+    with pytest.raises(ValueError, match="--heading-cost must be a finite number >= 0, got nan"):
+        TrainConfig(policy=PolicyConfig(action_space="frontier"),
+                    frontier=FrontierConfig(heading_cost=float("nan"))).validate()
+    assert TrainConfig(frontier=FrontierConfig(heading_cost=4.0)).candidate_rules().heading_cost == 4.0

@@ -6,6 +6,7 @@ the same sections (`recipe.load_recipe`)."""
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field, fields, replace
 from typing import TYPE_CHECKING, Any, ClassVar, Literal, get_args
@@ -137,6 +138,10 @@ class FrontierConfig:
     mate_windows: bool = False
     """the unknown cells in the sensing window of a teammate an agent sees in range (its transmission map) count
     as known to the team, so they are not offered nor counted as gain"""
+    heading_cost: float = 0.0
+    """the heading convention: agent k of a team of n leans towards the angle 2 pi k / n, its utility candidate
+    costing up to this many steps of path more the further the cell's bearing turns from it (strongest-rule-heading
+    uses 4); 0: off"""
     shared_draws: bool = False
     """HAPPO's rollouts: the agents of a world sample their choices from one uniform a step (each agent's choice
     still follows its own pi), so teammates that would both choose comm do so in the same step instead of wasting
@@ -295,7 +300,10 @@ class TrainConfig:
             raise ValueError(f"--ghost-steps must be >= 0, got {frontier.ghost_steps}")
         if frontier.ghost_steps and primitive:
             raise ValueError("--ghost-steps needs --action-space frontier (ghosts shape the frontier candidates)")
-        for flag, on in (("--random-ties", frontier.random_ties), ("--mate-windows", frontier.mate_windows)):
+        if not (math.isfinite(frontier.heading_cost) and frontier.heading_cost >= 0):
+            raise ValueError(f"--heading-cost must be a finite number >= 0, got {frontier.heading_cost}")
+        for flag, on in (("--random-ties", frontier.random_ties), ("--mate-windows", frontier.mate_windows),
+                         ("--heading-cost", frontier.heading_cost > 0)):
             if on and primitive:
                 raise ValueError(f"{flag} needs --action-space frontier (it is a rule of the frontier candidates)")
         if run.workers < 0:
@@ -333,4 +341,4 @@ class TrainConfig:
         from dmarl_agent.frontier_layout import CandidateRules
 
         f = self.frontier
-        return CandidateRules(f.ghost_steps, f.random_ties, f.mate_windows, f.hold_steps)
+        return CandidateRules(f.ghost_steps, f.random_ties, f.mate_windows, f.hold_steps, f.heading_cost)
