@@ -1,5 +1,6 @@
-"""The oracles of `scripts/oracle_room.py` (where the room between strongest-rule and the team-union oracle lies)
-run against strongest-rule on real maps and report a paired comparison; an oracle teacher says what it lacks."""
+"""The measurements of `scripts/oracle_room.py` (where the room between strongest-rule and the team-union oracle
+lies) and `scripts/heading_sweep.py` run against strongest-rule on real maps and report a paired comparison; an
+oracle teacher says what it lacks."""
 
 import subprocess
 import sys
@@ -46,3 +47,14 @@ def test_an_oracle_teacher_in_worlds_without_the_teams_state_says_so():
 
     with pytest.raises(TypeError, match="an oracle teacher needs worlds with the team's state"):
         union_of(Robots())  # type: ignore[arg-type]
+
+
+def test_the_heading_sweep_runs_against_strongest_rule_and_refuses_a_bad_cost():
+    script = str(ROOT / "scripts" / "heading_sweep.py")
+    out = subprocess.run([sys.executable, script, "--cost", "4", "--maps", "2", "--agents", "6"],
+                         capture_output=True, text=True, timeout=240)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "2 maps, 6 agents, 50 x 50" in out.stdout and "strongest-rule + heading_cost 4: " in out.stdout
+    assert "ratio " in out.stdout and "maps better / equal / worse" in out.stdout
+    out = subprocess.run([sys.executable, script, "--cost", "0"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "--cost values must be > 0, got [0.0]" in out.stderr
