@@ -117,3 +117,19 @@ def test_maps_the_goal_interface_cannot_use_are_named():
     values = np.array([[0, 19, 20, 65], [66, 100, -1, 50]], np.int8)
     cells = cells_of_image(MapImage(values, 0.5, (0.0, 0.0)), 0.5).cells
     np.testing.assert_array_equal(cells, [[FREE, FREE, UNKNOWN, UNKNOWN], [OCCUPIED, OCCUPIED, UNKNOWN, UNKNOWN]])
+
+
+def test_a_robot_with_the_heading_convention_leans_towards_its_own_heading():
+    """A model whose rules hold the heading convention: robot k of the team takes heading 2 pi k / n on its map."""
+    from dataclasses import replace
+
+    from dmarl_agent.policy import FrontierPolicy
+
+    policy = FrontierPolicy(POLICY.actor, POLICY.cfg, mode="greedy", rules=replace(POLICY.rules, heading_cost=4.0))
+    robot = StandIn(building() == FREE, 0.05, 3.0, 0.5)
+    explorer = GoalExplorer(policy, 1)
+    explorer.set_map(MapImage(wire(robot.seen), 0.05, (0.0, 0.0)), 0.0)
+    explorer.set_pose((robot.x + 0.5) * 0.05, (robot.y + 0.5) * 0.05, 0.0)
+    assert explorer.decide(0.0).state == "exploring"
+    angle = 2 * np.pi / policy.team_size
+    np.testing.assert_allclose(explorer.memory.heading, [[np.sin(angle), np.cos(angle)]])

@@ -221,6 +221,7 @@ class GoalExplorer:
             raise MapError(f"the team's maps span {shape[1]} x {shape[0]} cells, more than {MAX_MAP_CELLS}")
         if self.memory is None:
             self.memory = self.policy.agent_memory(*shape)
+            self.memory.assign_headings(np.array([self.k]), self.policy.team_size)  # the heading convention's
         elif (lo, shape) != (self.corner, self.shape):
             assert self.corner is not None
             self.memory.move_canvas(self.corner[0] - lo[0], self.corner[1] - lo[1], *shape)
