@@ -145,7 +145,7 @@ def test_each_ablation_of_the_strongest_rule_takes_out_its_part_alone():
     from dmarl_train.teacher import STRONGEST_RULE_ABLATIONS
 
     full, _ = make_policy("strongest-rule")
-    parts = {"ghost_steps", "mate_windows", "random_ties", "target", "comm_period", "hold_steps"}
+    parts = {"ghost_steps", "mate_windows", "random_ties", "target", "comm_period", "hold_steps", "heading_cost"}
     for name in STRONGEST_RULE_ABLATIONS:
         ablated, _ = make_policy(name)
         before = {**asdict(full.rules), **asdict(full.teacher)}
