@@ -81,6 +81,26 @@ def test_a_map_with_nothing_left_is_done_and_a_robot_off_free_space_is_blocked()
     assert explorer.decide(0.0).state == "blocked"
 
 
+def test_done_waits_for_a_map_from_after_the_last_goal_ended():
+    """A robot that reaches its last goal before its SLAM map shows what it saw there: the unknown cells around
+    the goal then count as walls and no frontier is left, but the explorer waits for a newer map before it says
+    "done" (with the old map, an explorer that exits when done would leave whatever lay beyond unexplored)."""
+    room = np.full((60, 60), 100, np.int8)
+    room[10:50, 10:50] = 0
+    room[20:30, 40:50] = -1  # one unknown cell of 0.5 m inside the room
+    explorer = GoalExplorer(POLICY, 0)
+    explorer.set_map(MapImage(room, 0.05, (0.0, 0.0)), 0.0)
+    explorer.set_pose(1.5, 1.5, 0.0)
+    first = explorer.decide(0.0)
+    assert first.state == "exploring" and first.goal is not None
+    explorer.set_pose(*first.goal, 1.0)  # arrived; no map since
+    waiting = explorer.decide(1.0)
+    assert waiting.state == "waiting" and waiting.goal is None, waiting
+    assert waiting.reason == "no frontier left in a map from before the last goal ended: waiting for a newer map"
+    explorer.set_map(MapImage(room, 0.05, (0.0, 0.0)), 1.5)  # the next map, still with that cell unseen
+    assert explorer.decide(2.0).state == "done"
+
+
 def test_a_growing_map_and_a_teammates_map_line_up_on_the_lattice():
     seen = np.full((40, 40), -1, np.int8)
     seen[10:30, 10:30] = 0

@@ -130,7 +130,8 @@ def cells_of_image(image: MapImage, cell_size: float) -> CellMap:
 class Decision:
     """One decision of the explorer."""
 
-    state: str  # "waiting" (no map or pose yet), "stale", "exploring", "done", "blocked"
+    state: str  # "waiting" (no map or pose yet, or none since the last goal ended), "stale", "exploring", "done",
+    # "blocked"
     reason: str = ""
     goal: tuple[float, float] | None = None  # the point to go to in the map frame (new or held)
     goal_changed: bool = False
@@ -181,6 +182,9 @@ class GoalExplorer:
         self.progress_timeout = progress_timeout
         self.given_up: set[tuple[int, int]] = set()
         self.moved = ((math.nan, math.nan), -math.inf)  # (where the robot last moved 0.1 m from, when)
+        # when the last goal ended: "done" needs a map received after it, since a map that left the robot's
+        # arrival out (SLAM lags the pose) shows no frontier near the goal whose unknown cells now count as walls
+        self.goal_ended_at = -math.inf
 
     # ------------------------------------------------------------------ inputs
 
@@ -326,6 +330,9 @@ class GoalExplorer:
         points = [self._point_of((int(cy), int(cx))) for (cy, cx), ok in zip(cells, valid) if ok]
         if not valid.any():
             self.goal_cell = self.goal = None
+            if self.map_at <= self.goal_ended_at:
+                return Decision("waiting", "no frontier left in a map from before the last goal ended: waiting "
+                                "for a newer map", None, candidates=points)
             return Decision("done", "no frontier left that the robot can reach", None, candidates=points)
         choice = int(made.choices[0])
         # the policy chooses when to share; with share_in_range (a rule: always) the map also goes out whenever a
@@ -372,6 +379,7 @@ class GoalExplorer:
         arrived = math.dist(self.pose, self.goal) <= self.cell
         if arrived or stuck:
             self.given_up.add(self.goal_cell)
+            self.goal_ended_at = now
             self.counts["goals_reached" if arrived else "goals_given_up"] += 1
             self.goal_cell = self.goal = None
             self.moved = (self.pose, now)
