@@ -99,6 +99,11 @@ def test_done_waits_for_a_map_from_after_the_last_goal_ended():
     assert waiting.reason == "no frontier left in a map from before the last goal ended: waiting for a newer map"
     explorer.set_map(MapImage(room, 0.05, (0.0, 0.0)), 1.5)  # the next map, still with that cell unseen
     assert explorer.decide(2.0).state == "done"
+    once = GoalExplorer(POLICY, 0, map_timeout=0.0)  # a map_server map published once: no newer one will come
+    once.set_map(MapImage(room, 0.05, (0.0, 0.0)), 0.0)
+    once.set_pose(1.5, 1.5, 0.0)
+    once.set_pose(*once.decide(0.0).goal, 1.0)
+    assert once.decide(1.0).state == "done"
 
 
 def test_a_growing_map_and_a_teammates_map_line_up_on_the_lattice():

@@ -330,7 +330,7 @@ class GoalExplorer:
         points = [self._point_of((int(cy), int(cx))) for (cy, cx), ok in zip(cells, valid) if ok]
         if not valid.any():
             self.goal_cell = self.goal = None
-            if self.map_at <= self.goal_ended_at:
+            if self.map_timeout > 0 and self.map_at <= self.goal_ended_at:  # 0: a map published once
                 return Decision("waiting", "no frontier left in a map from before the last goal ended: waiting "
                                 "for a newer map", None, candidates=points)
             return Decision("done", "no frontier left that the robot can reach", None, candidates=points)
