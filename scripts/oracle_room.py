@@ -31,7 +31,7 @@ from scipy import ndimage
 
 from dmarl_agent.frontier import Candidates, FrontierMemory, choices_to_actions
 from dmarl_agent.frontier_layout import COMM_CHOICE, DIST_SCALE, SENSE_SIDE, SIGHT_DECAY, STAY_CHOICE, UTILITY_SLOT
-from dmarl_agent.policy import Draws, FrontierDecision, FrontierView, carry_out, frontier_options
+from dmarl_agent.policy import Draws, FrontierDecision, FrontierOptions, FrontierView, carry_out, frontier_options
 from dmarl_core.cells import OCCUPIED, UNKNOWN
 from dmarl_core.config import EVAL_HORIZON, GAIN_WEIGHT, EnvConfig
 from dmarl_sim.baselines import frontier_cells
@@ -116,6 +116,19 @@ def walk_towards(view: FrontierView, rows: np.ndarray, goal: np.ndarray, actions
         actions[row] = allowed[to_goal[i, ny, nx].argmin()]
 
 
+def carry_out_walking(options: FrontierOptions, choices: np.ndarray, memory: FrontierMemory, view: FrontierView,
+                      draws: Draws, rows: np.ndarray, goal: np.ndarray) -> FrontierDecision:
+    """`policy.carry_out` for strongest-rule's choices (no held targets), except that rows[i] walks towards
+    goal[i] (`walk_towards`); the move taken is what the memory records."""
+    cand = options.candidates
+    actions = choices_to_actions(cand, choices, view.position, view.action_mask, memory.collided(view.position),
+                                 draws.move)
+    walk_towards(view, rows, goal, actions)
+    memory.remember(actions, view.position, (view.global_map == UNKNOWN).reshape(len(view.position), -1).sum(1))
+    log_prob = options.log_probs.gather(1, torch.from_numpy(choices)[:, None]).squeeze(1)
+    return FrontierDecision(actions, choices, cand, options.mask, log_prob)
+
+
 class RendezvousOracle(TeacherPolicy):
     """strongest-rule, except that an agent whose target a teammate out of range has already mapped (the union
     map says so) walks towards that teammate (its true cell; the nearest such teammate within `reach` cells,
@@ -155,13 +168,7 @@ class RendezvousOracle(TeacherPolicy):
                     best, goal[i] = gap, self.env.pos[b, j]
         walk = goal[:, 0] >= 0
         rows, goal = rows[walk], goal[walk]
-        actions = choices_to_actions(cand, choices, view.position, view.action_mask,
-                                     self.memory.collided(view.position), draws.move)
-        walk_towards(view, rows, goal, actions)
-        self.memory.remember(actions, view.position,
-                             (view.global_map == UNKNOWN).reshape(len(view.position), -1).sum(1))
-        log_prob = options.log_probs.gather(1, torch.from_numpy(choices)[:, None]).squeeze(1)
-        return FrontierDecision(actions, choices, cand, options.mask, log_prob)
+        return carry_out_walking(options, choices, self.memory, view, draws, rows, goal)
 
 
 def remembered(cand: Candidates, memory: FrontierMemory) -> np.ndarray:
@@ -257,13 +264,7 @@ class GhostRendezvous(TeacherPolicy):
         nearest = gap.argmin(1)
         walk = np.isfinite(gap[np.arange(len(rows)), nearest])
         rows, goal = rows[walk], ghosts[walk, nearest[walk], :2]
-        actions = choices_to_actions(cand, choices, view.position, view.action_mask,
-                                     self.memory.collided(view.position), draws.move)
-        walk_towards(view, rows, goal, actions)
-        self.memory.remember(actions, view.position,
-                             (view.global_map == UNKNOWN).reshape(len(view.position), -1).sum(1))
-        log_prob = options.log_probs.gather(1, torch.from_numpy(choices)[:, None]).squeeze(1)
-        return FrontierDecision(actions, choices, cand, options.mask, log_prob)
+        return carry_out_walking(options, choices, self.memory, view, draws, rows, goal)
 
 
 def roc_auc(score: np.ndarray, label: np.ndarray) -> float:

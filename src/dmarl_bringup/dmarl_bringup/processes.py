@@ -44,6 +44,9 @@ def installed_executable(package: str, executable: str | None = None) -> Path:
                       f"{', '.join(map(str, candidates))}): run scripts/setup.sh or `colcon build`")
 
 
+STACK_HEADER = re.compile(r"^(Current thread|Thread) 0x", re.M)  # a thread's stack in a faulthandler dump
+
+
 def where_stuck(proc: subprocess.Popen, log_path: Path, wait: float = 1.0) -> str:
     """What a process that is still running but silent is doing, for a start-up failure's report: the CPU time it
     has used since it started, its kernel state and wait channel, and (for an agent, whose main registers
@@ -71,11 +74,11 @@ def where_stuck(proc: subprocess.Popen, log_path: Path, wait: float = 1.0) -> st
                 grown = log.read().decode(errors="replace")
         except OSError:
             break
-        if grown == dump and re.search(r"^(Current thread|Thread) 0x", dump, re.M):
+        if grown == dump and STACK_HEADER.search(dump):
             break  # the whole dump is written
         dump = grown
     lines = dump.splitlines()
-    heads = [i for i, line in enumerate(lines) if re.match(r"(Current thread|Thread) 0x", line)]
+    heads = [i for i, line in enumerate(lines) if STACK_HEADER.match(line)]
     if heads:  # faulthandler lists the newest thread first: the main thread's frames come last
         for line in lines[heads[-1] + 1 :]:
             if not line.startswith("  File "):

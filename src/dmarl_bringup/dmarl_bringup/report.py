@@ -14,6 +14,7 @@ from typing import Any
 from dmarl_core.fileio import atomic_write_json
 from dmarl_msgs_py.exit_codes import ExitCode
 
+from .processes import STACK_HEADER
 from .spec import LaunchError, RunContext
 
 
@@ -101,7 +102,7 @@ def _tail(log: Path, lines: int = 3) -> str:
         return f"see {log}"
     kept, in_dump = [], False
     for line in text:
-        in_dump = bool(re.match(r"(Current thread|Thread) 0x", line)) or (in_dump and line.startswith("  File "))
+        in_dump = bool(STACK_HEADER.match(line)) or (in_dump and line.startswith("  File "))
         if not in_dump and line.strip():
             kept.append(line)
     return " | ".join(kept[-lines:]) + f" (see {log})"
